@@ -1,0 +1,185 @@
+//! Throughput measurements shared by `sbppo bench` and the criterion benches. Speed is measured
+//! here, never asserted in tests.
+
+use crate::env::{EnvConfig, N_ACTIONS, Scenario, VecEnv};
+use crate::error::Result;
+use crate::nn::Arch;
+use crate::ppo::{TrainConfig, Trainer};
+use crate::rng::{self, Stream};
+use std::time::Instant;
+
+/// The paper-size scenario, and scaled ones that keep its terminal and UAV density.
+pub fn env_sizes() -> Vec<(String, EnvConfig)> {
+    let scaled = |n: usize| {
+        let factor = (n as f64 / 10.0).sqrt();
+        EnvConfig {
+            n_uavs: n,
+            n_terminals: 12 * n,
+            map_size: 200.0 * factor,
+            scenarios: 1,
+            // The paper's n - 1 neighbour slots make the observation O(n) per agent; ten
+            // thousand slots of which at most a handful are filled would only measure memset.
+            uav_slots: Some(9),
+            ..EnvConfig::default()
+        }
+    };
+    vec![
+        (
+            "paper (10 UAVs, 120 terminals, 5 scenarios)".into(),
+            EnvConfig::default(),
+        ),
+        ("100 UAVs, 1200 terminals".into(), scaled(100)),
+        ("1000 UAVs, 12000 terminals".into(), scaled(1000)),
+    ]
+}
+
+/// Agent-steps per second of `cfg` over at least `seconds`: step, observations, adjacency and
+/// rewards of every scenario, with scripted pseudo-random actions (no policy cost), episodes
+/// reset as they end (resets included in the time).
+pub fn env_agent_steps_per_second(cfg: &EnvConfig, seconds: f64) -> Result<f64> {
+    let mut env = VecEnv::new(cfg.clone(), 0)?;
+    let mut buf = env.buffers();
+    let agents = cfg.n_uavs * cfg.scenarios;
+    // A fixed table of actions, so that the loop measures the environment alone.
+    let table: Vec<usize> = (0..agents * 97)
+        .map(|k| (k * 7919 + k / 13) % N_ACTIONS)
+        .collect();
+    env.reset(None, &mut buf)?;
+    let (start, mut steps, mut k) = (Instant::now(), 0usize, 0usize);
+    loop {
+        for _ in 0..10 {
+            if buf.truncated {
+                env.reset(None, &mut buf)?;
+            }
+            let at = (k % 97) * agents;
+            env.step(&table[at..at + agents], &mut buf)?;
+            k += 1;
+            steps += agents;
+        }
+        let t = start.elapsed().as_secs_f64();
+        if t >= seconds {
+            return Ok(steps as f64 / t);
+        }
+    }
+}
+
+/// Agent-steps per second of `cfg` when every episode starts from a deployed swarm: UAVs on a
+/// square lattice of spacing 24 (each linked to its 4 lattice neighbours, about the paper's
+/// degree) in the middle of the map, instead of SPEC 1.1's placement, which packs a large swarm
+/// into a blob where every UAV has hundreds of neighbours. It isolates how the per-agent cost
+/// scales with the swarm size at a fixed neighbourhood size.
+pub fn env_lattice_agent_steps_per_second(cfg: &EnvConfig, seconds: f64) -> Result<f64> {
+    let n = cfg.n_uavs;
+    let side = (n as f64).sqrt().ceil() as usize;
+    let origin = (cfg.map_size - 24.0 * (side - 1) as f64) / 2.0;
+    let lattice: Vec<[f64; 2]> = (0..n)
+        .map(|k| {
+            [
+                origin + 24.0 * (k % side) as f64,
+                origin + 24.0 * (k / side) as f64,
+            ]
+        })
+        .collect();
+    let mut sc = Scenario::new(cfg.clone(), rng::stream(0, Stream::Scenario(0)))?;
+    sc.reset()?;
+    let terminals = sc.terminals().to_vec();
+    let rest = vec![[0.0; 2]; n];
+    let table: Vec<usize> = (0..n * 97)
+        .map(|k| (k * 7919 + k / 13) % N_ACTIONS)
+        .collect();
+    let mut obs = vec![0.0f32; n * cfg.obs_dim()];
+    let (mut adj, mut rewards) = (vec![0.0f32; n * n], vec![0.0f64; n]);
+    let (start, mut steps, mut k) = (Instant::now(), 0usize, 0usize);
+    sc.reset_to(&terminals, &lattice, &rest)?;
+    loop {
+        for _ in 0..10 {
+            if sc.steps() == cfg.episode_length {
+                sc.reset_to(&terminals, &lattice, &rest)?;
+            }
+            let at = (k % 97) * n;
+            sc.step(&table[at..at + n], &mut rewards)?;
+            sc.write_observations(&mut obs);
+            sc.write_adjacency(&mut adj);
+            k += 1;
+            steps += n;
+        }
+        let t = start.elapsed().as_secs_f64();
+        if t >= seconds {
+            return Ok(steps as f64 / t);
+        }
+    }
+}
+
+/// Mean number of linked UAVs per UAV at the start of an episode of `cfg` (SPEC 1.1 placement).
+pub fn mean_start_degree(cfg: &EnvConfig) -> Result<f64> {
+    let mut sc = Scenario::new(cfg.clone(), rng::stream(0, Stream::Scenario(0)))?;
+    sc.reset()?;
+    let links: usize = (0..cfg.n_uavs).map(|i| sc.neighbors(i).len()).sum();
+    Ok(links as f64 / cfg.n_uavs as f64)
+}
+
+/// The `sbppo bench env` report: one `name: value` line per measurement.
+pub fn env_report(seconds: f64) -> Result<String> {
+    use std::fmt::Write;
+    let mut out = String::new();
+    let mut paper_ns = 0.0;
+    for (k, (name, cfg)) in env_sizes().into_iter().enumerate() {
+        let rate = env_agent_steps_per_second(&cfg, seconds)?;
+        let ns = 1e9 / rate;
+        if k == 0 {
+            paper_ns = ns;
+        }
+        let degree = mean_start_degree(&cfg)?;
+        let _ = writeln!(
+            out,
+            "{name}: {:.3} M agent-steps/s, {ns:.0} ns per agent-step ({:.1}x paper), mean start degree {degree:.1}",
+            rate / 1e6,
+            ns / paper_ns
+        );
+        if cfg.n_uavs > 10 {
+            let rate = env_lattice_agent_steps_per_second(&cfg, seconds)?;
+            let ns = 1e9 / rate;
+            let _ = writeln!(
+                out,
+                "{name}, lattice start (degree 4): {:.3} M agent-steps/s, {ns:.0} ns per agent-step ({:.1}x paper)",
+                rate / 1e6,
+                ns / paper_ns
+            );
+        }
+    }
+    Ok(out)
+}
+
+/// The `sbppo bench train` report: for every architecture at paper size, seconds per
+/// iteration (one episode in each of 5 scenarios, then 10 epochs x 4 minibatches) split into
+/// rollout and update, and agent-samples per second; each measured for at least `seconds`
+/// after one warm-up iteration, on `threads` update threads.
+pub fn train_report(seconds: f64, threads: usize) -> Result<String> {
+    use std::fmt::Write;
+    let mut out = String::new();
+    for arch in Arch::ALL {
+        let mut t = Trainer::new(TrainConfig {
+            arch,
+            ..TrainConfig::default()
+        })?;
+        t.set_threads(threads);
+        t.iterate()?;
+        let (mut rollout, mut update, mut k) = (0.0, 0.0, 0);
+        while k < 2 || rollout + update < seconds {
+            let log = t.iterate()?;
+            rollout += log.rollout_seconds;
+            update += log.update_seconds;
+            k += 1;
+        }
+        let (r, u) = (rollout / k as f64, update / k as f64);
+        let samples =
+            t.config().env.episode_length * t.config().env.scenarios * t.config().env.n_uavs;
+        let _ = writeln!(
+            out,
+            "{arch}: {:.3} s per iteration (rollout {r:.3} s, update {u:.3} s), {:.0} agent-samples/s, {k} iterations, {threads} threads",
+            r + u,
+            samples as f64 / (r + u)
+        );
+    }
+    Ok(out)
+}

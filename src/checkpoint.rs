@@ -1,0 +1,167 @@
+//! The checkpoint container: a magic tag, a format version, the payload length, the payload
+//! (serde + bincode 2) and an FNV-1a checksum of the payload. Reading is bounded whatever the
+//! bytes claim, and every fault gets its own one-line error.
+//!
+//! Layout (all integers little-endian):
+//! `b"SBPPO-CK"` | version: u32 | payload length: u64 | payload | checksum: u64
+
+use crate::error::{Error, Result};
+use crate::fsutil;
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+use std::path::Path;
+
+/// Identifies an sbppo checkpoint.
+pub const MAGIC: &[u8; 8] = b"SBPPO-CK";
+/// The format version this build writes and reads.
+pub const VERSION: u32 = 1;
+/// Largest checkpoint read or decoded (the paper-size models need a few MiB).
+pub const MAX_BYTES: usize = 256 * 1024 * 1024;
+
+const HEADER: usize = 8 + 4 + 8;
+
+fn bincode_config() -> impl bincode::config::Config {
+    bincode::config::standard().with_limit::<MAX_BYTES>()
+}
+
+/// 64-bit FNV-1a: enough to catch accidental corruption (not an authenticity check).
+pub fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+/// Frames `payload` as checkpoint bytes.
+pub fn encode<T: Serialize>(payload: &T) -> Result<Vec<u8>> {
+    let body = bincode::serde::encode_to_vec(payload, bincode_config())
+        .map_err(|e| Error::Checkpoint(format!("cannot encode: {e}")))?;
+    let mut out = Vec::with_capacity(HEADER + body.len() + 8);
+    out.extend_from_slice(MAGIC);
+    out.extend_from_slice(&VERSION.to_le_bytes());
+    out.extend_from_slice(&(body.len() as u64).to_le_bytes());
+    out.extend_from_slice(&body);
+    out.extend_from_slice(&fnv1a(&body).to_le_bytes());
+    Ok(out)
+}
+
+/// Unframes and decodes checkpoint bytes, naming the first fault found.
+pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T> {
+    if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
+        return Err(Error::Checkpoint(
+            "not an sbppo checkpoint (no SBPPO-CK tag)".into(),
+        ));
+    }
+    if bytes.len() < HEADER {
+        return Err(Error::Checkpoint(format!(
+            "truncated: {} bytes, header alone is {HEADER}",
+            bytes.len()
+        )));
+    }
+    let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
+    if version != VERSION {
+        return Err(Error::Checkpoint(format!(
+            "format version {version}, this build reads version {VERSION}"
+        )));
+    }
+    let len = u64::from_le_bytes(bytes[12..20].try_into().expect("8 bytes"));
+    let want = (HEADER as u64).saturating_add(len).saturating_add(8);
+    if (bytes.len() as u64) < want {
+        return Err(Error::Checkpoint(format!(
+            "truncated: {} of {want} bytes",
+            bytes.len()
+        )));
+    }
+    if (bytes.len() as u64) > want {
+        return Err(Error::Checkpoint(format!(
+            "{} trailing bytes after the checkpoint",
+            bytes.len() as u64 - want
+        )));
+    }
+    let body = &bytes[HEADER..HEADER + len as usize];
+    let sum = u64::from_le_bytes(bytes[HEADER + len as usize..].try_into().expect("8 bytes"));
+    if fnv1a(body) != sum {
+        return Err(Error::Checkpoint("corrupted: checksum mismatch".into()));
+    }
+    let (value, used): (T, usize) = bincode::serde::decode_from_slice(body, bincode_config())
+        .map_err(|e| Error::Checkpoint(format!("corrupted: undecodable payload ({e:?})")))?;
+    if used != body.len() {
+        return Err(Error::Checkpoint(
+            "corrupted: payload longer than its content".into(),
+        ));
+    }
+    Ok(value)
+}
+
+/// Writes a checkpoint atomically.
+pub fn save<T: Serialize>(path: &Path, payload: &T) -> Result<()> {
+    fsutil::write_atomic(path, &encode(payload)?)
+}
+
+/// Reads a checkpoint, bounded to [`MAX_BYTES`]; errors name the file.
+pub fn load<T: DeserializeOwned>(path: &Path) -> Result<T> {
+    let bytes = fsutil::read_bounded(path, MAX_BYTES as u64)?;
+    decode(&bytes).map_err(|e| match e {
+        Error::Checkpoint(m) => Error::Checkpoint(format!("{}: {m}", path.display())),
+        other => other,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde::Deserialize;
+
+    #[derive(Debug, PartialEq, Serialize, Deserialize)]
+    struct P {
+        name: String,
+        w: Vec<f32>,
+    }
+
+    fn sample() -> P {
+        P {
+            name: "gcn-shared".into(),
+            w: vec![1.5, -0.0, f32::MIN_POSITIVE],
+        }
+    }
+
+    #[test]
+    fn round_trip_is_exact() {
+        let b = encode(&sample()).unwrap();
+        assert_eq!(decode::<P>(&b).unwrap(), sample());
+    }
+
+    #[test]
+    fn every_fault_has_its_own_message() {
+        let good = encode(&sample()).unwrap();
+        let msg = |b: &[u8]| decode::<P>(b).unwrap_err().to_string();
+        assert!(msg(b"hello world, not a checkpoint").contains("not an sbppo checkpoint"));
+        assert!(msg(b"").contains("not an sbppo checkpoint"));
+        assert!(msg(&good[..good.len() - 3]).contains("truncated"));
+        assert!(msg(&good[..10]).contains("truncated"));
+        let mut v = good.clone();
+        v[8] = 9;
+        assert!(msg(&v).contains("format version 9"));
+        let mut c = good.clone();
+        c[HEADER + 2] ^= 0x40;
+        assert!(msg(&c).contains("checksum mismatch"));
+        let mut t = good.clone();
+        t.push(0);
+        assert!(msg(&t).contains("trailing"));
+    }
+
+    #[test]
+    fn a_hostile_length_prefix_does_not_allocate() {
+        // A valid frame whose payload claims a 2^40-byte string: the decode limit refuses it.
+        let mut body = Vec::new();
+        body.push(253u8); // varint tag for a u64 length
+        body.extend_from_slice(&(1u64 << 40).to_le_bytes());
+        let mut b = Vec::new();
+        b.extend_from_slice(MAGIC);
+        b.extend_from_slice(&VERSION.to_le_bytes());
+        b.extend_from_slice(&(body.len() as u64).to_le_bytes());
+        b.extend_from_slice(&body);
+        b.extend_from_slice(&fnv1a(&body).to_le_bytes());
+        let e = decode::<P>(&b).unwrap_err().to_string();
+        assert!(e.contains("undecodable"), "{e}");
+    }
+}

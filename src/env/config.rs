@@ -1,0 +1,383 @@
+//! The scenario's configuration (SPEC section 1): one struct whose `Default` is the paper's
+//! setting, with this project's choices marked where the paper is silent.
+
+use crate::error::{Error, Result};
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::str::FromStr;
+
+/// How terminals are laid out at each reset (SPEC 1).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum TerminalLayout {
+    /// Uniform on the map (paper §4.2).
+    Uniform,
+    /// Gaussian clusters (ours, after the public Soft-DRGN code): `clusters` centres at least
+    /// `separation * map` apart, terminal k around centre k mod `clusters` with standard deviation
+    /// `sigma * map`, clipped to the map.
+    Clustered {
+        /// Number of centres (default 3).
+        clusters: usize,
+        /// Standard deviation as a fraction of the map side (default 0.1).
+        sigma: f64,
+        /// Minimum centre distance as a fraction of the map side (default 0.25).
+        separation: f64,
+    },
+}
+
+impl TerminalLayout {
+    /// The `clustered` layout with SPEC's defaults.
+    pub const CLUSTERED: TerminalLayout = TerminalLayout::Clustered {
+        clusters: 3,
+        sigma: 0.1,
+        separation: 0.25,
+    };
+}
+
+/// The individual reward term (SPEC 1.3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum IndividualReward {
+    /// n_i = terminals within coverage radius of i; -1 if none (paper §3.1.3).
+    Paper,
+    /// n_i counts only terminals that no other UAV covers (Soft-DRGN code).
+    Exclusive,
+}
+
+/// The group reward term (SPEC 1.3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum GroupReward {
+    /// 0.1 (total - n_i), the paper's formula.
+    Formula,
+    /// 0.1 (total_c - n_i) / (|c| - 1) over i's connected component c, 0 when alone.
+    ComponentAverage,
+}
+
+/// Connectivity preservation (SPEC 1.4; the paper names the goal, not the mechanism).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum Connectivity {
+    /// Agents outside the largest component get `-weight` (ties: the component of the lowest id).
+    Penalty {
+        /// Penalty per agent and step (default 5).
+        weight: f64,
+    },
+    /// Moves that would disconnect the swarm are undone; each undone UAV gets `-undo_penalty`.
+    Shield {
+        /// Penalty per undone move (default 0).
+        undo_penalty: f64,
+    },
+    /// No connectivity term (ablations).
+    None,
+}
+
+/// Names accepted by [`FromStr`] for the enums of this module, for error messages.
+fn unknown(kind: &str, got: &str, valid: &[&str]) -> Error {
+    Error::Usage(format!(
+        "unknown {kind} `{got}` (valid: {})",
+        valid.join(", ")
+    ))
+}
+
+impl FromStr for Connectivity {
+    type Err = Error;
+    /// `penalty` (weight 5), `shield` (undo_penalty 0) or `none`.
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "penalty" => Ok(Connectivity::Penalty { weight: 5.0 }),
+            "shield" => Ok(Connectivity::Shield { undo_penalty: 0.0 }),
+            "none" => Ok(Connectivity::None),
+            _ => Err(unknown("connectivity", s, &["penalty", "shield", "none"])),
+        }
+    }
+}
+
+impl FromStr for TerminalLayout {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "uniform" => Ok(TerminalLayout::Uniform),
+            "clustered" => Ok(TerminalLayout::CLUSTERED),
+            _ => Err(unknown("terminal layout", s, &["uniform", "clustered"])),
+        }
+    }
+}
+
+impl FromStr for IndividualReward {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "paper" => Ok(IndividualReward::Paper),
+            "exclusive" => Ok(IndividualReward::Exclusive),
+            _ => Err(unknown("individual reward", s, &["paper", "exclusive"])),
+        }
+    }
+}
+
+impl FromStr for GroupReward {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "formula" => Ok(GroupReward::Formula),
+            "component-average" => Ok(GroupReward::ComponentAverage),
+            _ => Err(unknown(
+                "group reward",
+                s,
+                &["formula", "component-average"],
+            )),
+        }
+    }
+}
+
+impl fmt::Display for Connectivity {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Connectivity::Penalty { weight } => write!(f, "penalty({weight})"),
+            Connectivity::Shield { undo_penalty } => write!(f, "shield({undo_penalty})"),
+            Connectivity::None => write!(f, "none"),
+        }
+    }
+}
+
+impl fmt::Display for TerminalLayout {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            TerminalLayout::Uniform => write!(f, "uniform"),
+            TerminalLayout::Clustered {
+                clusters,
+                sigma,
+                separation,
+            } => {
+                write!(f, "clustered({clusters},{sigma},{separation})")
+            }
+        }
+    }
+}
+
+impl fmt::Display for IndividualReward {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            IndividualReward::Paper => "paper",
+            IndividualReward::Exclusive => "exclusive",
+        })
+    }
+}
+
+impl fmt::Display for GroupReward {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            GroupReward::Formula => "formula",
+            GroupReward::ComponentAverage => "component-average",
+        })
+    }
+}
+
+/// Every field of SPEC section 1. `Default` is the paper's scenario (§4.2) plus our choices.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EnvConfig {
+    /// Side of the square map, origin at a corner (paper: 200).
+    pub map_size: f64,
+    /// Number of UAVs `n` (paper: 10).
+    pub n_uavs: usize,
+    /// Terminals, static within an episode, new each episode (paper: 120).
+    pub n_terminals: usize,
+    /// Terminal layout (paper: uniform).
+    pub terminal_layout: TerminalLayout,
+    /// A UAV covers terminals within this distance (paper: 15).
+    pub coverage_radius: f64,
+    /// A UAV observes terminals within this distance (paper: 19).
+    pub sensing_radius: f64,
+    /// Two UAVs are linked iff their distance is at most this (paper: 30).
+    pub comm_range: f64,
+    /// Steps per episode; the end is a time limit, not a terminal state (paper: 100).
+    pub episode_length: usize,
+    /// Parallel scenarios per PPO update (paper §4.3: 5).
+    pub scenarios: usize,
+    /// Time step (ours: 1).
+    pub dt: f64,
+    /// Low acceleration magnitude (ours: 0.5).
+    pub accel_low: f64,
+    /// High acceleration magnitude (ours: 1.0).
+    pub accel_high: f64,
+    /// Speed limit; the velocity norm is clipped to it (ours: 2.0).
+    pub v_max: f64,
+    /// Velocity retention per step, v' = drag v + a dt (ours: 0.8).
+    pub drag: f64,
+    /// Connectivity preservation mode (ours: penalty with weight 5).
+    pub connectivity: Connectivity,
+    /// Individual reward form (paper's by default).
+    pub individual_reward: IndividualReward,
+    /// Group reward form (paper's formula by default).
+    pub group_reward: GroupReward,
+    /// Sensed terminal slots in the observation (ours: 12).
+    pub sensed_terminals: usize,
+    /// Neighbour UAV slots in the observation; `None` is the paper's n - 1. Set it to bound
+    /// the observation of very large swarms.
+    pub uav_slots: Option<usize>,
+    /// Minimum distance between UAVs at placement (ours: 1).
+    pub min_separation: f64,
+    /// Redraws allowed per UAV (or cluster centre) before placement fails (ours: 10,000).
+    pub placement_redraws: usize,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        EnvConfig {
+            map_size: 200.0,
+            n_uavs: 10,
+            n_terminals: 120,
+            terminal_layout: TerminalLayout::Uniform,
+            coverage_radius: 15.0,
+            sensing_radius: 19.0,
+            comm_range: 30.0,
+            episode_length: 100,
+            scenarios: 5,
+            dt: 1.0,
+            accel_low: 0.5,
+            accel_high: 1.0,
+            v_max: 2.0,
+            drag: 0.8,
+            connectivity: Connectivity::Penalty { weight: 5.0 },
+            individual_reward: IndividualReward::Paper,
+            group_reward: GroupReward::Formula,
+            sensed_terminals: 12,
+            uav_slots: None,
+            min_separation: 1.0,
+            placement_redraws: 10_000,
+        }
+    }
+}
+
+/// Bounds that keep every buffer of a scenario allocatable.
+const MAX_UAVS: usize = 4_096;
+const MAX_TERMINALS: usize = 10_000_000;
+const MAX_STEPS: usize = 1_000_000;
+const MAX_SLOTS: usize = 4_096;
+
+fn positive(field: &'static str, x: f64) -> Result<()> {
+    if x.is_finite() && x > 0.0 {
+        Ok(())
+    } else {
+        Err(Error::config(
+            field,
+            format!("must be a positive finite number, got {x}"),
+        ))
+    }
+}
+
+fn non_negative(field: &'static str, x: f64) -> Result<()> {
+    if x.is_finite() && x >= 0.0 {
+        Ok(())
+    } else {
+        Err(Error::config(
+            field,
+            format!("must be a finite number >= 0, got {x}"),
+        ))
+    }
+}
+
+fn count(field: &'static str, x: usize, lo: usize, hi: usize) -> Result<()> {
+    if (lo..=hi).contains(&x) {
+        Ok(())
+    } else {
+        Err(Error::config(
+            field,
+            format!("must be in {lo}..={hi}, got {x}"),
+        ))
+    }
+}
+
+impl EnvConfig {
+    /// Checks every field; the error names the first invalid one.
+    pub fn validate(&self) -> Result<()> {
+        positive("env.map_size", self.map_size)?;
+        count("env.n_uavs", self.n_uavs, 1, MAX_UAVS)?;
+        count("env.n_terminals", self.n_terminals, 1, MAX_TERMINALS)?;
+        if let TerminalLayout::Clustered {
+            clusters,
+            sigma,
+            separation,
+        } = self.terminal_layout
+        {
+            count("env.terminal_layout.clusters", clusters, 1, 1_000)?;
+            positive("env.terminal_layout.sigma", sigma)?;
+            non_negative("env.terminal_layout.separation", separation)?;
+            if separation * (clusters as f64 - 1.0).sqrt() > 1.0 {
+                return Err(Error::config(
+                    "env.terminal_layout.separation",
+                    format!("{clusters} centres cannot be {separation} map apart"),
+                ));
+            }
+        }
+        positive("env.coverage_radius", self.coverage_radius)?;
+        positive("env.sensing_radius", self.sensing_radius)?;
+        positive("env.comm_range", self.comm_range)?;
+        count("env.episode_length", self.episode_length, 1, MAX_STEPS)?;
+        count("env.scenarios", self.scenarios, 1, 1_000)?;
+        positive("env.dt", self.dt)?;
+        non_negative("env.accel_low", self.accel_low)?;
+        non_negative("env.accel_high", self.accel_high)?;
+        positive("env.v_max", self.v_max)?;
+        if !(0.0..=1.0).contains(&self.drag) {
+            return Err(Error::config(
+                "env.drag",
+                format!("must be in [0, 1], got {}", self.drag),
+            ));
+        }
+        match self.connectivity {
+            Connectivity::Penalty { weight } => non_negative("env.connectivity.weight", weight)?,
+            Connectivity::Shield { undo_penalty } => {
+                non_negative("env.connectivity.undo_penalty", undo_penalty)?
+            }
+            Connectivity::None => {}
+        }
+        count("env.sensed_terminals", self.sensed_terminals, 0, MAX_SLOTS)?;
+        if let Some(k) = self.uav_slots {
+            count("env.uav_slots", k, 0, self.n_uavs - 1)?;
+        }
+        non_negative("env.min_separation", self.min_separation)?;
+        if self.n_uavs > 1 && self.min_separation >= self.comm_range {
+            return Err(Error::config(
+                "env.min_separation",
+                format!(
+                    "must be below comm_range {}, got {}",
+                    self.comm_range, self.min_separation
+                ),
+            ));
+        }
+        // Discs of diameter min_separation must fit on the map (a necessary condition; the
+        // placement's redraw bound catches the rest without hanging).
+        let per_side = (self.map_size / self.min_separation.max(f64::MIN_POSITIVE)).floor() + 1.0;
+        if self.n_uavs > 1 && (self.n_uavs as f64) > per_side * per_side {
+            return Err(Error::config(
+                "env.n_uavs",
+                format!(
+                    "{} UAVs cannot be {} apart on a {} map",
+                    self.n_uavs, self.min_separation, self.map_size
+                ),
+            ));
+        }
+        count(
+            "env.placement_redraws",
+            self.placement_redraws,
+            1,
+            100_000_000,
+        )?;
+        Ok(())
+    }
+
+    /// Neighbour UAV slots in the observation (n - 1 unless `uav_slots` bounds it).
+    pub fn uav_slot_count(&self) -> usize {
+        self.uav_slots.unwrap_or(self.n_uavs - 1)
+    }
+
+    /// Length of one agent's observation (SPEC 1.5): n + 20 + 2 + 3 k_t + 3 k_u; 95 by default.
+    pub fn obs_dim(&self) -> usize {
+        self.n_uavs + 2 * POSITION_BITS + 2 + 3 * self.sensed_terminals + 3 * self.uav_slot_count()
+    }
+
+    /// Length of one agent's global state (SPEC 1.5): its own observation, then all agents'.
+    pub fn global_state_dim(&self) -> usize {
+        self.obs_dim() * (self.n_uavs + 1)
+    }
+}
+
+/// Bits per axis of the binary position code (the paper's "20-unit encoding" is 2 x 10).
+pub const POSITION_BITS: usize = 10;

@@ -1,0 +1,330 @@
+//! The paper's comparison as a sweep (§4.3): every listed architecture for every seed, plus
+//! optional ablations of the paper's method, one run directory each, restartable at any point
+//! and divisible into shards that need no coordination.
+//!
+//! Layout: `DIR/plan.csv` lists every planned run; base runs live in `DIR/<arch>/seed-<s>/`,
+//! ablation variants in `DIR/<variant>/<arch>/seed-<s>/`, each with the files of
+//! [`crate::ppo::train_in`].
+
+use crate::env::Connectivity;
+use crate::env::{GroupReward, IndividualReward, TerminalLayout};
+use crate::error::{Error, Result};
+use crate::fsutil;
+use crate::nn::{Arch, Routing};
+use crate::ppo::{IterationLog, RunStatus, TrainConfig, run_status, train_in};
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// A family of ablation variants of the paper's method (`gcn-shared`), each compared with the
+/// base setting of the sweep.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ablation {
+    /// Backbone routing `both` and `actor` (base: `critic`).
+    Routing,
+    /// `penalty` 20, `shield` with undo_penalty 0 and 1 (base: penalty 5).
+    Connectivity,
+    /// Value normalisation off (base: on).
+    ValueNorm,
+    /// The Soft-DRGN reward: `exclusive` individual + `component-average` group (base: paper's).
+    Reward,
+    /// `clustered` terminals (base: uniform).
+    Terminals,
+}
+
+impl Ablation {
+    /// Every ablation, in report order.
+    pub const ALL: [Ablation; 5] = [
+        Ablation::Routing,
+        Ablation::Connectivity,
+        Ablation::ValueNorm,
+        Ablation::Reward,
+        Ablation::Terminals,
+    ];
+
+    /// The variants: a directory label and the config change.
+    pub fn variants(self, base: &TrainConfig) -> Vec<(String, TrainConfig)> {
+        let with = |f: &dyn Fn(&mut TrainConfig)| {
+            let mut c = base.clone();
+            c.arch = Arch::GcnShared;
+            f(&mut c);
+            c
+        };
+        match self {
+            Ablation::Routing => vec![
+                ("routing-both".into(), with(&|c| c.routing = Routing::Both)),
+                (
+                    "routing-actor".into(),
+                    with(&|c| c.routing = Routing::Actor),
+                ),
+            ],
+            Ablation::Connectivity => vec![
+                (
+                    "penalty-20".into(),
+                    with(&|c| c.env.connectivity = Connectivity::Penalty { weight: 20.0 }),
+                ),
+                (
+                    "shield-0".into(),
+                    with(&|c| c.env.connectivity = Connectivity::Shield { undo_penalty: 0.0 }),
+                ),
+                (
+                    "shield-1".into(),
+                    with(&|c| c.env.connectivity = Connectivity::Shield { undo_penalty: 1.0 }),
+                ),
+            ],
+            Ablation::ValueNorm => {
+                vec![("value-norm-off".into(), with(&|c| c.ppo.value_norm = false))]
+            }
+            Ablation::Reward => vec![(
+                "reward-soft-drgn".into(),
+                with(&|c| {
+                    c.env.individual_reward = IndividualReward::Exclusive;
+                    c.env.group_reward = GroupReward::ComponentAverage;
+                }),
+            )],
+            Ablation::Terminals => {
+                vec![(
+                    "terminals-clustered".into(),
+                    with(&|c| c.env.terminal_layout = TerminalLayout::CLUSTERED),
+                )]
+            }
+        }
+    }
+}
+
+impl FromStr for Ablation {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "routing" => Ok(Ablation::Routing),
+            "connectivity" => Ok(Ablation::Connectivity),
+            "value-norm" => Ok(Ablation::ValueNorm),
+            "reward" => Ok(Ablation::Reward),
+            "terminals" => Ok(Ablation::Terminals),
+            _ => Err(Error::Usage(format!(
+                "unknown ablation `{s}` (valid: routing, connectivity, value-norm, reward, terminals)"
+            ))),
+        }
+    }
+}
+
+impl fmt::Display for Ablation {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Ablation::Routing => "routing",
+            Ablation::Connectivity => "connectivity",
+            Ablation::ValueNorm => "value-norm",
+            Ablation::Reward => "reward",
+            Ablation::Terminals => "terminals",
+        })
+    }
+}
+
+/// `I/K`: the I-th (1-based) of K equal contiguous slices of the run list.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    /// Which slice, 1..=count.
+    pub index: usize,
+    /// How many slices.
+    pub count: usize,
+}
+
+impl FromStr for Shard {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        let bad = || {
+            Error::Usage(format!(
+                "--shard `{s}` is not I/K with 1 <= I <= K (e.g. 2/4)"
+            ))
+        };
+        let (i, k) = s.split_once('/').ok_or_else(bad)?;
+        let (index, count) = (
+            i.parse::<usize>().map_err(|_| bad())?,
+            k.parse::<usize>().map_err(|_| bad())?,
+        );
+        if count == 0 || index == 0 || index > count {
+            return Err(bad());
+        }
+        Ok(Shard { index, count })
+    }
+}
+
+impl Shard {
+    /// The slice of `len` runs this shard takes.
+    pub fn range(self, len: usize) -> std::ops::Range<usize> {
+        (self.index - 1) * len / self.count..self.index * len / self.count
+    }
+}
+
+/// One planned run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunSpec {
+    /// `base` or the ablation variant's label.
+    pub variant: String,
+    /// The run's directory, relative to the sweep directory.
+    pub dir: PathBuf,
+    /// Its configuration.
+    pub config: TrainConfig,
+}
+
+/// The run list: base runs (architecture-major, then seed), then each ablation's variants.
+/// Seeds are 0..seeds.
+pub fn plan(
+    base: &TrainConfig,
+    archs: &[Arch],
+    seeds: u64,
+    ablations: &[Ablation],
+) -> Vec<RunSpec> {
+    let mut runs = Vec::new();
+    let mut push = |variant: &str, cfg: &TrainConfig| {
+        for seed in 0..seeds {
+            let config = TrainConfig {
+                seed,
+                ..cfg.clone()
+            };
+            let mut dir = PathBuf::new();
+            if variant != "base" {
+                dir.push(variant);
+            }
+            dir.push(config.arch.to_string());
+            dir.push(format!("seed-{seed}"));
+            runs.push(RunSpec {
+                variant: variant.to_string(),
+                dir,
+                config,
+            });
+        }
+    };
+    for &arch in archs {
+        push(
+            "base",
+            &TrainConfig {
+                arch,
+                ..base.clone()
+            },
+        );
+    }
+    for a in ablations {
+        for (label, cfg) in a.variants(base) {
+            push(&label, &cfg);
+        }
+    }
+    runs
+}
+
+/// The header of `plan.csv`.
+pub const PLAN_HEADER: &str = "variant,arch,seed,iterations,dir";
+
+/// Writes `DIR/plan.csv` (the same bytes from every shard of one sweep).
+pub fn write_plan(dir: &Path, runs: &[RunSpec]) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let mut s = format!("{PLAN_HEADER}\n");
+    for r in runs {
+        s.push_str(&format!(
+            "{},{},{},{},{}\n",
+            r.variant,
+            r.config.arch,
+            r.config.seed,
+            r.config.ppo.iterations,
+            r.dir.display()
+        ));
+    }
+    let path = dir.join("plan.csv");
+    // Shards of one sweep write identical plans; a different one means mixed sweeps.
+    if let Ok(old) = std::fs::read_to_string(&path)
+        && old != s
+    {
+        return Err(Error::Usage(format!(
+            "{} was planned with other settings; use another --out",
+            path.display()
+        )));
+    }
+    fsutil::write_atomic(&path, s.as_bytes())
+}
+
+/// What happened to one run.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Outcome {
+    /// Already finished: skipped.
+    Skipped,
+    /// Trained (from scratch or resumed) to its end.
+    Trained,
+    /// Stopped on request before its end.
+    Stopped,
+    /// Failed with this error.
+    Failed(String),
+}
+
+/// Runs `runs` inside `dir` on `workers` threads (one run per worker, each single-threaded,
+/// so results equal a sequential sweep's bits), skipping finished runs and resuming stopped
+/// ones. `observe(run index, log)` sees every iteration and returns whether to go on.
+pub fn run_sweep(
+    dir: &Path,
+    runs: &[RunSpec],
+    workers: usize,
+    checkpoint_every: usize,
+    observe: &(dyn Fn(usize, &IterationLog) -> bool + Sync),
+) -> Vec<Outcome> {
+    let next = AtomicUsize::new(0);
+    let outcomes = Mutex::new(vec![Outcome::Skipped; runs.len()]);
+    let work = || {
+        loop {
+            let k = next.fetch_add(1, Ordering::SeqCst);
+            let Some(run) = runs.get(k) else { break };
+            let out = match one_run(&dir.join(&run.dir), run, checkpoint_every, &|log| {
+                observe(k, log)
+            }) {
+                Ok(o) => o,
+                Err(e) => Outcome::Failed(format!("{}: {e}", run.dir.display())),
+            };
+            outcomes.lock().unwrap_or_else(|p| p.into_inner())[k] = out;
+        }
+    };
+    std::thread::scope(|s| {
+        for _ in 1..workers.max(1) {
+            s.spawn(work);
+        }
+        work();
+    });
+    outcomes.into_inner().unwrap_or_else(|p| p.into_inner())
+}
+
+fn one_run(
+    dir: &Path,
+    run: &RunSpec,
+    checkpoint_every: usize,
+    observe: &dyn Fn(&IterationLog) -> bool,
+) -> Result<Outcome> {
+    let target = run.config.ppo.iterations;
+    let start = match run_status(dir)? {
+        RunStatus::Empty => Some(run.config.clone()),
+        RunStatus::Finished { iteration } if iteration >= target as u64 => {
+            return Ok(Outcome::Skipped);
+        }
+        _ => {
+            let ck: crate::ppo::Checkpoint = crate::checkpoint::load(&dir.join("checkpoint.bin"))?;
+            let mut theirs = ck.config.clone();
+            theirs.ppo.iterations = target;
+            if theirs != run.config {
+                return Err(Error::Usage(format!(
+                    "{} holds a run with other settings than this sweep's",
+                    dir.display()
+                )));
+            }
+            None
+        }
+    };
+    let mut stopped = false;
+    let t = train_in(dir, start, Some(target), checkpoint_every, 1, |_, log| {
+        let go = observe(log);
+        stopped = !go;
+        go
+    })?;
+    Ok(if stopped && !t.finished() {
+        Outcome::Stopped
+    } else {
+        Outcome::Trained
+    })
+}

@@ -1,0 +1,95 @@
+//! Adam with bias correction (SPEC 3), over the flat parameter buffer.
+
+use serde::{Deserialize, Serialize};
+
+use super::scalar::Scalar;
+
+/// Adam hyper-parameters (SPEC 3 defaults: lr 5e-4, betas 0.9 / 0.999, eps 1e-5).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AdamConfig {
+    /// Learning rate.
+    pub lr: f64,
+    /// First-moment decay.
+    pub beta1: f64,
+    /// Second-moment decay.
+    pub beta2: f64,
+    /// Added to the corrected second-moment root.
+    pub eps: f64,
+}
+
+impl Default for AdamConfig {
+    fn default() -> Self {
+        AdamConfig {
+            lr: 5e-4,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-5,
+        }
+    }
+}
+
+/// The optimiser state: moments and step count, serialisable so that a checkpoint restores it
+/// exactly.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(bound = "T: Scalar")]
+pub struct Adam<T> {
+    /// Hyper-parameters.
+    pub config: AdamConfig,
+    /// First moments.
+    pub m: Vec<T>,
+    /// Second moments.
+    pub v: Vec<T>,
+    /// Steps taken so far.
+    pub t: u64,
+}
+
+impl<T: Scalar> Adam<T> {
+    /// Zero moments for `n` parameters.
+    pub fn new(n: usize, config: AdamConfig) -> Self {
+        Adam {
+            config,
+            m: vec![T::ZERO; n],
+            v: vec![T::ZERO; n],
+            t: 0,
+        }
+    }
+
+    /// One step, as PyTorch's `Adam` (non-fused): with `t` the new step count,
+    /// `m = b1 m + (1 - b1) g`, `v = b2 v + (1 - b2) g^2`,
+    /// `p -= (lr / (1 - b1^t)) m / (sqrt(v) / sqrt(1 - b2^t) + eps)`.
+    /// The bias-correction factors are computed in f64, the update in `T`.
+    ///
+    /// # Panics
+    /// If the lengths differ from the state's.
+    pub fn step(&mut self, params: &mut [T], grad: &[T]) {
+        let n = self.m.len();
+        assert!(
+            params.len() == n && grad.len() == n,
+            "nn: Adam buffer lengths differ"
+        );
+        self.t += 1;
+        let c = &self.config;
+        let t = i32::try_from(self.t).unwrap_or(i32::MAX);
+        let bc1 = 1.0 - c.beta1.powi(t);
+        let bc2 = 1.0 - c.beta2.powi(t);
+        let step = T::from_f64(c.lr / bc1);
+        let bc2_sqrt = T::from_f64(bc2.sqrt());
+        let b1 = T::from_f64(c.beta1);
+        let b2 = T::from_f64(c.beta2);
+        let one_b1 = T::from_f64(1.0 - c.beta1);
+        let one_b2 = T::from_f64(1.0 - c.beta2);
+        let eps = T::from_f64(c.eps);
+        for (((p, g), m), v) in params
+            .iter_mut()
+            .zip(grad)
+            .zip(&mut self.m)
+            .zip(&mut self.v)
+        {
+            let g = *g;
+            *m = b1 * *m + one_b1 * g;
+            *v = b2 * *v + one_b2 * g * g;
+            let denom = v.sqrt() / bc2_sqrt + eps;
+            *p -= step * (*m / denom);
+        }
+    }
+}

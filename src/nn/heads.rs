@@ -1,0 +1,158 @@
+//! The categorical action distribution over the actor head's logits (`n_actions x B`, one
+//! column per sample) and its gradients. The value head is the critic head [`super::Mlp`]
+//! `Linear(128,128)-tanh-Linear(128,1)`, whose single output row holds the values.
+
+use faer::{MatMut, MatRef};
+use rand::{Rng, RngExt};
+
+use super::scalar::Scalar;
+
+/// Number of actions (SPEC 1.2).
+pub const N_ACTIONS: usize = 17;
+
+#[inline]
+fn col<'a, T: Scalar>(m: MatRef<'a, T>, j: usize) -> &'a [T] {
+    m.col(j)
+        .try_as_col_major()
+        .expect("nn: logits must have unit row stride")
+        .as_slice()
+}
+
+#[inline]
+fn col_mut<'a, T: Scalar>(m: MatMut<'a, T>, j: usize) -> &'a mut [T] {
+    m.col_mut(j)
+        .try_as_col_major_mut()
+        .expect("nn: unit row stride")
+        .as_slice_mut()
+}
+
+/// Stable log-softmax of one column: `out_k = z_k - max - ln sum exp(z - max)`.
+pub fn log_softmax_col<T: Scalar>(z: &[T], out: &mut [T]) {
+    let m = z.iter().copied().fold(z[0], T::max);
+    let mut s = T::ZERO;
+    for v in z {
+        s += (*v - m).exp();
+    }
+    let lse = m + s.ln();
+    for (o, v) in out.iter_mut().zip(z) {
+        *o = *v - lse;
+    }
+}
+
+/// Log-softmax of every column.
+pub fn log_softmax<T: Scalar>(logits: MatRef<'_, T>, mut out: MatMut<'_, T>) {
+    assert_eq!(logits.shape(), out.shape(), "nn: shapes differ");
+    for j in 0..logits.ncols() {
+        log_softmax_col(col(logits, j), col_mut(out.rb_mut(), j));
+    }
+}
+
+use faer::prelude::ReborrowMut;
+
+/// Log-probability and entropy of one column: `(log p_a, H = -sum p ln p)`, with the
+/// log-probabilities left in `lp`.
+#[inline]
+pub fn logp_entropy_col<T: Scalar>(z: &[T], a: usize, lp: &mut [T]) -> (T, T) {
+    log_softmax_col(z, lp);
+    let mut h = T::ZERO;
+    for l in lp.iter() {
+        h -= l.exp() * *l;
+    }
+    (lp[a], h)
+}
+
+/// `log p(a_j)` of every column.
+pub fn log_prob<T: Scalar>(logits: MatRef<'_, T>, actions: &[usize], out: &mut [T]) {
+    let mut lp = [T::ZERO; 256];
+    let k = logits.nrows();
+    assert!(k <= 256, "nn: at most 256 actions");
+    for (j, (o, a)) in out.iter_mut().zip(actions).take(logits.ncols()).enumerate() {
+        log_softmax_col(col(logits, j), &mut lp[..k]);
+        *o = lp[*a];
+    }
+}
+
+/// The entropy `-sum_k p_k ln p_k` of every column.
+pub fn entropy<T: Scalar>(logits: MatRef<'_, T>, out: &mut [T]) {
+    let mut lp = [T::ZERO; 256];
+    let k = logits.nrows();
+    assert!(k <= 256, "nn: at most 256 actions");
+    for (j, o) in out.iter_mut().take(logits.ncols()).enumerate() {
+        *o = logp_entropy_col(col(logits, j), 0, &mut lp[..k]).1;
+    }
+}
+
+/// Gradient w.r.t. the logits of `sum_j (w_logp_j log p_j(a_j) + w_ent_j H_j)`:
+/// `d log p_a / dz_k = [k = a] - p_k`, `dH / dz_k = -p_k (ln p_k + H)`. Overwrites `dlogits`.
+pub fn logp_entropy_backward<T: Scalar>(
+    logits: MatRef<'_, T>,
+    actions: &[usize],
+    w_logp: &[T],
+    w_ent: &[T],
+    mut dlogits: MatMut<'_, T>,
+) {
+    let mut lp = [T::ZERO; 256];
+    let k = logits.nrows();
+    assert!(k <= 256, "nn: at most 256 actions");
+    for j in 0..logits.ncols() {
+        let lp = &mut lp[..k];
+        let (_, h) = logp_entropy_col(col(logits, j), actions[j], lp);
+        let d = col_mut(dlogits.rb_mut(), j);
+        for (c, (o, l)) in d.iter_mut().zip(lp.iter()).enumerate() {
+            let p = l.exp();
+            let onehot = if c == actions[j] { T::ONE } else { T::ZERO };
+            *o = w_logp[j] * (onehot - p) - w_ent[j] * p * (*l + h);
+        }
+    }
+}
+
+/// Draws one action per column from `softmax(logits)` with `rng`, writing the actions and
+/// their log-probabilities (as computed by [`log_prob`], so a later loss sees the same value).
+///
+/// Each draw takes one `f64` uniform `u` in [0, 1) (two 32-bit words of the stream) and returns
+/// the first `k` whose cumulative probability (in f64, from the log-softmax) exceeds
+/// `u * total`; rounding that leaves `u * total` past the last cumulative value picks the last
+/// action of non-zero probability.
+pub fn sample<T: Scalar, R: Rng + ?Sized>(
+    logits: MatRef<'_, T>,
+    rng: &mut R,
+    actions: &mut [usize],
+    logp: &mut [T],
+) {
+    let k = logits.nrows();
+    assert!(k <= 256, "nn: at most 256 actions");
+    let b = logits.ncols();
+    assert!(
+        actions.len() >= b && logp.len() >= b,
+        "nn: output slices too short"
+    );
+    let mut lp = [T::ZERO; 256];
+    let mut p = [0.0f64; 256];
+    for j in 0..b {
+        let lp = &mut lp[..k];
+        log_softmax_col(col(logits, j), lp);
+        let mut total = 0.0;
+        for (q, l) in p[..k].iter_mut().zip(lp.iter()) {
+            *q = l.to_f64().exp();
+            total += *q;
+        }
+        let u: f64 = rng.random();
+        let target = u * total;
+        let mut acc = 0.0;
+        let mut choice = None;
+        let mut last_nonzero = 0;
+        for (c, q) in p[..k].iter().enumerate() {
+            if *q > 0.0 {
+                last_nonzero = c;
+            }
+            acc += *q;
+            if target < acc {
+                choice = Some(c);
+                break;
+            }
+        }
+        let a = choice.unwrap_or(last_nonzero);
+        actions[j] = a;
+        logp[j] = lp[a];
+    }
+}

@@ -1,0 +1,265 @@
+//! Element-wise passes of the hot path (bias + activation, activation backward + bias
+//! gradient), written as plain per-column loops over contiguous columns so that the compiler
+//! vectorises them, and compiled three times (baseline, AVX2, AVX-512F) with a run-time choice.
+//! They use only IEEE `+ - * /` and comparisons, never a fused multiply-add, so the result is the
+//! same bits whichever version runs.
+
+use faer::{MatMut, MatRef};
+
+use super::layers::Act;
+use super::scalar::Scalar;
+
+#[inline(always)]
+fn col_mut<'a, T: Scalar>(m: &'a mut MatMut<'_, T>, j: usize) -> &'a mut [T] {
+    m.rb_mut()
+        .col_mut(j)
+        .try_as_col_major_mut()
+        .expect("nn: activations must have unit row stride")
+        .as_slice_mut()
+}
+
+#[inline(always)]
+fn col_ref<'a, T: Scalar>(m: MatRef<'a, T>, j: usize) -> &'a [T] {
+    m.col(j)
+        .try_as_col_major()
+        .expect("nn: activations must have unit row stride")
+        .as_slice()
+}
+
+use faer::prelude::ReborrowMut;
+
+#[inline(always)]
+fn bias_act_impl<T: Scalar>(mut y: MatMut<'_, T>, bias: &[T], act: Act) {
+    let rows = y.nrows();
+    let bias = &bias[..rows];
+    for j in 0..y.ncols() {
+        let c = col_mut(&mut y, j);
+        match act {
+            Act::Identity => {
+                for (v, b) in c.iter_mut().zip(bias) {
+                    *v += *b;
+                }
+            }
+            Act::Tanh => {
+                for (v, b) in c.iter_mut().zip(bias) {
+                    *v = (*v + *b).act_tanh();
+                }
+            }
+            Act::Relu => {
+                for (v, b) in c.iter_mut().zip(bias) {
+                    let z = *v + *b;
+                    *v = if z > T::ZERO { z } else { T::ZERO };
+                }
+            }
+        }
+    }
+}
+
+/// `dz = dy * act'(y)` with `dz` holding `dy` on entry; `db = sum_j dz[:, j]` if given.
+#[inline(always)]
+fn act_backward_inplace_impl<T: Scalar>(
+    y: MatRef<'_, T>,
+    mut dz: MatMut<'_, T>,
+    mut db: Option<&mut [T]>,
+    act: Act,
+) {
+    let rows = dz.nrows();
+    if let Some(db) = db.as_deref_mut() {
+        db[..rows].fill(T::ZERO);
+    }
+    for j in 0..dz.ncols() {
+        let yc = &col_ref(y, j)[..rows];
+        let c = col_mut(&mut dz, j);
+        match act {
+            Act::Identity => {}
+            Act::Tanh => {
+                for (g, y) in c.iter_mut().zip(yc) {
+                    *g *= T::ONE - *y * *y;
+                }
+            }
+            Act::Relu => {
+                for (g, y) in c.iter_mut().zip(yc) {
+                    if *y <= T::ZERO {
+                        *g = T::ZERO;
+                    }
+                }
+            }
+        }
+        if let Some(db) = db.as_deref_mut() {
+            for (b, g) in db[..rows].iter_mut().zip(c.iter()) {
+                *b += *g;
+            }
+        }
+    }
+}
+
+/// `dz = dy * act'(y)`; `db = sum_j dz[:, j]` if given.
+#[inline(always)]
+fn act_backward_impl<T: Scalar>(
+    y: MatRef<'_, T>,
+    dy: MatRef<'_, T>,
+    mut dz: MatMut<'_, T>,
+    mut db: Option<&mut [T]>,
+    act: Act,
+) {
+    let rows = dz.nrows();
+    if let Some(db) = db.as_deref_mut() {
+        db[..rows].fill(T::ZERO);
+    }
+    for j in 0..dz.ncols() {
+        let yc = &col_ref(y, j)[..rows];
+        let gc = &col_ref(dy, j)[..rows];
+        let c = col_mut(&mut dz, j);
+        match act {
+            Act::Identity => c.copy_from_slice(gc),
+            Act::Tanh => {
+                for ((o, g), y) in c.iter_mut().zip(gc).zip(yc) {
+                    *o = *g * (T::ONE - *y * *y);
+                }
+            }
+            Act::Relu => {
+                for ((o, g), y) in c.iter_mut().zip(gc).zip(yc) {
+                    *o = if *y > T::ZERO { *g } else { T::ZERO };
+                }
+            }
+        }
+        if let Some(db) = db.as_deref_mut() {
+            for (b, g) in db[..rows].iter_mut().zip(c.iter()) {
+                *b += *g;
+            }
+        }
+    }
+}
+
+/// `db = sum_j dz[:, j]`, summed in column order.
+#[inline(always)]
+fn row_sums_impl<T: Scalar>(dz: MatRef<'_, T>, db: &mut [T]) {
+    let rows = dz.nrows();
+    let db = &mut db[..rows];
+    db.fill(T::ZERO);
+    for j in 0..dz.ncols() {
+        for (b, g) in db.iter_mut().zip(col_ref(dz, j)) {
+            *b += *g;
+        }
+    }
+}
+
+/// `y[:, j] = act(y[:, j] + c[:, j / n] + b)`.
+#[inline(always)]
+fn bias_group_act_impl<T: Scalar>(
+    mut y: MatMut<'_, T>,
+    c: MatRef<'_, T>,
+    n: usize,
+    bias: &[T],
+    act: Act,
+) {
+    let rows = y.nrows();
+    let bias = &bias[..rows];
+    for j in 0..y.ncols() {
+        let cc = &col_ref(c, j / n)[..rows];
+        let v = col_mut(&mut y, j);
+        match act {
+            Act::Identity => {
+                for ((v, c), b) in v.iter_mut().zip(cc).zip(bias) {
+                    *v = *v + *c + *b;
+                }
+            }
+            Act::Tanh => {
+                for ((v, c), b) in v.iter_mut().zip(cc).zip(bias) {
+                    *v = (*v + *c + *b).act_tanh();
+                }
+            }
+            Act::Relu => {
+                for ((v, c), b) in v.iter_mut().zip(cc).zip(bias) {
+                    let z = *v + *c + *b;
+                    *v = if z > T::ZERO { z } else { T::ZERO };
+                }
+            }
+        }
+    }
+}
+
+/// `dc[:, t] = sum_{i < n} dz[:, t n + i]`.
+#[inline(always)]
+fn group_sums_impl<T: Scalar>(dz: MatRef<'_, T>, n: usize, mut dc: MatMut<'_, T>) {
+    let rows = dz.nrows();
+    for t in 0..dc.ncols() {
+        let o = &mut col_mut(&mut dc, t)[..rows];
+        o.fill(T::ZERO);
+        for i in 0..n {
+            for (a, g) in o.iter_mut().zip(col_ref(dz, t * n + i)) {
+                *a += *g;
+            }
+        }
+    }
+}
+
+macro_rules! multiversion {
+    ($(#[$doc:meta])* $vis:vis fn $name:ident / $imp:ident ( $($arg:ident : $ty:ty),* $(,)? )) => {
+        $(#[$doc])*
+        $vis fn $name<T: Scalar>($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f")]
+                fn avx512<T: Scalar>($($arg: $ty),*) {
+                    $imp($($arg),*)
+                }
+                #[target_feature(enable = "avx2")]
+                fn avx2<T: Scalar>($($arg: $ty),*) {
+                    $imp($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU supports AVX-512F (checked just above).
+                    return unsafe { avx512::<T>($($arg),*) };
+                }
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the CPU supports AVX2 (checked just above).
+                    return unsafe { avx2::<T>($($arg),*) };
+                }
+            }
+            $imp($($arg),*)
+        }
+    };
+}
+
+multiversion!(
+    /// `y = act(y + b)` column by column (the bias broadcast over columns).
+    pub(crate) fn bias_act / bias_act_impl(y: MatMut<'_, T>, bias: &[T], act: Act)
+);
+multiversion!(
+    /// In place: `dz = dz * act'(y)`, and `db = sum_j dz[:, j]` if given.
+    pub(crate) fn act_backward_inplace / act_backward_inplace_impl(
+        y: MatRef<'_, T>,
+        dz: MatMut<'_, T>,
+        db: Option<&mut [T]>,
+        act: Act,
+    )
+);
+multiversion!(
+    /// `dz = dy * act'(y)`, and `db = sum_j dz[:, j]` if given.
+    pub(crate) fn act_backward / act_backward_impl(
+        y: MatRef<'_, T>,
+        dy: MatRef<'_, T>,
+        dz: MatMut<'_, T>,
+        db: Option<&mut [T]>,
+        act: Act,
+    )
+);
+multiversion!(
+    /// `db = sum_j dz[:, j]`.
+    pub(crate) fn row_sums / row_sums_impl(dz: MatRef<'_, T>, db: &mut [T])
+);
+multiversion!(
+    /// `y[:, j] = act(y[:, j] + c[:, j / n] + b)`.
+    pub(crate) fn bias_group_act / bias_group_act_impl(
+        y: MatMut<'_, T>,
+        c: MatRef<'_, T>,
+        n: usize,
+        bias: &[T],
+        act: Act,
+    )
+);
+multiversion!(
+    /// `dc[:, t] = sum_{i < n} dz[:, t n + i]`.
+    pub(crate) fn group_sums / group_sums_impl(dz: MatRef<'_, T>, n: usize, dc: MatMut<'_, T>)
+);

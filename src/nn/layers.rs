@@ -1,0 +1,665 @@
+//! Hand-written layers on faer matrices: [`Linear`], [`Tanh`], [`Relu`], [`Mlp`].
+//!
+//! Activations are feature-major `(features x batch)` column-major matrices. Parameters live in
+//! one flat slice described by a [`ParamLayout`]; a layer only stores where its tensors are.
+//! Backward passes *overwrite* (never accumulate) the gradient entries of their own tensors in
+//! the flat gradient slice they are given.
+
+use faer::linalg::matmul::matmul;
+use faer::prelude::{Reborrow, ReborrowMut};
+use faer::{Accum, MatMut, MatRef, Par};
+use serde::{Deserialize, Serialize};
+
+use super::kernels;
+use super::params::{Owner, ParamLayout, TensorInit};
+use super::scalar::Scalar;
+
+/// An element-wise activation, fused into the [`Linear`] passes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Act {
+    /// No activation.
+    Identity,
+    /// `tanh` (see [`Scalar::act_tanh`]).
+    Tanh,
+    /// `max(x, 0)`; its derivative is taken as 0 at 0.
+    Relu,
+}
+
+/// A growable scratch buffer that never shrinks, so that once it has held `n` scalars, any
+/// request for at most `n` does not allocate.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Buf<T> {
+    data: Vec<T>,
+}
+
+impl<T: Scalar> Buf<T> {
+    pub(crate) fn slice_mut(&mut self, len: usize) -> &mut [T] {
+        if self.data.len() < len {
+            self.data.resize(len, T::ZERO);
+        }
+        &mut self.data[..len]
+    }
+    pub(crate) fn slice(&self, len: usize) -> &[T] {
+        &self.data[..len]
+    }
+    pub(crate) fn mat_mut(&mut self, rows: usize, cols: usize) -> MatMut<'_, T> {
+        MatMut::from_column_major_slice_mut(self.slice_mut(rows * cols), rows, cols)
+    }
+    pub(crate) fn mat(&self, rows: usize, cols: usize) -> MatRef<'_, T> {
+        MatRef::from_column_major_slice(self.slice(rows * cols), rows, cols)
+    }
+    /// `(pointer, capacity)`, to check that a workspace did not reallocate.
+    pub(crate) fn footprint(&self) -> (usize, usize) {
+        (self.data.as_ptr() as usize, self.data.capacity())
+    }
+}
+
+/// `Y = W X + b` with `W` stored `(out x in)` column-major in the flat buffer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Linear {
+    /// Input features.
+    pub in_dim: usize,
+    /// Output features.
+    pub out_dim: usize,
+    /// Index of the weight tensor in the layout.
+    pub weight: usize,
+    /// Index of the bias tensor in the layout.
+    pub bias: usize,
+    w_off: usize,
+    b_off: usize,
+}
+
+impl Linear {
+    /// Registers `{prefix}.weight` (`out x in`, orthogonal with `gain`) and `{prefix}.bias`
+    /// (`out x 1`, zeros) in `layout`.
+    pub fn new(
+        layout: &mut ParamLayout,
+        prefix: &str,
+        in_dim: usize,
+        out_dim: usize,
+        owner: Owner,
+        gain: f64,
+    ) -> Self {
+        let weight = layout.push(
+            format!("{prefix}.weight"),
+            out_dim,
+            in_dim,
+            owner,
+            TensorInit::Orthogonal { gain },
+        );
+        let bias = layout.push(
+            format!("{prefix}.bias"),
+            out_dim,
+            1,
+            owner,
+            TensorInit::Zeros,
+        );
+        let w_off = layout.tensors()[weight].offset;
+        let b_off = layout.tensors()[bias].offset;
+        Linear {
+            in_dim,
+            out_dim,
+            weight,
+            bias,
+            w_off,
+            b_off,
+        }
+    }
+
+    /// The weight `(out x in)` inside `params`.
+    pub fn w<'a, T: Scalar>(&self, params: &'a [T]) -> MatRef<'a, T> {
+        MatRef::from_column_major_slice(
+            &params[self.w_off..self.w_off + self.out_dim * self.in_dim],
+            self.out_dim,
+            self.in_dim,
+        )
+    }
+
+    /// The bias inside `params`.
+    pub fn b<'a, T: Scalar>(&self, params: &'a [T]) -> &'a [T] {
+        &params[self.b_off..self.b_off + self.out_dim]
+    }
+
+    fn dw_mut<'a, T: Scalar>(&self, grads: &'a mut [T]) -> MatMut<'a, T> {
+        MatMut::from_column_major_slice_mut(
+            &mut grads[self.w_off..self.w_off + self.out_dim * self.in_dim],
+            self.out_dim,
+            self.in_dim,
+        )
+    }
+
+    fn split_grads<'a, T: Scalar>(&self, grads: &'a mut [T]) -> (MatMut<'a, T>, &'a mut [T]) {
+        // The bias follows the weight directly (see `new`).
+        debug_assert_eq!(self.b_off, self.w_off + self.out_dim * self.in_dim);
+        let (w, rest) = grads[self.w_off..].split_at_mut(self.out_dim * self.in_dim);
+        (
+            MatMut::from_column_major_slice_mut(w, self.out_dim, self.in_dim),
+            &mut rest[..self.out_dim],
+        )
+    }
+
+    /// `y = act(W x + b)`; `x` is `(in x B)`, `y` `(out x B)` with unit row stride.
+    pub fn forward<T: Scalar>(
+        &self,
+        params: &[T],
+        x: MatRef<'_, T>,
+        mut y: MatMut<'_, T>,
+        act: Act,
+    ) {
+        matmul(
+            y.rb_mut(),
+            Accum::Replace,
+            self.w(params),
+            x,
+            T::ONE,
+            Par::Seq,
+        );
+        kernels::bias_act(y, self.b(params), act);
+    }
+
+    /// Backward of the affine part given `dz`, the gradient of the pre-activation `W x + b`:
+    /// writes `dW = dz x^T` and `db = sum_j dz[:, j]` into `grads`, and `dx = W^T dz` if asked.
+    pub fn backward<T: Scalar>(
+        &self,
+        params: &[T],
+        x: MatRef<'_, T>,
+        dz: MatRef<'_, T>,
+        grads: &mut [T],
+        dx: Option<MatMut<'_, T>>,
+    ) {
+        let (dw, db) = self.split_grads(grads);
+        kernels::row_sums(dz, db);
+        self.backward_weights_input(params, x, dz, dw, dx);
+    }
+
+    /// `dW = dz x^T`, `dx = W^T dz`: the two products of the backward pass.
+    fn backward_weights_input<T: Scalar>(
+        &self,
+        params: &[T],
+        x: MatRef<'_, T>,
+        dz: MatRef<'_, T>,
+        dw: MatMut<'_, T>,
+        dx: Option<MatMut<'_, T>>,
+    ) {
+        matmul(dw, Accum::Replace, dz, x.transpose(), T::ONE, Par::Seq);
+        if let Some(dx) = dx {
+            matmul(
+                dx,
+                Accum::Replace,
+                self.w(params).transpose(),
+                dz,
+                T::ONE,
+                Par::Seq,
+            );
+        }
+    }
+
+    /// The global-state variant used by the global critic (SPEC 2.1): the input of sample
+    /// `t*n + i` is conceptually `[obs(t,i); obs(t,0); ...; obs(t,n-1)]` (`d (n+1)` features),
+    /// but it is never built. With `W = [W_own | W_all]`, `W g = W_own obs(t,i) + W_all s_t`,
+    /// where `s_t` (the step's `n` observations stacked, `d n` values) is exactly column `t` of
+    /// the observation slice seen as a `(d n x T)` matrix. `c` receives `W_all S` (`out x T`).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn forward_global<T: Scalar>(
+        &self,
+        params: &[T],
+        obs: &[T],
+        obs_dim: usize,
+        n_agents: usize,
+        steps: usize,
+        mut y: MatMut<'_, T>,
+        mut c: MatMut<'_, T>,
+        act: Act,
+    ) {
+        let b = n_agents * steps;
+        let x = MatRef::from_column_major_slice(&obs[..obs_dim * b], obs_dim, b);
+        let s = MatRef::from_column_major_slice(&obs[..obs_dim * b], obs_dim * n_agents, steps);
+        let w = self.w(params);
+        let w_own = w.subcols(0, obs_dim);
+        let w_all = w.subcols(obs_dim, obs_dim * n_agents);
+        matmul(y.rb_mut(), Accum::Replace, w_own, x, T::ONE, Par::Seq);
+        matmul(c.rb_mut(), Accum::Replace, w_all, s, T::ONE, Par::Seq);
+        kernels::bias_group_act(y, c.rb(), n_agents, self.b(params), act);
+    }
+
+    /// Backward of [`Linear::forward_global`] given `dz` (pre-activation gradient, bias gradient
+    /// already written): `dW_own = dz X^T`, `dC[:, t] = sum_i dz[:, t n + i]`, `dW_all = dC S^T`.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn backward_global<T: Scalar>(
+        &self,
+        obs: &[T],
+        obs_dim: usize,
+        n_agents: usize,
+        steps: usize,
+        dz: MatRef<'_, T>,
+        mut dc: MatMut<'_, T>,
+        grads: &mut [T],
+    ) {
+        let b = n_agents * steps;
+        let x = MatRef::from_column_major_slice(&obs[..obs_dim * b], obs_dim, b);
+        let s = MatRef::from_column_major_slice(&obs[..obs_dim * b], obs_dim * n_agents, steps);
+        kernels::group_sums(dz, n_agents, dc.rb_mut());
+        let mut dw = self.dw_mut(grads);
+        matmul(
+            dw.rb_mut().subcols_mut(0, obs_dim),
+            Accum::Replace,
+            dz,
+            x.transpose(),
+            T::ONE,
+            Par::Seq,
+        );
+        matmul(
+            dw.subcols_mut(obs_dim, obs_dim * n_agents),
+            Accum::Replace,
+            dc.rb(),
+            s.transpose(),
+            T::ONE,
+            Par::Seq,
+        );
+    }
+}
+
+/// The tanh layer (stateless; the forward output is what the backward needs).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Tanh;
+
+impl Tanh {
+    /// `y = tanh(x)` (with [`Scalar::act_tanh`]).
+    pub fn forward<T: Scalar>(x: MatRef<'_, T>, mut y: MatMut<'_, T>) {
+        y.copy_from(x);
+        elementwise(y, Act::Tanh);
+    }
+    /// `dx = dy * (1 - y^2)`, `y` being the forward output.
+    pub fn backward<T: Scalar>(y: MatRef<'_, T>, dy: MatRef<'_, T>, dx: MatMut<'_, T>) {
+        kernels::act_backward(y, dy, dx, None, Act::Tanh);
+    }
+}
+
+/// The ReLU layer.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Relu;
+
+impl Relu {
+    /// `y = max(x, 0)`.
+    pub fn forward<T: Scalar>(x: MatRef<'_, T>, mut y: MatMut<'_, T>) {
+        y.copy_from(x);
+        elementwise(y, Act::Relu);
+    }
+    /// `dx = dy * [y > 0]`.
+    pub fn backward<T: Scalar>(y: MatRef<'_, T>, dy: MatRef<'_, T>, dx: MatMut<'_, T>) {
+        kernels::act_backward(y, dy, dx, None, Act::Relu);
+    }
+}
+
+fn elementwise<T: Scalar>(mut y: MatMut<'_, T>, act: Act) {
+    for j in 0..y.ncols() {
+        for i in 0..y.nrows() {
+            let v = y[(i, j)];
+            y[(i, j)] = match act {
+                Act::Identity => v,
+                Act::Tanh => v.act_tanh(),
+                Act::Relu => {
+                    if v > T::ZERO {
+                        v
+                    } else {
+                        T::ZERO
+                    }
+                }
+            };
+        }
+    }
+}
+
+/// The input of an [`Mlp`]'s first layer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum MlpInput {
+    /// The input matrix as given.
+    Plain,
+    /// The agent-specific global state built from the observations of `n_agents` agents
+    /// (see [`Linear`]'s global variant); only the observation slice is given.
+    Global {
+        /// Agents per time step.
+        n_agents: usize,
+        /// Observation length of one agent.
+        obs_dim: usize,
+    },
+}
+
+/// A stack of [`Linear`] layers with one activation after each (e.g. the SPEC Encoder
+/// `Linear(obs,128)-tanh-Linear(128,128)-tanh`, or a head `Linear(128,128)-tanh-Linear(128,17)`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Mlp {
+    /// The layers, input first.
+    pub layers: Vec<Linear>,
+    /// The activation after each layer.
+    pub acts: Vec<Act>,
+    /// What the first layer reads.
+    pub input: MlpInput,
+}
+
+/// The per-thread cache and scratch of one [`Mlp`].
+#[derive(Debug, Clone, Default)]
+pub struct MlpWs<T> {
+    outs: Vec<Buf<T>>,
+    g: [Buf<T>; 2],
+    group: Buf<T>,
+    cols: usize,
+    steps: usize,
+}
+
+impl<T: Scalar> MlpWs<T> {
+    /// An empty workspace; buffers grow on the first forward.
+    pub fn new() -> Self {
+        MlpWs {
+            outs: Vec::new(),
+            g: [Buf::default(), Buf::default()],
+            group: Buf::default(),
+            cols: 0,
+            steps: 0,
+        }
+    }
+    pub(crate) fn footprint(&self, out: &mut Vec<(usize, usize)>) {
+        out.extend(self.outs.iter().map(Buf::footprint));
+        out.extend(self.g.iter().map(Buf::footprint));
+        out.push(self.group.footprint());
+    }
+}
+
+impl Mlp {
+    /// A stack with sizes `dims[0] -> dims[1] -> ...`, layer `l` named `{prefix}.{l}`, with
+    /// `acts[l]` after layer `l` and orthogonal gains `gains[l]`.
+    pub fn new(
+        layout: &mut ParamLayout,
+        prefix: &str,
+        dims: &[usize],
+        acts: &[Act],
+        gains: &[f64],
+        owner: Owner,
+    ) -> Self {
+        assert!(dims.len() >= 2 && acts.len() == dims.len() - 1 && gains.len() == acts.len());
+        let layers = (0..acts.len())
+            .map(|l| {
+                Linear::new(
+                    layout,
+                    &format!("{prefix}.{l}"),
+                    dims[l],
+                    dims[l + 1],
+                    owner,
+                    gains[l],
+                )
+            })
+            .collect();
+        Mlp {
+            layers,
+            acts: acts.to_vec(),
+            input: MlpInput::Plain,
+        }
+    }
+
+    /// The SPEC Encoder: `Linear(in,h)-tanh-Linear(h,h)-tanh`, gains sqrt 2.
+    pub fn encoder(
+        layout: &mut ParamLayout,
+        prefix: &str,
+        in_dim: usize,
+        hidden: usize,
+        owner: Owner,
+    ) -> Self {
+        let g = std::f64::consts::SQRT_2;
+        Mlp::new(
+            layout,
+            prefix,
+            &[in_dim, hidden, hidden],
+            &[Act::Tanh, Act::Tanh],
+            &[g, g],
+            owner,
+        )
+    }
+
+    /// The encoder structure on the agent-specific global state (`obs_dim (n + 1)` inputs).
+    pub fn global_encoder(
+        layout: &mut ParamLayout,
+        prefix: &str,
+        obs_dim: usize,
+        n_agents: usize,
+        hidden: usize,
+        owner: Owner,
+    ) -> Self {
+        let mut m = Mlp::encoder(layout, prefix, obs_dim * (n_agents + 1), hidden, owner);
+        m.input = MlpInput::Global { n_agents, obs_dim };
+        m
+    }
+
+    /// Input features.
+    pub fn in_dim(&self) -> usize {
+        self.layers[0].in_dim
+    }
+
+    /// Output features.
+    pub fn out_dim(&self) -> usize {
+        self.layers[self.layers.len() - 1].out_dim
+    }
+
+    /// Forward on the `B = x.ncols()` columns of `x`, caching every layer's output in `ws`.
+    /// For a [`MlpInput::Global`] stack use [`Mlp::forward_global`] instead.
+    pub fn forward<T: Scalar>(&self, params: &[T], x: MatRef<'_, T>, ws: &mut MlpWs<T>) {
+        assert_eq!(
+            self.input,
+            MlpInput::Plain,
+            "nn: global-state Mlp needs forward_global"
+        );
+        assert_eq!(
+            x.nrows(),
+            self.in_dim(),
+            "nn: Mlp input has the wrong number of rows"
+        );
+        let b = x.ncols();
+        self.prepare(ws, b, 0);
+        let (first, rest) = ws.outs.split_at_mut(1);
+        self.layers[0].forward(
+            params,
+            x,
+            first[0].mat_mut(self.layers[0].out_dim, b),
+            self.acts[0],
+        );
+        self.forward_rest(params, first, rest, b);
+    }
+
+    /// Forward of a global-state stack on the observation slice (sample-major, `steps * n`
+    /// samples).
+    pub fn forward_global<T: Scalar>(
+        &self,
+        params: &[T],
+        obs: &[T],
+        steps: usize,
+        ws: &mut MlpWs<T>,
+    ) {
+        let MlpInput::Global { n_agents, obs_dim } = self.input else {
+            panic!("nn: forward_global on a plain Mlp");
+        };
+        let b = steps * n_agents;
+        assert!(obs.len() >= obs_dim * b, "nn: observation slice too short");
+        self.prepare(ws, b, steps);
+        let l0 = &self.layers[0];
+        let (first, rest) = ws.outs.split_at_mut(1);
+        l0.forward_global(
+            params,
+            obs,
+            obs_dim,
+            n_agents,
+            steps,
+            first[0].mat_mut(l0.out_dim, b),
+            ws.group.mat_mut(l0.out_dim, steps),
+            self.acts[0],
+        );
+        self.forward_rest(params, first, rest, b);
+    }
+
+    fn prepare<T: Scalar>(&self, ws: &mut MlpWs<T>, b: usize, steps: usize) {
+        if ws.outs.len() != self.layers.len() {
+            ws.outs.resize_with(self.layers.len(), Buf::default);
+        }
+        ws.cols = b;
+        ws.steps = steps;
+    }
+
+    fn forward_rest<T: Scalar>(
+        &self,
+        params: &[T],
+        first: &mut [Buf<T>],
+        rest: &mut [Buf<T>],
+        b: usize,
+    ) {
+        let mut prev: &Buf<T> = &first[0];
+        for (l, out) in rest.iter_mut().enumerate() {
+            let layer = &self.layers[l + 1];
+            let x = prev.mat(layer.in_dim, b);
+            layer.forward(params, x, out.mat_mut(layer.out_dim, b), self.acts[l + 1]);
+            prev = out;
+        }
+    }
+
+    /// The output of the last forward, `(out x B)`.
+    pub fn output<'a, T: Scalar>(&self, ws: &'a MlpWs<T>) -> MatRef<'a, T> {
+        ws.outs[self.layers.len() - 1].mat(self.out_dim(), ws.cols)
+    }
+
+    /// The output of layer `l` (after its activation) of the last forward.
+    pub fn layer_output<'a, T: Scalar>(&self, ws: &'a MlpWs<T>, l: usize) -> MatRef<'a, T> {
+        ws.outs[l].mat(self.layers[l].out_dim, ws.cols)
+    }
+
+    /// Backward of the last forward: `dout` is the gradient w.r.t. the output. Writes every
+    /// layer's weight and bias gradient into `grads`, and `dx` (gradient w.r.t. the input) if
+    /// asked. `x` must be the forward's input (for a global stack, pass the observation slice
+    /// to [`Mlp::backward_global`]).
+    pub fn backward<T: Scalar>(
+        &self,
+        params: &[T],
+        x: MatRef<'_, T>,
+        ws: &mut MlpWs<T>,
+        dout: MatRef<'_, T>,
+        grads: &mut [T],
+        dx: Option<MatMut<'_, T>>,
+    ) {
+        assert_eq!(
+            self.input,
+            MlpInput::Plain,
+            "nn: global-state Mlp needs backward_global"
+        );
+        self.backward_impl(params, Input::Mat(x), ws, dout, grads, dx);
+    }
+
+    /// Backward of a global-state stack (no input gradient: the input is the observations).
+    pub fn backward_global<T: Scalar>(
+        &self,
+        params: &[T],
+        obs: &[T],
+        ws: &mut MlpWs<T>,
+        dout: MatRef<'_, T>,
+        grads: &mut [T],
+    ) {
+        assert!(
+            matches!(self.input, MlpInput::Global { .. }),
+            "nn: backward_global on a plain Mlp"
+        );
+        self.backward_impl(params, Input::Obs(obs), ws, dout, grads, None);
+    }
+
+    fn backward_impl<T: Scalar>(
+        &self,
+        params: &[T],
+        x: Input<'_, T>,
+        ws: &mut MlpWs<T>,
+        dout: MatRef<'_, T>,
+        grads: &mut [T],
+        dx: Option<MatMut<'_, T>>,
+    ) {
+        let b = ws.cols;
+        let nl = self.layers.len();
+        assert_eq!(
+            dout.nrows(),
+            self.out_dim(),
+            "nn: Mlp output gradient has the wrong rows"
+        );
+        assert_eq!(
+            dout.ncols(),
+            b,
+            "nn: Mlp output gradient has the wrong columns"
+        );
+        let MlpWs {
+            outs,
+            g,
+            group,
+            steps,
+            ..
+        } = ws;
+        let [g0, g1] = g;
+        let (mut cur, mut other) = (g0, g1);
+        // dz of the last layer: dout itself for an identity output, else dout * act'(y).
+        let last = &self.layers[nl - 1];
+        let identity_out = self.acts[nl - 1] == Act::Identity;
+        if !identity_out {
+            let (_, db) = last.split_grads(grads);
+            kernels::act_backward(
+                outs[nl - 1].mat(last.out_dim, b),
+                dout,
+                cur.mat_mut(last.out_dim, b),
+                Some(db),
+                self.acts[nl - 1],
+            );
+        }
+        let mut dx = dx;
+        for l in (0..nl).rev() {
+            let layer = &self.layers[l];
+            let dz: MatRef<'_, T> = if l == nl - 1 && identity_out {
+                let (_, db) = layer.split_grads(grads);
+                kernels::row_sums(dout, db);
+                dout
+            } else {
+                cur.mat(layer.out_dim, b)
+            };
+            if l > 0 {
+                let xin = outs[l - 1].mat(layer.in_dim, b);
+                let (dw, _) = layer.split_grads(grads);
+                let mut dprev = other.mat_mut(layer.in_dim, b);
+                layer.backward_weights_input(params, xin, dz, dw, Some(dprev.rb_mut()));
+                let prev = &self.layers[l - 1];
+                let (_, db) = prev.split_grads(grads);
+                kernels::act_backward_inplace(
+                    outs[l - 1].mat(prev.out_dim, b),
+                    dprev,
+                    Some(db),
+                    self.acts[l - 1],
+                );
+                std::mem::swap(&mut cur, &mut other);
+            } else {
+                match x {
+                    Input::Mat(x) => {
+                        let (dw, _) = layer.split_grads(grads);
+                        layer.backward_weights_input(params, x, dz, dw, dx.take());
+                    }
+                    Input::Obs(obs) => {
+                        let MlpInput::Global { n_agents, obs_dim } = self.input else {
+                            unreachable!()
+                        };
+                        layer.backward_global(
+                            obs,
+                            obs_dim,
+                            n_agents,
+                            *steps,
+                            dz,
+                            group.mat_mut(layer.out_dim, *steps),
+                            grads,
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[derive(Clone, Copy)]
+enum Input<'a, T> {
+    Mat(MatRef<'a, T>),
+    Obs(&'a [T]),
+}

@@ -1,0 +1,164 @@
+//! PPO loss pieces with their gradients w.r.t. the logits and the values (SPEC 3).
+//!
+//! A minibatch may be split across threads; every mean therefore divides by an explicit
+//! `denom` (the full minibatch size), so that the chunks' losses, statistics and gradients
+//! simply add up. Statistics are accumulated in f64.
+
+use std::ops::{Add, AddAssign};
+
+use faer::{MatMut, MatRef};
+use serde::{Deserialize, Serialize};
+
+use super::heads::logp_entropy_col;
+use super::scalar::Scalar;
+
+/// Loss hyper-parameters (SPEC 3 defaults).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LossConfig {
+    /// PPO clip epsilon (0.2).
+    pub clip_eps: f64,
+    /// Entropy bonus coefficient (0.01).
+    pub entropy_coef: f64,
+}
+
+impl Default for LossConfig {
+    fn default() -> Self {
+        LossConfig {
+            clip_eps: 0.2,
+            entropy_coef: 0.01,
+        }
+    }
+}
+
+/// Statistics of a (chunk of a) minibatch, each already divided by `denom`, so that adding the
+/// chunks' statistics gives the minibatch's.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct PolicyStats {
+    /// The clipped surrogate loss `-mean(min(r A, clip(r) A))`.
+    pub policy_loss: f64,
+    /// Mean entropy.
+    pub entropy: f64,
+    /// The actor-branch loss `policy_loss - entropy_coef * entropy`.
+    pub actor_loss: f64,
+    /// Mean of `(r - 1) - ln r`.
+    pub approx_kl: f64,
+    /// Fraction of samples with `|r - 1| > clip_eps`.
+    pub clip_frac: f64,
+}
+
+impl Add for PolicyStats {
+    type Output = PolicyStats;
+    fn add(self, o: Self) -> Self {
+        PolicyStats {
+            policy_loss: self.policy_loss + o.policy_loss,
+            entropy: self.entropy + o.entropy,
+            actor_loss: self.actor_loss + o.actor_loss,
+            approx_kl: self.approx_kl + o.approx_kl,
+            clip_frac: self.clip_frac + o.clip_frac,
+        }
+    }
+}
+
+impl AddAssign for PolicyStats {
+    fn add_assign(&mut self, o: Self) {
+        *self = *self + o;
+    }
+}
+
+/// The actor-branch loss `-mean(min(r A, clip(r, 1-eps, 1+eps) A)) - c mean(H)` with
+/// `r = exp(logp_new - logp_old)`, and its gradient w.r.t. the logits, written into `dlogits`
+/// (overwritten). Per sample, `d(-min)/d logp_new` is `-r A` when the unclipped term is the
+/// minimum (`r A <= clip(r) A`, which includes every `r` inside the clip range) and 0
+/// otherwise.
+///
+/// # Panics
+/// If the slices are shorter than the number of columns, or `denom` is 0.
+pub fn policy_loss<T: Scalar>(
+    logits: MatRef<'_, T>,
+    actions: &[usize],
+    logp_old: &[T],
+    advantages: &[T],
+    denom: usize,
+    cfg: &LossConfig,
+    mut dlogits: MatMut<'_, T>,
+) -> PolicyStats {
+    let k = logits.nrows();
+    let b = logits.ncols();
+    assert!(k <= 256, "nn: at most 256 actions");
+    assert!(denom > 0, "nn: zero denominator");
+    assert!(
+        actions.len() >= b && logp_old.len() >= b && advantages.len() >= b,
+        "nn: loss inputs shorter than the batch"
+    );
+    assert_eq!(dlogits.shape(), logits.shape(), "nn: dlogits shape");
+    let inv = T::from_f64(1.0 / denom as f64);
+    let coef = T::from_f64(cfg.entropy_coef);
+    let lo = T::from_f64(1.0 - cfg.clip_eps);
+    let hi = T::from_f64(1.0 + cfg.clip_eps);
+    let mut st = PolicyStats::default();
+    let mut lp = [T::ZERO; 256];
+    for j in 0..b {
+        let z = logits
+            .col(j)
+            .try_as_col_major()
+            .expect("nn: unit row stride")
+            .as_slice();
+        let lp = &mut lp[..k];
+        let a = actions[j];
+        let (logp, h) = logp_entropy_col(z, a, lp);
+        let log_ratio = logp - logp_old[j];
+        let r = log_ratio.exp();
+        let adv = advantages[j];
+        let s1 = r * adv;
+        let s2 = r.max(lo).min(hi) * adv;
+        let unclipped = s1 <= s2;
+        let loss = -(if unclipped { s1 } else { s2 });
+        st.policy_loss += loss.to_f64();
+        st.entropy += h.to_f64();
+        st.approx_kl += (r - T::ONE - log_ratio).to_f64();
+        if (r - T::ONE).abs() > T::from_f64(cfg.clip_eps) {
+            st.clip_frac += 1.0;
+        }
+        // d loss / d logp, then through the log-softmax; entropy term: -c dH/dz.
+        let g_logp = if unclipped { -s1 * inv } else { T::ZERO };
+        let g_ent = -coef * inv;
+        let d = dlogits
+            .rb_mut()
+            .col_mut(j)
+            .try_as_col_major_mut()
+            .expect("nn: unit row stride")
+            .as_slice_mut();
+        for (c, (o, l)) in d.iter_mut().zip(lp.iter()).enumerate() {
+            let p = l.exp();
+            let onehot = if c == a { T::ONE } else { T::ZERO };
+            *o = g_logp * (onehot - p) - g_ent * p * (*l + h);
+        }
+    }
+    let inv = 1.0 / denom as f64;
+    st.policy_loss *= inv;
+    st.entropy *= inv;
+    st.approx_kl *= inv;
+    st.clip_frac *= inv;
+    st.actor_loss = st.policy_loss - cfg.entropy_coef * st.entropy;
+    st
+}
+
+use faer::prelude::ReborrowMut;
+
+/// The critic-branch loss `0.5 * mean((v - target)^2)` (SPEC 3: "0.5 MSE", no value clipping)
+/// over `denom`, with `dvalues = (v - target) / denom` (overwritten). Returns the loss.
+pub fn value_loss<T: Scalar>(values: &[T], targets: &[T], denom: usize, dvalues: &mut [T]) -> f64 {
+    assert!(denom > 0, "nn: zero denominator");
+    assert!(
+        targets.len() >= values.len() && dvalues.len() >= values.len(),
+        "nn: slices too short"
+    );
+    let inv = T::from_f64(1.0 / denom as f64);
+    let mut s = 0.0f64;
+    for ((v, t), d) in values.iter().zip(targets).zip(dvalues.iter_mut()) {
+        let e = *v - *t;
+        s += e.to_f64() * e.to_f64();
+        *d = e * inv;
+    }
+    0.5 * s / denom as f64
+}

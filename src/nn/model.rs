@@ -1,0 +1,625 @@
+//! The six architectures of SPEC 2.1 on one flat parameter buffer, with the per-thread
+//! [`Workspace`] kept apart from the weights.
+
+use std::fmt;
+use std::str::FromStr;
+
+use faer::{MatRef, Par};
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use super::graph::{AggWs, GraphAggregator};
+use super::heads::N_ACTIONS;
+use super::init::init_layout;
+use super::layers::{Act, Buf, Mlp, MlpInput, MlpWs};
+use super::params::{Owner, ParamLayout, Params};
+use super::scalar::Scalar;
+use crate::{Error, Result};
+
+/// Hidden width of every layer (SPEC 2).
+pub const HIDDEN: usize = 128;
+
+/// The six architectures of SPEC 2.1 (§3.2.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Arch {
+    /// Actor `Encoder_a(own obs)`, critic `Encoder_c(own obs)`.
+    MlpIndividual,
+    /// Actor `Encoder_a(own obs)`, critic `MLP(global state)`.
+    MlpGlobal,
+    /// One shared `Encoder(own obs)` feeding both heads.
+    MlpShared,
+    /// Actor `Aggregator_a(obs, A)`, critic `Encoder_c(own obs)`.
+    GcnIndividual,
+    /// Actor `Aggregator_a(obs, A)`, critic `MLP(global state)`.
+    GcnGlobal,
+    /// One shared `Aggregator(obs, A)` feeding both heads (the paper's method).
+    #[default]
+    GcnShared,
+}
+
+impl Arch {
+    /// Every architecture, in SPEC 2.1's table order.
+    pub const ALL: [Arch; 6] = [
+        Arch::MlpIndividual,
+        Arch::MlpGlobal,
+        Arch::MlpShared,
+        Arch::GcnIndividual,
+        Arch::GcnGlobal,
+        Arch::GcnShared,
+    ];
+
+    /// The command-line / config name (`mlp-individual`, ...).
+    pub fn name(self) -> &'static str {
+        match self {
+            Arch::MlpIndividual => "mlp-individual",
+            Arch::MlpGlobal => "mlp-global",
+            Arch::MlpShared => "mlp-shared",
+            Arch::GcnIndividual => "gcn-individual",
+            Arch::GcnGlobal => "gcn-global",
+            Arch::GcnShared => "gcn-shared",
+        }
+    }
+
+    /// Whether actor and critic share a backbone.
+    pub fn is_shared(self) -> bool {
+        matches!(self, Arch::MlpShared | Arch::GcnShared)
+    }
+
+    /// Whether the actor (or shared) trunk is the graph aggregator, i.e. the adjacency is read.
+    pub fn uses_graph(self) -> bool {
+        matches!(
+            self,
+            Arch::GcnIndividual | Arch::GcnGlobal | Arch::GcnShared
+        )
+    }
+
+    /// Whether the critic reads the global state.
+    pub fn has_global_critic(self) -> bool {
+        matches!(self, Arch::MlpGlobal | Arch::GcnGlobal)
+    }
+}
+
+impl fmt::Display for Arch {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Arch {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        Arch::ALL
+            .into_iter()
+            .find(|a| a.name() == s)
+            .ok_or_else(|| {
+                let valid: Vec<&str> = Arch::ALL.iter().map(|a| a.name()).collect();
+                Error::config(
+                    "arch",
+                    format!("unknown architecture `{s}` (valid: {})", valid.join(", ")),
+                )
+            })
+    }
+}
+
+/// What a [`Model`] is built from.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ModelConfig {
+    /// The architecture (default `gcn-shared`).
+    pub arch: Arch,
+    /// Observation length of one agent (95 with the SPEC defaults).
+    pub obs_dim: usize,
+    /// Agents per time step (10).
+    pub n_agents: usize,
+    /// The aggregator's self weight `alpha` in [0, 1] (0.5, §3.2.1).
+    pub alpha: f64,
+    /// Hidden width (128).
+    pub hidden: usize,
+    /// Number of actions (17).
+    pub n_actions: usize,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        ModelConfig {
+            arch: Arch::GcnShared,
+            obs_dim: 95,
+            n_agents: 10,
+            alpha: 0.5,
+            hidden: HIDDEN,
+            n_actions: N_ACTIONS,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+enum Trunk {
+    /// An encoder on the own observation (or, with a global input, on the global state).
+    Mlp(Mlp),
+    /// The graph aggregator.
+    Graph(GraphAggregator),
+}
+
+impl Trunk {
+    fn forward<T: Scalar>(
+        &self,
+        params: &[T],
+        obs: &[T],
+        obs_dim: usize,
+        adj: &[T],
+        steps: usize,
+        ws: &mut AggWs<T>,
+    ) {
+        let b = obs.len() / obs_dim;
+        let x = MatRef::from_column_major_slice(obs, obs_dim, b);
+        match self {
+            Trunk::Mlp(m) if m.input == MlpInput::Plain => m.forward(params, x, &mut ws.enc),
+            Trunk::Mlp(m) => m.forward_global(params, obs, steps, &mut ws.enc),
+            Trunk::Graph(g) => g.forward(params, x, adj, ws),
+        }
+    }
+
+    fn output<'a, T: Scalar>(&self, ws: &'a AggWs<T>) -> MatRef<'a, T> {
+        match self {
+            Trunk::Mlp(m) => m.output(&ws.enc),
+            Trunk::Graph(g) => g.output(ws),
+        }
+    }
+
+    fn backward<T: Scalar>(
+        &self,
+        params: &[T],
+        obs: &[T],
+        obs_dim: usize,
+        ws: &mut AggWs<T>,
+        dh: MatRef<'_, T>,
+        grads: &mut [T],
+    ) {
+        let b = obs.len() / obs_dim;
+        let x = MatRef::from_column_major_slice(obs, obs_dim, b);
+        match self {
+            Trunk::Mlp(m) if m.input == MlpInput::Plain => {
+                m.backward(params, x, &mut ws.enc, dh, grads, None)
+            }
+            Trunk::Mlp(m) => m.backward_global(params, obs, &mut ws.enc, dh, grads),
+            Trunk::Graph(g) => g.backward(params, x, ws, dh, grads),
+        }
+    }
+
+    fn encoder(&self) -> &Mlp {
+        match self {
+            Trunk::Mlp(m) => m,
+            Trunk::Graph(g) => &g.encoder,
+        }
+    }
+}
+
+/// One of the six networks: its configuration, its [`ParamLayout`] and where each layer's
+/// tensors are. It holds no parameters and no per-batch state, so one `Model` is shared by
+/// every thread; each thread owns a [`Workspace`] and its gradient buffers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Model {
+    config: ModelConfig,
+    layout: ParamLayout,
+    actor_trunk: Trunk,
+    critic_trunk: Option<Trunk>,
+    actor_head: Mlp,
+    critic_head: Mlp,
+}
+
+/// The forward outputs, borrowed from the [`Workspace`].
+#[derive(Debug, Clone, Copy)]
+pub struct Outputs<'a, T> {
+    /// `(n_actions x B)` logits, column `j` for sample `j`.
+    pub logits: MatRef<'a, T>,
+    /// `B` values.
+    pub values: &'a [T],
+}
+
+/// Per-thread caches and scratch of a [`Model`]: every buffer grows to the largest batch seen
+/// and never shrinks, so a forward / backward on at most as many columns allocates nothing.
+#[derive(Debug, Clone, Default)]
+pub struct Workspace<T> {
+    obs: Buf<T>,
+    actor: AggWs<T>,
+    critic: AggWs<T>,
+    actor_head: MlpWs<T>,
+    critic_head: MlpWs<T>,
+    dh_actor: Buf<T>,
+    dh_critic: Buf<T>,
+    cols: usize,
+    steps: usize,
+}
+
+impl<T: Scalar> Workspace<T> {
+    /// An empty workspace (buffers grow on first use).
+    pub fn new() -> Self {
+        Workspace {
+            obs: Buf::default(),
+            actor: AggWs::new(),
+            critic: AggWs::new(),
+            actor_head: MlpWs::new(),
+            critic_head: MlpWs::new(),
+            dh_actor: Buf::default(),
+            dh_critic: Buf::default(),
+            cols: 0,
+            steps: 0,
+        }
+    }
+
+    /// Columns of the last forward.
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+
+    /// Time steps of the last forward.
+    pub fn steps(&self) -> usize {
+        self.steps
+    }
+
+    /// `(address, capacity)` of every buffer, to check that nothing was reallocated.
+    pub fn footprint(&self) -> Vec<(usize, usize)> {
+        let mut v = vec![
+            self.obs.footprint(),
+            self.dh_actor.footprint(),
+            self.dh_critic.footprint(),
+        ];
+        self.actor.footprint(&mut v);
+        self.critic.footprint(&mut v);
+        self.actor_head.footprint(&mut v);
+        self.critic_head.footprint(&mut v);
+        v
+    }
+}
+
+impl Model {
+    /// Builds the network and its parameter table. Tensors are registered (and initialised) in
+    /// the order: actor or shared trunk, critic trunk, actor head, critic head.
+    ///
+    /// # Errors
+    /// [`Error::Config`] if a dimension is 0 or `alpha` is outside [0, 1].
+    pub fn new(config: ModelConfig) -> Result<Self> {
+        let ModelConfig {
+            arch,
+            obs_dim,
+            n_agents,
+            alpha,
+            hidden,
+            n_actions,
+        } = config;
+        if obs_dim == 0 {
+            return Err(Error::config("model.obs_dim", "must be positive"));
+        }
+        if n_agents == 0 {
+            return Err(Error::config("model.n_agents", "must be positive"));
+        }
+        if hidden == 0 {
+            return Err(Error::config("model.hidden", "must be positive"));
+        }
+        if n_actions == 0 || n_actions > 256 {
+            return Err(Error::config("model.n_actions", "must be in 1..=256"));
+        }
+        if !(0.0..=1.0).contains(&alpha) {
+            return Err(Error::config(
+                "model.alpha",
+                format!("must be in [0, 1], got {alpha}"),
+            ));
+        }
+        let mut layout = ParamLayout::new();
+        let trunk_owner = if arch.is_shared() {
+            Owner::Shared
+        } else {
+            Owner::Actor
+        };
+        let trunk_prefix = if arch.is_shared() { "shared" } else { "actor" };
+        let actor_trunk = if arch.uses_graph() {
+            Trunk::Graph(GraphAggregator::new(
+                &mut layout,
+                &format!("{trunk_prefix}.agg"),
+                obs_dim,
+                hidden,
+                n_agents,
+                alpha,
+                trunk_owner,
+            ))
+        } else {
+            Trunk::Mlp(Mlp::encoder(
+                &mut layout,
+                &format!("{trunk_prefix}.enc"),
+                obs_dim,
+                hidden,
+                trunk_owner,
+            ))
+        };
+        let critic_trunk = if arch.is_shared() {
+            None
+        } else if arch.has_global_critic() {
+            Some(Trunk::Mlp(Mlp::global_encoder(
+                &mut layout,
+                "critic.enc",
+                obs_dim,
+                n_agents,
+                hidden,
+                Owner::Critic,
+            )))
+        } else {
+            Some(Trunk::Mlp(Mlp::encoder(
+                &mut layout,
+                "critic.enc",
+                obs_dim,
+                hidden,
+                Owner::Critic,
+            )))
+        };
+        let g = std::f64::consts::SQRT_2;
+        let actor_head = Mlp::new(
+            &mut layout,
+            "actor.head",
+            &[hidden, hidden, n_actions],
+            &[Act::Tanh, Act::Identity],
+            &[g, 0.01],
+            Owner::Actor,
+        );
+        let critic_head = Mlp::new(
+            &mut layout,
+            "critic.head",
+            &[hidden, hidden, 1],
+            &[Act::Tanh, Act::Identity],
+            &[g, 1.0],
+            Owner::Critic,
+        );
+        Ok(Model {
+            config,
+            layout,
+            actor_trunk,
+            critic_trunk,
+            actor_head,
+            critic_head,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &ModelConfig {
+        &self.config
+    }
+
+    /// The architecture.
+    pub fn arch(&self) -> Arch {
+        self.config.arch
+    }
+
+    /// The parameter table.
+    pub fn layout(&self) -> &ParamLayout {
+        &self.layout
+    }
+
+    /// Number of parameters.
+    pub fn n_params(&self) -> usize {
+        self.layout.len()
+    }
+
+    /// Fresh parameters from `rng` (SPEC 2): orthogonal weights (gain sqrt 2 hidden, 0.01 actor
+    /// output, 1 critic output), zero biases, drawn in f64 in layout order, then rounded to `T`.
+    pub fn init_params<T: Scalar, R: Rng + ?Sized>(&self, rng: &mut R) -> Params<T> {
+        Params::from_vec(
+            init_layout(&self.layout, rng)
+                .into_iter()
+                .map(T::from_f64)
+                .collect(),
+        )
+    }
+
+    /// A zero gradient buffer.
+    pub fn zero_grads<T: Scalar>(&self) -> super::Grads<T> {
+        self.layout.zero_grads()
+    }
+
+    /// Forward on `steps` time steps of `n_agents` agents (`B = steps n` columns, step-major).
+    /// `obs` is sample-major (`obs_dim` values per sample, `B` samples), `adj` holds `steps`
+    /// row-major `n x n` adjacency matrices (ignored, and may be empty, for `mlp-*`). The
+    /// observations are copied into the workspace for the backward pass.
+    ///
+    /// # Panics
+    /// If a slice length does not match.
+    pub fn forward<'w, T: Scalar>(
+        &self,
+        params: &[T],
+        ws: &'w mut Workspace<T>,
+        obs: &[T],
+        adj: &[T],
+        steps: usize,
+    ) -> Outputs<'w, T> {
+        let c = &self.config;
+        let b = steps * c.n_agents;
+        assert_eq!(
+            params.len(),
+            self.layout.len(),
+            "nn: parameter buffer does not match the layout"
+        );
+        assert_eq!(
+            obs.len(),
+            c.obs_dim * b,
+            "nn: observation slice must hold obs_dim * steps * n_agents values"
+        );
+        if c.arch.uses_graph() {
+            assert_eq!(
+                adj.len(),
+                steps * c.n_agents * c.n_agents,
+                "nn: adjacency slice must hold steps * n * n values"
+            );
+        }
+        ws.cols = b;
+        ws.steps = steps;
+        ws.obs.slice_mut(obs.len()).copy_from_slice(obs);
+        let Workspace {
+            obs: wobs,
+            actor,
+            critic,
+            actor_head,
+            critic_head,
+            ..
+        } = ws;
+        let obs = wobs.slice(obs.len());
+        self.actor_trunk
+            .forward(params, obs, c.obs_dim, adj, steps, actor);
+        if let Some(t) = &self.critic_trunk {
+            t.forward(params, obs, c.obs_dim, adj, steps, critic);
+        }
+        let ha = self.actor_trunk.output(actor);
+        self.actor_head.forward(params, ha, actor_head);
+        let hc = match &self.critic_trunk {
+            Some(t) => t.output(critic),
+            None => ha,
+        };
+        self.critic_head.forward(params, hc, critic_head);
+        self.outputs(ws)
+    }
+
+    /// The outputs of the last forward on `ws`.
+    pub fn outputs<'w, T: Scalar>(&self, ws: &'w Workspace<T>) -> Outputs<'w, T> {
+        let logits = self.actor_head.output(&ws.actor_head);
+        let v = self.critic_head.output(&ws.critic_head);
+        let values = v
+            .row(0)
+            .try_as_row_major()
+            .expect("nn: values are contiguous")
+            .as_slice();
+        Outputs { logits, values }
+    }
+
+    /// Backward of the last forward on `ws`, given the loss gradients w.r.t. the logits
+    /// (`n_actions x B`) and the values (`B`).
+    ///
+    /// `actor_grads` receives d(actor loss)/d(params) over the actor-owned and shared tensors,
+    /// `critic_grads` d(critic loss)/d(params) over the critic-owned and shared tensors: for the
+    /// shared architectures the backbone is back-propagated twice, once from each head, so
+    /// every routing is a choice of buffer, never a recomputation. Every entry of both buffers
+    /// is written: tensors a branch does not reach are set to 0.
+    ///
+    /// # Panics
+    /// If a shape does not match the last forward.
+    pub fn backward<T: Scalar>(
+        &self,
+        params: &[T],
+        ws: &mut Workspace<T>,
+        dlogits: MatRef<'_, T>,
+        dvalues: &[T],
+        actor_grads: &mut [T],
+        critic_grads: &mut [T],
+    ) {
+        let c = &self.config;
+        let b = ws.cols;
+        assert!(b > 0, "nn: backward before forward");
+        assert_eq!(dlogits.nrows(), c.n_actions, "nn: dlogits rows");
+        assert_eq!(dlogits.ncols(), b, "nn: dlogits columns");
+        assert_eq!(dvalues.len(), b, "nn: dvalues length");
+        let n = self.layout.len();
+        assert!(
+            actor_grads.len() == n && critic_grads.len() == n,
+            "nn: gradient buffers do not match the layout"
+        );
+        let dv = MatRef::from_column_major_slice(dvalues, 1, b);
+        let hidden = c.hidden;
+        let Workspace {
+            obs: wobs,
+            actor,
+            critic,
+            actor_head,
+            critic_head,
+            dh_actor,
+            dh_critic,
+            ..
+        } = ws;
+        let obs = wobs.slice(c.obs_dim * b);
+        {
+            let ha = self.actor_trunk.output(actor);
+            self.actor_head.backward(
+                params,
+                ha,
+                actor_head,
+                dlogits,
+                actor_grads,
+                Some(dh_actor.mat_mut(hidden, b)),
+            );
+            let hc = match &self.critic_trunk {
+                Some(t) => t.output(critic),
+                None => ha,
+            };
+            self.critic_head.backward(
+                params,
+                hc,
+                critic_head,
+                dv,
+                critic_grads,
+                Some(dh_critic.mat_mut(hidden, b)),
+            );
+        }
+        let dha = dh_actor.mat(hidden, b);
+        let dhc = dh_critic.mat(hidden, b);
+        self.actor_trunk
+            .backward(params, obs, c.obs_dim, actor, dha, actor_grads);
+        match &self.critic_trunk {
+            Some(t) => t.backward(params, obs, c.obs_dim, critic, dhc, critic_grads),
+            None => self
+                .actor_trunk
+                .backward(params, obs, c.obs_dim, actor, dhc, critic_grads),
+        }
+        for t in self.layout.tensors() {
+            match t.owner {
+                Owner::Critic => actor_grads[t.range()].fill(T::ZERO),
+                Owner::Actor => critic_grads[t.range()].fill(T::ZERO),
+                Owner::Shared => {}
+            }
+        }
+    }
+
+    /// Multiply-add count of the matrix products of one forward and one backward on `steps`
+    /// time steps, counted as `2 m n k` per product (`(forward, backward)`).
+    pub fn matmul_flops(&self, steps: usize) -> (u64, u64) {
+        let c = &self.config;
+        let b = (steps * c.n_agents) as u64;
+        let t = steps as u64;
+        let n = c.n_agents as u64;
+        let mlp = |m: &Mlp, input_grad: bool| -> (u64, u64) {
+            let (mut f, mut bw) = (0u64, 0u64);
+            for (l, layer) in m.layers.iter().enumerate() {
+                let (o, i) = (layer.out_dim as u64, layer.in_dim as u64);
+                let prod = match (l, m.input) {
+                    (0, MlpInput::Global { n_agents, obs_dim }) => {
+                        let d = obs_dim as u64;
+                        2 * o * d * b + 2 * o * d * n_agents as u64 * t
+                    }
+                    _ => 2 * o * i * b,
+                };
+                f += prod;
+                bw += prod; // dW
+                if l > 0 || input_grad {
+                    bw += prod; // dX
+                }
+            }
+            (f, bw)
+        };
+        let trunk = |tr: &Trunk| -> (u64, u64) {
+            let (f, bw) = mlp(tr.encoder(), false);
+            match tr {
+                Trunk::Graph(_) => {
+                    let h = c.hidden as u64;
+                    let mix = 2 * h * n * n * t;
+                    (f + mix, bw + mix)
+                }
+                Trunk::Mlp(_) => (f, bw),
+            }
+        };
+        let (af, ab) = trunk(&self.actor_trunk);
+        let (hf, hb) = mlp(&self.actor_head, true);
+        let (cf, cb) = mlp(&self.critic_head, true);
+        let (tf, tb) = match &self.critic_trunk {
+            Some(tr) => trunk(tr),
+            None => (0, ab), // the shared backbone is back-propagated a second time
+        };
+        (af + hf + cf + tf, ab + hb + cb + tb)
+    }
+
+    /// The parallelism every product of this module uses.
+    pub const PAR: Par = Par::Seq;
+}

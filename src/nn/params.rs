@@ -1,0 +1,435 @@
+//! Flat parameter and gradient buffers, the named tensor table that describes them, and the
+//! gradient routing of the shared backbone (SPEC 2.1 and the "gradients" row of SPEC 3).
+
+use std::fmt;
+use std::ops::{Deref, DerefMut};
+use std::str::FromStr;
+
+use faer::{MatMut, MatRef};
+use serde::{Deserialize, Serialize};
+
+use super::scalar::Scalar;
+use crate::{Error, Result};
+
+/// Which loss branch a parameter belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Owner {
+    /// Only the actor loss reaches it (actor encoder / aggregator, actor head).
+    Actor,
+    /// Only the critic loss reaches it (critic encoder, critic head).
+    Critic,
+    /// The shared backbone of `mlp-shared` / `gcn-shared`: both losses reach it.
+    Shared,
+}
+
+impl fmt::Display for Owner {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Owner::Actor => "actor",
+            Owner::Critic => "critic",
+            Owner::Shared => "shared",
+        })
+    }
+}
+
+/// How a tensor is initialised (SPEC 2, "Init").
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum TensorInit {
+    /// Orthogonal (PyTorch's `orthogonal_`), times `gain`.
+    Orthogonal {
+        /// The gain: sqrt 2 for hidden layers, 0.01 for the actor output, 1 for the critic output.
+        gain: f64,
+    },
+    /// All zeros (biases).
+    Zeros,
+}
+
+/// One named tensor inside the flat buffers: a `rows x cols` column-major matrix at `offset`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TensorInfo {
+    /// A dotted name, e.g. `actor.enc.0.weight` or `shared.agg.enc.1.bias`.
+    pub name: String,
+    /// Rows (a Linear weight is `out x in`; a bias is `out x 1`).
+    pub rows: usize,
+    /// Columns.
+    pub cols: usize,
+    /// Start of the tensor in the flat buffer.
+    pub offset: usize,
+    /// The branch it belongs to.
+    pub owner: Owner,
+    /// How it is initialised.
+    pub init: TensorInit,
+}
+
+impl TensorInfo {
+    /// `rows * cols`.
+    pub fn len(&self) -> usize {
+        self.rows * self.cols
+    }
+    /// Whether the tensor has no entries.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// The index range of the tensor in the flat buffer.
+    pub fn range(&self) -> std::ops::Range<usize> {
+        self.offset..self.offset + self.len()
+    }
+}
+
+/// The table of every tensor of a model, in buffer order (offsets increasing, no gaps).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ParamLayout {
+    tensors: Vec<TensorInfo>,
+    len: usize,
+}
+
+impl ParamLayout {
+    /// An empty layout.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Appends a tensor and returns its index in [`ParamLayout::tensors`].
+    ///
+    /// # Panics
+    /// If the name is already taken.
+    pub fn push(
+        &mut self,
+        name: impl Into<String>,
+        rows: usize,
+        cols: usize,
+        owner: Owner,
+        init: TensorInit,
+    ) -> usize {
+        let name = name.into();
+        assert!(
+            self.find(&name).is_none(),
+            "nn: duplicate tensor name {name}"
+        );
+        let offset = self.len;
+        self.len += rows * cols;
+        self.tensors.push(TensorInfo {
+            name,
+            rows,
+            cols,
+            offset,
+            owner,
+            init,
+        });
+        self.tensors.len() - 1
+    }
+
+    /// All tensors, in buffer order.
+    pub fn tensors(&self) -> &[TensorInfo] {
+        &self.tensors
+    }
+
+    /// Total number of scalars.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// Whether there are no parameters.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// The tensor called `name`.
+    pub fn find(&self, name: &str) -> Option<&TensorInfo> {
+        self.tensors.iter().find(|t| t.name == name)
+    }
+
+    /// Number of scalars owned by `owner`.
+    pub fn count(&self, owner: Owner) -> usize {
+        self.tensors
+            .iter()
+            .filter(|t| t.owner == owner)
+            .map(TensorInfo::len)
+            .sum()
+    }
+
+    /// Whether any tensor is [`Owner::Shared`].
+    pub fn has_shared(&self) -> bool {
+        self.tensors.iter().any(|t| t.owner == Owner::Shared)
+    }
+
+    /// A zero gradient buffer of this layout.
+    pub fn zero_grads<T: Scalar>(&self) -> Grads<T> {
+        Grads {
+            values: vec![T::ZERO; self.len],
+        }
+    }
+
+    /// A view of tensor `t` in `buf` as a `rows x cols` column-major matrix.
+    pub fn view<'a, T: Scalar>(&self, buf: &'a [T], t: usize) -> MatRef<'a, T> {
+        let info = &self.tensors[t];
+        MatRef::from_column_major_slice(&buf[info.range()], info.rows, info.cols)
+    }
+
+    /// A mutable view of tensor `t` in `buf`.
+    pub fn view_mut<'a, T: Scalar>(&self, buf: &'a mut [T], t: usize) -> MatMut<'a, T> {
+        let info = &self.tensors[t];
+        MatMut::from_column_major_slice_mut(&mut buf[info.range()], info.rows, info.cols)
+    }
+}
+
+/// The flat parameter buffer of a model (the layout lives in the [`super::Model`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(bound = "T: Scalar")]
+pub struct Params<T> {
+    /// Every parameter, in [`ParamLayout`] order.
+    pub values: Vec<T>,
+}
+
+/// A gradient buffer of the same layout as the [`Params`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(bound = "T: Scalar")]
+pub struct Grads<T> {
+    /// One gradient per parameter, in [`ParamLayout`] order.
+    pub values: Vec<T>,
+}
+
+macro_rules! flat_buffer {
+    ($ty:ident) => {
+        impl<T: Scalar> $ty<T> {
+            /// Wraps a flat vector.
+            pub fn from_vec(values: Vec<T>) -> Self {
+                Self { values }
+            }
+            /// Converts every entry to another scalar type (f32 <-> f64, for tests).
+            pub fn cast<U: Scalar>(&self) -> $ty<U> {
+                $ty {
+                    values: cast_slice(&self.values),
+                }
+            }
+            /// Sets every entry to zero.
+            pub fn zero(&mut self) {
+                self.values.fill(T::ZERO);
+            }
+            /// `self += other`, entry by entry (e.g. summing the two threads' buffers in a
+            /// fixed order).
+            ///
+            /// # Panics
+            /// If the lengths differ.
+            pub fn add_assign(&mut self, other: &Self) {
+                assert_eq!(
+                    self.values.len(),
+                    other.values.len(),
+                    "nn: buffer lengths differ"
+                );
+                for (a, b) in self.values.iter_mut().zip(&other.values) {
+                    *a += *b;
+                }
+            }
+            /// The entries of tensor `t` of `layout`.
+            pub fn tensor(&self, layout: &ParamLayout, t: usize) -> &[T] {
+                &self.values[layout.tensors()[t].range()]
+            }
+            /// The entries of tensor `t` of `layout`, mutable.
+            pub fn tensor_mut(&mut self, layout: &ParamLayout, t: usize) -> &mut [T] {
+                &mut self.values[layout.tensors()[t].range()]
+            }
+        }
+        impl<T> Deref for $ty<T> {
+            type Target = [T];
+            fn deref(&self) -> &[T] {
+                &self.values
+            }
+        }
+        impl<T> DerefMut for $ty<T> {
+            fn deref_mut(&mut self) -> &mut [T] {
+                &mut self.values
+            }
+        }
+    };
+}
+flat_buffer!(Params);
+flat_buffer!(Grads);
+
+/// Converts a slice to another scalar type (f32 <-> f64).
+pub fn cast_slice<T: Scalar, U: Scalar>(xs: &[T]) -> Vec<U> {
+    xs.iter().map(|x| U::from_f64(x.to_f64())).collect()
+}
+
+/// Which loss updates the shared backbone (SPEC 2.1): `critic` (default, the paper's §3.2.2),
+/// `both` (sum of the two clipped branch gradients) or `actor`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Routing {
+    /// Only the critic loss updates the shared part (default).
+    #[default]
+    Critic,
+    /// Both losses update it.
+    Both,
+    /// Only the actor loss updates it.
+    Actor,
+}
+
+impl Routing {
+    /// Every routing, in the order critic, both, actor.
+    pub const ALL: [Routing; 3] = [Routing::Critic, Routing::Both, Routing::Actor];
+
+    /// The command-line / config name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Routing::Critic => "critic",
+            Routing::Both => "both",
+            Routing::Actor => "actor",
+        }
+    }
+
+    /// The owners whose parameters the actor-branch buffer updates (and is clipped over).
+    pub fn actor_owners(self) -> &'static [Owner] {
+        match self {
+            Routing::Critic => &[Owner::Actor],
+            Routing::Both | Routing::Actor => &[Owner::Actor, Owner::Shared],
+        }
+    }
+
+    /// The owners whose parameters the critic-branch buffer updates (and is clipped over).
+    pub fn critic_owners(self) -> &'static [Owner] {
+        match self {
+            Routing::Actor => &[Owner::Critic],
+            Routing::Both | Routing::Critic => &[Owner::Critic, Owner::Shared],
+        }
+    }
+}
+
+impl fmt::Display for Routing {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Routing {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        Routing::ALL
+            .into_iter()
+            .find(|r| r.name() == s)
+            .ok_or_else(|| {
+                Error::config(
+                    "routing",
+                    format!("unknown gradient routing `{s}` (valid: critic, both, actor)"),
+                )
+            })
+    }
+}
+
+/// The global L2 norm of `grads` over the tensors whose owner is in `owners`, accumulated in
+/// f64 in buffer order.
+pub fn grad_norm<T: Scalar>(layout: &ParamLayout, grads: &[T], owners: &[Owner]) -> f64 {
+    assert_eq!(
+        grads.len(),
+        layout.len(),
+        "nn: gradient buffer does not match the layout"
+    );
+    let mut s = 0.0f64;
+    for t in layout
+        .tensors()
+        .iter()
+        .filter(|t| owners.contains(&t.owner))
+    {
+        for g in &grads[t.range()] {
+            let g = g.to_f64();
+            s += g * g;
+        }
+    }
+    s.sqrt()
+}
+
+/// Clips `grads` over the tensors of `owners` to global norm `max_norm`, as PyTorch's
+/// `clip_grad_norm_` does: with `n` the norm, the tensors are scaled by `max_norm / (n + 1e-6)`
+/// when that factor is below 1. Returns the norm before clipping. Entries of other owners are
+/// left as they are.
+pub fn clip_grad_norm<T: Scalar>(
+    layout: &ParamLayout,
+    grads: &mut [T],
+    owners: &[Owner],
+    max_norm: f64,
+) -> f64 {
+    let norm = grad_norm(layout, grads, owners);
+    let coef = max_norm / (norm + 1e-6);
+    if coef < 1.0 {
+        let c = T::from_f64(coef);
+        for t in layout
+            .tensors()
+            .iter()
+            .filter(|t| owners.contains(&t.owner))
+        {
+            for g in &mut grads[t.range()] {
+                *g *= c;
+            }
+        }
+    }
+    norm
+}
+
+/// Writes into `out` the one gradient the optimiser applies (SPEC 3): actor-owned tensors take
+/// `actor`, critic-owned take `critic`, shared take `critic` (`Routing::Critic`), `actor`
+/// (`Routing::Actor`) or `actor + critic` (`Routing::Both`). No clipping; see
+/// [`clip_and_combine`].
+pub fn combine<T: Scalar>(
+    layout: &ParamLayout,
+    routing: Routing,
+    actor: &[T],
+    critic: &[T],
+    out: &mut [T],
+) {
+    let n = layout.len();
+    assert!(
+        actor.len() == n && critic.len() == n && out.len() == n,
+        "nn: gradient buffers do not match the layout"
+    );
+    for t in layout.tensors() {
+        let r = t.range();
+        match (t.owner, routing) {
+            (Owner::Actor, _) | (Owner::Shared, Routing::Actor) => {
+                out[r.clone()].copy_from_slice(&actor[r]);
+            }
+            (Owner::Critic, _) | (Owner::Shared, Routing::Critic) => {
+                out[r.clone()].copy_from_slice(&critic[r]);
+            }
+            (Owner::Shared, Routing::Both) => {
+                for ((o, a), c) in out[r.clone()]
+                    .iter_mut()
+                    .zip(&actor[r.clone()])
+                    .zip(&critic[r])
+                {
+                    *o = *a + *c;
+                }
+            }
+        }
+    }
+}
+
+/// The pre-clip norms returned by [`clip_and_combine`].
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct GradNorms {
+    /// Norm of the actor-branch buffer over [`Routing::actor_owners`], before clipping.
+    pub actor: f64,
+    /// Norm of the critic-branch buffer over [`Routing::critic_owners`], before clipping.
+    pub critic: f64,
+}
+
+/// SPEC 3 in one call: clips the actor buffer to `max_norm` (0.5 in SPEC 3) over the parameters
+/// it updates under `routing` ([`Routing::actor_owners`]), the critic buffer likewise
+/// ([`Routing::critic_owners`]), both in place, then [`combine`]s them into `out`. Returns both
+/// pre-clip norms.
+pub fn clip_and_combine<T: Scalar>(
+    layout: &ParamLayout,
+    routing: Routing,
+    max_norm: f64,
+    actor: &mut [T],
+    critic: &mut [T],
+    out: &mut [T],
+) -> GradNorms {
+    let a = clip_grad_norm(layout, actor, routing.actor_owners(), max_norm);
+    let c = clip_grad_norm(layout, critic, routing.critic_owners(), max_norm);
+    combine(layout, routing, actor, critic, out);
+    GradNorms {
+        actor: a,
+        critic: c,
+    }
+}

@@ -1,0 +1,169 @@
+//! Policies behind one trait (SPEC 5): the baselines `random`, `hover` and `heuristic`; the
+//! learned policy implements the same trait. [`evaluate`] runs any of them on seeded episodes.
+
+mod heuristic;
+
+pub use heuristic::{Heuristic, HeuristicParams};
+
+use crate::env::{EnvConfig, EpisodeMetrics, N_ACTIONS, Scenario, StepInfo};
+use crate::error::{Error, Result};
+use crate::rng::{self, Stream};
+use rand::RngExt;
+use rand_chacha::ChaCha8Rng;
+use std::fmt;
+use std::str::FromStr;
+
+/// Chooses one action per UAV from the scenario's current state and observations.
+pub trait Policy {
+    /// Writes one action in `0..17` per UAV. `obs` holds the scenario's observations as
+    /// [`Scenario::write_observations`] wrote them for the current state.
+    fn act(&mut self, scenario: &Scenario, obs: &[f32], actions: &mut [usize]);
+}
+
+/// Uniform over the 17 actions, from the `Actions` stream of the seed.
+#[derive(Debug, Clone)]
+pub struct Random {
+    rng: ChaCha8Rng,
+}
+
+impl Random {
+    /// A random policy drawing from stream `Actions` of `seed`.
+    pub fn new(seed: u64) -> Self {
+        Random {
+            rng: rng::stream(seed, Stream::Actions),
+        }
+    }
+}
+
+impl Policy for Random {
+    fn act(&mut self, _: &Scenario, _: &[f32], actions: &mut [usize]) {
+        actions
+            .iter_mut()
+            .for_each(|a| *a = self.rng.random_range(0..N_ACTIONS));
+    }
+}
+
+/// Always action 0: with the paper's reward a strong local optimum (SPEC 1.3).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Hover;
+
+impl Policy for Hover {
+    fn act(&mut self, _: &Scenario, _: &[f32], actions: &mut [usize]) {
+        actions.iter_mut().for_each(|a| *a = 0);
+    }
+}
+
+/// The baselines by name, for the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Baseline {
+    /// [`Random`].
+    Random,
+    /// [`Hover`].
+    Hover,
+    /// [`Heuristic`].
+    Heuristic,
+}
+
+impl Baseline {
+    /// All baselines, in report order.
+    pub const ALL: [Baseline; 3] = [Baseline::Heuristic, Baseline::Hover, Baseline::Random];
+
+    /// The policy, seeded from `seed` where it samples.
+    pub fn policy(self, seed: u64) -> Box<dyn Policy> {
+        match self {
+            Baseline::Random => Box::new(Random::new(seed)),
+            Baseline::Hover => Box::new(Hover),
+            Baseline::Heuristic => Box::new(Heuristic::default()),
+        }
+    }
+}
+
+impl FromStr for Baseline {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "random" => Ok(Baseline::Random),
+            "hover" => Ok(Baseline::Hover),
+            "heuristic" => Ok(Baseline::Heuristic),
+            _ => Err(Error::Usage(format!(
+                "unknown policy `{s}` (valid: random, hover, heuristic)"
+            ))),
+        }
+    }
+}
+
+impl fmt::Display for Baseline {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Baseline::Random => "random",
+            Baseline::Hover => "hover",
+            Baseline::Heuristic => "heuristic",
+        })
+    }
+}
+
+/// What [`evaluate`] shows an observer after every step of every episode.
+pub struct StepView<'a> {
+    /// Episode number, from 0.
+    pub episode: usize,
+    /// The scenario after the step.
+    pub scenario: &'a Scenario,
+    /// The actions taken.
+    pub actions: &'a [usize],
+    /// The rewards received.
+    pub rewards: &'a [f64],
+    /// The step's info.
+    pub info: &'a StepInfo,
+}
+
+/// Runs `episodes` episodes of one scenario whose placements come from stream `Scenario(0)` of
+/// `seed`, so that every policy evaluated with the same seed meets the same maps. `on_start`
+/// sees each episode's initial state and `on_step` each step (for traces and progress).
+pub fn evaluate(
+    cfg: &EnvConfig,
+    seed: u64,
+    episodes: usize,
+    policy: &mut dyn Policy,
+    mut on_start: impl FnMut(usize, &Scenario),
+    mut on_step: impl FnMut(StepView<'_>),
+) -> Result<Vec<EpisodeMetrics>> {
+    let mut sc = Scenario::new(cfg.clone(), rng::stream(seed, Stream::Scenario(0)))?;
+    let n = cfg.n_uavs;
+    let mut obs = vec![0.0f32; n * cfg.obs_dim()];
+    let (mut actions, mut rewards) = (vec![0usize; n], vec![0.0f64; n]);
+    let mut out = Vec::with_capacity(episodes);
+    for episode in 0..episodes {
+        sc.reset()?;
+        on_start(episode, &sc);
+        loop {
+            sc.write_observations(&mut obs);
+            policy.act(&sc, &obs, &mut actions);
+            let info = sc.step(&actions, &mut rewards)?;
+            on_step(StepView {
+                episode,
+                scenario: &sc,
+                actions: &actions,
+                rewards: &rewards,
+                info: &info,
+            });
+            if info.truncated {
+                break;
+            }
+        }
+        out.push(sc.episode_metrics());
+    }
+    Ok(out)
+}
+
+/// The mean of each metric over episodes.
+pub fn mean_metrics(all: &[EpisodeMetrics]) -> EpisodeMetrics {
+    let k = all.len().max(1) as f64;
+    let sum = |f: fn(&EpisodeMetrics) -> f64| all.iter().map(f).sum::<f64>() / k;
+    EpisodeMetrics {
+        reward: sum(|m| m.reward),
+        coverage: sum(|m| m.coverage),
+        energy: sum(|m| m.energy),
+        connectivity: sum(|m| m.connectivity),
+        interventions: all.iter().map(|m| m.interventions).sum(),
+    }
+}

@@ -1,0 +1,166 @@
+//! Shared Backbone PPO (paper §3.2.3, Algorithm 1; SPEC sections 3 and 4).
+//!
+//! [`Trainer`] holds the whole training state and runs one iteration at a time: a rollout of
+//! one episode in each parallel scenario, GAE, then epochs of clipped-PPO minibatch updates
+//! whose two gradient branches are clipped and routed as SPEC 3 says. [`train_in`] drives a trainer
+//! inside an output directory (metrics, timing, checkpoints, curves) and resumes it exactly.
+
+mod gae;
+mod learned;
+mod run;
+mod trainer;
+mod value_norm;
+
+pub use gae::gae;
+pub use learned::Learned;
+pub use run::{METRICS_HEADER, RunFiles, RunStatus, read_metrics, run_status, train_in};
+pub use trainer::{CHUNKS, Checkpoint, IterationLog, Trainer, apply_update};
+pub use value_norm::ValueNorm;
+
+use crate::env::EnvConfig;
+use crate::error::{Error, Result};
+use crate::nn::{AdamConfig, Arch, Routing};
+use serde::{Deserialize, Serialize};
+
+/// PPO hyper-parameters (SPEC 3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PpoConfig {
+    /// Iterations; one is a full episode in each parallel scenario, then an update (2000).
+    pub iterations: usize,
+    /// Discount (0.99).
+    pub gamma: f64,
+    /// GAE lambda (0.95).
+    pub lambda: f64,
+    /// Passes over the rollout per update (10).
+    pub epochs: usize,
+    /// Minibatches per epoch, each of whole time steps (4).
+    pub minibatches: usize,
+    /// Clip range epsilon (0.2).
+    pub clip_eps: f64,
+    /// Entropy bonus coefficient (0.01).
+    pub entropy_coef: f64,
+    /// Global-norm clip of each gradient branch (0.5).
+    pub max_grad_norm: f64,
+    /// Train the critic on returns standardised by running statistics (on; ours).
+    pub value_norm: bool,
+    /// Adam hyper-parameters (lr 5e-4, betas 0.9 / 0.999, eps 1e-5).
+    pub adam: AdamConfig,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        PpoConfig {
+            iterations: 2000,
+            gamma: 0.99,
+            lambda: 0.95,
+            epochs: 10,
+            minibatches: 4,
+            clip_eps: 0.2,
+            entropy_coef: 0.01,
+            max_grad_norm: 0.5,
+            value_norm: true,
+            adam: AdamConfig::default(),
+        }
+    }
+}
+
+/// The whole experiment of one training run in one place: the scenario, the network and PPO.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    /// The master seed of every random stream (SPEC 4).
+    pub seed: u64,
+    /// The scenario (SPEC 1).
+    pub env: EnvConfig,
+    /// The architecture (SPEC 2.1; the paper's method `gcn-shared` by default).
+    pub arch: Arch,
+    /// Which branch's gradient updates the shared backbone (SPEC 2.1; `critic`, the paper's).
+    pub routing: Routing,
+    /// The aggregator's self weight alpha (0.5, §3.2.1).
+    pub alpha: f64,
+    /// PPO (SPEC 3).
+    pub ppo: PpoConfig,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            seed: 0,
+            env: EnvConfig::default(),
+            arch: Arch::GcnShared,
+            routing: Routing::Critic,
+            alpha: 0.5,
+            ppo: PpoConfig::default(),
+        }
+    }
+}
+
+fn unit_interval(field: &'static str, x: f64) -> Result<()> {
+    if (0.0..=1.0).contains(&x) {
+        Ok(())
+    } else {
+        Err(Error::config(field, format!("must be in [0, 1], got {x}")))
+    }
+}
+
+fn positive(field: &'static str, x: f64) -> Result<()> {
+    if x.is_finite() && x > 0.0 {
+        Ok(())
+    } else {
+        Err(Error::config(
+            field,
+            format!("must be a positive finite number, got {x}"),
+        ))
+    }
+}
+
+impl TrainConfig {
+    /// Checks every field; the error names the first invalid one.
+    pub fn validate(&self) -> Result<()> {
+        self.env.validate()?;
+        unit_interval("alpha", self.alpha)?;
+        let p = &self.ppo;
+        if !(1..=10_000_000).contains(&p.iterations) {
+            return Err(Error::config(
+                "ppo.iterations",
+                format!("must be in 1..=10000000, got {}", p.iterations),
+            ));
+        }
+        unit_interval("ppo.gamma", p.gamma)?;
+        unit_interval("ppo.lambda", p.lambda)?;
+        if !(1..=1_000).contains(&p.epochs) {
+            return Err(Error::config(
+                "ppo.epochs",
+                format!("must be in 1..=1000, got {}", p.epochs),
+            ));
+        }
+        let units = self.env.episode_length * self.env.scenarios;
+        if p.minibatches == 0 || p.minibatches > units {
+            return Err(Error::config(
+                "ppo.minibatches",
+                format!(
+                    "must be in 1..={units} (time steps per rollout), got {}",
+                    p.minibatches
+                ),
+            ));
+        }
+        positive("ppo.clip_eps", p.clip_eps)?;
+        if !(p.entropy_coef.is_finite() && p.entropy_coef >= 0.0) {
+            return Err(Error::config(
+                "ppo.entropy_coef",
+                format!("must be >= 0, got {}", p.entropy_coef),
+            ));
+        }
+        positive("ppo.max_grad_norm", p.max_grad_norm)?;
+        positive("ppo.adam.lr", p.adam.lr)?;
+        positive("ppo.adam.eps", p.adam.eps)?;
+        for (f, b) in [
+            ("ppo.adam.beta1", p.adam.beta1),
+            ("ppo.adam.beta2", p.adam.beta2),
+        ] {
+            if !(0.0..1.0).contains(&b) {
+                return Err(Error::config(f, format!("must be in [0, 1), got {b}")));
+            }
+        }
+        Ok(())
+    }
+}

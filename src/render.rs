@@ -1,0 +1,769 @@
+//! Figures as hand-written SVG text: the scene of a trace at one step (like the paper's
+//! Figs 10-11) and small line charts for training curves and report figures.
+//!
+//! * [`scene_svg`] draws the map square, the terminals (filled when covered at that step,
+//!   hollow otherwise), each UAV's translucent coverage disc, the communication links between
+//!   UAVs within comm range, each UAV's path from the start up to that step, the UAV markers
+//!   with their ids, and a caption (step, coverage, connectivity). The y axis points up, as in
+//!   the paper's plots.
+//! * [`Chart`] is a generic line chart (title, axis labels, round-number ticks, a legend,
+//!   distinct colours, optional shaded bands); [`grid_svg`] lays several charts out in one SVG,
+//!   e.g. reward, coverage and energy against iteration for `curves.svg`.
+//! * [`moving_average`] smooths a curve with a trailing window, as the paper averages every 10
+//!   episodes (§4.3).
+//!
+//! Every function accepts any data without panicking: NaN and infinite values are left out
+//! of lines (they break a line into pieces), empty series draw nothing, and an empty chart
+//! draws its axes over [0, 1].
+
+use crate::error::{Error, Result};
+use crate::fsutil;
+use crate::trace::Trace;
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// Ten distinct colours (matplotlib's `tab10`), cycled; series beyond ten are dashed.
+pub const PALETTE: [&str; 10] = [
+    "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
+    "#bcbd22", "#17becf",
+];
+
+/// Side of the drawn map in pixels.
+const MAP_PX: f64 = 640.0;
+/// Margin around the map.
+const MARGIN: f64 = 24.0;
+/// Height of the caption band above the map.
+const CAPTION: f64 = 28.0;
+
+/// Text escaped for XML content and attribute values; control characters, which XML 1.0
+/// forbids, become U+FFFD.
+fn xml(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    for c in s.chars() {
+        match c {
+            '&' => out.push_str("&amp;"),
+            '<' => out.push_str("&lt;"),
+            '>' => out.push_str("&gt;"),
+            '"' => out.push_str("&quot;"),
+            '\'' => out.push_str("&apos;"),
+            c if c.is_control() && c != '\t' => out.push('\u{fffd}'),
+            c => out.push(c),
+        }
+    }
+    out
+}
+
+fn svg_open(out: &mut String, w: f64, h: f64) {
+    let _ = writeln!(
+        out,
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w:.0}\" height=\"{h:.0}\" \
+         viewBox=\"0 0 {w:.0} {h:.0}\" font-family=\"sans-serif\" font-size=\"12\">"
+    );
+}
+
+fn dist2(a: [f64; 2], b: [f64; 2]) -> f64 {
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    dx * dx + dy * dy
+}
+
+/// Whether the UAVs at `pos` form one connected graph with links of length <= `range`.
+fn connected(pos: &[[f64; 2]], range: f64) -> bool {
+    let n = pos.len();
+    if n == 0 {
+        return true;
+    }
+    let r2 = range * range;
+    let mut seen = vec![false; n];
+    let mut stack = vec![0];
+    seen[0] = true;
+    while let Some(i) = stack.pop() {
+        for j in 0..n {
+            if !seen[j] && dist2(pos[i], pos[j]) <= r2 {
+                seen[j] = true;
+                stack.push(j);
+            }
+        }
+    }
+    seen.iter().all(|&s| s)
+}
+
+/// The scene of `trace` at `step` (0 is the initial state; `None` is the last recorded step)
+/// as an SVG document. A step beyond the trace is an [`Error::Usage`] naming the valid range;
+/// an inconsistent trace is an [`Error::Trace`].
+pub fn scene_svg(trace: &Trace, step: Option<usize>) -> Result<String> {
+    trace.check(false)?;
+    let last = trace.steps.len();
+    let s = step.unwrap_or(last);
+    if s > last {
+        return Err(Error::Usage(format!(
+            "step {s} is beyond the trace (valid steps: 0..={last}, 0 being the initial state)"
+        )));
+    }
+    let cfg = &trace.config;
+    let map = cfg.map_size;
+    let scale = MAP_PX / map;
+    let px = |x: f64| MARGIN + x * scale;
+    let py = |y: f64| MARGIN + CAPTION + (map - y) * scale;
+    let pos = trace.positions_at(s).unwrap_or(&trace.initial_positions);
+    let (w, h) = (MAP_PX + 2.0 * MARGIN, MAP_PX + 2.0 * MARGIN + CAPTION);
+    let mut out = String::with_capacity(64 * (trace.terminals.len() + 8 * pos.len()) + 4096);
+    svg_open(&mut out, w, h);
+    let meta = &trace.meta;
+    let _ = writeln!(
+        out,
+        "<title>sbppo scene: policy {}, seed {}, episode {}, step {s}</title>",
+        xml(&meta.policy),
+        meta.seed,
+        meta.episode
+    );
+    let _ = writeln!(
+        out,
+        "<rect x=\"0\" y=\"0\" width=\"{w:.0}\" height=\"{h:.0}\" fill=\"white\"/>"
+    );
+    let _ = writeln!(
+        out,
+        "<rect class=\"map\" x=\"{:.2}\" y=\"{:.2}\" width=\"{MAP_PX:.2}\" height=\"{MAP_PX:.2}\" \
+         fill=\"#fafafa\" stroke=\"#333\" stroke-width=\"1\"/>",
+        px(0.0),
+        py(map)
+    );
+    let colour = |i: usize| PALETTE[i % PALETTE.len()];
+
+    // Coverage discs.
+    out.push_str("<g class=\"discs\">\n");
+    let r = cfg.coverage_radius * scale;
+    for (i, p) in pos.iter().enumerate() {
+        let _ = writeln!(
+            out,
+            "<circle class=\"disc\" cx=\"{:.2}\" cy=\"{:.2}\" r=\"{r:.2}\" fill=\"{c}\" \
+             fill-opacity=\"0.15\" stroke=\"{c}\" stroke-opacity=\"0.5\"/>",
+            px(p[0]),
+            py(p[1]),
+            c = colour(i)
+        );
+    }
+    out.push_str("</g>\n");
+
+    // Communication links.
+    out.push_str("<g class=\"links\" stroke=\"#555\" stroke-width=\"1\" stroke-opacity=\"0.6\">\n");
+    let rc2 = cfg.comm_range * cfg.comm_range;
+    let mut links = 0;
+    for i in 0..pos.len() {
+        for j in i + 1..pos.len() {
+            if dist2(pos[i], pos[j]) <= rc2 {
+                links += 1;
+                let _ = writeln!(
+                    out,
+                    "<line class=\"link\" x1=\"{:.2}\" y1=\"{:.2}\" x2=\"{:.2}\" y2=\"{:.2}\"/>",
+                    px(pos[i][0]),
+                    py(pos[i][1]),
+                    px(pos[j][0]),
+                    py(pos[j][1])
+                );
+            }
+        }
+    }
+    out.push_str("</g>\n");
+
+    // Paths from the start up to the step.
+    out.push_str("<g class=\"paths\" fill=\"none\" stroke-width=\"1.5\">\n");
+    for i in 0..pos.len() {
+        let _ = write!(
+            out,
+            "<polyline class=\"path\" stroke=\"{}\" points=\"",
+            colour(i)
+        );
+        for t in 0..=s {
+            let p = trace.positions_at(t).map_or([0.0; 2], |q| q[i]);
+            let _ = write!(
+                out,
+                "{}{:.2},{:.2}",
+                if t == 0 { "" } else { " " },
+                px(p[0]),
+                py(p[1])
+            );
+        }
+        out.push_str("\"/>\n");
+    }
+    out.push_str("</g>\n");
+
+    // Terminals: filled when covered at this step.
+    let r2 = cfg.coverage_radius * cfg.coverage_radius;
+    let mut covered = 0;
+    out.push_str("<g class=\"terminals\">\n");
+    for t in &trace.terminals {
+        let is_covered = pos.iter().any(|&p| dist2(p, *t) <= r2);
+        covered += usize::from(is_covered);
+        let style = if is_covered {
+            "class=\"terminal covered\" fill=\"#222\" stroke=\"#222\""
+        } else {
+            "class=\"terminal uncovered\" fill=\"white\" stroke=\"#222\""
+        };
+        let _ = writeln!(
+            out,
+            "<circle {style} cx=\"{:.2}\" cy=\"{:.2}\" r=\"2.5\" stroke-width=\"1\"/>",
+            px(t[0]),
+            py(t[1])
+        );
+    }
+    out.push_str("</g>\n");
+
+    // UAV markers with ids.
+    out.push_str("<g class=\"uavs\">\n");
+    for (i, p) in pos.iter().enumerate() {
+        let (x, y) = (px(p[0]), py(p[1]));
+        let _ = writeln!(
+            out,
+            "<circle class=\"uav\" cx=\"{x:.2}\" cy=\"{y:.2}\" r=\"5\" fill=\"{}\" stroke=\"black\" \
+             stroke-width=\"1\"/>\n<text class=\"uav-id\" x=\"{:.2}\" y=\"{:.2}\" font-size=\"11\">{i}</text>",
+            colour(i),
+            x + 6.0,
+            y - 6.0
+        );
+    }
+    out.push_str("</g>\n");
+
+    // Caption: recorded values where the trace has them, computed ones at step 0.
+    let m = trace.terminals.len();
+    let (coverage, covered, is_connected, interventions) = match s {
+        0 => (
+            covered as f64 / m.max(1) as f64,
+            covered,
+            connected(pos, cfg.comm_range),
+            None,
+        ),
+        t => {
+            let st = &trace.steps[t - 1];
+            (
+                st.coverage,
+                st.covered,
+                st.connected,
+                Some(st.interventions),
+            )
+        }
+    };
+    let mut caption = format!(
+        "step {s} of {} | coverage {coverage:.3} ({covered} of {m} terminals) | {} | {links} links",
+        cfg.episode_length,
+        if is_connected {
+            "connected"
+        } else {
+            "not connected"
+        }
+    );
+    if let (crate::env::Connectivity::Shield { .. }, Some(k)) = (cfg.connectivity, interventions) {
+        let _ = write!(caption, " | {k} shield interventions");
+    }
+    let _ = writeln!(
+        out,
+        "<text class=\"caption\" x=\"{MARGIN:.0}\" y=\"{:.0}\" font-size=\"14\">{}</text>",
+        MARGIN + 16.0,
+        xml(&caption)
+    );
+    out.push_str("</svg>\n");
+    Ok(out)
+}
+
+/// Writes an SVG document to `path` atomically.
+pub fn write_svg(path: &Path, svg: &str) -> Result<()> {
+    fsutil::write_atomic(path, svg.as_bytes())
+}
+
+/// Trailing moving average: `out[i]` is the mean of the finite values among
+/// `y[i + 1 - window ..= i]` (fewer at the start), NaN if there are none. A window of 0 is
+/// treated as 1.
+pub fn moving_average(y: &[f64], window: usize) -> Vec<f64> {
+    let w = window.max(1);
+    let mut out = Vec::with_capacity(y.len());
+    let (mut sum, mut count) = (0.0, 0usize);
+    for i in 0..y.len() {
+        if y[i].is_finite() {
+            sum += y[i];
+            count += 1;
+        }
+        if i >= w && y[i - w].is_finite() {
+            sum -= y[i - w];
+            count -= 1;
+        }
+        if count == 0 {
+            // Reset the running sum whenever the window is empty, so rounding cannot drift.
+            sum = 0.0;
+            out.push(f64::NAN);
+        } else {
+            out.push(sum / count as f64);
+        }
+    }
+    out
+}
+
+/// Round-number tick positions covering `[lo, hi]`: multiples of 1, 2 or 5 times a power of
+/// ten, at most about `max_ticks` of them, the first <= lo and the last >= hi. Non-finite or
+/// equal bounds are widened to a sensible range.
+pub fn nice_ticks(lo: f64, hi: f64, max_ticks: usize) -> Vec<f64> {
+    const BIG: f64 = 1e300;
+    let (lo, hi) = (lo.clamp(-BIG, BIG), hi.clamp(-BIG, BIG));
+    let (mut lo, mut hi) = match (lo.is_finite(), hi.is_finite()) {
+        (true, true) => (lo.min(hi), lo.max(hi)),
+        (true, false) => (lo, lo),
+        (false, true) => (hi, hi),
+        (false, false) => (0.0, 1.0),
+    };
+    if hi - lo <= hi.abs().max(lo.abs()) * 1e-12 {
+        let d = if lo == 0.0 { 1.0 } else { lo.abs() * 0.1 };
+        lo -= d;
+        hi += d;
+    }
+    let intervals = max_ticks.max(2) - 1;
+    let raw = (hi - lo) / intervals as f64;
+    let mag = 10f64.powf(raw.log10().floor());
+    let step = [1.0, 2.0, 5.0, 10.0]
+        .iter()
+        .map(|k| k * mag)
+        .find(|&s| s >= raw)
+        .unwrap_or(10.0 * mag);
+    let (first, last) = ((lo / step).floor(), (hi / step).ceil());
+    let mut ticks = Vec::new();
+    let mut k = first;
+    while k <= last && ticks.len() < 64 {
+        let v = k * step;
+        ticks.push(if v == 0.0 { 0.0 } else { v });
+        k += 1.0;
+    }
+    if ticks.len() < 2 {
+        ticks = vec![lo, hi];
+    }
+    ticks
+}
+
+/// A tick label: as many decimals as the tick spacing needs, scientific for extreme scales.
+fn tick_label(v: f64, step: f64) -> String {
+    let step = step.abs();
+    if step >= 1e6 || (step > 0.0 && step < 1e-5) {
+        return format!("{v:.2e}");
+    }
+    // The fewest decimals that show the spacing exactly (0.5 -> 1, 0.25 -> 2, 20 -> 0).
+    let decimals = (0..=12)
+        .find(|&d| {
+            let scaled = step * 10f64.powi(d);
+            (scaled - scaled.round()).abs() <= 1e-9 * scaled.max(1.0)
+        })
+        .unwrap_or(12) as usize;
+    let s = format!("{v:.decimals$}");
+    if s.trim_start_matches('-')
+        .chars()
+        .all(|c| c == '0' || c == '.')
+    {
+        s.trim_start_matches('-').to_string()
+    } else {
+        s
+    }
+}
+
+/// One line of a [`Chart`], with an optional shaded band.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Series {
+    /// Legend entry (an empty name leaves the series out of the legend).
+    pub name: String,
+    /// x values.
+    pub x: Vec<f64>,
+    /// y values (paired with `x`; extra values of the longer vector are ignored).
+    pub y: Vec<f64>,
+    /// Optional (lower, upper) band around the line, e.g. a min-max or confidence band.
+    pub band: Option<(Vec<f64>, Vec<f64>)>,
+}
+
+impl Series {
+    /// A series without a band.
+    pub fn new(name: impl Into<String>, x: Vec<f64>, y: Vec<f64>) -> Series {
+        Series {
+            name: name.into(),
+            x,
+            y,
+            band: None,
+        }
+    }
+
+    /// The same series with a (lower, upper) band.
+    pub fn with_band(mut self, lower: Vec<f64>, upper: Vec<f64>) -> Series {
+        self.band = Some((lower, upper));
+        self
+    }
+}
+
+/// A line chart with a title, axis labels and any number of series.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Chart {
+    /// Title above the plot.
+    pub title: String,
+    /// Label of the x axis.
+    pub x_label: String,
+    /// Label of the y axis.
+    pub y_label: String,
+    /// The lines, drawn in order with [`PALETTE`] colours.
+    pub series: Vec<Series>,
+}
+
+/// Size of one chart in pixels.
+const CHART_W: f64 = 640.0;
+const CHART_H: f64 = 400.0;
+/// Plot area margins: left, right, top, bottom.
+const PAD: [f64; 4] = [72.0, 20.0, 36.0, 52.0];
+
+fn finite(p: (f64, f64)) -> bool {
+    p.0.is_finite() && p.1.is_finite() && p.0.abs() <= 1e300 && p.1.abs() <= 1e300
+}
+
+/// Runs of consecutive finite points, as SVG path data (`M x y L x y ...`), and the isolated
+/// single points.
+fn path_runs(points: impl Iterator<Item = Option<(f64, f64)>>) -> (String, Vec<(f64, f64)>) {
+    let mut d = String::new();
+    let mut singles = Vec::new();
+    let mut run: Vec<(f64, f64)> = Vec::new();
+    let mut flush = |run: &mut Vec<(f64, f64)>, d: &mut String| {
+        match run.len() {
+            0 => {}
+            1 => singles.push(run[0]),
+            _ => {
+                for (k, (x, y)) in run.iter().enumerate() {
+                    let _ = write!(d, "{}{x:.2} {y:.2} ", if k == 0 { "M" } else { "L" });
+                }
+            }
+        }
+        run.clear();
+    };
+    for p in points {
+        match p {
+            Some(p) => run.push(p),
+            None => flush(&mut run, &mut d),
+        }
+    }
+    flush(&mut run, &mut d);
+    (d.trim_end().to_string(), singles)
+}
+
+impl Chart {
+    /// An empty chart.
+    pub fn new(
+        title: impl Into<String>,
+        x_label: impl Into<String>,
+        y_label: impl Into<String>,
+    ) -> Chart {
+        Chart {
+            title: title.into(),
+            x_label: x_label.into(),
+            y_label: y_label.into(),
+            series: vec![],
+        }
+    }
+
+    /// The chart as a standalone SVG document (640 x 400 px).
+    pub fn to_svg(&self) -> String {
+        let mut out = String::new();
+        svg_open(&mut out, CHART_W, CHART_H);
+        self.draw(&mut out, 0);
+        out.push_str("</svg>\n");
+        out
+    }
+
+    /// The data ranges over all finite points of lines and bands.
+    fn ranges(&self) -> Option<([f64; 2], [f64; 2])> {
+        let mut xr = [f64::INFINITY, f64::NEG_INFINITY];
+        let mut yr = xr;
+        let mut any = false;
+        let mut add = |p: (f64, f64)| {
+            if finite(p) {
+                any = true;
+                xr = [xr[0].min(p.0), xr[1].max(p.0)];
+                yr = [yr[0].min(p.1), yr[1].max(p.1)];
+            }
+        };
+        for s in &self.series {
+            s.x.iter().zip(&s.y).for_each(|(&x, &y)| add((x, y)));
+            if let Some((lo, hi)) = &s.band {
+                s.x.iter().zip(lo).for_each(|(&x, &y)| add((x, y)));
+                s.x.iter().zip(hi).for_each(|(&x, &y)| add((x, y)));
+            }
+        }
+        any.then_some((xr, yr))
+    }
+
+    /// Draws the chart into a 640 x 400 area at the origin; `id` tells clip paths apart.
+    fn draw(&self, out: &mut String, id: usize) {
+        let (w, h) = (CHART_W, CHART_H);
+        let (x0, x1) = (PAD[0], w - PAD[1]);
+        let (y0, y1) = (PAD[2], h - PAD[3]);
+        let range = self.ranges();
+        let (xr, yr) = range.unwrap_or(([0.0, 1.0], [0.0, 1.0]));
+        let (xt, yt) = (nice_ticks(xr[0], xr[1], 7), nice_ticks(yr[0], yr[1], 6));
+        let (xa, xb) = (xt[0], xt[xt.len() - 1]);
+        let (ya, yb) = (yt[0], yt[yt.len() - 1]);
+        let sx = move |x: f64| x0 + (x - xa) / (xb - xa) * (x1 - x0);
+        let sy = move |y: f64| y1 - (y - ya) / (yb - ya) * (y1 - y0);
+        let _ = writeln!(
+            out,
+            "<rect x=\"0\" y=\"0\" width=\"{w:.0}\" height=\"{h:.0}\" fill=\"white\"/>"
+        );
+        let _ = writeln!(
+            out,
+            "<text class=\"title\" x=\"{:.1}\" y=\"22\" text-anchor=\"middle\" font-size=\"15\" \
+             font-weight=\"bold\">{}</text>",
+            w / 2.0,
+            xml(&self.title)
+        );
+        let _ = writeln!(
+            out,
+            "<clipPath id=\"plot{id}\"><rect x=\"{x0:.1}\" y=\"{y0:.1}\" width=\"{:.1}\" \
+             height=\"{:.1}\"/></clipPath>",
+            x1 - x0,
+            y1 - y0
+        );
+        // Grid lines, ticks and tick labels.
+        out.push_str("<g class=\"grid\" stroke=\"#e0e0e0\" stroke-width=\"1\">\n");
+        for &t in &xt {
+            let x = sx(t);
+            let _ = writeln!(
+                out,
+                "<line x1=\"{x:.2}\" y1=\"{y0:.1}\" x2=\"{x:.2}\" y2=\"{y1:.1}\"/>"
+            );
+        }
+        for &t in &yt {
+            let y = sy(t);
+            let _ = writeln!(
+                out,
+                "<line x1=\"{x0:.1}\" y1=\"{y:.2}\" x2=\"{x1:.1}\" y2=\"{y:.2}\"/>"
+            );
+        }
+        out.push_str("</g>\n<g class=\"ticks\" font-size=\"11\" fill=\"#333\">\n");
+        let xstep = if xt.len() > 1 { xt[1] - xt[0] } else { 1.0 };
+        let ystep = if yt.len() > 1 { yt[1] - yt[0] } else { 1.0 };
+        for &t in &xt {
+            let _ = writeln!(
+                out,
+                "<text x=\"{:.2}\" y=\"{:.1}\" text-anchor=\"middle\">{}</text>",
+                sx(t),
+                y1 + 16.0,
+                xml(&tick_label(t, xstep))
+            );
+        }
+        for &t in &yt {
+            let _ = writeln!(
+                out,
+                "<text x=\"{:.1}\" y=\"{:.2}\" text-anchor=\"end\">{}</text>",
+                x0 - 6.0,
+                sy(t) + 4.0,
+                xml(&tick_label(t, ystep))
+            );
+        }
+        out.push_str("</g>\n");
+        let _ = writeln!(
+            out,
+            "<rect class=\"axes\" x=\"{x0:.1}\" y=\"{y0:.1}\" width=\"{:.1}\" height=\"{:.1}\" \
+             fill=\"none\" stroke=\"#333\" stroke-width=\"1\"/>",
+            x1 - x0,
+            y1 - y0
+        );
+        let _ = writeln!(
+            out,
+            "<text class=\"x-label\" x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\">{}</text>",
+            (x0 + x1) / 2.0,
+            h - 12.0,
+            xml(&self.x_label)
+        );
+        let _ = writeln!(
+            out,
+            "<text class=\"y-label\" x=\"0\" y=\"0\" text-anchor=\"middle\" \
+             transform=\"translate(18 {:.1}) rotate(-90)\">{}</text>",
+            (y0 + y1) / 2.0,
+            xml(&self.y_label)
+        );
+        if range.is_none() {
+            let _ = writeln!(
+                out,
+                "<text class=\"no-data\" x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\" \
+                 fill=\"#888\">no data</text>",
+                (x0 + x1) / 2.0,
+                (y0 + y1) / 2.0
+            );
+        }
+        let colour = |k: usize| PALETTE[k % PALETTE.len()];
+        let dash = |k: usize| {
+            if k >= PALETTE.len() {
+                " stroke-dasharray=\"6 3\""
+            } else {
+                ""
+            }
+        };
+        let _ = writeln!(out, "<g class=\"data\" clip-path=\"url(#plot{id})\">");
+        // Bands under all lines.
+        for (k, s) in self.series.iter().enumerate() {
+            let Some((lo, hi)) = &s.band else { continue };
+            let mut run: Vec<(f64, f64, f64)> = Vec::new();
+            let mut polys = Vec::new();
+            for ((&x, &l), &u) in s.x.iter().zip(lo).zip(hi) {
+                if finite((x, l)) && finite((x, u)) {
+                    run.push((sx(x), sy(l), sy(u)));
+                } else if !run.is_empty() {
+                    polys.push(std::mem::take(&mut run));
+                }
+            }
+            polys.push(run);
+            for p in polys.iter().filter(|p| p.len() >= 2) {
+                let _ = write!(
+                    out,
+                    "<polygon class=\"band\" fill=\"{}\" fill-opacity=\"0.2\" points=\"",
+                    colour(k)
+                );
+                for &(x, _, u) in p.iter() {
+                    let _ = write!(out, "{x:.2},{u:.2} ");
+                }
+                for &(x, l, _) in p.iter().rev() {
+                    let _ = write!(out, "{x:.2},{l:.2} ");
+                }
+                out.push_str("\"/>\n");
+            }
+        }
+        for (k, s) in self.series.iter().enumerate() {
+            let pts =
+                s.x.iter()
+                    .zip(&s.y)
+                    .map(|(&x, &y)| finite((x, y)).then(|| (sx(x), sy(y))));
+            let (d, singles) = path_runs(pts);
+            if !d.is_empty() {
+                let _ = writeln!(
+                    out,
+                    "<path class=\"line\" d=\"{d}\" fill=\"none\" stroke=\"{}\" stroke-width=\"1.8\"{}/>",
+                    colour(k),
+                    dash(k)
+                );
+            }
+            for (x, y) in singles {
+                let _ = writeln!(
+                    out,
+                    "<circle class=\"point\" cx=\"{x:.2}\" cy=\"{y:.2}\" r=\"2.5\" fill=\"{}\"/>",
+                    colour(k)
+                );
+            }
+        }
+        out.push_str("</g>\n");
+        // Legend, top right inside the plot area.
+        let named: Vec<(usize, &Series)> = self
+            .series
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| !s.name.is_empty())
+            .collect();
+        if !named.is_empty() {
+            let longest = named
+                .iter()
+                .map(|(_, s)| s.name.chars().count())
+                .max()
+                .unwrap_or(0);
+            let lw = 40.0 + 6.5 * longest.min(60) as f64;
+            let lh = 8.0 + 16.0 * named.len() as f64;
+            // The plot corner whose legend box would hide the fewest data points.
+            let corners = [
+                (x1 - lw - 8.0, y0 + 8.0),
+                (x0 + 8.0, y0 + 8.0),
+                (x1 - lw - 8.0, y1 - lh - 8.0),
+                (x0 + 8.0, y1 - lh - 8.0),
+            ];
+            let hidden = |&(cx, cy): &(f64, f64)| {
+                let inside = |x: f64, y: f64| {
+                    let (px, py) = (sx(x), sy(y));
+                    px >= cx && px <= cx + lw && py >= cy && py <= cy + lh
+                };
+                self.series
+                    .iter()
+                    .map(|s| {
+                        let line = s.x.iter().zip(&s.y);
+                        let mut k = line
+                            .filter(|(x, y)| finite((**x, **y)) && inside(**x, **y))
+                            .count();
+                        if let Some((lo, hi)) = &s.band {
+                            for b in [lo, hi] {
+                                k +=
+                                    s.x.iter()
+                                        .zip(b)
+                                        .filter(|(x, y)| finite((**x, **y)) && inside(**x, **y))
+                                        .count();
+                            }
+                        }
+                        k
+                    })
+                    .sum::<usize>()
+            };
+            let (lx, ly) = corners
+                .iter()
+                .min_by_key(|c| hidden(c))
+                .copied()
+                .unwrap_or(corners[0]);
+            let _ = writeln!(
+                out,
+                "<g class=\"legend\">\n<rect x=\"{lx:.1}\" y=\"{ly:.1}\" width=\"{lw:.1}\" \
+                 height=\"{lh:.1}\" fill=\"white\" fill-opacity=\"0.85\" stroke=\"#ccc\"/>"
+            );
+            for (row, (k, s)) in named.iter().enumerate() {
+                let y = ly + 14.0 + 16.0 * row as f64;
+                let _ = writeln!(
+                    out,
+                    "<line x1=\"{:.1}\" y1=\"{:.1}\" x2=\"{:.1}\" y2=\"{:.1}\" stroke=\"{}\" \
+                     stroke-width=\"2\"{}/>\n<text x=\"{:.1}\" y=\"{:.1}\" font-size=\"11\">{}</text>",
+                    lx + 6.0,
+                    y - 4.0,
+                    lx + 28.0,
+                    y - 4.0,
+                    colour(*k),
+                    dash(*k),
+                    lx + 34.0,
+                    y,
+                    xml(&s.name)
+                );
+            }
+            out.push_str("</g>\n");
+        }
+    }
+}
+
+/// Several charts in one SVG document, `columns` per row (at least 1), each 640 x 400 px, in
+/// reading order.
+pub fn grid_svg(charts: &[Chart], columns: usize) -> String {
+    let cols = columns.clamp(1, charts.len().max(1));
+    let rows = charts.len().div_ceil(cols).max(1);
+    let (w, h) = (cols as f64 * CHART_W, rows as f64 * CHART_H);
+    let mut out = String::new();
+    svg_open(&mut out, w, h);
+    let _ = writeln!(
+        out,
+        "<rect x=\"0\" y=\"0\" width=\"{w:.0}\" height=\"{h:.0}\" fill=\"white\"/>"
+    );
+    for (k, c) in charts.iter().enumerate() {
+        let (x, y) = ((k % cols) as f64 * CHART_W, (k / cols) as f64 * CHART_H);
+        let _ = writeln!(
+            out,
+            "<g class=\"chart\" transform=\"translate({x:.0} {y:.0})\">"
+        );
+        c.draw(&mut out, k);
+        out.push_str("</g>\n");
+    }
+    out.push_str("</svg>\n");
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tick_labels_are_round() {
+        assert_eq!(tick_label(0.30000000000000004, 0.1), "0.3");
+        assert_eq!(tick_label(-0.0, 0.5), "0.0");
+        assert_eq!(tick_label(-1e-17, 1.0), "0");
+        assert_eq!(tick_label(40.0, 20.0), "40");
+        assert_eq!(tick_label(2e7, 1e7), "2.00e7");
+    }
+
+    #[test]
+    fn xml_escapes() {
+        assert_eq!(xml("a<b & \"c\"\n"), "a&lt;b &amp; &quot;c&quot;\u{fffd}");
+    }
+}

@@ -1,0 +1,489 @@
+//! `sbppo report DIR`: whatever runs of a sweep exist, summarised the way the paper reads
+//! them (§4.3, Figs 4-11), with intervals over seeds and the baselines on the same seeds.
+//!
+//! Writes into `DIR/report/`: `summary.md`; `reward-`, `coverage-` and `energy-` figures
+//! `without-aggregator.svg` / `with-aggregator.svg` (Figs 4-9: the three critic designs as
+//! lines, mean over seeds with a min-max band, averaged over 10 iterations); and
+//! `scene-before-training.svg` / `scene-after-training.svg` (Figs 10-11).
+
+use crate::checkpoint;
+use crate::env::{EnvConfig, EpisodeMetrics};
+use crate::error::{Error, Result};
+use crate::experiment::PLAN_HEADER;
+use crate::fsutil;
+use crate::nn::Arch;
+use crate::policy::{Baseline, Policy, evaluate};
+use crate::ppo::{Checkpoint, Learned, TrainConfig, read_metrics};
+use crate::render::{self, Chart, Series};
+use crate::trace::record_episode;
+use std::collections::BTreeMap;
+use std::fmt::Write;
+use std::path::{Path, PathBuf};
+
+/// Two-sided 95% Student t quantiles for 1..=30 degrees of freedom.
+const T95: [f64; 30] = [
+    12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+    2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
+    2.052, 2.048, 2.045, 2.042,
+];
+
+/// Mean and half-width of the 95% confidence interval of the mean (t distribution); the
+/// half-width is NaN for fewer than two values.
+pub fn mean_ci(xs: &[f64]) -> (f64, f64) {
+    let k = xs.len();
+    if k == 0 {
+        return (f64::NAN, f64::NAN);
+    }
+    let mean = xs.iter().sum::<f64>() / k as f64;
+    if k < 2 {
+        return (mean, f64::NAN);
+    }
+    let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (k - 1) as f64;
+    let t = T95.get(k - 2).copied().unwrap_or(1.96);
+    (mean, t * (var / k as f64).sqrt())
+}
+
+fn fmt_ci((m, h): (f64, f64), digits: usize) -> String {
+    if h.is_nan() {
+        format!("{m:.digits$}")
+    } else {
+        format!("{m:.digits$} ± {h:.digits$}")
+    }
+}
+
+/// One planned run and what its directory holds.
+#[derive(Debug, Clone)]
+struct Run {
+    variant: String,
+    arch: Arch,
+    seed: u64,
+    iterations: u64,
+    dir: PathBuf,
+    state: RunState,
+}
+
+#[derive(Debug, Clone)]
+enum RunState {
+    Missing,
+    Damaged(String),
+    Partial { done: u64, ck: Box<Checkpoint> },
+    Finished { ck: Box<Checkpoint> },
+}
+
+fn read_plan(dir: &Path) -> Result<Vec<Run>> {
+    let path = dir.join("plan.csv");
+    if !path.exists() {
+        return Err(Error::Usage(format!(
+            "{} holds no sweep (no plan.csv)",
+            dir.display()
+        )));
+    }
+    let text = String::from_utf8(fsutil::read_bounded(&path, 64 << 20)?)
+        .map_err(|_| Error::Io(format!("{}: not UTF-8", path.display())))?;
+    let mut lines = text.lines();
+    if lines.next() != Some(PLAN_HEADER) {
+        return Err(Error::Io(format!(
+            "{}: not a plan (unexpected header)",
+            path.display()
+        )));
+    }
+    let mut runs = Vec::new();
+    for (k, line) in lines.enumerate() {
+        let bad = || Error::Io(format!("{}: line {} is malformed", path.display(), k + 2));
+        let c: Vec<&str> = line.split(',').collect();
+        if c.len() != 5 {
+            return Err(bad());
+        }
+        let rel = PathBuf::from(c[4]);
+        if rel.is_absolute()
+            || rel
+                .components()
+                .any(|p| matches!(p, std::path::Component::ParentDir))
+        {
+            return Err(bad());
+        }
+        let mut run = Run {
+            variant: c[0].to_string(),
+            arch: c[1].parse().map_err(|_| bad())?,
+            seed: c[2].parse().map_err(|_| bad())?,
+            iterations: c[3].parse().map_err(|_| bad())?,
+            dir: dir.join(rel),
+            state: RunState::Missing,
+        };
+        let ckp = run.dir.join("checkpoint.bin");
+        if ckp.exists() {
+            run.state = match checkpoint::load::<Checkpoint>(&ckp)
+                .and_then(|ck| ck.model().map(|_| ck))
+            {
+                Err(e) => RunState::Damaged(e.to_string()),
+                Ok(ck) if ck.iteration >= run.iterations => RunState::Finished { ck: Box::new(ck) },
+                Ok(ck) => RunState::Partial {
+                    done: ck.iteration,
+                    ck: Box::new(ck),
+                },
+            };
+        }
+        runs.push(run);
+    }
+    if runs.is_empty() {
+        return Err(Error::Usage(format!("{} plans no runs", path.display())));
+    }
+    Ok(runs)
+}
+
+impl Run {
+    fn checkpoint(&self) -> Option<&Checkpoint> {
+        match &self.state {
+            RunState::Partial { ck, .. } | RunState::Finished { ck } => Some(ck),
+            _ => None,
+        }
+    }
+
+    /// The metrics columns of the rows its checkpoint accounts for.
+    fn metrics(&self) -> Result<BTreeMap<String, Vec<f64>>> {
+        let done = self.checkpoint().map_or(0, |c| c.iteration as usize);
+        Ok(read_metrics(&self.dir.join("metrics.csv"))?
+            .into_iter()
+            .map(|(k, mut v)| {
+                v.truncate(done);
+                (k, v)
+            })
+            .collect())
+    }
+}
+
+/// Per seed, the mean over the final 10% of iterations (at least one) of a column.
+fn final_mean(col: &[f64]) -> f64 {
+    let k = (col.len() / 10).max(1).min(col.len());
+    col[col.len() - k..].iter().sum::<f64>() / k as f64
+}
+
+const METRICS: [(&str, &str, usize); 4] = [
+    ("episode_reward", "reward", 1),
+    ("coverage", "coverage", 4),
+    ("energy", "energy", 3),
+    ("connectivity", "connectivity", 3),
+];
+
+fn metric_of(m: &EpisodeMetrics, name: &str) -> f64 {
+    match name {
+        "reward" => m.reward,
+        "coverage" => m.coverage,
+        "energy" => m.energy,
+        _ => m.connectivity,
+    }
+}
+
+fn eval_mean(
+    cfg: &EnvConfig,
+    seed: u64,
+    episodes: usize,
+    p: &mut dyn Policy,
+) -> Result<EpisodeMetrics> {
+    Ok(crate::policy::mean_metrics(&evaluate(
+        cfg,
+        seed,
+        episodes,
+        p,
+        |_, _| {},
+        |_| {},
+    )?))
+}
+
+/// Writes `DIR/report/`; `episodes` evaluation episodes per policy and seed.
+pub fn write_report(dir: &Path, episodes: usize) -> Result<PathBuf> {
+    let runs = read_plan(dir)?;
+    let out = dir.join("report");
+    std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
+    let mut md = String::new();
+    let _ = writeln!(md, "# sbppo sweep report\n");
+    let finished = runs
+        .iter()
+        .filter(|r| matches!(r.state, RunState::Finished { .. }))
+        .count();
+    let _ = writeln!(md, "{finished} of {} planned runs finished.\n", runs.len());
+    gaps(&runs, &mut md);
+    let mut variants: Vec<&str> = Vec::new();
+    for r in &runs {
+        if !variants.contains(&r.variant.as_str()) {
+            variants.push(&r.variant);
+        }
+    }
+    for v in &variants {
+        let group: Vec<&Run> = runs.iter().filter(|r| r.variant == *v).collect();
+        variant_tables(v, &group, episodes, &mut md)?;
+    }
+    let base: Vec<&Run> = runs.iter().filter(|r| r.variant == "base").collect();
+    figures(&base, &out, &mut md)?;
+    scenes(&base, &out, &mut md)?;
+    wall_times(&runs, &mut md);
+    fsutil::write_atomic(&out.join("summary.md"), md.as_bytes())?;
+    Ok(out)
+}
+
+fn gaps(runs: &[Run], md: &mut String) {
+    let missing: Vec<String> = runs
+        .iter()
+        .filter_map(|r| {
+            let name = format!("{}/{}/seed-{}", r.variant, r.arch, r.seed);
+            match &r.state {
+                RunState::Missing => Some(format!("- {name}: missing")),
+                RunState::Damaged(e) => Some(format!("- {name}: damaged ({e})")),
+                RunState::Partial { done, .. } => Some(format!(
+                    "- {name}: partial ({done} of {} iterations, shown as is)",
+                    r.iterations
+                )),
+                RunState::Finished { .. } => None,
+            }
+        })
+        .collect();
+    if !missing.is_empty() {
+        let _ = writeln!(
+            md,
+            "## Gaps\n\nThese runs are not (fully) there; tables use what exists.\n"
+        );
+        for m in missing {
+            let _ = writeln!(md, "{m}");
+        }
+        let _ = writeln!(md);
+    }
+}
+
+fn variant_tables(variant: &str, group: &[&Run], episodes: usize, md: &mut String) -> Result<()> {
+    let usable: Vec<&&Run> = group.iter().filter(|r| r.checkpoint().is_some()).collect();
+    let Some(first) = usable.first() else {
+        let _ = writeln!(md, "## Variant `{variant}`\n\nNo usable run.\n");
+        return Ok(());
+    };
+    let cfg: TrainConfig = first.checkpoint().expect("usable").config.clone();
+    let env = &cfg.env;
+    let _ = writeln!(
+        md,
+        "## Variant `{variant}`\n\nScenario: connectivity {}, terminals {}, reward {} + {}; routing {} \
+(shared archs), value norm {}; {} iterations planned.\n",
+        env.connectivity,
+        env.terminal_layout,
+        env.individual_reward,
+        env.group_reward,
+        cfg.routing,
+        if cfg.ppo.value_norm { "on" } else { "off" },
+        first.iterations
+    );
+    // Training curves: the final 10% of iterations per seed, then mean and CI over seeds.
+    let _ = writeln!(
+        md,
+        "### Training (mean ± 95% CI over seeds of the last 10% of iterations)\n\n\
+| arch | seeds | reward | coverage | energy | connectivity |\n|---|---|---|---|---|---|"
+    );
+    let mut archs: Vec<Arch> = Vec::new();
+    for r in &usable {
+        if !archs.contains(&r.arch) {
+            archs.push(r.arch);
+        }
+    }
+    for &arch in &archs {
+        let rs: Vec<&&&Run> = usable.iter().filter(|r| r.arch == arch).collect();
+        let mut row = format!("| {arch} | {} |", rs.len());
+        for (col, _, digits) in METRICS {
+            let per_seed: Vec<f64> = rs
+                .iter()
+                .map(|r| {
+                    r.metrics()
+                        .map(|m| m.get(col).map_or(f64::NAN, |c| final_mean(c)))
+                })
+                .collect::<Result<_>>()?;
+            let _ = write!(row, " {} |", fmt_ci(mean_ci(&per_seed), digits));
+        }
+        let _ = writeln!(md, "{row}");
+    }
+    // Evaluation on the same seeds: each run's final policy, and the baselines.
+    let seeds: Vec<u64> = {
+        let mut s: Vec<u64> = usable.iter().map(|r| r.seed).collect();
+        s.sort();
+        s.dedup();
+        s
+    };
+    let _ = writeln!(
+        md,
+        "\n### Evaluation ({episodes} episodes per seed on the runs' seeds; mean ± 95% CI over seeds)\n\n\
+| policy | seeds | reward | coverage | energy | connectivity | coverage - hover (paired) | covers more than hover? |\n\
+|---|---|---|---|---|---|---|---|"
+    );
+    let mut hover_cov: BTreeMap<u64, f64> = BTreeMap::new();
+    let mut baseline_rows = Vec::new();
+    for b in Baseline::ALL {
+        let per: Vec<EpisodeMetrics> = seeds
+            .iter()
+            .map(|&s| eval_mean(env, s, episodes, b.policy(s).as_mut()))
+            .collect::<Result<_>>()?;
+        if b == Baseline::Hover {
+            for (&s, m) in seeds.iter().zip(&per) {
+                hover_cov.insert(s, m.coverage);
+            }
+        }
+        baseline_rows.push((b.to_string(), seeds.clone(), per));
+    }
+    let mut rows = Vec::new();
+    for &arch in &archs {
+        let rs: Vec<&&&Run> = usable.iter().filter(|r| r.arch == arch).collect();
+        let mut per = Vec::new();
+        let mut ss = Vec::new();
+        for r in rs {
+            let mut p = Learned::from_checkpoint(r.checkpoint().expect("usable"), r.seed)?;
+            per.push(eval_mean(env, r.seed, episodes, &mut p)?);
+            ss.push(r.seed);
+        }
+        rows.push((arch.to_string(), ss, per));
+    }
+    rows.extend(baseline_rows);
+    for (name, ss, per) in rows {
+        let mut row = format!("| {name} | {} |", ss.len());
+        for (_, m, digits) in METRICS {
+            let xs: Vec<f64> = per.iter().map(|e| metric_of(e, m)).collect();
+            let _ = write!(row, " {} |", fmt_ci(mean_ci(&xs), digits));
+        }
+        if name == "hover" {
+            let _ = write!(row, " - | - |");
+        } else {
+            let d: Vec<f64> = ss
+                .iter()
+                .zip(&per)
+                .map(|(s, e)| e.coverage - hover_cov[s])
+                .collect();
+            let (m, h) = mean_ci(&d);
+            let verdict = if h.is_nan() {
+                "one seed: no interval"
+            } else if m - h > 0.0 {
+                "yes"
+            } else if m + h < 0.0 {
+                "no, fewer"
+            } else {
+                "not distinguishable"
+            };
+            let _ = write!(row, " {} | {verdict} |", fmt_ci((m, h), 4));
+        }
+        let _ = writeln!(md, "{row}");
+    }
+    let _ = writeln!(md);
+    Ok(())
+}
+
+/// Figs 4-9: per metric, one figure without and one with the graph aggregator; the three
+/// critic designs as lines, mean over seeds with a min-max band, 10-iteration moving average.
+fn figures(base: &[&Run], out: &Path, md: &mut String) -> Result<()> {
+    let groups: [(&str, [Arch; 3]); 2] = [
+        (
+            "without-aggregator",
+            [Arch::MlpIndividual, Arch::MlpGlobal, Arch::MlpShared],
+        ),
+        (
+            "with-aggregator",
+            [Arch::GcnIndividual, Arch::GcnGlobal, Arch::GcnShared],
+        ),
+    ];
+    let _ = writeln!(md, "## Figures\n");
+    for (col, label, _) in &METRICS[..3] {
+        for (name, archs) in &groups {
+            let mut chart = Chart::new(
+                format!("{label} {}", name.replace('-', " ")),
+                "iteration",
+                format!("{label} (10-iteration mean)"),
+            );
+            for arch in archs {
+                let curves: Vec<Vec<f64>> = base
+                    .iter()
+                    .filter(|r| r.arch == *arch && r.checkpoint().is_some())
+                    .map(|r| {
+                        r.metrics()
+                            .map(|m| m.get(*col).cloned().unwrap_or_default())
+                    })
+                    .collect::<Result<_>>()?;
+                let len = curves.iter().map(Vec::len).min().unwrap_or(0);
+                if len == 0 {
+                    continue;
+                }
+                let smooth: Vec<Vec<f64>> = curves
+                    .iter()
+                    .map(|c| render::moving_average(&c[..len], 10))
+                    .collect();
+                let at = |f: fn(f64, f64) -> f64, init: f64| -> Vec<f64> {
+                    (0..len)
+                        .map(|i| smooth.iter().map(|c| c[i]).fold(init, f))
+                        .collect()
+                };
+                let mean: Vec<f64> = (0..len)
+                    .map(|i| smooth.iter().map(|c| c[i]).sum::<f64>() / smooth.len() as f64)
+                    .collect();
+                let x: Vec<f64> = (1..=len).map(|i| i as f64).collect();
+                chart.series.push(
+                    Series::new(format!("{arch} ({} seeds)", curves.len()), x, mean)
+                        .with_band(at(f64::min, f64::INFINITY), at(f64::max, f64::NEG_INFINITY)),
+                );
+            }
+            let file = format!("{label}-{name}.svg");
+            render::write_svg(&out.join(&file), &chart.to_svg())?;
+            let _ = writeln!(md, "- [{file}]({file})");
+        }
+    }
+    let _ = writeln!(md);
+    Ok(())
+}
+
+/// Figs 10-11: one evaluation episode of the paper's method before and after training.
+fn scenes(base: &[&Run], out: &Path, md: &mut String) -> Result<()> {
+    let Some(run) = base
+        .iter()
+        .find(|r| r.arch == Arch::GcnShared && r.checkpoint().is_some())
+    else {
+        let _ = writeln!(md, "No gcn-shared run: no scenes.\n");
+        return Ok(());
+    };
+    let ck = run.checkpoint().expect("checked");
+    let cfg = &ck.config;
+    let mut before = Learned::initial(cfg, run.seed)?;
+    let mut after = Learned::from_checkpoint(ck, run.seed)?;
+    for (file, p, what) in [
+        (
+            "scene-before-training.svg",
+            &mut before as &mut dyn Policy,
+            "untrained",
+        ),
+        ("scene-after-training.svg", &mut after, "trained"),
+    ] {
+        let trace = record_episode(&cfg.env, run.seed, 0, p, &format!("gcn-shared {what}"))?;
+        render::write_svg(&out.join(file), &render::scene_svg(&trace, None)?)?;
+        let _ = writeln!(
+            md,
+            "- [{file}]({file}): gcn-shared seed {}, {what}, evaluation episode 0",
+            run.seed
+        );
+    }
+    let _ = writeln!(md);
+    Ok(())
+}
+
+/// Wall time of each run from its `timing.csv` (kept last: it is the one part that differs
+/// between two otherwise identical sweeps).
+fn wall_times(runs: &[Run], md: &mut String) {
+    let _ = writeln!(
+        md,
+        "## Wall time\n\n| run | iterations | seconds |\n|---|---|---|"
+    );
+    for r in runs.iter().filter(|r| r.checkpoint().is_some()) {
+        let secs = read_metrics(&r.dir.join("timing.csv")).ok().map(|cols| {
+            cols.iter()
+                .filter(|c| c.0 != "iteration")
+                .map(|c| c.1.iter().sum::<f64>())
+                .sum::<f64>()
+        });
+        let done = r.checkpoint().map_or(0, |c| c.iteration);
+        let _ = writeln!(
+            md,
+            "| {}/{}/seed-{} | {done} | {} |",
+            r.variant,
+            r.arch,
+            r.seed,
+            secs.map_or("unknown".into(), |s| format!("{s:.1}"))
+        );
+    }
+}

@@ -1,0 +1,55 @@
+//! Random streams (SPEC 4): every stream is an independent ChaCha8 stream of the one master seed,
+//! told apart by its stream number, so that no stream's draws depend on how many draws another
+//! stream made. Nothing is ever seeded from time or thread scheduling.
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+/// The purpose of a random stream; its discriminant is the ChaCha stream number.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stream {
+    /// Network initialisation (SPEC 2).
+    Init,
+    /// Action sampling of every policy that samples.
+    Actions,
+    /// Minibatch shuffles of the PPO update.
+    Minibatch,
+    /// Placements (terminals and UAVs) of parallel scenario `k`.
+    Scenario(u32),
+}
+
+impl Stream {
+    fn number(self) -> u64 {
+        match self {
+            Stream::Init => 1,
+            Stream::Actions => 2,
+            Stream::Minibatch => 3,
+            Stream::Scenario(k) => 1_000 + u64::from(k),
+        }
+    }
+}
+
+/// The ChaCha8 stream `stream` of `master_seed`.
+pub fn stream(master_seed: u64, stream: Stream) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(master_seed);
+    rng.set_stream(stream.number());
+    rng
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::Rng;
+
+    #[test]
+    fn streams_are_distinct_and_repeatable() {
+        let a = stream(7, Stream::Scenario(0)).next_u64();
+        assert_eq!(a, stream(7, Stream::Scenario(0)).next_u64());
+        assert_ne!(a, stream(7, Stream::Scenario(1)).next_u64());
+        assert_ne!(a, stream(8, Stream::Scenario(0)).next_u64());
+        assert_ne!(
+            stream(7, Stream::Init).next_u64(),
+            stream(7, Stream::Actions).next_u64()
+        );
+    }
+}

@@ -1,0 +1,414 @@
+//! Shared Backbone PPO against SPEC sections 2.1, 3 and 4: routing, determinism, exact resume,
+//! and learning. Small configurations test the logic; run in release mode.
+
+use sbppo::checkpoint;
+use sbppo::env::{EnvConfig, VecEnv};
+use sbppo::nn::{
+    Adam, AdamConfig, Arch, LossConfig, Model, ModelConfig, N_ACTIONS, Owner, Routing, policy_loss,
+    sample, value_loss,
+};
+use sbppo::policy::{Random, evaluate, mean_metrics};
+use sbppo::ppo::{Checkpoint, Learned, PpoConfig, TrainConfig, Trainer, apply_update, train_in};
+use sbppo::rng::{Stream, stream};
+use std::path::{Path, PathBuf};
+
+/// Branch gradients of one real minibatch (2 time steps of env data) for `arch`, and the same
+/// with the actor loss made zero (zero logit gradients through the same backward).
+fn branch_grads(arch: Arch) -> (Model, Vec<f32>, [Vec<f32>; 3]) {
+    let env_cfg = EnvConfig {
+        scenarios: 2,
+        ..EnvConfig::default()
+    };
+    let mut env = VecEnv::new(env_cfg.clone(), 5).unwrap();
+    let mut buf = env.buffers();
+    env.reset(None, &mut buf).unwrap();
+    let model = Model::new(ModelConfig {
+        arch,
+        ..ModelConfig::default()
+    })
+    .unwrap();
+    let params = model
+        .init_params::<f32, _>(&mut stream(5, Stream::Init))
+        .values;
+    let mut ws = sbppo::nn::Workspace::new();
+    let b = 20;
+    let (mut actions, mut logp) = (vec![0usize; b], vec![0f32; b]);
+    let out = model.forward(&params, &mut ws, &buf.obs, &buf.adj, 2);
+    sample(
+        out.logits,
+        &mut stream(5, Stream::Actions),
+        &mut actions,
+        &mut logp,
+    );
+    let adv: Vec<f32> = (0..b).map(|k| ((k * 37 % 11) as f32 - 5.0) / 3.0).collect();
+    let targets = vec![0.5f32; b];
+    let mut dlogits = vec![0f32; N_ACTIONS * b];
+    let mut dvalues = vec![0f32; b];
+    let dl = faer::MatMut::from_column_major_slice_mut(&mut dlogits, N_ACTIONS, b);
+    policy_loss(
+        out.logits,
+        &actions,
+        &logp,
+        &adv,
+        b,
+        &LossConfig::default(),
+        dl,
+    );
+    value_loss(out.values, &targets, b, &mut dvalues);
+    let n = model.n_params();
+    let (mut actor, mut critic, mut zero_actor, mut critic2) =
+        (vec![0f32; n], vec![0f32; n], vec![0f32; n], vec![0f32; n]);
+    let dl = faer::MatRef::from_column_major_slice(&dlogits, N_ACTIONS, b);
+    model.backward(&params, &mut ws, dl, &dvalues, &mut actor, &mut critic);
+    let zeros = vec![0f32; N_ACTIONS * b];
+    let dz = faer::MatRef::from_column_major_slice(&zeros, N_ACTIONS, b);
+    model.backward(
+        &params,
+        &mut ws,
+        dz,
+        &dvalues,
+        &mut zero_actor,
+        &mut critic2,
+    );
+    assert_eq!(critic, critic2);
+    assert!(zero_actor.iter().all(|&g| g == 0.0));
+    (model, params, [actor, critic, zero_actor])
+}
+
+fn one_update(
+    model: &Model,
+    params: &[f32],
+    actor: &[f32],
+    critic: &[f32],
+    routing: Routing,
+) -> Vec<f32> {
+    let n = params.len();
+    let (mut p, mut a, mut c, mut combined) = (
+        params.to_vec(),
+        actor.to_vec(),
+        critic.to_vec(),
+        vec![0f32; n],
+    );
+    let mut adam = Adam::new(n, AdamConfig::default());
+    apply_update(
+        model,
+        routing,
+        0.5,
+        &mut a,
+        &mut c,
+        &mut combined,
+        &mut adam,
+        &mut p,
+    );
+    p
+}
+
+fn tensors_of(model: &Model, owner: Owner) -> Vec<std::ops::Range<usize>> {
+    model
+        .layout()
+        .tensors()
+        .iter()
+        .filter(|t| t.owner == owner)
+        .map(|t| t.range())
+        .collect()
+}
+
+#[test]
+fn critic_routing_leaves_the_shared_backbone_as_a_zero_actor_loss_update_would() {
+    for arch in [Arch::GcnShared, Arch::MlpShared] {
+        let (model, params, [actor, critic, zero_actor]) = branch_grads(arch);
+        let full = one_update(&model, &params, &actor, &critic, Routing::Critic);
+        let zero = one_update(&model, &params, &zero_actor, &critic, Routing::Critic);
+        let shared = tensors_of(&model, Owner::Shared);
+        assert!(!shared.is_empty());
+        for r in &shared {
+            assert_eq!(
+                full[r.clone()],
+                zero[r.clone()],
+                "{arch}: actor loss reached the backbone"
+            );
+            assert_ne!(
+                full[r.clone()],
+                params[r.clone()],
+                "{arch}: the critic did not update it"
+            );
+        }
+        for r in tensors_of(&model, Owner::Actor) {
+            assert_ne!(
+                full[r.clone()],
+                params[r.clone()],
+                "{arch}: actor head did not change"
+            );
+            assert_eq!(zero[r.clone()], params[r.clone()]);
+        }
+    }
+}
+
+#[test]
+fn both_routing_lets_the_actor_loss_reach_the_backbone_and_actor_routing_stops_the_critic() {
+    for arch in [Arch::GcnShared, Arch::MlpShared] {
+        let (model, params, [actor, critic, zero_actor]) = branch_grads(arch);
+        let full = one_update(&model, &params, &actor, &critic, Routing::Both);
+        let zero = one_update(&model, &params, &zero_actor, &critic, Routing::Both);
+        for r in tensors_of(&model, Owner::Shared) {
+            assert_ne!(
+                full[r.clone()],
+                zero[r.clone()],
+                "{arch}: both-routing ignored the actor"
+            );
+        }
+        // Actor routing: the critic loss does not reach the backbone.
+        let zero_critic = vec![0f32; critic.len()];
+        let a = one_update(&model, &params, &actor, &critic, Routing::Actor);
+        let b = one_update(&model, &params, &actor, &zero_critic, Routing::Actor);
+        for r in tensors_of(&model, Owner::Shared) {
+            assert_eq!(a[r.clone()], b[r.clone()]);
+        }
+    }
+}
+
+/// A configuration small enough for logic tests: 2 scenarios of 12 steps, 2 x 2 minibatches.
+fn tiny(seed: u64, arch: Arch, iterations: usize) -> TrainConfig {
+    TrainConfig {
+        seed,
+        arch,
+        env: EnvConfig {
+            scenarios: 2,
+            episode_length: 12,
+            ..EnvConfig::default()
+        },
+        ppo: PpoConfig {
+            iterations,
+            epochs: 2,
+            minibatches: 2,
+            ..PpoConfig::default()
+        },
+        ..TrainConfig::default()
+    }
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("sbppo-ppo-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn bytes(dir: &Path, file: &str) -> Vec<u8> {
+    std::fs::read(dir.join(file)).unwrap()
+}
+
+fn train(dir: &Path, cfg: Option<TrainConfig>, iterations: Option<usize>, threads: usize) {
+    train_in(dir, cfg, iterations, 2, threads, |_, _| true).unwrap();
+}
+
+#[test]
+fn same_seed_gives_identical_files_and_another_seed_differs() {
+    let (a, b, c) = (tmp("det-a"), tmp("det-b"), tmp("det-c"));
+    train(&a, Some(tiny(1, Arch::GcnShared, 3)), None, 2);
+    train(&b, Some(tiny(1, Arch::GcnShared, 3)), None, 2);
+    train(&c, Some(tiny(2, Arch::GcnShared, 3)), None, 2);
+    for f in ["metrics.csv", "checkpoint.bin", "curves.svg"] {
+        assert_eq!(
+            bytes(&a, f),
+            bytes(&b, f),
+            "{f} differs between identical runs"
+        );
+        assert_ne!(
+            bytes(&a, f),
+            bytes(&c, f),
+            "{f} is the same for another seed"
+        );
+    }
+    let metrics = String::from_utf8(bytes(&a, "metrics.csv")).unwrap();
+    assert_eq!(metrics.lines().count(), 4);
+    assert!(
+        metrics.starts_with("iteration,agent_steps,episode_reward,coverage,energy,connectivity,")
+    );
+    assert!(metrics.lines().nth(3).unwrap().starts_with("3,720,"));
+    assert_eq!(
+        String::from_utf8(bytes(&a, "timing.csv"))
+            .unwrap()
+            .lines()
+            .count(),
+        4
+    );
+}
+
+#[test]
+fn the_thread_count_does_not_change_a_bit() {
+    for arch in [Arch::GcnShared, Arch::MlpGlobal] {
+        let (one, two) = (tmp(&format!("t1-{arch}")), tmp(&format!("t2-{arch}")));
+        train(&one, Some(tiny(3, arch, 2)), None, 1);
+        train(&two, Some(tiny(3, arch, 2)), None, 2);
+        assert_eq!(
+            bytes(&one, "checkpoint.bin"),
+            bytes(&two, "checkpoint.bin"),
+            "{arch}"
+        );
+        assert_eq!(
+            bytes(&one, "metrics.csv"),
+            bytes(&two, "metrics.csv"),
+            "{arch}"
+        );
+    }
+}
+
+#[test]
+fn resuming_gives_the_bytes_of_an_uninterrupted_run() {
+    let (whole, split) = (tmp("whole"), tmp("split"));
+    train(&whole, Some(tiny(4, Arch::GcnShared, 6)), None, 2);
+    train(&split, Some(tiny(4, Arch::GcnShared, 3)), None, 2);
+    train(&split, None, Some(6), 2);
+    for f in ["checkpoint.bin", "metrics.csv", "curves.svg"] {
+        assert_eq!(
+            bytes(&whole, f),
+            bytes(&split, f),
+            "{f} differs after resume"
+        );
+    }
+}
+
+#[test]
+fn a_run_killed_between_checkpoints_resumes_from_its_checkpoint() {
+    let (whole, killed) = (tmp("kwhole"), tmp("killed"));
+    train(&whole, Some(tiny(6, Arch::MlpShared, 4)), None, 2);
+    // A run killed after writing iteration 3's row and part of a row of 4, while its last
+    // checkpoint is from iteration 2: the rows of 3 and 4 must be redone, not kept.
+    train(&killed, Some(tiny(6, Arch::MlpShared, 3)), None, 2);
+    let two = tmp("two");
+    train(&two, Some(tiny(6, Arch::MlpShared, 2)), None, 2);
+    let ck: Checkpoint = checkpoint::load(&two.join("checkpoint.bin")).unwrap();
+    assert_eq!(ck.iteration, 2);
+    std::fs::copy(two.join("checkpoint.bin"), killed.join("checkpoint.bin")).unwrap();
+    let mut m = std::fs::OpenOptions::new()
+        .append(true)
+        .open(killed.join("metrics.csv"))
+        .unwrap();
+    std::io::Write::write_all(&mut m, b"4,960,12.5,0.1").unwrap();
+    train(&killed, None, Some(4), 2);
+    assert_eq!(bytes(&whole, "metrics.csv"), bytes(&killed, "metrics.csv"));
+    assert_eq!(
+        bytes(&whole, "checkpoint.bin"),
+        bytes(&killed, "checkpoint.bin")
+    );
+}
+
+#[test]
+fn a_directory_holding_a_run_is_never_overwritten() {
+    let d = tmp("refuse");
+    train(&d, Some(tiny(7, Arch::MlpIndividual, 2)), None, 1);
+    let before = bytes(&d, "checkpoint.bin");
+    let e = train_in(
+        &d,
+        Some(tiny(7, Arch::MlpIndividual, 2)),
+        None,
+        2,
+        1,
+        |_, _| true,
+    )
+    .unwrap_err();
+    assert!(
+        e.to_string().contains("already holds a finished run"),
+        "{e}"
+    );
+    train(&d, None, Some(3), 1);
+    let e = train_in(&d, None, Some(2), 2, 1, |_, _| true).unwrap_err();
+    assert!(e.to_string().contains("below the 3 iterations"), "{e}");
+    assert_ne!(before, bytes(&d, "checkpoint.bin"));
+    let stopped = tmp("stopped");
+    train(&stopped, Some(tiny(7, Arch::MlpIndividual, 1)), None, 1);
+    std::fs::write(stopped.join("checkpoint.bin"), b"garbage").unwrap();
+    let e = train_in(&stopped, None, None, 2, 1, |_, _| true)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("not an sbppo checkpoint") && !e.contains('\n'),
+        "{e}"
+    );
+}
+
+#[test]
+fn every_architecture_trains_an_iteration_with_finite_losses() {
+    for arch in Arch::ALL {
+        let mut t = Trainer::new(tiny(8, arch, 1)).unwrap();
+        let log = t.iterate().unwrap();
+        for v in [
+            log.policy_loss,
+            log.value_loss,
+            log.entropy,
+            log.approx_kl,
+            log.episode.reward,
+        ] {
+            assert!(v.is_finite(), "{arch}: {log:?}");
+        }
+        assert!(
+            log.entropy > 2.7,
+            "{arch}: a fresh policy is near uniform, entropy {}",
+            log.entropy
+        );
+    }
+}
+
+#[test]
+fn invalid_training_configs_name_the_field() {
+    let field = |f: fn(&mut TrainConfig)| {
+        let mut c = TrainConfig::default();
+        f(&mut c);
+        match Trainer::new(c) {
+            Err(sbppo::Error::Config { field, .. }) => field,
+            Err(e) => panic!("unexpected {e}"),
+            Ok(_) => panic!("accepted"),
+        }
+    };
+    assert_eq!(field(|c| c.ppo.iterations = 0), "ppo.iterations");
+    assert_eq!(field(|c| c.ppo.epochs = 0), "ppo.epochs");
+    assert_eq!(field(|c| c.ppo.minibatches = 0), "ppo.minibatches");
+    assert_eq!(field(|c| c.ppo.minibatches = 501), "ppo.minibatches");
+    assert_eq!(field(|c| c.ppo.gamma = 1.5), "ppo.gamma");
+    assert_eq!(field(|c| c.ppo.adam.lr = 0.0), "ppo.adam.lr");
+    assert_eq!(field(|c| c.alpha = -0.5), "alpha");
+    assert_eq!(field(|c| c.env.n_uavs = 0), "env.n_uavs");
+}
+
+/// Learning (about 20 s in release): the paper's method, briefly trained with the paper's
+/// defaults, beats the random policy on episode reward by at least 100 (random scores about
+/// 320 per episode, SPEC 1.3) on held-out evaluation seeds, and its entropy falls by at least
+/// 0.3 nats from the uniform policy's 2.83, for two training seeds.
+#[test]
+fn gcn_shared_learns_to_beat_random_and_its_entropy_falls() {
+    for seed in [11u64, 12] {
+        let cfg = TrainConfig {
+            seed,
+            ..TrainConfig::default()
+        };
+        let mut t = Trainer::new(cfg.clone()).unwrap();
+        let first = t.iterate().unwrap().entropy;
+        let mut last = first;
+        for _ in 1..40 {
+            last = t.iterate().unwrap().entropy;
+        }
+        let eval_seed = 1_000 + seed;
+        let mut learned = Learned::from_checkpoint(&t.checkpoint(), eval_seed).unwrap();
+        let l = mean_metrics(
+            &evaluate(&cfg.env, eval_seed, 10, &mut learned, |_, _| {}, |_| {}).unwrap(),
+        );
+        let r = mean_metrics(
+            &evaluate(
+                &cfg.env,
+                eval_seed,
+                10,
+                &mut Random::new(eval_seed),
+                |_, _| {},
+                |_| {},
+            )
+            .unwrap(),
+        );
+        assert!(
+            l.reward > r.reward + 100.0,
+            "seed {seed}: learned {} vs random {}",
+            l.reward,
+            r.reward
+        );
+        assert!(last < first - 0.3, "seed {seed}: entropy {first} -> {last}");
+    }
+}
