@@ -2,6 +2,7 @@
 //! column per sample) and its gradients. The value head is the critic head [`super::Mlp`]
 //! `Linear(128,128)-tanh-Linear(128,1)`, whose single output row holds the values.
 
+use faer::prelude::ReborrowMut;
 use faer::{MatMut, MatRef};
 use rand::{Rng, RngExt};
 
@@ -46,8 +47,6 @@ pub fn log_softmax<T: Scalar>(logits: MatRef<'_, T>, mut out: MatMut<'_, T>) {
         log_softmax_col(col(logits, j), col_mut(out.rb_mut(), j));
     }
 }
-
-use faer::prelude::ReborrowMut;
 
 /// Log-probability and entropy of one column: `(log p_a, H = -sum p ln p)`, with the
 /// log-probabilities left in `lp`.

@@ -4,6 +4,7 @@
 //! They use only IEEE `+ - * /` and comparisons, never a fused multiply-add, so the result is the
 //! same bits whichever version runs.
 
+use faer::prelude::ReborrowMut;
 use faer::{MatMut, MatRef};
 
 use super::layers::Act;
@@ -25,8 +26,6 @@ fn col_ref<'a, T: Scalar>(m: MatRef<'a, T>, j: usize) -> &'a [T] {
         .expect("nn: activations must have unit row stride")
         .as_slice()
 }
-
-use faer::prelude::ReborrowMut;
 
 #[inline(always)]
 fn bias_act_impl<T: Scalar>(mut y: MatMut<'_, T>, bias: &[T], act: Act) {

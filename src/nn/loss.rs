@@ -6,6 +6,7 @@
 
 use std::ops::{Add, AddAssign};
 
+use faer::prelude::ReborrowMut;
 use faer::{MatMut, MatRef};
 use serde::{Deserialize, Serialize};
 
@@ -142,8 +143,6 @@ pub fn policy_loss<T: Scalar>(
     st.actor_loss = st.policy_loss - cfg.entropy_coef * st.entropy;
     st
 }
-
-use faer::prelude::ReborrowMut;
 
 /// The critic-branch loss `0.5 * mean((v - target)^2)` (SPEC 3: "0.5 MSE", no value clipping)
 /// over `denom`, with `dvalues = (v - target) / denom` (overwritten). Returns the loss.

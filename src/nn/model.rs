@@ -4,7 +4,7 @@
 use std::fmt;
 use std::str::FromStr;
 
-use faer::{MatRef, Par};
+use faer::MatRef;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -619,7 +619,4 @@ impl Model {
         };
         (af + hf + cf + tf, ab + hb + cb + tb)
     }
-
-    /// The parallelism every product of this module uses.
-    pub const PAR: Par = Par::Seq;
 }

@@ -1,0 +1,110 @@
+//! Shared test helpers: environment batches (observations and adjacency from fixed seeds) and
+//! finite-difference utilities.
+//!
+//! The environment inputs come from the project's environment, `sbppo::env` (`EnvConfig`,
+//! `Scenario::new(cfg, rng)`, `reset`, `write_observations`, `write_adjacency`, `step`,
+//! `Connectivity::None`), with fixed seeds: scenario stream `Scenario(0)` and action stream
+//! `Actions` of the seed. (This file was first written against a stand-in with the same API;
+//! the switch to the real environment touched this file only.)
+
+#![allow(dead_code, clippy::field_reassign_with_default)]
+
+pub mod fd;
+
+use rand::RngExt;
+use sbppo::rng::{Stream, stream};
+
+pub use sbppo::env;
+
+use env::{Connectivity, EnvConfig, Scenario};
+
+/// Observations (`steps * n * obs_dim`, sample-major, step-major) and adjacency
+/// (`steps * n * n`) of the first `steps` states of an episode of scenario 0 of `seed` under
+/// `cfg`, with uniformly random actions from the seed's action stream.
+pub fn batch_with(cfg: &EnvConfig, seed: u64, steps: usize) -> (Vec<f64>, Vec<f64>) {
+    assert!(
+        steps <= cfg.episode_length + 1,
+        "an episode has episode_length + 1 states"
+    );
+    let n = cfg.n_uavs;
+    let d = cfg.obs_dim();
+    let mut sc = Scenario::new(cfg.clone(), stream(seed, Stream::Scenario(0))).expect("scenario");
+    sc.reset().expect("reset");
+    let mut act_rng = stream(seed, Stream::Actions);
+    let mut obs = vec![0f32; steps * n * d];
+    let mut adj = vec![0f32; steps * n * n];
+    let mut rewards = vec![0f64; n];
+    for t in 0..steps {
+        sc.write_observations(&mut obs[t * n * d..(t + 1) * n * d]);
+        sc.write_adjacency(&mut adj[t * n * n..(t + 1) * n * n]);
+        if t + 1 < steps {
+            let actions: Vec<usize> = (0..n).map(|_| act_rng.random_range(0..17usize)).collect();
+            sc.step(&actions, &mut rewards).expect("step");
+        }
+    }
+    (to_f64(&obs), to_f64(&adj))
+}
+
+/// [`batch_with`] under the default configuration.
+pub fn env_batch(seed: u64, steps: usize) -> (Vec<f64>, Vec<f64>) {
+    batch_with(&EnvConfig::default(), seed, steps)
+}
+
+/// A batch in which some step has an isolated agent (its adjacency row is the diagonal alone):
+/// random actions with `Connectivity::None`, seeds searched in order from 0. Returns
+/// `(obs, adj, seed, step index in the batch, agent)`; the isolated step is the last one.
+pub fn isolated_agent_batch(steps: usize) -> (Vec<f64>, Vec<f64>, u64, usize, usize) {
+    let mut cfg = EnvConfig::default();
+    cfg.connectivity = Connectivity::None;
+    let n = cfg.n_uavs;
+    let d = cfg.obs_dim();
+    for seed in 0..1_000u64 {
+        let mut sc =
+            Scenario::new(cfg.clone(), stream(seed, Stream::Scenario(0))).expect("scenario");
+        sc.reset().expect("reset");
+        let mut act_rng = stream(seed, Stream::Actions);
+        let mut hist_obs: Vec<Vec<f32>> = Vec::new();
+        let mut hist_adj: Vec<Vec<f32>> = Vec::new();
+        let mut rewards = vec![0f64; n];
+        for t in 0..=cfg.episode_length {
+            let mut o = vec![0f32; n * d];
+            let mut a = vec![0f32; n * n];
+            sc.write_observations(&mut o);
+            sc.write_adjacency(&mut a);
+            hist_obs.push(o);
+            hist_adj.push(a.clone());
+            let isolated = (0..n).find(|&i| (0..n).all(|j| (a[i * n + j] != 0.0) == (i == j)));
+            if let (Some(agent), true) = (isolated, hist_obs.len() >= steps) {
+                let k = hist_obs.len();
+                let obs: Vec<f32> = hist_obs[k - steps..].concat();
+                let adj: Vec<f32> = hist_adj[k - steps..].concat();
+                return (to_f64(&obs), to_f64(&adj), seed, steps - 1, agent);
+            }
+            if t == cfg.episode_length {
+                break;
+            }
+            let actions: Vec<usize> = (0..n).map(|_| act_rng.random_range(0..17usize)).collect();
+            sc.step(&actions, &mut rewards).expect("step");
+        }
+    }
+    panic!("no isolated agent found in 1000 seeds");
+}
+
+/// A batch of a fully connected swarm (comm range larger than the map diagonal).
+pub fn fully_connected_batch(seed: u64, steps: usize) -> (Vec<f64>, Vec<f64>) {
+    let mut cfg = EnvConfig::default();
+    cfg.comm_range = 1_000.0;
+    let (obs, adj) = batch_with(&cfg, seed, steps);
+    assert!(adj.iter().all(|&a| a == 1.0), "not fully connected");
+    (obs, adj)
+}
+
+/// Agents per step and observation length of the default environment.
+pub fn env_dims() -> (usize, usize) {
+    let cfg = EnvConfig::default();
+    (cfg.n_uavs, cfg.obs_dim())
+}
+
+pub fn to_f64(xs: &[f32]) -> Vec<f64> {
+    xs.iter().map(|&x| f64::from(x)).collect()
+}

@@ -1,0 +1,192 @@
+//! The sweep of issue 5 on a tiny configuration: interruption and restart, shards, and reports
+//! of partial or damaged sweeps.
+
+use sbppo::env::EnvConfig;
+use sbppo::experiment::{Ablation, Outcome, Shard, plan, run_sweep, write_plan};
+use sbppo::nn::Arch;
+use sbppo::ppo::{PpoConfig, TrainConfig};
+use sbppo::report::{mean_ci, write_report};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+fn base() -> TrainConfig {
+    TrainConfig {
+        env: EnvConfig {
+            scenarios: 2,
+            episode_length: 10,
+            ..EnvConfig::default()
+        },
+        ppo: PpoConfig {
+            iterations: 4,
+            epochs: 1,
+            minibatches: 2,
+            ..PpoConfig::default()
+        },
+        ..TrainConfig::default()
+    }
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("sbppo-exp-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+const ARCHS: [Arch; 2] = [Arch::GcnShared, Arch::MlpIndividual];
+
+/// Every file of a sweep except the wall times, by relative path.
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                if p.file_name().unwrap() != "report" {
+                    stack.push(p);
+                }
+            } else if p.file_name().unwrap() != "timing.csv" {
+                out.push((
+                    p.strip_prefix(dir).unwrap().display().to_string(),
+                    std::fs::read(&p).unwrap(),
+                ));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+fn sweep(dir: &Path, workers: usize, stop_after: usize) -> Vec<Outcome> {
+    let runs = plan(&base(), &ARCHS, 2, &[]);
+    write_plan(dir, &runs).unwrap();
+    let seen = AtomicUsize::new(0);
+    run_sweep(dir, &runs, workers, 2, &|_, _| {
+        seen.fetch_add(1, Ordering::SeqCst) + 1 < stop_after
+    })
+}
+
+/// The summary without its last section, the wall times, which differ between any two sweeps.
+fn summary(dir: &Path) -> String {
+    let text = std::fs::read_to_string(write_report(dir, 2).unwrap().join("summary.md")).unwrap();
+    text[..text.find("## Wall time").unwrap()].to_string()
+}
+
+#[test]
+fn an_interrupted_and_restarted_sweep_ends_with_the_files_of_an_uninterrupted_one() {
+    let (whole, broken) = (tmp("whole"), tmp("broken"));
+    assert!(
+        sweep(&whole, 2, usize::MAX)
+            .iter()
+            .all(|o| *o == Outcome::Trained)
+    );
+    // Stop after 7 iterations in all (mid-way through the second run), then restart.
+    let first = sweep(&broken, 1, 7);
+    assert!(first.contains(&Outcome::Stopped), "{first:?}");
+    let second = sweep(&broken, 2, usize::MAX);
+    assert_eq!(second[0], Outcome::Skipped);
+    assert!(
+        second[1..].iter().all(|o| *o == Outcome::Trained),
+        "{second:?}"
+    );
+    assert_eq!(files(&whole), files(&broken));
+    // A third pass has nothing left to do.
+    assert!(
+        sweep(&broken, 2, usize::MAX)
+            .iter()
+            .all(|o| *o == Outcome::Skipped)
+    );
+}
+
+#[test]
+fn two_shards_then_report_give_the_summary_of_one_process() {
+    let (one, sharded) = (tmp("one"), tmp("sharded"));
+    sweep(&one, 2, usize::MAX);
+    let runs = plan(&base(), &ARCHS, 2, &[]);
+    write_plan(&sharded, &runs).unwrap();
+    for index in 1..=2 {
+        let r = Shard { index, count: 2 }.range(runs.len());
+        let out = run_sweep(&sharded, &runs[r], 1, 2, &|_, _| true);
+        assert_eq!(out.len(), 2);
+    }
+    assert_eq!(files(&one), files(&sharded));
+    assert_eq!(summary(&one), summary(&sharded));
+}
+
+#[test]
+fn shards_cover_the_run_list_exactly_once() {
+    for len in [0, 1, 5, 12, 37] {
+        for count in 1..=6 {
+            let mut seen = vec![0; len];
+            for index in 1..=count {
+                for k in (Shard { index, count }).range(len) {
+                    seen[k] += 1;
+                }
+            }
+            assert!(seen.iter().all(|&s| s == 1), "len {len} count {count}");
+        }
+    }
+    assert!(
+        "2/1".parse::<Shard>().is_err()
+            && "0/3".parse::<Shard>().is_err()
+            && "x".parse::<Shard>().is_err()
+    );
+}
+
+#[test]
+fn a_partial_or_damaged_sweep_is_reported_with_its_gaps() {
+    let d = tmp("partial");
+    let runs = plan(&base(), &ARCHS, 2, &[Ablation::Routing]);
+    assert_eq!(runs.len(), 8);
+    assert!(runs[4].dir.starts_with("routing-both"));
+    write_plan(&d, &runs).unwrap();
+    // Only the first run, and a damaged checkpoint for the second.
+    run_sweep(&d, &runs[..1], 1, 2, &|_, _| true);
+    let second = d.join(&runs[1].dir);
+    std::fs::create_dir_all(&second).unwrap();
+    std::fs::write(second.join("checkpoint.bin"), b"not a checkpoint").unwrap();
+    let text = std::fs::read_to_string(write_report(&d, 1).unwrap().join("summary.md")).unwrap();
+    assert!(text.contains("1 of 8 planned runs finished"), "{text}");
+    assert!(text.contains("base/gcn-shared/seed-1: damaged"), "{text}");
+    assert!(
+        text.contains("base/mlp-individual/seed-0: missing"),
+        "{text}"
+    );
+    assert!(
+        text.contains("routing-both/gcn-shared/seed-0: missing"),
+        "{text}"
+    );
+    assert!(text.contains("| gcn-shared | 1 |"), "{text}");
+    assert!(d.join("report/coverage-with-aggregator.svg").exists());
+    assert!(d.join("report/scene-after-training.svg").exists());
+}
+
+#[test]
+fn a_sweep_refuses_a_directory_planned_otherwise_and_a_run_with_other_settings() {
+    let d = tmp("mixed");
+    let runs = plan(&base(), &ARCHS, 1, &[]);
+    write_plan(&d, &runs).unwrap();
+    let other = plan(&base(), &ARCHS, 2, &[]);
+    assert!(
+        write_plan(&d, &other)
+            .unwrap_err()
+            .to_string()
+            .contains("planned with other settings")
+    );
+    run_sweep(&d, &runs[..1], 1, 2, &|_, _| false);
+    let mut changed = runs.clone();
+    changed[0].config.ppo.epochs = 3;
+    let out = run_sweep(&d, &changed[..1], 1, 2, &|_, _| true);
+    assert!(
+        matches!(&out[0], Outcome::Failed(e) if e.contains("other settings")),
+        "{out:?}"
+    );
+}
+
+#[test]
+fn confidence_intervals_use_the_t_distribution() {
+    let (m, h) = mean_ci(&[1.0, 2.0, 3.0]);
+    // sd 1, n 3: 4.303 / sqrt 3.
+    assert!((m - 2.0).abs() < 1e-12 && (h - 4.303 / 3f64.sqrt()).abs() < 1e-12);
+    assert!(mean_ci(&[5.0]).1.is_nan());
+}

@@ -1,0 +1,384 @@
+//! The categorical head, the PPO losses and their gradients (f64 finite differences).
+//! Error measure: `rel = |a - n| / max(|a| + |n|, floor)`, five-point central differences
+//! with step h; each test states h, floor and tolerance.
+
+mod common;
+
+use common::fd;
+use faer::{Mat, MatRef};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use sbppo::nn::{
+    LossConfig, N_ACTIONS, entropy, log_prob, log_softmax, logp_entropy_backward, policy_loss,
+    sample, value_loss,
+};
+
+const K: usize = N_ACTIONS;
+
+fn flat(m: MatRef<'_, f64>) -> Vec<f64> {
+    (0..m.ncols())
+        .flat_map(|j| (0..m.nrows()).map(move |i| m[(i, j)]))
+        .collect()
+}
+
+#[test]
+fn log_softmax_is_stable_and_normalised() {
+    // sum_k exp(log p_k) = 1 within 1e-12 for moderate and +-1000-shifted logits (the shift
+    // costs ulp(1000) ~ 1e-13 per entry); no NaN / inf.
+    let mut z = fd::uniform(1, K * 3, -3.0, 3.0);
+    for v in &mut z[K..2 * K] {
+        *v += 1000.0;
+    }
+    for v in &mut z[2 * K..] {
+        *v -= 1000.0;
+    }
+    let zm = MatRef::from_column_major_slice(&z, K, 3);
+    let mut lp = Mat::<f64>::zeros(K, 3);
+    log_softmax(zm, lp.as_mut());
+    for j in 0..3 {
+        let s: f64 = (0..K).map(|k| lp[(k, j)].exp()).sum();
+        assert!((s - 1.0).abs() <= 1e-12, "column {j}: sum {s}");
+        assert!((0..K).all(|k| lp[(k, j)].is_finite()));
+    }
+    // The shifted columns have the same log-probabilities as the unshifted one, to 1e-12.
+    for k in 0..K {
+        assert!(
+            (lp[(k, 0)] - (z[k] - z[..K].iter().map(|v| v.exp()).sum::<f64>().ln())).abs() < 1e-12
+        );
+    }
+    let mut h = vec![0.0; 3];
+    entropy(zm, &mut h);
+    assert!(
+        h.iter()
+            .all(|v| v.is_finite() && *v > 0.0 && *v <= (K as f64).ln() + 1e-12)
+    );
+}
+
+#[test]
+fn log_prob_and_entropy_fd() {
+    // L = sum_j (w_j log p_j(a_j) + v_j H_j) w.r.t. every logit of 30 columns;
+    // h = 1e-4, floor 1e-8, tolerance 1e-6.
+    let b = 30;
+    let mut z = fd::uniform(2, K * b, -3.0, 3.0);
+    let actions: Vec<usize> = fd::coords(3, 1000, b).iter().map(|c| c % K).collect();
+    let w = fd::uniform(4, b, -1.0, 1.0);
+    let v = fd::uniform(5, b, -1.0, 1.0);
+    let mut g = Mat::<f64>::zeros(K, b);
+    logp_entropy_backward(
+        MatRef::from_column_major_slice(&z, K, b),
+        &actions,
+        &w,
+        &v,
+        g.as_mut(),
+    );
+    let g = flat(g.as_ref());
+    let mut f = |z: &[f64]| {
+        let zm = MatRef::from_column_major_slice(z, K, b);
+        let (mut lp, mut h) = (vec![0.0; b], vec![0.0; b]);
+        log_prob(zm, &actions, &mut lp);
+        entropy(zm, &mut h);
+        fd::sum((0..b).map(|j| w[j] * lp[j] + v[j] * h[j]))
+    };
+    fd::check(
+        "log-prob + entropy",
+        &mut f,
+        &mut z,
+        &g,
+        0..K * b,
+        1e-4,
+        1e-8,
+        1e-6,
+    );
+    // log-prob alone and entropy alone.
+    let zeros = vec![0.0; b];
+    for (name, wl, we) in [("log-prob", &w, &zeros), ("entropy", &zeros, &v)] {
+        let mut g = Mat::<f64>::zeros(K, b);
+        logp_entropy_backward(
+            MatRef::from_column_major_slice(&z, K, b),
+            &actions,
+            wl,
+            we,
+            g.as_mut(),
+        );
+        let g = flat(g.as_ref());
+        let mut f = |z: &[f64]| {
+            let zm = MatRef::from_column_major_slice(z, K, b);
+            let (mut lp, mut h) = (vec![0.0; b], vec![0.0; b]);
+            log_prob(zm, &actions, &mut lp);
+            entropy(zm, &mut h);
+            fd::sum((0..b).map(|j| wl[j] * lp[j] + we[j] * h[j]))
+        };
+        fd::check(name, &mut f, &mut z, &g, 0..K * b, 1e-4, 1e-8, 1e-6);
+    }
+}
+
+/// Logits, actions and `logp_old` such that `r_j = exp(logp_new - logp_old)` equals `ratios[j]`.
+fn surrogate_case(seed: u64, ratios: &[f64]) -> (Vec<f64>, Vec<usize>, Vec<f64>) {
+    let b = ratios.len();
+    let z = fd::uniform(seed, K * b, -2.0, 2.0);
+    let actions: Vec<usize> = (0..b).map(|j| (j * 7 + seed as usize) % K).collect();
+    let mut lp = vec![0.0; b];
+    log_prob(MatRef::from_column_major_slice(&z, K, b), &actions, &mut lp);
+    let old: Vec<f64> = lp.iter().zip(ratios).map(|(l, r)| l - r.ln()).collect();
+    (z, actions, old)
+}
+
+#[test]
+fn clipped_surrogate_fd_all_regions() {
+    // Five regions (eps = 0.2), 8 columns each, denominators larger than the chunk (32 = 4x):
+    //   r = 0.5 with A > 0 (unclipped term is the min: gradient flows),
+    //   r = 0.5 with A < 0 (clipped: only the entropy gradient),
+    //   r = 1.5 with A > 0 (clipped), r = 1.5 with A < 0 (unclipped),
+    //   r in {0.9, 1.1} inside the range with A of both signs (unclipped).
+    // A step of 2h = 2e-4 on a logit moves r by at most 2e-4 r, far from 0.8 / 1.2.
+    // h = 1e-4, floor 1e-8, tolerance 1e-6. Statistics checked against direct formulas (1e-14).
+    let cfg = LossConfig::default();
+    let cases: [(&str, f64, f64, bool); 6] = [
+        ("r<1-eps, A>0", 0.5, 1.0, true),
+        ("r<1-eps, A<0", 0.5, -1.0, false),
+        ("r>1+eps, A>0", 1.5, 1.0, false),
+        ("r>1+eps, A<0", 1.5, -1.0, true),
+        ("inside r=0.9, A mixed", 0.9, 0.0, true),
+        ("inside r=1.1, A mixed", 1.1, 0.0, true),
+    ];
+    let b = 8;
+    let denom = 4 * b;
+    for (ci, (name, r, sign, flows)) in cases.into_iter().enumerate() {
+        let ratios = vec![r; b];
+        let (mut z, actions, old) = surrogate_case(10 + ci as u64, &ratios);
+        let adv: Vec<f64> = fd::uniform(20 + ci as u64, b, 0.2, 2.0)
+            .iter()
+            .enumerate()
+            .map(|(j, a)| {
+                if sign == 0.0 {
+                    if j % 2 == 0 { *a } else { -*a }
+                } else {
+                    sign * a
+                }
+            })
+            .collect();
+        let mut g = Mat::<f64>::zeros(K, b);
+        let st = policy_loss(
+            MatRef::from_column_major_slice(&z, K, b),
+            &actions,
+            &old,
+            &adv,
+            denom,
+            &cfg,
+            g.as_mut(),
+        );
+        let g = flat(g.as_ref());
+        // Statistics by the formulas.
+        let lo = 1.0 - cfg.clip_eps;
+        let hi = 1.0 + cfg.clip_eps;
+        let mut h = vec![0.0; b];
+        entropy(MatRef::from_column_major_slice(&z, K, b), &mut h);
+        let pl: f64 = (0..b)
+            .map(|j| -(r * adv[j]).min(r.clamp(lo, hi) * adv[j]))
+            .sum::<f64>()
+            / denom as f64;
+        let ent: f64 = h.iter().sum::<f64>() / denom as f64;
+        let kl = b as f64 * ((r - 1.0) - r.ln()) / denom as f64;
+        let cf = if (r - 1.0).abs() > cfg.clip_eps {
+            b as f64 / denom as f64
+        } else {
+            0.0
+        };
+        assert!(
+            (st.policy_loss - pl).abs() <= 1e-14,
+            "{name}: policy loss {} vs {pl}",
+            st.policy_loss
+        );
+        assert!((st.entropy - ent).abs() <= 1e-14, "{name}: entropy");
+        assert!(
+            (st.approx_kl - kl).abs() <= 1e-14,
+            "{name}: approx kl {} vs {kl}",
+            st.approx_kl
+        );
+        assert!((st.clip_frac - cf).abs() <= 1e-15, "{name}: clip frac");
+        assert!((st.actor_loss - (pl - cfg.entropy_coef * ent)).abs() <= 1e-14);
+        // Gradient: the entropy part alone when clipped, more when the surrogate flows.
+        let mut ge = Mat::<f64>::zeros(K, b);
+        let w_ent = vec![-cfg.entropy_coef / denom as f64; b];
+        logp_entropy_backward(
+            MatRef::from_column_major_slice(&z, K, b),
+            &actions,
+            &vec![0.0; b],
+            &w_ent,
+            ge.as_mut(),
+        );
+        let diff = g
+            .iter()
+            .zip(flat(ge.as_ref()))
+            .map(|(a, e)| (a - e).abs())
+            .fold(0.0, f64::max);
+        if flows {
+            assert!(diff > 1e-4, "{name}: the surrogate gradient should flow");
+        } else {
+            assert!(
+                diff <= 1e-16,
+                "{name}: clipped samples must only carry the entropy gradient ({diff:e})"
+            );
+        }
+        let mut f = |z: &[f64]| {
+            let mut scratch = Mat::<f64>::zeros(K, b);
+            policy_loss(
+                MatRef::from_column_major_slice(z, K, b),
+                &actions,
+                &old,
+                &adv,
+                denom,
+                &cfg,
+                scratch.as_mut(),
+            )
+            .actor_loss
+        };
+        fd::check(
+            &format!("surrogate {name}"),
+            &mut f,
+            &mut z,
+            &g,
+            0..K * b,
+            1e-4,
+            1e-8,
+            1e-6,
+        );
+    }
+}
+
+#[test]
+fn loss_chunks_add_up() {
+    // Two chunks with the full denominator give the full batch's statistics (to 1e-15) and
+    // exactly the same per-column gradients.
+    let cfg = LossConfig::default();
+    let b = 40;
+    let ratios: Vec<f64> = fd::uniform(30, b, 0.6, 1.4);
+    let (z, actions, old) = surrogate_case(31, &ratios);
+    let adv = fd::uniform(32, b, -2.0, 2.0);
+    let zm = MatRef::from_column_major_slice(&z, K, b);
+    let mut g = Mat::<f64>::zeros(K, b);
+    let full = policy_loss(zm, &actions, &old, &adv, b, &cfg, g.as_mut());
+    let mut g1 = Mat::<f64>::zeros(K, 15);
+    let mut g2 = Mat::<f64>::zeros(K, 25);
+    let s1 = policy_loss(
+        zm.subcols(0, 15),
+        &actions[..15],
+        &old[..15],
+        &adv[..15],
+        b,
+        &cfg,
+        g1.as_mut(),
+    );
+    let s2 = policy_loss(
+        zm.subcols(15, 25),
+        &actions[15..],
+        &old[15..],
+        &adv[15..],
+        b,
+        &cfg,
+        g2.as_mut(),
+    );
+    let sum = s1 + s2;
+    for (a, c) in [
+        (full.policy_loss, sum.policy_loss),
+        (full.entropy, sum.entropy),
+        (full.approx_kl, sum.approx_kl),
+        (full.clip_frac, sum.clip_frac),
+        (full.actor_loss, sum.actor_loss),
+    ] {
+        assert!((a - c).abs() <= 1e-15, "{a} vs {c}");
+    }
+    for j in 0..b {
+        for k in 0..K {
+            let c = if j < 15 { g1[(k, j)] } else { g2[(k, j - 15)] };
+            assert_eq!(g[(k, j)], c);
+        }
+    }
+}
+
+#[test]
+fn value_loss_fd() {
+    // 0.5 mean((v - t)^2) over denom 50 for 30 values; h = 1e-4, floor 1e-8, tolerance 1e-8
+    // (quadratic: the five-point difference is exact up to rounding).
+    let b = 30;
+    let mut v = fd::uniform(40, b, -2.0, 2.0);
+    let t = fd::uniform(41, b, -2.0, 2.0);
+    let mut dv = vec![0.0; b];
+    let loss = value_loss(&v, &t, 50, &mut dv);
+    let direct: f64 = v
+        .iter()
+        .zip(&t)
+        .map(|(a, b)| 0.5 * (a - b) * (a - b))
+        .sum::<f64>()
+        / 50.0;
+    assert!((loss - direct).abs() <= 1e-15);
+    let mut f = |v: &[f64]| {
+        let mut s = vec![0.0; b];
+        value_loss(v, &t, 50, &mut s)
+    };
+    fd::check("value loss", &mut f, &mut v, &dv, 0..b, 1e-4, 1e-8, 1e-8);
+}
+
+#[test]
+fn sampler_matches_softmax_and_is_seeded() {
+    // 100,000 draws (seed 2024) from one fixed column: |freq_k - p_k| <= 0.005 for every k
+    // (the standard deviation of a frequency is at most 0.0016 here); the returned log-probs are
+    // log_prob's; same seed gives the same actions; another seed gives different ones.
+    let z32: Vec<f32> = fd::uniform(50, K, -2.0, 2.0)
+        .iter()
+        .map(|v| *v as f32)
+        .collect();
+    let zm = MatRef::from_column_major_slice(&z32, K, 1);
+    let mut lp = Mat::<f32>::zeros(K, 1);
+    log_softmax(zm, lp.as_mut());
+    let p: Vec<f64> = (0..K).map(|k| f64::from(lp[(k, 0)]).exp()).collect();
+    let draws = 100_000;
+    let run = |seed: u64| {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut acts = Vec::with_capacity(draws);
+        let (mut a, mut l) = ([0usize], [0f32]);
+        for _ in 0..draws {
+            sample(zm, &mut rng, &mut a, &mut l);
+            assert_eq!(l[0], lp[(a[0], 0)]);
+            acts.push(a[0]);
+        }
+        acts
+    };
+    let acts = run(2024);
+    let mut counts = [0usize; K];
+    for a in &acts {
+        counts[*a] += 1;
+    }
+    let worst = (0..K)
+        .map(|k| (counts[k] as f64 / draws as f64 - p[k]).abs())
+        .fold(0.0, f64::max);
+    let chi2: f64 = (0..K)
+        .map(|k| (counts[k] as f64 - p[k] * draws as f64).powi(2) / (p[k] * draws as f64))
+        .sum();
+    println!("sampler: worst |freq - p| = {worst:.5}, chi2 = {chi2:.1} (16 dof) (p = {p:.4?})");
+    assert!(worst <= 0.005, "worst |freq - p| = {worst}");
+    // Also a goodness-of-fit bound: chi2 with 16 degrees of freedom exceeds 39.3 with
+    // probability 0.001.
+    assert!(chi2 <= 39.3, "chi2 = {chi2}");
+    assert_eq!(acts, run(2024));
+    assert_ne!(acts[..100], run(2025)[..100]);
+
+    // A batch of columns draws one uniform per column, in column order.
+    let b = 50;
+    let zb: Vec<f32> = fd::uniform(51, K * b, -2.0, 2.0)
+        .iter()
+        .map(|v| *v as f32)
+        .collect();
+    let zbm = MatRef::from_column_major_slice(&zb, K, b);
+    let (mut a1, mut l1) = (vec![0usize; b], vec![0f32; b]);
+    sample(zbm, &mut ChaCha8Rng::seed_from_u64(9), &mut a1, &mut l1);
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    for j in 0..b {
+        let (mut a, mut l) = ([0usize], [0f32]);
+        sample(zbm.subcols(j, 1), &mut rng, &mut a, &mut l);
+        assert_eq!((a[0], l[0]), (a1[j], l1[j]));
+    }
+    let mut lpb = vec![0f32; b];
+    log_prob(zbm, &a1, &mut lpb);
+    assert_eq!(lpb, l1);
+}

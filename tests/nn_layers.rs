@@ -1,0 +1,588 @@
+//! Finite-difference checks of the layers (f64), on observations and adjacency from the
+//! environment with fixed seeds. Error measure everywhere: `rel = |a - n| / max(|a| + |n|,
+//! floor)` (a = analytic, n = central difference with step h); each test states h, floor and
+//! the tolerance on the worst coordinate.
+
+mod common;
+
+use common::fd::{self, Worst};
+use faer::{Mat, MatMut, MatRef};
+use sbppo::nn::init::init_layout;
+use sbppo::nn::scalar::tanh_f32_rational;
+use sbppo::nn::{
+    Act, AggWs, GraphAggregator, Linear, Mlp, MlpWs, Owner, ParamLayout, Relu, Tanh, mix_backward,
+    mix_forward, mixing_matrices,
+};
+use sbppo::rng::{Stream, stream};
+
+/// Step of the five-point central differences of smooth (non-affine) functions.
+const H: f64 = 1e-4;
+/// Step for affine functions (exact up to rounding, so a large step only cuts rounding).
+const H_AFFINE: f64 = 1e-2;
+
+/// Init from the layout, plus uniform noise in [-0.1, 0.1) so that biases are not zero.
+fn random_params(layout: &ParamLayout, seed: u64) -> Vec<f64> {
+    let mut p = init_layout(layout, &mut stream(seed, Stream::Init));
+    for (v, e) in p
+        .iter_mut()
+        .zip(fd::uniform(seed + 1, layout.len(), -0.1, 0.1))
+    {
+        *v += e;
+    }
+    p
+}
+
+/// `sum_ij g_ij m_ij`, column-major order.
+fn dot(m: MatRef<'_, f64>, g: &[f64]) -> f64 {
+    let r = m.nrows();
+    fd::sum(
+        (0..m.ncols())
+            .flat_map(|j| (0..r).map(move |i| (i, j)))
+            .map(|(i, j)| m[(i, j)] * g[i + j * r]),
+    )
+}
+
+fn flat(m: MatRef<'_, f64>) -> Vec<f64> {
+    let mut v = Vec::with_capacity(m.nrows() * m.ncols());
+    for j in 0..m.ncols() {
+        for i in 0..m.nrows() {
+            v.push(m[(i, j)]);
+        }
+    }
+    v
+}
+
+#[test]
+fn tanh_f32_rational_is_accurate() {
+    // Tolerance: max |fast(x) - tanh(x)| <= 4e-7 (3.4 f32 epsilons; measured 3.25e-7 near
+    // |x| = 5.9, where tanh is within 1e-5 of 1) on [-12, 12] in
+    // steps of 1e-4 and at a few special points; |fast| <= 1; odd.
+    let mut worst = 0.0f64;
+    let mut k = -120_000i32;
+    while k <= 120_000 {
+        let x = k as f32 * 1e-4;
+        let y = tanh_f32_rational(x);
+        let e = (f64::from(y) - f64::from(x).tanh()).abs();
+        worst = worst.max(e);
+        assert!(y.abs() <= 1.0, "|tanh({x})| > 1");
+        assert_eq!(y, -tanh_f32_rational(-x), "not odd at {x}");
+        k += 1;
+    }
+    for x in [0.0f32, 1e-30, 3.9e-4, 4.1e-4, 7.9, 8.0, 1e4, f32::INFINITY] {
+        let e = (f64::from(tanh_f32_rational(x)) - f64::from(x).tanh()).abs();
+        worst = worst.max(e);
+    }
+    assert!(tanh_f32_rational(f32::NAN).is_nan());
+    println!("fast f32 tanh: max abs error {worst:.3e}");
+    assert!(worst <= 4e-7, "max abs error {worst:e}");
+}
+
+#[test]
+fn linear_fd_weights_bias_input() {
+    // The layer is affine, so the difference quotient is exact up to rounding: h = 1e-2
+    // (five-point), floor 1e-8, tolerance 1e-8.
+    let (n, d) = common::env_dims();
+    let (obs, _) = common::env_batch(11, 3);
+    let b = 3 * n;
+    let mut layout = ParamLayout::new();
+    let lin = Linear::new(&mut layout, "l", d, 32, Owner::Actor, 2f64.sqrt());
+    let mut p = random_params(&layout, 1);
+    let g = fd::uniform(2, 32 * b, -1.0, 1.0);
+    let mut x = obs.clone();
+    let mut y = Mat::<f64>::zeros(32, b);
+    let mut grads = vec![0.0; layout.len()];
+    let mut dx = Mat::<f64>::zeros(d, b);
+    let dz = MatRef::from_column_major_slice(&g, 32, b);
+    lin.backward(
+        &p,
+        MatRef::from_column_major_slice(&x, d, b),
+        dz,
+        &mut grads,
+        Some(dx.as_mut()),
+    );
+
+    let mut f = |p: &[f64]| {
+        lin.forward(
+            p,
+            MatRef::from_column_major_slice(&obs, d, b),
+            y.as_mut(),
+            Act::Identity,
+        );
+        dot(y.as_ref(), &g)
+    };
+    fd::check(
+        "linear weight",
+        &mut f,
+        &mut p,
+        &grads,
+        fd::coords(3, d * 32, 300),
+        H_AFFINE,
+        1e-8,
+        1e-8,
+    );
+    let bias: Vec<usize> = layout.tensors()[lin.bias].range().collect();
+    fd::check(
+        "linear bias",
+        &mut f,
+        &mut p,
+        &grads,
+        bias,
+        H_AFFINE,
+        1e-8,
+        1e-8,
+    );
+
+    let mut y2 = Mat::<f64>::zeros(32, b);
+    let pc = p.clone();
+    let mut fx = |x: &[f64]| {
+        lin.forward(
+            &pc,
+            MatRef::from_column_major_slice(x, d, b),
+            y2.as_mut(),
+            Act::Identity,
+        );
+        dot(y2.as_ref(), &g)
+    };
+    let dxf = flat(dx.as_ref());
+    fd::check(
+        "linear input",
+        &mut fx,
+        &mut x,
+        &dxf,
+        fd::coords(4, d * b, 300),
+        H_AFFINE,
+        1e-8,
+        1e-8,
+    );
+}
+
+#[test]
+fn tanh_fd() {
+    // h = 1e-4, floor 1e-8, tolerance 1e-6.
+    let (n, d) = common::env_dims();
+    let (obs, _) = common::env_batch(12, 2);
+    let b = 2 * n;
+    let mut x: Vec<f64> = obs
+        .iter()
+        .zip(fd::uniform(5, d * b, -2.0, 2.0))
+        .map(|(o, e)| o + e)
+        .collect();
+    let g = fd::uniform(6, d * b, -1.0, 1.0);
+    let mut y = Mat::<f64>::zeros(d, b);
+    Tanh::forward(MatRef::from_column_major_slice(&x, d, b), y.as_mut());
+    let mut dx = Mat::<f64>::zeros(d, b);
+    Tanh::backward(
+        y.as_ref(),
+        MatRef::from_column_major_slice(&g, d, b),
+        dx.as_mut(),
+    );
+    let dxf = flat(dx.as_ref());
+    let mut f = |x: &[f64]| {
+        Tanh::forward(MatRef::from_column_major_slice(x, d, b), y.as_mut());
+        dot(y.as_ref(), &g)
+    };
+    fd::check("tanh", &mut f, &mut x, &dxf, 0..d * b, H, 1e-8, 1e-6);
+}
+
+#[test]
+fn relu_fd_away_from_kinks() {
+    // Inputs with |x| >= 0.01, so x +- 2h never crosses 0 and the function is linear along
+    // every probe: h = 1e-3 (five-point), floor 1e-8, tolerance 1e-8.
+    let (n, d) = common::env_dims();
+    let (obs, _) = common::env_batch(13, 2);
+    let b = 2 * n;
+    let mut x: Vec<f64> = obs
+        .iter()
+        .zip(fd::uniform(7, d * b, -1.0, 1.0))
+        .map(|(o, e)| {
+            let v = o + e - 0.5;
+            if v.abs() < 0.01 { 0.5 } else { v }
+        })
+        .collect();
+    let g = fd::uniform(8, d * b, -1.0, 1.0);
+    let mut y = Mat::<f64>::zeros(d, b);
+    Relu::forward(MatRef::from_column_major_slice(&x, d, b), y.as_mut());
+    let mut dx = Mat::<f64>::zeros(d, b);
+    Relu::backward(
+        y.as_ref(),
+        MatRef::from_column_major_slice(&g, d, b),
+        dx.as_mut(),
+    );
+    let dxf = flat(dx.as_ref());
+    assert!(dxf.contains(&0.0) && dxf.iter().any(|v| *v != 0.0));
+    let mut f = |x: &[f64]| {
+        Relu::forward(MatRef::from_column_major_slice(x, d, b), y.as_mut());
+        dot(y.as_ref(), &g)
+    };
+    fd::check("relu", &mut f, &mut x, &dxf, 0..d * b, 1e-3, 1e-8, 1e-8);
+}
+
+#[test]
+fn mlp_two_layer_fd() {
+    // The SPEC encoder Linear(95,128)-tanh-Linear(128,128)-tanh, and a relu stack
+    // Linear(95,8)-relu-Linear(8,4): 200 coordinates per tensor and 300 input coordinates.
+    // h = 1e-4 (five-point), floor 1e-8, tolerance 1e-6. For the relu stack the parameter seed
+    // is searched (deterministically) until every pre-activation is at least 2e-3 away from the
+    // kink; a step of 2h moves a pre-activation by at most about 2e-4 here.
+    let (n, d) = common::env_dims();
+    let (obs, _) = common::env_batch(14, 2);
+    let b = 2 * n;
+    let x = MatRef::from_column_major_slice(&obs, d, b);
+    for relu in [false, true] {
+        let mut layout = ParamLayout::new();
+        let mlp = if relu {
+            Mlp::new(
+                &mut layout,
+                "m",
+                &[d, 8, 4],
+                &[Act::Relu, Act::Identity],
+                &[1.4, 1.0],
+                Owner::Critic,
+            )
+        } else {
+            Mlp::encoder(&mut layout, "enc", d, 128, Owner::Actor)
+        };
+        let out = mlp.out_dim();
+        let mut p = random_params(&layout, 20);
+        if relu {
+            let mut z = Mat::<f64>::zeros(8, b);
+            let margin = |p: &[f64], z: &mut Mat<f64>| {
+                mlp.layers[0].forward(p, x, z.as_mut(), Act::Identity);
+                flat(z.as_ref())
+                    .iter()
+                    .fold(f64::INFINITY, |m, v| m.min(v.abs()))
+            };
+            let seed = (100..200u64)
+                .find(|s| margin(&random_params(&layout, *s), &mut z) >= 2e-3)
+                .expect("a seed");
+            p = random_params(&layout, seed);
+            let m = margin(&p, &mut z);
+            println!("relu stack: param seed {seed}, smallest |pre-activation| {m:.2e}");
+            let zeros = flat(z.as_ref()).iter().filter(|v| **v < 0.0).count();
+            assert!(
+                zeros > 0 && zeros < 8 * b,
+                "both relu branches are exercised"
+            );
+        }
+        let g = fd::uniform(21, out * b, -1.0, 1.0);
+        let mut ws = MlpWs::new();
+        mlp.forward(&p, x, &mut ws);
+        let mut grads = vec![0.0; layout.len()];
+        let mut dx = Mat::<f64>::zeros(d, b);
+        mlp.backward(
+            &p,
+            x,
+            &mut ws,
+            MatRef::from_column_major_slice(&g, out, b),
+            &mut grads,
+            Some(dx.as_mut()),
+        );
+        let name = if relu { "relu mlp" } else { "encoder" };
+        let mut f = |p: &[f64]| {
+            let mut ws = MlpWs::new();
+            mlp.forward(p, MatRef::from_column_major_slice(&obs, d, b), &mut ws);
+            dot(mlp.output(&ws), &g)
+        };
+        for (ti, t) in layout.tensors().iter().enumerate() {
+            let cs: Vec<usize> = fd::coords(30 + ti as u64, t.len(), 200)
+                .into_iter()
+                .map(|c| c + t.offset)
+                .collect();
+            fd::check(
+                &format!("{name} {}", t.name),
+                &mut f,
+                &mut p,
+                &grads,
+                cs,
+                H,
+                1e-8,
+                1e-6,
+            );
+        }
+        let pc = p.clone();
+        let mut xs = obs.clone();
+        let mut fx = |x: &[f64]| {
+            let mut ws = MlpWs::new();
+            mlp.forward(&pc, MatRef::from_column_major_slice(x, d, b), &mut ws);
+            dot(mlp.output(&ws), &g)
+        };
+        let dxf = flat(dx.as_ref());
+        fd::check(
+            &format!("{name} input"),
+            &mut fx,
+            &mut xs,
+            &dxf,
+            fd::coords(40, d * b, 300),
+            H,
+            1e-8,
+            1e-6,
+        );
+    }
+}
+
+/// Dense reference: `h = alpha x + (1 - alpha) D^-1/2 A D^-1/2 x` per step, from the formula.
+fn aggregate_reference(x: MatRef<'_, f64>, adj: &[f64], n: usize, alpha: f64) -> Mat<f64> {
+    let steps = x.ncols() / n;
+    let mut h = Mat::<f64>::zeros(x.nrows(), x.ncols());
+    for t in 0..steps {
+        let a = |i: usize, j: usize| adj[t * n * n + i * n + j];
+        let deg: Vec<f64> = (0..n).map(|i| (0..n).map(|j| a(i, j)).sum()).collect();
+        for i in 0..n {
+            for r in 0..x.nrows() {
+                let mut y = 0.0;
+                for j in 0..n {
+                    y += a(i, j) / (deg[i].sqrt() * deg[j].sqrt()) * x[(r, t * n + j)];
+                }
+                h[(r, t * n + i)] = alpha * x[(r, t * n + i)] + (1.0 - alpha) * y;
+            }
+        }
+    }
+    h
+}
+
+fn check_aggregator(name: &str, obs: &[f64], adj: &[f64], alpha: f64) {
+    // Forward against the dense formula: max abs difference <= 1e-12.
+    // Backward: every encoder tensor, 150 coordinates each; h = 1e-4, floor 1e-8, tol 1e-6.
+    // The mixing's own backward (transpose product) w.r.t. the encoder output x: all
+    // coordinates; it is linear, so h = 1e-2, floor 1e-8, tolerance 1e-8.
+    let (n, d) = common::env_dims();
+    let b = obs.len() / d;
+    let mut layout = ParamLayout::new();
+    let agg = GraphAggregator::new(&mut layout, "agg", d, 128, n, alpha, Owner::Shared);
+    let mut p = random_params(&layout, 50);
+    let x = MatRef::from_column_major_slice(obs, d, b);
+    let mut ws = AggWs::new();
+    agg.forward(&p, x, adj, &mut ws);
+    let mut enc_ws = MlpWs::new();
+    agg.encoder.forward(&p, x, &mut enc_ws);
+    let reference = aggregate_reference(agg.encoder.output(&enc_ws), adj, n, alpha);
+    let out = agg.output(&ws);
+    let mut diff = 0.0f64;
+    for j in 0..b {
+        for i in 0..128 {
+            diff = diff.max((out[(i, j)] - reference[(i, j)]).abs());
+        }
+    }
+    assert!(
+        diff <= 1e-12,
+        "{name}: forward differs from the formula by {diff:e}"
+    );
+
+    let g = fd::uniform(51, 128 * b, -1.0, 1.0);
+    let mut grads = vec![0.0; layout.len()];
+    agg.backward(
+        &p,
+        x,
+        &mut ws,
+        MatRef::from_column_major_slice(&g, 128, b),
+        &mut grads,
+    );
+    let mut f = |p: &[f64]| {
+        let mut ws = AggWs::new();
+        agg.forward(p, MatRef::from_column_major_slice(obs, d, b), adj, &mut ws);
+        dot(agg.output(&ws), &g)
+    };
+    for (ti, t) in layout.tensors().iter().enumerate() {
+        let cs: Vec<usize> = fd::coords(60 + ti as u64, t.len(), 150)
+            .into_iter()
+            .map(|c| c + t.offset)
+            .collect();
+        fd::check(
+            &format!("{name}: {}", t.name),
+            &mut f,
+            &mut p,
+            &grads,
+            cs,
+            H,
+            1e-8,
+            1e-6,
+        );
+    }
+
+    // The mixing step alone, w.r.t. its input.
+    let steps = b / n;
+    let mut mix = vec![0.0; steps * n * n];
+    mixing_matrices(adj, n, steps, alpha, &mut mix);
+    let mut xs = flat(agg.encoder.output(&enc_ws));
+    let mut dx = Mat::<f64>::zeros(128, b);
+    mix_backward(
+        &mix,
+        MatRef::from_column_major_slice(&g, 128, b),
+        n,
+        dx.as_mut(),
+    );
+    let dxf = flat(dx.as_ref());
+    let mut hm = Mat::<f64>::zeros(128, b);
+    let mut fx = |x: &[f64]| {
+        mix_forward(
+            &mix,
+            MatRef::from_column_major_slice(x, 128, b),
+            n,
+            hm.as_mut(),
+        );
+        dot(hm.as_ref(), &g)
+    };
+    let mut w = Worst::default();
+    for (i, &a) in dxf.iter().enumerate() {
+        let num = fd::central(&mut fx, &mut xs, i, H_AFFINE);
+        w.add(|| format!("x[{i}]"), a, num, 1e-8);
+    }
+    w.assert_below(&format!("{name}: mixing input"), 1e-8);
+}
+
+#[test]
+fn aggregator_fd_env_adjacency_alphas() {
+    let (obs, adj) = common::env_batch(21, 3);
+    let n = common::env_dims().0;
+    let edges = adj.iter().filter(|a| **a != 0.0).count();
+    assert!(
+        edges > 3 * n && edges < 3 * n * n,
+        "env adjacency should be neither empty nor complete"
+    );
+    for alpha in [0.0, 0.5, 1.0] {
+        check_aggregator(&format!("env alpha {alpha}"), &obs, &adj, alpha);
+    }
+}
+
+#[test]
+fn aggregator_fd_isolated_agent() {
+    let (obs, adj, seed, step, agent) = common::isolated_agent_batch(2);
+    let n = common::env_dims().0;
+    println!("isolated agent {agent} at batch step {step} (seed {seed})");
+    let row = &adj[step * n * n + agent * n..step * n * n + (agent + 1) * n];
+    assert!(
+        row.iter()
+            .enumerate()
+            .all(|(j, a)| (*a == 1.0) == (j == agent))
+    );
+    check_aggregator("isolated alpha 0.5", &obs, &adj, 0.5);
+    check_aggregator("isolated alpha 0", &obs, &adj, 0.0);
+}
+
+#[test]
+fn aggregator_fd_fully_connected() {
+    let (obs, adj) = common::fully_connected_batch(22, 2);
+    check_aggregator("fully connected alpha 0.5", &obs, &adj, 0.5);
+    check_aggregator("fully connected alpha 0", &obs, &adj, 0.0);
+}
+
+#[test]
+fn aggregator_alpha_one_is_the_encoder_and_isolated_agent_keeps_its_features() {
+    // alpha = 1: h = x exactly. alpha = 0: an isolated agent (degree 1) gets y_i = x_i exactly.
+    let (obs, adj, _, step, agent) = common::isolated_agent_batch(2);
+    let (n, d) = common::env_dims();
+    let b = obs.len() / d;
+    let x = MatRef::from_column_major_slice(&obs, d, b);
+    for alpha in [1.0, 0.0] {
+        let mut layout = ParamLayout::new();
+        let agg = GraphAggregator::new(&mut layout, "agg", d, 128, n, alpha, Owner::Actor);
+        let p = random_params(&layout, 70);
+        let mut ws = AggWs::new();
+        agg.forward(&p, x, &adj, &mut ws);
+        let mut enc = MlpWs::new();
+        agg.encoder.forward(&p, x, &mut enc);
+        let (h, e) = (agg.output(&ws), agg.encoder.output(&enc));
+        let cols: Vec<usize> = if alpha == 1.0 {
+            (0..b).collect()
+        } else {
+            vec![step * n + agent]
+        };
+        for j in cols {
+            for i in 0..128 {
+                assert_eq!(h[(i, j)], e[(i, j)], "alpha {alpha} col {j}");
+            }
+        }
+    }
+}
+
+#[test]
+fn global_critic_matches_explicit_global_state_and_fd() {
+    // The global encoder's first layer never builds the (obs_dim (n + 1) x B) global state;
+    // compare against building it explicitly (max abs diff <= 1e-12), then FD-check its
+    // weights (300 coordinates of the 128 x 1045 weight, all bias entries) with h = 1e-4,
+    // floor 1e-8, tol 1e-6.
+    let (n, d) = common::env_dims();
+    let steps = 2;
+    let (obs, _) = common::env_batch(23, steps);
+    let b = steps * n;
+    let mut layout = ParamLayout::new();
+    let enc = Mlp::global_encoder(&mut layout, "critic.enc", d, n, 128, Owner::Critic);
+    assert_eq!(enc.in_dim(), d * (n + 1));
+    let mut p = random_params(&layout, 80);
+    let mut ws = MlpWs::new();
+    enc.forward_global(&p, &obs, steps, &mut ws);
+    let gd = d * (n + 1);
+    let mut gs = vec![0.0; gd * b];
+    for t in 0..steps {
+        for i in 0..n {
+            let col = &mut gs[(t * n + i) * gd..(t * n + i + 1) * gd];
+            col[..d].copy_from_slice(&obs[(t * n + i) * d..(t * n + i + 1) * d]);
+            col[d..].copy_from_slice(&obs[t * n * d..(t + 1) * n * d]);
+        }
+    }
+    let mut plain = enc.clone();
+    plain.input = sbppo::nn::MlpInput::Plain;
+    let mut ws2 = MlpWs::new();
+    plain.forward(&p, MatRef::from_column_major_slice(&gs, gd, b), &mut ws2);
+    let (a, r) = (enc.output(&ws), plain.output(&ws2));
+    let mut diff = 0.0f64;
+    for j in 0..b {
+        for i in 0..128 {
+            diff = diff.max((a[(i, j)] - r[(i, j)]).abs());
+        }
+    }
+    assert!(
+        diff <= 1e-12,
+        "global encoder differs from the explicit global state by {diff:e}"
+    );
+
+    let g = fd::uniform(81, 128 * b, -1.0, 1.0);
+    let mut grads = vec![0.0; layout.len()];
+    enc.backward_global(
+        &p,
+        &obs,
+        &mut ws,
+        MatRef::from_column_major_slice(&g, 128, b),
+        &mut grads,
+    );
+    // Same gradient as the plain stack on the explicit global state.
+    let mut grads2 = vec![0.0; layout.len()];
+    plain.backward(
+        &p,
+        MatRef::from_column_major_slice(&gs, gd, b),
+        &mut ws2,
+        MatRef::from_column_major_slice(&g, 128, b),
+        &mut grads2,
+        None::<MatMut<'_, f64>>,
+    );
+    let gdiff = grads
+        .iter()
+        .zip(&grads2)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        gdiff <= 1e-11,
+        "global backward differs from the explicit one by {gdiff:e}"
+    );
+    let mut f = |p: &[f64]| {
+        let mut ws = MlpWs::new();
+        enc.forward_global(p, &obs, steps, &mut ws);
+        dot(enc.output(&ws), &g)
+    };
+    for (ti, t) in layout.tensors().iter().enumerate() {
+        let cs: Vec<usize> = fd::coords(90 + ti as u64, t.len(), 300)
+            .into_iter()
+            .map(|c| c + t.offset)
+            .collect();
+        fd::check(
+            &format!("global {}", t.name),
+            &mut f,
+            &mut p,
+            &grads,
+            cs,
+            H,
+            1e-8,
+            1e-6,
+        );
+    }
+}
