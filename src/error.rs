@@ -70,3 +70,53 @@ impl fmt::Display for Error {
 }
 
 impl std::error::Error for Error {}
+
+/// Checks for config fields; each error names its field.
+pub(crate) mod check {
+    use super::{Error, Result};
+
+    /// A positive finite number.
+    pub fn positive(field: &'static str, x: f64) -> Result<()> {
+        if x.is_finite() && x > 0.0 {
+            Ok(())
+        } else {
+            Err(Error::config(
+                field,
+                format!("must be a positive finite number, got {x}"),
+            ))
+        }
+    }
+
+    /// A finite number >= 0.
+    pub fn non_negative(field: &'static str, x: f64) -> Result<()> {
+        if x.is_finite() && x >= 0.0 {
+            Ok(())
+        } else {
+            Err(Error::config(
+                field,
+                format!("must be a finite number >= 0, got {x}"),
+            ))
+        }
+    }
+
+    /// A number in [0, 1].
+    pub fn unit_interval(field: &'static str, x: f64) -> Result<()> {
+        if (0.0..=1.0).contains(&x) {
+            Ok(())
+        } else {
+            Err(Error::config(field, format!("must be in [0, 1], got {x}")))
+        }
+    }
+
+    /// A count in `lo..=hi`.
+    pub fn count(field: &'static str, x: usize, lo: usize, hi: usize) -> Result<()> {
+        if (lo..=hi).contains(&x) {
+            Ok(())
+        } else {
+            Err(Error::config(
+                field,
+                format!("must be in {lo}..={hi}, got {x}"),
+            ))
+        }
+    }
+}

@@ -602,7 +602,7 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             match what {
                 BenchTarget::Env => print!("{}", sbppo::bench::env_report(seconds)?),
-                BenchTarget::Nn => print!(
+                BenchTarget::Nn => println!(
                     "{}",
                     nn::bench::measure(&nn::bench::NnBenchConfig::default())
                 ),

@@ -174,20 +174,18 @@ fn metric_of(m: &EpisodeMetrics, name: &str) -> f64 {
     }
 }
 
+/// Evaluation maps come from seed `EVAL_SEED + s` for run seed `s`: held out from training,
+/// whose maps come from seed `s`, and the same for every policy.
+pub const EVAL_SEED: u64 = 1_000_000;
+
 fn eval_mean(
     cfg: &EnvConfig,
     seed: u64,
     episodes: usize,
     p: &mut dyn Policy,
 ) -> Result<EpisodeMetrics> {
-    Ok(crate::policy::mean_metrics(&evaluate(
-        cfg,
-        seed,
-        episodes,
-        p,
-        |_, _| {},
-        |_| {},
-    )?))
+    let m = evaluate(cfg, EVAL_SEED + seed, episodes, p, |_, _| {}, |_| {})?;
+    Ok(crate::policy::mean_metrics(&m))
 }
 
 /// Writes `DIR/report/`; `episodes` evaluation episodes per policy and seed.
@@ -305,7 +303,7 @@ fn variant_tables(variant: &str, group: &[&Run], episodes: usize, md: &mut Strin
     };
     let _ = writeln!(
         md,
-        "\n### Evaluation ({episodes} episodes per seed on the runs' seeds; mean ± 95% CI over seeds)\n\n\
+        "\n### Evaluation ({episodes} held-out episodes per run seed s, maps of seed {EVAL_SEED} + s; mean ± 95% CI over seeds)\n\n\
 | policy | seeds | reward | coverage | energy | connectivity | coverage - hover (paired) | covers more than hover? |\n\
 |---|---|---|---|---|---|---|---|"
     );
@@ -314,7 +312,7 @@ fn variant_tables(variant: &str, group: &[&Run], episodes: usize, md: &mut Strin
     for b in Baseline::ALL {
         let per: Vec<EpisodeMetrics> = seeds
             .iter()
-            .map(|&s| eval_mean(env, s, episodes, b.policy(s).as_mut()))
+            .map(|&s| eval_mean(env, s, episodes, b.policy(EVAL_SEED + s).as_mut()))
             .collect::<Result<_>>()?;
         if b == Baseline::Hover {
             for (&s, m) in seeds.iter().zip(&per) {
@@ -329,7 +327,8 @@ fn variant_tables(variant: &str, group: &[&Run], episodes: usize, md: &mut Strin
         let mut per = Vec::new();
         let mut ss = Vec::new();
         for r in rs {
-            let mut p = Learned::from_checkpoint(r.checkpoint().expect("usable"), r.seed)?;
+            let mut p =
+                Learned::from_checkpoint(r.checkpoint().expect("usable"), EVAL_SEED + r.seed)?;
             per.push(eval_mean(env, r.seed, episodes, &mut p)?);
             ss.push(r.seed);
         }

@@ -412,3 +412,28 @@ fn gcn_shared_learns_to_beat_random_and_its_entropy_falls() {
         assert!(last < first - 0.3, "seed {seed}: entropy {first} -> {last}");
     }
 }
+
+/// Pins the numerics: a tiny run's `metrics.csv` equals the committed fixture byte for byte,
+/// so a change that alters any bit of the environment, the network or the update (and with it
+/// the reproducibility of committed results) fails here. Regenerate with `SBPPO_BLESS=1` when
+/// such a change is intended.
+#[test]
+fn training_bits_match_the_golden_metrics() {
+    let d = tmp("golden");
+    for arch in [Arch::GcnShared, Arch::MlpGlobal] {
+        let run = d.join(arch.to_string());
+        train(&run, Some(tiny(21, arch, 2)), None, 2);
+        let got = bytes(&run, "metrics.csv");
+        let fixture = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join(format!("fixtures/golden_metrics_{arch}.csv"));
+        if std::env::var_os("SBPPO_BLESS").is_some() {
+            std::fs::write(&fixture, &got).unwrap();
+        }
+        let want = std::fs::read(&fixture).expect("fixture (SBPPO_BLESS=1 creates it)");
+        assert_eq!(
+            String::from_utf8(got).unwrap(),
+            String::from_utf8(want).unwrap(),
+            "{arch}"
+        );
+    }
+}

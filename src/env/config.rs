@@ -1,6 +1,7 @@
 //! The scenario's configuration (SPEC section 1): one struct whose `Default` is the paper's
 //! setting, with this project's choices marked where the paper is silent.
 
+use crate::error::check::{count, non_negative, positive, unit_interval};
 use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -251,39 +252,6 @@ const MAX_TERMINALS: usize = 10_000_000;
 const MAX_STEPS: usize = 1_000_000;
 const MAX_SLOTS: usize = 4_096;
 
-fn positive(field: &'static str, x: f64) -> Result<()> {
-    if x.is_finite() && x > 0.0 {
-        Ok(())
-    } else {
-        Err(Error::config(
-            field,
-            format!("must be a positive finite number, got {x}"),
-        ))
-    }
-}
-
-fn non_negative(field: &'static str, x: f64) -> Result<()> {
-    if x.is_finite() && x >= 0.0 {
-        Ok(())
-    } else {
-        Err(Error::config(
-            field,
-            format!("must be a finite number >= 0, got {x}"),
-        ))
-    }
-}
-
-fn count(field: &'static str, x: usize, lo: usize, hi: usize) -> Result<()> {
-    if (lo..=hi).contains(&x) {
-        Ok(())
-    } else {
-        Err(Error::config(
-            field,
-            format!("must be in {lo}..={hi}, got {x}"),
-        ))
-    }
-}
-
 impl EnvConfig {
     /// Checks every field; the error names the first invalid one.
     pub fn validate(&self) -> Result<()> {
@@ -315,12 +283,7 @@ impl EnvConfig {
         non_negative("env.accel_low", self.accel_low)?;
         non_negative("env.accel_high", self.accel_high)?;
         positive("env.v_max", self.v_max)?;
-        if !(0.0..=1.0).contains(&self.drag) {
-            return Err(Error::config(
-                "env.drag",
-                format!("must be in [0, 1], got {}", self.drag),
-            ));
-        }
+        unit_interval("env.drag", self.drag)?;
         match self.connectivity {
             Connectivity::Penalty { weight } => non_negative("env.connectivity.weight", weight)?,
             Connectivity::Shield { undo_penalty } => {

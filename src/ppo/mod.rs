@@ -18,6 +18,7 @@ pub use trainer::{CHUNKS, Checkpoint, IterationLog, Trainer, apply_update};
 pub use value_norm::ValueNorm;
 
 use crate::env::EnvConfig;
+use crate::error::check::{count, non_negative, positive, unit_interval};
 use crate::error::{Error, Result};
 use crate::nn::{AdamConfig, Arch, Routing};
 use serde::{Deserialize, Serialize};
@@ -94,62 +95,25 @@ impl Default for TrainConfig {
     }
 }
 
-fn unit_interval(field: &'static str, x: f64) -> Result<()> {
-    if (0.0..=1.0).contains(&x) {
-        Ok(())
-    } else {
-        Err(Error::config(field, format!("must be in [0, 1], got {x}")))
-    }
-}
-
-fn positive(field: &'static str, x: f64) -> Result<()> {
-    if x.is_finite() && x > 0.0 {
-        Ok(())
-    } else {
-        Err(Error::config(
-            field,
-            format!("must be a positive finite number, got {x}"),
-        ))
-    }
-}
-
 impl TrainConfig {
     /// Checks every field; the error names the first invalid one.
     pub fn validate(&self) -> Result<()> {
         self.env.validate()?;
         unit_interval("alpha", self.alpha)?;
         let p = &self.ppo;
-        if !(1..=10_000_000).contains(&p.iterations) {
-            return Err(Error::config(
-                "ppo.iterations",
-                format!("must be in 1..=10000000, got {}", p.iterations),
-            ));
-        }
+        count("ppo.iterations", p.iterations, 1, 10_000_000)?;
         unit_interval("ppo.gamma", p.gamma)?;
         unit_interval("ppo.lambda", p.lambda)?;
-        if !(1..=1_000).contains(&p.epochs) {
-            return Err(Error::config(
-                "ppo.epochs",
-                format!("must be in 1..=1000, got {}", p.epochs),
-            ));
-        }
-        let units = self.env.episode_length * self.env.scenarios;
-        if p.minibatches == 0 || p.minibatches > units {
-            return Err(Error::config(
-                "ppo.minibatches",
-                format!(
-                    "must be in 1..={units} (time steps per rollout), got {}",
-                    p.minibatches
-                ),
-            ));
-        }
+        count("ppo.epochs", p.epochs, 1, 1_000)?;
+        // A minibatch holds at least one whole time step of one scenario.
+        count(
+            "ppo.minibatches",
+            p.minibatches,
+            1,
+            self.env.episode_length * self.env.scenarios,
+        )?;
         positive("ppo.clip_eps", p.clip_eps)?;
-        if !(p.entropy_coef.is_finite() && p.entropy_coef >= 0.0) {
-            return Err(Error::config(
-                "ppo.entropy_coef",
-                format!("must be >= 0, got {}", p.entropy_coef),
-            ));
-        }
+        non_negative("ppo.entropy_coef", p.entropy_coef)?;
         positive("ppo.max_grad_norm", p.max_grad_norm)?;
         positive("ppo.adam.lr", p.adam.lr)?;
         positive("ppo.adam.eps", p.adam.eps)?;

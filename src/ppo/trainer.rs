@@ -166,24 +166,23 @@ impl std::fmt::Debug for Trainer {
 }
 
 impl Trainer {
-    /// A fresh run: parameters from stream `Init` of the seed (SPEC 2), zero Adam moments.
+    /// A fresh run: parameters from stream `Init` of the seed (SPEC 2), zero Adam moments, and
+    /// every other stream at its start. It is built as the checkpoint of iteration 0, so that a
+    /// fresh run and a resumed one are assembled by the same code.
     pub fn new(cfg: TrainConfig) -> Result<Self> {
         cfg.validate()?;
         let model = model_for(&cfg)?;
         let params = model.init_params::<f32, _>(&mut rng::stream(cfg.seed, Stream::Init));
-        let adam = Adam::new(model.n_params(), cfg.ppo.adam);
-        let env = VecEnv::new(cfg.env.clone(), cfg.seed)?;
-        Ok(Self::assemble(
-            cfg.clone(),
-            model,
-            params,
-            adam,
-            ValueNorm::default(),
-            env,
-            rng::stream(cfg.seed, Stream::Actions),
-            rng::stream(cfg.seed, Stream::Minibatch),
-            0,
-        ))
+        Self::from_checkpoint(Checkpoint {
+            iteration: 0,
+            params: params.values,
+            adam: Adam::new(model.n_params(), cfg.ppo.adam),
+            value_norm: ValueNorm::default(),
+            action_rng: rng::stream(cfg.seed, Stream::Actions),
+            minibatch_rng: rng::stream(cfg.seed, Stream::Minibatch),
+            scenario_rngs: VecEnv::new(cfg.env.clone(), cfg.seed)?.rngs(),
+            config: cfg,
+        })
     }
 
     /// The run a checkpoint saved, checked for consistency with its own configuration.
@@ -191,31 +190,6 @@ impl Trainer {
         let model = ck.model()?;
         let mut env = VecEnv::new(ck.config.env.clone(), ck.config.seed)?;
         env.set_rngs(ck.scenario_rngs)?;
-        Ok(Self::assemble(
-            ck.config,
-            model,
-            Params::from_vec(ck.params),
-            ck.adam,
-            ck.value_norm,
-            env,
-            ck.action_rng,
-            ck.minibatch_rng,
-            ck.iteration,
-        ))
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    fn assemble(
-        cfg: TrainConfig,
-        model: Model,
-        params: Params<f32>,
-        adam: Adam<f32>,
-        value_norm: ValueNorm,
-        env: VecEnv,
-        action_rng: ChaCha8Rng,
-        minibatch_rng: ChaCha8Rng,
-        iteration: u64,
-    ) -> Self {
         let chunk = Chunk {
             units: 0,
             obs: Vec::new(),
@@ -233,24 +207,24 @@ impl Trainer {
         let threads = std::thread::available_parallelism()
             .map_or(1, |n| n.get())
             .min(CHUNKS);
-        Trainer {
+        Ok(Trainer {
             step: env.buffers(),
             combined: model.zero_grads(),
             chunks: vec![chunk; CHUNKS],
             rollout: Rollout::default(),
             rollout_ws: Workspace::new(),
             order: Vec::new(),
-            cfg,
+            cfg: ck.config,
             model,
-            params,
-            adam,
-            value_norm,
+            params: Params::from_vec(ck.params),
+            adam: ck.adam,
+            value_norm: ck.value_norm,
             env,
-            action_rng,
-            minibatch_rng,
-            iteration,
+            action_rng: ck.action_rng,
+            minibatch_rng: ck.minibatch_rng,
+            iteration: ck.iteration,
             threads,
-        }
+        })
     }
 
     /// Runs the chunks of a minibatch on `threads` threads (1 or 2); the results are the same
