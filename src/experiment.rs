@@ -170,15 +170,22 @@ pub struct RunSpec {
 }
 
 /// The run list: base runs (architecture-major, then seed), then each ablation's variants.
-/// Seeds are 0..seeds.
+/// Seeds are 0..seeds; a name listed twice is planned once.
 pub fn plan(
     base: &TrainConfig,
     archs: &[Arch],
     seeds: u64,
     ablations: &[Ablation],
 ) -> Vec<RunSpec> {
-    let mut runs = Vec::new();
+    let mut runs: Vec<RunSpec> = Vec::new();
     let mut push = |variant: &str, cfg: &TrainConfig| {
+        // A name listed twice is planned once: two workers must never share a run directory.
+        if runs
+            .iter()
+            .any(|r| r.variant == variant && r.config.arch == cfg.arch)
+        {
+            return;
+        }
         for seed in 0..seeds {
             let config = TrainConfig {
                 seed,

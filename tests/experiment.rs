@@ -114,6 +114,20 @@ fn two_shards_then_report_give_the_summary_of_one_process() {
 }
 
 #[test]
+fn names_listed_twice_are_planned_once() {
+    let runs = plan(
+        &base(),
+        &[Arch::GcnShared, Arch::GcnShared],
+        2,
+        &[Ablation::ValueNorm, Ablation::ValueNorm],
+    );
+    let mut dirs: Vec<_> = runs.iter().map(|r| r.dir.clone()).collect();
+    assert_eq!(dirs.len(), 4);
+    dirs.dedup();
+    assert_eq!(dirs.len(), 4);
+}
+
+#[test]
 fn shards_cover_the_run_list_exactly_once() {
     for len in [0, 1, 5, 12, 37] {
         for count in 1..=6 {
