@@ -118,10 +118,9 @@ pub fn mean_start_degree(cfg: &EnvConfig) -> Result<f64> {
     Ok(links as f64 / cfg.n_uavs as f64)
 }
 
-/// The `sbppo bench env` report: one `name: value` line per measurement.
-pub fn env_report(seconds: f64) -> Result<String> {
-    use std::fmt::Write;
-    let mut out = String::new();
+/// The `sbppo bench env` report: one line per measurement, handed to `out` as soon as it is
+/// measured.
+pub fn env_report(seconds: f64, out: &mut dyn FnMut(String)) -> Result<()> {
     let mut paper_ns = 0.0;
     for (k, (name, cfg)) in env_sizes().into_iter().enumerate() {
         let rate = env_agent_steps_per_second(&cfg, seconds)?;
@@ -130,33 +129,29 @@ pub fn env_report(seconds: f64) -> Result<String> {
             paper_ns = ns;
         }
         let degree = mean_start_degree(&cfg)?;
-        let _ = writeln!(
-            out,
+        out(format!(
             "{name}: {:.3} M agent-steps/s, {ns:.0} ns per agent-step ({:.1}x paper), mean start degree {degree:.1}",
             rate / 1e6,
             ns / paper_ns
-        );
+        ));
         if cfg.n_uavs > 10 {
             let rate = env_lattice_agent_steps_per_second(&cfg, seconds)?;
             let ns = 1e9 / rate;
-            let _ = writeln!(
-                out,
+            out(format!(
                 "{name}, lattice start (degree 4): {:.3} M agent-steps/s, {ns:.0} ns per agent-step ({:.1}x paper)",
                 rate / 1e6,
                 ns / paper_ns
-            );
+            ));
         }
     }
-    Ok(out)
+    Ok(())
 }
 
 /// The `sbppo bench train` report: for every architecture at paper size, seconds per
 /// iteration (one episode in each of 5 scenarios, then 10 epochs x 4 minibatches) split into
 /// rollout and update, and agent-samples per second; each measured for at least `seconds`
 /// after one warm-up iteration, on `threads` update threads.
-pub fn train_report(seconds: f64, threads: usize) -> Result<String> {
-    use std::fmt::Write;
-    let mut out = String::new();
+pub fn train_report(seconds: f64, threads: usize, out: &mut dyn FnMut(String)) -> Result<()> {
     for arch in Arch::ALL {
         let mut t = Trainer::new(TrainConfig {
             arch,
@@ -174,12 +169,11 @@ pub fn train_report(seconds: f64, threads: usize) -> Result<String> {
         let (r, u) = (rollout / k as f64, update / k as f64);
         let samples =
             t.config().env.episode_length * t.config().env.scenarios * t.config().env.n_uavs;
-        let _ = writeln!(
-            out,
+        out(format!(
             "{arch}: {:.3} s per iteration (rollout {r:.3} s, update {u:.3} s), {:.0} agent-samples/s, {k} iterations, {threads} threads",
             r + u,
             samples as f64 / (r + u)
-        );
+        ));
     }
-    Ok(out)
+    Ok(())
 }

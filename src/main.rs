@@ -580,7 +580,12 @@ fn run(cli: Cli) -> Result<()> {
         Command::Eval(args) => eval(args),
         Command::Experiment(args) => experiment(args),
         Command::Report { dir, episodes } => {
-            let out = report::write_report(&dir, episodes as usize)?;
+            let spinner = ProgressBar::new_spinner();
+            spinner.enable_steady_tick(std::time::Duration::from_millis(200));
+            let out = report::write_report(&dir, episodes as usize, &mut |what| {
+                spinner.set_message(format!("report: {what}"))
+            })?;
+            spinner.finish_and_clear();
             println!("wrote {}", out.join("summary.md").display());
             Ok(())
         }
@@ -600,14 +605,17 @@ fn run(cli: Cli) -> Result<()> {
             seconds,
             threads,
         } => {
+            let mut line = |l: String| println!("{l}");
             match what {
-                BenchTarget::Env => print!("{}", sbppo::bench::env_report(seconds)?),
-                BenchTarget::Nn => println!(
-                    "{}",
-                    nn::bench::measure(&nn::bench::NnBenchConfig::default())
-                ),
+                BenchTarget::Env => sbppo::bench::env_report(seconds, &mut line)?,
+                BenchTarget::Nn => {
+                    println!(
+                        "{}",
+                        nn::bench::measure(&nn::bench::NnBenchConfig::default())
+                    )
+                }
                 BenchTarget::Train => {
-                    print!("{}", sbppo::bench::train_report(seconds, threads as usize)?)
+                    sbppo::bench::train_report(seconds, threads as usize, &mut line)?
                 }
             }
             Ok(())

@@ -188,8 +188,13 @@ fn eval_mean(
     Ok(crate::policy::mean_metrics(&m))
 }
 
-/// Writes `DIR/report/`; `episodes` evaluation episodes per policy and seed.
-pub fn write_report(dir: &Path, episodes: usize) -> Result<PathBuf> {
+/// Writes `DIR/report/`; `episodes` evaluation episodes per policy and seed. `progress` hears
+/// what is being evaluated (the evaluations are the slow part).
+pub fn write_report(
+    dir: &Path,
+    episodes: usize,
+    progress: &mut dyn FnMut(&str),
+) -> Result<PathBuf> {
     let runs = read_plan(dir)?;
     let out = dir.join("report");
     std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
@@ -209,9 +214,10 @@ pub fn write_report(dir: &Path, episodes: usize) -> Result<PathBuf> {
     }
     for v in &variants {
         let group: Vec<&Run> = runs.iter().filter(|r| r.variant == *v).collect();
-        variant_tables(v, &group, episodes, &mut md)?;
+        variant_tables(v, &group, episodes, &mut md, progress)?;
     }
     let base: Vec<&Run> = runs.iter().filter(|r| r.variant == "base").collect();
+    progress("figures and scenes");
     figures(&base, &out, &mut md)?;
     scenes(&base, &out, &mut md)?;
     wall_times(&runs, &mut md);
@@ -247,7 +253,13 @@ fn gaps(runs: &[Run], md: &mut String) {
     }
 }
 
-fn variant_tables(variant: &str, group: &[&Run], episodes: usize, md: &mut String) -> Result<()> {
+fn variant_tables(
+    variant: &str,
+    group: &[&Run],
+    episodes: usize,
+    md: &mut String,
+    progress: &mut dyn FnMut(&str),
+) -> Result<()> {
     let usable: Vec<&&Run> = group.iter().filter(|r| r.checkpoint().is_some()).collect();
     let Some(first) = usable.first() else {
         let _ = writeln!(md, "## Variant `{variant}`\n\nNo usable run.\n");
@@ -310,6 +322,7 @@ fn variant_tables(variant: &str, group: &[&Run], episodes: usize, md: &mut Strin
     let mut hover_cov: BTreeMap<u64, f64> = BTreeMap::new();
     let mut baseline_rows = Vec::new();
     for b in Baseline::ALL {
+        progress(&format!("{variant}: evaluating {b}"));
         let per: Vec<EpisodeMetrics> = seeds
             .iter()
             .map(|&s| eval_mean(env, s, episodes, b.policy(EVAL_SEED + s).as_mut()))
@@ -327,6 +340,7 @@ fn variant_tables(variant: &str, group: &[&Run], episodes: usize, md: &mut Strin
         let mut per = Vec::new();
         let mut ss = Vec::new();
         for r in rs {
+            progress(&format!("{variant}: evaluating {arch} seed {}", r.seed));
             let mut p =
                 Learned::from_checkpoint(r.checkpoint().expect("usable"), EVAL_SEED + r.seed)?;
             per.push(eval_mean(env, r.seed, episodes, &mut p)?);

@@ -68,7 +68,12 @@ fn sweep(dir: &Path, workers: usize, stop_after: usize) -> Vec<Outcome> {
 
 /// The summary without its last section, the wall times, which differ between any two sweeps.
 fn summary(dir: &Path) -> String {
-    let text = std::fs::read_to_string(write_report(dir, 2).unwrap().join("summary.md")).unwrap();
+    let text = std::fs::read_to_string(
+        write_report(dir, 2, &mut |_| {})
+            .unwrap()
+            .join("summary.md"),
+    )
+    .unwrap();
     text[..text.find("## Wall time").unwrap()].to_string()
 }
 
@@ -159,7 +164,9 @@ fn a_partial_or_damaged_sweep_is_reported_with_its_gaps() {
     let second = d.join(&runs[1].dir);
     std::fs::create_dir_all(&second).unwrap();
     std::fs::write(second.join("checkpoint.bin"), b"not a checkpoint").unwrap();
-    let text = std::fs::read_to_string(write_report(&d, 1).unwrap().join("summary.md")).unwrap();
+    let text =
+        std::fs::read_to_string(write_report(&d, 1, &mut |_| {}).unwrap().join("summary.md"))
+            .unwrap();
     assert!(text.contains("1 of 8 planned runs finished"), "{text}");
     assert!(text.contains("base/gcn-shared/seed-1: damaged"), "{text}");
     assert!(
