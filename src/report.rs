@@ -115,7 +115,10 @@ fn read_plan(dir: &Path) -> Result<Vec<Run>> {
             run.state = match checkpoint::load::<Checkpoint>(&ckp)
                 .and_then(|ck| ck.model().map(|_| ck))
             {
-                Err(e) => RunState::Damaged(e.to_string()),
+                // Paths relative to the sweep, so that the report does not depend on its place.
+                Err(e) => {
+                    RunState::Damaged(e.to_string().replace(&format!("{}/", dir.display()), ""))
+                }
                 Ok(ck) if ck.iteration >= run.iterations => RunState::Finished { ck: Box::new(ck) },
                 Ok(ck) => RunState::Partial {
                     done: ck.iteration,
@@ -212,9 +215,23 @@ pub fn write_report(
             variants.push(&r.variant);
         }
     }
+    let mut ablation_rows = Vec::new();
     for v in &variants {
         let group: Vec<&Run> = runs.iter().filter(|r| r.variant == *v).collect();
-        variant_tables(v, &group, episodes, &mut md, progress)?;
+        ablation_rows.extend(variant_tables(v, &group, episodes, &mut md, progress)?);
+    }
+    if ablation_rows.len() > 1 {
+        let _ = writeln!(
+            md,
+            "## Ablations of gcn-shared\n\nTraining columns: the last 10% of iterations; evaluation: \
+held-out episodes as above. Mean ± 95% CI over seeds.\n\n\
+| variant | seeds | train reward | train coverage | train energy | train connectivity | eval coverage | \
+eval coverage - hover | covers more than hover? |\n|---|---|---|---|---|---|---|---|---|"
+        );
+        for r in ablation_rows {
+            let _ = writeln!(md, "{r}");
+        }
+        let _ = writeln!(md);
     }
     let base: Vec<&Run> = runs.iter().filter(|r| r.variant == "base").collect();
     progress("figures and scenes");
@@ -259,11 +276,11 @@ fn variant_tables(
     episodes: usize,
     md: &mut String,
     progress: &mut dyn FnMut(&str),
-) -> Result<()> {
+) -> Result<Option<String>> {
     let usable: Vec<&&Run> = group.iter().filter(|r| r.checkpoint().is_some()).collect();
     let Some(first) = usable.first() else {
         let _ = writeln!(md, "## Variant `{variant}`\n\nNo usable run.\n");
-        return Ok(());
+        return Ok(None);
     };
     let cfg: TrainConfig = first.checkpoint().expect("usable").config.clone();
     let env = &cfg.env;
@@ -285,6 +302,8 @@ fn variant_tables(
         "### Training (mean ± 95% CI over seeds of the last 10% of iterations)\n\n\
 | arch | seeds | reward | coverage | energy | connectivity |\n|---|---|---|---|---|---|"
     );
+    // The paper's method's cells, for the table that compares all variants.
+    let mut train_cells: Vec<String> = Vec::new();
     let mut archs: Vec<Arch> = Vec::new();
     for r in &usable {
         if !archs.contains(&r.arch) {
@@ -293,7 +312,8 @@ fn variant_tables(
     }
     for &arch in &archs {
         let rs: Vec<&&&Run> = usable.iter().filter(|r| r.arch == arch).collect();
-        let mut row = format!("| {arch} | {} |", rs.len());
+        let row = format!("| {arch} | {} |", rs.len());
+        let mut cells = Vec::new();
         for (col, _, digits) in METRICS {
             let per_seed: Vec<f64> = rs
                 .iter()
@@ -302,9 +322,12 @@ fn variant_tables(
                         .map(|m| m.get(col).map_or(f64::NAN, |c| final_mean(c)))
                 })
                 .collect::<Result<_>>()?;
-            let _ = write!(row, " {} |", fmt_ci(mean_ci(&per_seed), digits));
+            cells.push(fmt_ci(mean_ci(&per_seed), digits));
         }
-        let _ = writeln!(md, "{row}");
+        let _ = writeln!(md, "{row} {} |", cells.join(" | "));
+        if arch == Arch::GcnShared {
+            train_cells = cells;
+        }
     }
     // Evaluation on the same seeds: each run's final policy, and the baselines.
     let seeds: Vec<u64> = {
@@ -349,6 +372,7 @@ fn variant_tables(
         rows.push((arch.to_string(), ss, per));
     }
     rows.extend(baseline_rows);
+    let mut variant_row = None;
     for (name, ss, per) in rows {
         let mut row = format!("| {name} | {} |", ss.len());
         for (_, m, digits) in METRICS {
@@ -374,11 +398,23 @@ fn variant_tables(
                 "not distinguishable"
             };
             let _ = write!(row, " {} | {verdict} |", fmt_ci((m, h), 4));
+            if name == "gcn-shared" && !train_cells.is_empty() {
+                let cov = fmt_ci(
+                    mean_ci(&per.iter().map(|e| e.coverage).collect::<Vec<_>>()),
+                    4,
+                );
+                variant_row = Some(format!(
+                    "| {variant} | {} | {} | {cov} | {} | {verdict} |",
+                    ss.len(),
+                    train_cells.join(" | "),
+                    fmt_ci((m, h), 4)
+                ));
+            }
         }
         let _ = writeln!(md, "{row}");
     }
     let _ = writeln!(md);
-    Ok(())
+    Ok(variant_row)
 }
 
 /// Figs 4-9: per metric, one figure without and one with the graph aggregator; the three

@@ -159,22 +159,28 @@ fn a_partial_or_damaged_sweep_is_reported_with_its_gaps() {
     assert_eq!(runs.len(), 8);
     assert!(runs[4].dir.starts_with("routing-both"));
     write_plan(&d, &runs).unwrap();
-    // Only the first run, and a damaged checkpoint for the second.
+    // Only the first run and one ablation run, and a damaged checkpoint for the second.
     run_sweep(&d, &runs[..1], 1, 2, &|_, _| true);
+    run_sweep(&d, &runs[4..5], 1, 2, &|_, _| true);
     let second = d.join(&runs[1].dir);
     std::fs::create_dir_all(&second).unwrap();
     std::fs::write(second.join("checkpoint.bin"), b"not a checkpoint").unwrap();
     let text =
         std::fs::read_to_string(write_report(&d, 1, &mut |_| {}).unwrap().join("summary.md"))
             .unwrap();
-    assert!(text.contains("1 of 8 planned runs finished"), "{text}");
-    assert!(text.contains("base/gcn-shared/seed-1: damaged"), "{text}");
+    assert!(text.contains("2 of 8 planned runs finished"), "{text}");
+    assert!(text.contains("## Ablations of gcn-shared"), "{text}");
+    assert!(text.contains("| routing-both | 1 |"), "{text}");
+    assert!(
+        text.contains("base/gcn-shared/seed-1: damaged (invalid checkpoint: gcn-shared/seed-1/checkpoint.bin: not an sbppo"),
+        "{text}"
+    );
     assert!(
         text.contains("base/mlp-individual/seed-0: missing"),
         "{text}"
     );
     assert!(
-        text.contains("routing-both/gcn-shared/seed-0: missing"),
+        text.contains("routing-both/gcn-shared/seed-1: missing"),
         "{text}"
     );
     assert!(text.contains("| gcn-shared | 1 |"), "{text}");
