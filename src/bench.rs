@@ -33,6 +33,34 @@ pub fn env_sizes() -> Vec<(String, EnvConfig)> {
     ]
 }
 
+/// A fixed table of pseudo-random actions for `agents` agents and 97 steps, so that a loop
+/// measures the environment alone, without a policy.
+fn action_table(agents: usize) -> Vec<usize> {
+    (0..agents * 97)
+        .map(|k| (k * 7919 + k / 13) % N_ACTIONS)
+        .collect()
+}
+
+/// Calls `step(k)` for k = 0, 1, ... until at least `seconds` have passed; each call
+/// advances `agents` agents by one step. Returns agent-steps per second.
+fn agent_steps_per_second(
+    seconds: f64,
+    agents: usize,
+    mut step: impl FnMut(usize) -> Result<()>,
+) -> Result<f64> {
+    let (start, mut k) = (Instant::now(), 0usize);
+    loop {
+        for _ in 0..10 {
+            step(k)?;
+            k += 1;
+        }
+        let t = start.elapsed().as_secs_f64();
+        if t >= seconds {
+            return Ok((k * agents) as f64 / t);
+        }
+    }
+}
+
 /// Agent-steps per second of `cfg` over at least `seconds`: step, observations, adjacency and
 /// rewards of every scenario, with scripted pseudo-random actions (no policy cost), episodes
 /// reset as they end (resets included in the time).
@@ -40,27 +68,15 @@ pub fn env_agent_steps_per_second(cfg: &EnvConfig, seconds: f64) -> Result<f64> 
     let mut env = VecEnv::new(cfg.clone(), 0)?;
     let mut buf = env.buffers();
     let agents = cfg.n_uavs * cfg.scenarios;
-    // A fixed table of actions, so that the loop measures the environment alone.
-    let table: Vec<usize> = (0..agents * 97)
-        .map(|k| (k * 7919 + k / 13) % N_ACTIONS)
-        .collect();
+    let table = action_table(agents);
     env.reset(None, &mut buf)?;
-    let (start, mut steps, mut k) = (Instant::now(), 0usize, 0usize);
-    loop {
-        for _ in 0..10 {
-            if buf.truncated {
-                env.reset(None, &mut buf)?;
-            }
-            let at = (k % 97) * agents;
-            env.step(&table[at..at + agents], &mut buf)?;
-            k += 1;
-            steps += agents;
+    agent_steps_per_second(seconds, agents, |k| {
+        if buf.truncated {
+            env.reset(None, &mut buf)?;
         }
-        let t = start.elapsed().as_secs_f64();
-        if t >= seconds {
-            return Ok(steps as f64 / t);
-        }
-    }
+        let at = (k % 97) * agents;
+        env.step(&table[at..at + agents], &mut buf)
+    })
 }
 
 /// Agent-steps per second of `cfg` when every episode starts from a deployed swarm: UAVs on a
@@ -84,30 +100,20 @@ pub fn env_lattice_agent_steps_per_second(cfg: &EnvConfig, seconds: f64) -> Resu
     sc.reset()?;
     let terminals = sc.terminals().to_vec();
     let rest = vec![[0.0; 2]; n];
-    let table: Vec<usize> = (0..n * 97)
-        .map(|k| (k * 7919 + k / 13) % N_ACTIONS)
-        .collect();
+    let table = action_table(n);
     let mut obs = vec![0.0f32; n * cfg.obs_dim()];
     let (mut adj, mut rewards) = (vec![0.0f32; n * n], vec![0.0f64; n]);
-    let (start, mut steps, mut k) = (Instant::now(), 0usize, 0usize);
     sc.reset_to(&terminals, &lattice, &rest)?;
-    loop {
-        for _ in 0..10 {
-            if sc.steps() == cfg.episode_length {
-                sc.reset_to(&terminals, &lattice, &rest)?;
-            }
-            let at = (k % 97) * n;
-            sc.step(&table[at..at + n], &mut rewards)?;
-            sc.write_observations(&mut obs);
-            sc.write_adjacency(&mut adj);
-            k += 1;
-            steps += n;
+    agent_steps_per_second(seconds, n, |k| {
+        if sc.steps() == cfg.episode_length {
+            sc.reset_to(&terminals, &lattice, &rest)?;
         }
-        let t = start.elapsed().as_secs_f64();
-        if t >= seconds {
-            return Ok(steps as f64 / t);
-        }
-    }
+        let at = (k % 97) * n;
+        sc.step(&table[at..at + n], &mut rewards)?;
+        sc.write_observations(&mut obs);
+        sc.write_adjacency(&mut adj);
+        Ok(())
+    })
 }
 
 /// Mean number of linked UAVs per UAV at the start of an episode of `cfg` (SPEC 1.1 placement).
