@@ -375,7 +375,10 @@ fn rollout(args: RolloutArgs) -> Result<()> {
     println!("episodes: {episodes}");
     print_metrics("", &m);
     if let Connectivity::Shield { .. } = cfg.connectivity {
+        // The total over all episodes, and the share of moves it is.
+        let moves = (episodes * cfg.episode_length * cfg.n_uavs) as f64;
         println!("shield_interventions: {}", m.interventions);
+        println!("undone_fraction: {:.4}", m.interventions as f64 / moves);
     }
     Ok(())
 }

@@ -7,7 +7,7 @@
 //! `scene-before-training.svg` / `scene-after-training.svg` (Figs 10-11).
 
 use crate::checkpoint;
-use crate::env::{EnvConfig, EpisodeMetrics};
+use crate::env::{Connectivity, EnvConfig, EpisodeMetrics};
 use crate::error::{Error, Result};
 use crate::experiment::PLAN_HEADER;
 use crate::fsutil;
@@ -328,6 +328,29 @@ fn variant_tables(
         if arch == Arch::GcnShared {
             train_cells = cells;
         }
+    }
+    if let Connectivity::Shield { .. } = env.connectivity {
+        // The shield keeps every step connected; how much of that is undone moves matters.
+        let moves = (env.scenarios * env.episode_length * env.n_uavs) as f64;
+        let mut parts = Vec::new();
+        for &arch in &archs {
+            let per_seed: Vec<f64> = usable
+                .iter()
+                .filter(|r| r.arch == arch)
+                .map(|r| {
+                    r.metrics().map(|m| {
+                        m.get("shield_interventions")
+                            .map_or(f64::NAN, |c| final_mean(c) / moves)
+                    })
+                })
+                .collect::<Result<_>>()?;
+            parts.push(format!("{arch} {}", fmt_ci(mean_ci(&per_seed), 3)));
+        }
+        let _ = writeln!(
+            md,
+            "\nShare of moves undone by the shield (last 10% of iterations): {}.",
+            parts.join("; ")
+        );
     }
     // Evaluation on the same seeds: each run's final policy, and the baselines.
     let seeds: Vec<u64> = {

@@ -78,7 +78,8 @@ pub struct IterationLog {
     pub iteration: u64,
     /// Agent steps collected so far.
     pub agent_steps: u64,
-    /// Mean over the parallel scenarios of the episode metrics (SPEC 1.3).
+    /// Mean over the parallel scenarios of the episode metrics (SPEC 1.3); `interventions`
+    /// is their total.
     pub episode: EpisodeMetrics,
     /// Mean clipped-surrogate loss over all minibatch updates.
     pub policy_loss: f64,
