@@ -243,7 +243,7 @@ pub fn scene_svg(trace: &Trace, step: Option<usize>) -> Result<String> {
         }
     };
     let mut caption = format!(
-        "step {s} of {} | coverage {coverage:.3} ({covered} of {m} terminals) | {} | {links} links",
+        "step {s} of {} | coverage {coverage:.3} ({covered}/{m}) | {} | {links} links",
         cfg.episode_length,
         if is_connected {
             "connected"
@@ -252,7 +252,7 @@ pub fn scene_svg(trace: &Trace, step: Option<usize>) -> Result<String> {
         }
     );
     if let (crate::env::Connectivity::Shield { .. }, Some(k)) = (cfg.connectivity, interventions) {
-        let _ = write!(caption, " | {k} shield interventions");
+        let _ = write!(caption, " | {k} moves undone");
     }
     let _ = writeln!(
         out,

@@ -182,7 +182,7 @@ fn shield_scene_and_fixture_scene_render() {
     };
     let svg = scene_svg(&random_trace(&cfg), None).unwrap();
     well_formed(&svg);
-    assert!(svg.contains("shield interventions"));
+    assert!(svg.contains("moves undone"));
     let golden = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/golden_trace.csv");
     let t = Trace::read_csv(&golden).unwrap();
     let svg = scene_svg(&t, Some(42)).unwrap();
