@@ -91,89 +91,8 @@ fn rollout_prints_one_metric_per_line_and_its_trace_replays_and_renders() {
 
 #[test]
 fn bad_arguments_are_one_line_with_exit_2() {
-    fails(
-        &sbppo(&["rollout", "--policy", "greedy"]),
-        2,
-        "valid: random, hover, heuristic",
-    );
-    fails(
-        &sbppo(&["rollout", "--policy", "random", "--episodes", "0"]),
-        2,
-        "0 is not in 1..",
-    );
-    fails(
-        &sbppo(&["rollout", "--policy", "random", "--seed", "-1"]),
-        2,
-        "'-1'",
-    );
-    fails(
-        &sbppo(&["rollout", "--policy", "random", "--connectivity", "tether"]),
-        2,
-        "valid: penalty, shield, none",
-    );
-    fails(
-        &sbppo(&["rollout", "--policy", "random", "--terminals", "grid"]),
-        2,
-        "valid: uniform, clustered",
-    );
-    fails(
-        &sbppo(&["rollout", "--policy", "random", "--undo-penalty", "1"]),
-        2,
-        "needs --connectivity shield",
-    );
-    fails(
-        &sbppo(&["rollout", "--policy", "random", "--penalty-weight=-3"]),
-        2,
-        "--penalty-weight",
-    );
-    fails(&sbppo(&["rollout"]), 2, "--policy");
-    fails(&sbppo(&["frobnicate"]), 2, "frobnicate");
-    fails(
-        &sbppo(&["train", "--arch", "gcn", "--out", "x"]),
-        2,
-        "valid: mlp-individual, mlp-global, mlp-shared, gcn-individual, gcn-global, gcn-shared",
-    );
-    fails(
-        &sbppo(&["train", "--routing", "sideways", "--out", "x"]),
-        2,
-        "valid: critic, both, actor",
-    );
-    fails(
-        &sbppo(&["train", "--iterations", "0", "--out", "x"]),
-        2,
-        "--iterations",
-    );
-    fails(
-        &sbppo(&["train", "--iterations=-4", "--out", "x"]),
-        2,
-        "--iterations",
-    );
-    fails(
-        &sbppo(&["train", "--value-norm", "maybe", "--out", "x"]),
-        2,
-        "not on or off",
-    );
-    fails(&sbppo(&["train"]), 2, "--out");
-    fails(
-        &sbppo(&["eval", "--checkpoint", "x", "--episodes", "0"]),
-        2,
-        "--episodes",
-    );
-    fails(
-        &sbppo(&[
-            "experiment",
-            "--seeds",
-            "0",
-            "--iterations",
-            "1",
-            "--out",
-            "x",
-        ]),
-        2,
-        "--seeds",
-    );
-    fails(
-        &sbppo(&[
+    let exp = |extra: &'static [&'static str]| {
+        let mut v = vec![
             "experiment",
             "--seeds",
             "1",
@@ -181,73 +100,95 @@ fn bad_arguments_are_one_line_with_exit_2() {
             "1",
             "--out",
             "x",
-            "--shard",
-            "3/2",
-        ]),
-        2,
-        "I/K",
-    );
-    fails(
-        &sbppo(&[
-            "experiment",
-            "--seeds",
-            "1",
+        ];
+        v.extend_from_slice(extra);
+        v
+    };
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec!["rollout", "--policy", "greedy"],
+            "valid: random, hover, heuristic",
+        ),
+        (
+            vec!["rollout", "--policy", "random", "--episodes", "0"],
+            "0 is not in 1..",
+        ),
+        (
+            vec!["rollout", "--policy", "random", "--seed", "-1"],
+            "'-1'",
+        ),
+        (
+            vec!["rollout", "--policy", "random", "--connectivity", "tether"],
+            "valid: penalty, shield, none",
+        ),
+        (
+            vec!["rollout", "--policy", "random", "--terminals", "grid"],
+            "valid: uniform, clustered",
+        ),
+        (
+            vec!["rollout", "--policy", "random", "--undo-penalty", "1"],
+            "needs --connectivity shield",
+        ),
+        (
+            vec!["rollout", "--policy", "random", "--penalty-weight=-3"],
+            "--penalty-weight",
+        ),
+        (vec!["rollout"], "--policy"),
+        (vec!["frobnicate"], "frobnicate"),
+        (
+            vec!["train", "--arch", "gcn", "--out", "x"],
+            "valid: mlp-individual, mlp-global, mlp-shared, gcn-individual, gcn-global, gcn-shared",
+        ),
+        (
+            vec!["train", "--routing", "sideways", "--out", "x"],
+            "valid: critic, both, actor",
+        ),
+        (
+            vec!["train", "--iterations", "0", "--out", "x"],
             "--iterations",
-            "1",
-            "--out",
-            "x",
-            "--shard",
-            "0/2",
-        ]),
-        2,
-        "I/K",
-    );
-    fails(
-        &sbppo(&[
-            "experiment",
-            "--seeds",
-            "1",
+        ),
+        (
+            vec!["train", "--iterations=-4", "--out", "x"],
             "--iterations",
-            "1",
-            "--out",
-            "x",
-            "--shard",
-            "one/two",
-        ]),
-        2,
-        "I/K",
-    );
-    fails(
-        &sbppo(&[
-            "experiment",
+        ),
+        (
+            vec!["train", "--value-norm", "maybe", "--out", "x"],
+            "not on or off",
+        ),
+        (vec!["train"], "--out"),
+        (
+            vec!["eval", "--checkpoint", "x", "--episodes", "0"],
+            "--episodes",
+        ),
+        (
+            vec![
+                "experiment",
+                "--seeds",
+                "0",
+                "--iterations",
+                "1",
+                "--out",
+                "x",
+            ],
             "--seeds",
-            "1",
-            "--iterations",
-            "1",
-            "--out",
-            "x",
-            "--arch",
-            "gcn-shared,cnn",
-        ]),
-        2,
-        "unknown architecture `cnn`",
+        ),
+        (exp(&["--shard", "3/2"]), "I/K"),
+        (exp(&["--shard", "0/2"]), "I/K"),
+        (exp(&["--shard", "one/two"]), "I/K"),
+        (
+            exp(&["--arch", "gcn-shared,cnn"]),
+            "unknown architecture `cnn`",
+        ),
+        (exp(&["--ablations", "dropout"]), "unknown ablation"),
+        (vec!["bench", "gpu"], "gpu"),
+    ];
+    for (args, needle) in cases {
+        fails(&sbppo(&args), 2, needle);
+    }
+    assert!(
+        !Path::new("x").exists(),
+        "a refused command wrote its output"
     );
-    fails(
-        &sbppo(&[
-            "experiment",
-            "--seeds",
-            "1",
-            "--iterations",
-            "1",
-            "--out",
-            "x",
-            "--ablations",
-            "dropout",
-        ]),
-        2,
-        "unknown ablation",
-    );
-    fails(&sbppo(&["bench", "gpu"]), 2, "gpu");
 }
 
 #[test]

@@ -283,22 +283,9 @@ fn mlp_two_layer_fd() {
             mlp.forward(p, MatRef::from_column_major_slice(&obs, d, b), &mut ws);
             dot(mlp.output(&ws), &g)
         };
-        for (ti, t) in layout.tensors().iter().enumerate() {
-            let cs: Vec<usize> = fd::coords(30 + ti as u64, t.len(), 200)
-                .into_iter()
-                .map(|c| c + t.offset)
-                .collect();
-            fd::check(
-                &format!("{name} {}", t.name),
-                &mut f,
-                &mut p,
-                &grads,
-                cs,
-                H,
-                1e-8,
-                1e-6,
-            );
-        }
+        fd::check_tensors(
+            name, &layout, &mut f, &mut p, &grads, 30, 200, H, 1e-8, 1e-6,
+        );
         let pc = p.clone();
         let mut xs = obs.clone();
         let mut fx = |x: &[f64]| {
@@ -382,22 +369,9 @@ fn check_aggregator(name: &str, obs: &[f64], adj: &[f64], alpha: f64) {
         agg.forward(p, MatRef::from_column_major_slice(obs, d, b), adj, &mut ws);
         dot(agg.output(&ws), &g)
     };
-    for (ti, t) in layout.tensors().iter().enumerate() {
-        let cs: Vec<usize> = fd::coords(60 + ti as u64, t.len(), 150)
-            .into_iter()
-            .map(|c| c + t.offset)
-            .collect();
-        fd::check(
-            &format!("{name}: {}", t.name),
-            &mut f,
-            &mut p,
-            &grads,
-            cs,
-            H,
-            1e-8,
-            1e-6,
-        );
-    }
+    fd::check_tensors(
+        name, &layout, &mut f, &mut p, &grads, 60, 150, H, 1e-8, 1e-6,
+    );
 
     // The mixing step alone, w.r.t. its input.
     let steps = b / n;
@@ -569,20 +543,7 @@ fn global_critic_matches_explicit_global_state_and_fd() {
         enc.forward_global(p, &obs, steps, &mut ws);
         dot(enc.output(&ws), &g)
     };
-    for (ti, t) in layout.tensors().iter().enumerate() {
-        let cs: Vec<usize> = fd::coords(90 + ti as u64, t.len(), 300)
-            .into_iter()
-            .map(|c| c + t.offset)
-            .collect();
-        fd::check(
-            &format!("global {}", t.name),
-            &mut f,
-            &mut p,
-            &grads,
-            cs,
-            H,
-            1e-8,
-            1e-6,
-        );
-    }
+    fd::check_tensors(
+        "global", &layout, &mut f, &mut p, &grads, 90, 300, H, 1e-8, 1e-6,
+    );
 }

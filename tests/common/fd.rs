@@ -105,6 +105,29 @@ pub fn check<F: FnMut(&[f64]) -> f64>(
     w.assert_below(name, tol);
 }
 
+/// [`check`] on up to `per_tensor` coordinates of every tensor of `layout`, drawn with seed
+/// `seed + tensor index`; failures name the tensor after `name`.
+#[allow(clippy::too_many_arguments)]
+pub fn check_tensors<F: FnMut(&[f64]) -> f64>(
+    name: &str,
+    layout: &sbppo::nn::ParamLayout,
+    f: &mut F,
+    x: &mut [f64],
+    grad: &[f64],
+    seed: u64,
+    per_tensor: usize,
+    h: f64,
+    floor: f64,
+    tol: f64,
+) {
+    for (ti, t) in layout.tensors().iter().enumerate() {
+        let cs = coords(seed + ti as u64, t.len(), per_tensor)
+            .into_iter()
+            .map(|c| c + t.offset);
+        check(&format!("{name} {}", t.name), f, x, grad, cs, h, floor, tol);
+    }
+}
+
 /// `n` uniform values in `[lo, hi)` from a fixed seed.
 pub fn uniform(seed: u64, n: usize, lo: f64, hi: f64) -> Vec<f64> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
