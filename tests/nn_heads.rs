@@ -63,35 +63,13 @@ fn log_prob_and_entropy_fd() {
     let actions: Vec<usize> = fd::coords(3, 1000, b).iter().map(|c| c % K).collect();
     let w = fd::uniform(4, b, -1.0, 1.0);
     let v = fd::uniform(5, b, -1.0, 1.0);
-    let mut g = Mat::<f64>::zeros(K, b);
-    logp_entropy_backward(
-        MatRef::from_column_major_slice(&z, K, b),
-        &actions,
-        &w,
-        &v,
-        g.as_mut(),
-    );
-    let g = flat(g.as_ref());
-    let mut f = |z: &[f64]| {
-        let zm = MatRef::from_column_major_slice(z, K, b);
-        let (mut lp, mut h) = (vec![0.0; b], vec![0.0; b]);
-        log_prob(zm, &actions, &mut lp);
-        entropy(zm, &mut h);
-        fd::sum((0..b).map(|j| w[j] * lp[j] + v[j] * h[j]))
-    };
-    fd::check(
-        "log-prob + entropy",
-        &mut f,
-        &mut z,
-        &g,
-        0..K * b,
-        1e-4,
-        1e-8,
-        1e-6,
-    );
-    // log-prob alone and entropy alone.
+    // Both terms together, then log-prob alone and entropy alone.
     let zeros = vec![0.0; b];
-    for (name, wl, we) in [("log-prob", &w, &zeros), ("entropy", &zeros, &v)] {
+    for (name, wl, we) in [
+        ("log-prob + entropy", &w, &v),
+        ("log-prob", &w, &zeros),
+        ("entropy", &zeros, &v),
+    ] {
         let mut g = Mat::<f64>::zeros(K, b);
         logp_entropy_backward(
             MatRef::from_column_major_slice(&z, K, b),

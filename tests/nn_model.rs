@@ -68,8 +68,14 @@ fn batch(m: &Model, params: &[f64], seed: u64, steps: usize) -> Batch {
     }
 }
 
-/// `(actor loss, critic loss)` at `params`.
-fn losses(m: &Model, ws: &mut Workspace<f64>, params: &[f64], bt: &Batch) -> (f64, f64) {
+/// Forward and both losses at `params`: `(actor loss, critic loss, d actor loss / d logits,
+/// d critic loss / d values)`.
+fn forward_losses(
+    m: &Model,
+    ws: &mut Workspace<f64>,
+    params: &[f64],
+    bt: &Batch,
+) -> (f64, f64, Mat<f64>, Vec<f64>) {
     let b = bt.actions.len();
     let out = m.forward(params, ws, &bt.obs, &bt.adj, bt.steps);
     let mut dl = Mat::<f64>::zeros(N_ACTIONS, b);
@@ -84,26 +90,19 @@ fn losses(m: &Model, ws: &mut Workspace<f64>, params: &[f64], bt: &Batch) -> (f6
     );
     let mut dv = vec![0.0; b];
     let vl = value_loss(out.values, &bt.ret, b, &mut dv);
-    (st.actor_loss, vl)
+    (st.actor_loss, vl, dl, dv)
+}
+
+/// `(actor loss, critic loss)` at `params`.
+fn losses(m: &Model, ws: &mut Workspace<f64>, params: &[f64], bt: &Batch) -> (f64, f64) {
+    let (actor, critic, _, _) = forward_losses(m, ws, params, bt);
+    (actor, critic)
 }
 
 /// Analytic branch gradients.
 fn grads(m: &Model, params: &[f64], bt: &Batch) -> (Grads<f64>, Grads<f64>) {
-    let b = bt.actions.len();
     let mut ws = Workspace::new();
-    let out = m.forward(params, &mut ws, &bt.obs, &bt.adj, bt.steps);
-    let mut dl = Mat::<f64>::zeros(N_ACTIONS, b);
-    policy_loss(
-        out.logits,
-        &bt.actions,
-        &bt.logp_old,
-        &bt.adv,
-        b,
-        &LossConfig::default(),
-        dl.as_mut(),
-    );
-    let mut dv = vec![0.0; b];
-    value_loss(out.values, &bt.ret, b, &mut dv);
+    let (_, _, dl, dv) = forward_losses(m, &mut ws, params, bt);
     let mut ga = m.zero_grads();
     let mut gc = m.zero_grads();
     m.backward(params, &mut ws, dl.as_ref(), &dv, &mut ga, &mut gc);
