@@ -60,6 +60,8 @@ struct Run {
     iterations: u64,
     dir: PathBuf,
     state: RunState,
+    /// The `metrics.csv` columns of the rows its checkpoint accounts for, read once.
+    metrics: BTreeMap<String, Vec<f64>>,
 }
 
 #[derive(Debug, Clone)]
@@ -109,6 +111,7 @@ fn read_plan(dir: &Path) -> Result<Vec<Run>> {
             iterations: c[3].parse().map_err(|_| bad())?,
             dir: dir.join(rel),
             state: RunState::Missing,
+            metrics: BTreeMap::new(),
         };
         let ckp = run.dir.join("checkpoint.bin");
         if ckp.exists() {
@@ -125,6 +128,23 @@ fn read_plan(dir: &Path) -> Result<Vec<Run>> {
                     ck: Box::new(ck),
                 },
             };
+            if let Some(done) = run.checkpoint().map(|c| c.iteration as usize) {
+                match read_metrics(&run.dir.join("metrics.csv")) {
+                    Ok(cols) => {
+                        run.metrics = cols
+                            .into_iter()
+                            .map(|(k, mut v)| {
+                                v.truncate(done);
+                                (k, v)
+                            })
+                            .collect()
+                    }
+                    Err(e) => {
+                        let e = e.to_string().replace(&format!("{}/", dir.display()), "");
+                        run.state = RunState::Damaged(e);
+                    }
+                }
+            }
         }
         runs.push(run);
     }
@@ -142,22 +162,19 @@ impl Run {
         }
     }
 
-    /// The metrics columns of the rows its checkpoint accounts for.
-    fn metrics(&self) -> Result<BTreeMap<String, Vec<f64>>> {
-        let done = self.checkpoint().map_or(0, |c| c.iteration as usize);
-        Ok(read_metrics(&self.dir.join("metrics.csv"))?
-            .into_iter()
-            .map(|(k, mut v)| {
-                v.truncate(done);
-                (k, v)
-            })
-            .collect())
+    /// A metrics column, empty if absent.
+    fn column(&self, name: &str) -> &[f64] {
+        self.metrics.get(name).map_or(&[], Vec::as_slice)
     }
 }
 
-/// Per seed, the mean over the final 10% of iterations (at least one) of a column.
+/// Per seed, the mean over the final 10% of iterations (at least one) of a column; NaN for an
+/// empty one.
 fn final_mean(col: &[f64]) -> f64 {
-    let k = (col.len() / 10).max(1).min(col.len());
+    let k = (col.len() / 10).max(1);
+    if col.is_empty() {
+        return f64::NAN;
+    }
     col[col.len() - k..].iter().sum::<f64>() / k as f64
 }
 
@@ -315,13 +332,7 @@ fn variant_tables(
         let row = format!("| {arch} | {} |", rs.len());
         let mut cells = Vec::new();
         for (col, _, digits) in METRICS {
-            let per_seed: Vec<f64> = rs
-                .iter()
-                .map(|r| {
-                    r.metrics()
-                        .map(|m| m.get(col).map_or(f64::NAN, |c| final_mean(c)))
-                })
-                .collect::<Result<_>>()?;
+            let per_seed: Vec<f64> = rs.iter().map(|r| final_mean(r.column(col))).collect();
             cells.push(fmt_ci(mean_ci(&per_seed), digits));
         }
         let _ = writeln!(md, "{row} {} |", cells.join(" | "));
@@ -337,13 +348,8 @@ fn variant_tables(
             let per_seed: Vec<f64> = usable
                 .iter()
                 .filter(|r| r.arch == arch)
-                .map(|r| {
-                    r.metrics().map(|m| {
-                        m.get("shield_interventions")
-                            .map_or(f64::NAN, |c| final_mean(c) / moves)
-                    })
-                })
-                .collect::<Result<_>>()?;
+                .map(|r| final_mean(r.column("shield_interventions")) / moves)
+                .collect();
             parts.push(format!("{arch} {}", fmt_ci(mean_ci(&per_seed), 3)));
         }
         let _ = writeln!(
@@ -465,11 +471,8 @@ fn figures(base: &[&Run], out: &Path, md: &mut String) -> Result<()> {
                 let curves: Vec<Vec<f64>> = base
                     .iter()
                     .filter(|r| r.arch == *arch && r.checkpoint().is_some())
-                    .map(|r| {
-                        r.metrics()
-                            .map(|m| m.get(*col).cloned().unwrap_or_default())
-                    })
-                    .collect::<Result<_>>()?;
+                    .map(|r| r.column(col).to_vec())
+                    .collect();
                 let len = curves.iter().map(Vec::len).min().unwrap_or(0);
                 if len == 0 {
                     continue;
