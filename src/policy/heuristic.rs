@@ -55,8 +55,8 @@ use crate::env::{ACTIONS, Scenario, Thrust};
 /// | `spring_start` | 0.8 | 24 | rest length of a tree link, in comm ranges |
 /// | `spring_scale` | 0.2 | 6 | stretch that gives `spring_gain`, in comm ranges |
 /// | `force_min` | 0.25 | | desired speeds below this give action 0 |
-/// | `claim_at_coast` | false | | claims use other UAVs' positions, not look-ahead positions |
-/// | `idle_brake` | false | | below `force_min`, action 0 rather than braking |
+/// | `claim_at_coast` | false | | when on, other UAVs claim terminals from their look-ahead positions |
+/// | `idle_brake` | false | | when on, a UAV below `force_min` brakes toward rest instead of taking action 0 |
 ///
 /// That is: attraction `2 sum (t - q)/19` capped at 2, repulsion `5 (1 - d/30)`, spring
 /// `3 (d - 24)/6`. What the tuning found (coverage index, connectivity rate; paper size, seeds
