@@ -12,7 +12,6 @@ use crate::error::{Error, Result};
 use crate::fsutil;
 use crate::nn::{Arch, Routing};
 use crate::ppo::{IterationLog, RunStatus, TrainConfig, run_status, train_in};
-use std::fmt;
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 use std::sync::Mutex;
@@ -35,15 +34,6 @@ pub enum Ablation {
 }
 
 impl Ablation {
-    /// Every ablation, in report order.
-    pub const ALL: [Ablation; 5] = [
-        Ablation::Routing,
-        Ablation::Connectivity,
-        Ablation::ValueNorm,
-        Ablation::Reward,
-        Ablation::Terminals,
-    ];
-
     /// The variants: a directory label and the config change.
     pub fn variants(self, base: &TrainConfig) -> Vec<(String, TrainConfig)> {
         let with = |f: &dyn Fn(&mut TrainConfig)| {
@@ -94,33 +84,14 @@ impl Ablation {
     }
 }
 
-impl FromStr for Ablation {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "routing" => Ok(Ablation::Routing),
-            "connectivity" => Ok(Ablation::Connectivity),
-            "value-norm" => Ok(Ablation::ValueNorm),
-            "reward" => Ok(Ablation::Reward),
-            "terminals" => Ok(Ablation::Terminals),
-            _ => Err(Error::Usage(format!(
-                "unknown ablation `{s}` (valid: routing, connectivity, value-norm, reward, terminals)"
-            ))),
-        }
-    }
-}
-
-impl fmt::Display for Ablation {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            Ablation::Routing => "routing",
-            Ablation::Connectivity => "connectivity",
-            Ablation::ValueNorm => "value-norm",
-            Ablation::Reward => "reward",
-            Ablation::Terminals => "terminals",
-        })
-    }
-}
+// Report order.
+crate::named!(Ablation, "ablations", "ablation", [
+    Routing => "routing",
+    Connectivity => "connectivity",
+    ValueNorm => "value-norm",
+    Reward => "reward",
+    Terminals => "terminals",
+]);
 
 /// `I/K`: the I-th (1-based) of K equal contiguous slices of the run list.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

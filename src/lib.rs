@@ -24,6 +24,7 @@ pub mod env;
 pub mod error;
 pub mod experiment;
 pub mod fsutil;
+pub mod names;
 pub mod nn;
 pub mod policy;
 pub mod ppo;

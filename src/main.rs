@@ -272,7 +272,7 @@ fn parse_list<T: std::str::FromStr<Err = Error>>(s: &str) -> std::result::Result
 
 fn parse<T: std::str::FromStr<Err = Error>>(s: &str) -> std::result::Result<T, String> {
     s.parse().map_err(|e: Error| match e {
-        Error::Usage(m) => m,
+        Error::Usage(m) | Error::Config { reason: m, .. } => m,
         other => other.to_string(),
     })
 }

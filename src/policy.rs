@@ -6,12 +6,10 @@ mod heuristic;
 pub use heuristic::{Heuristic, HeuristicParams};
 
 use crate::env::{EnvConfig, EpisodeMetrics, N_ACTIONS, Scenario, StepInfo};
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::rng::{self, Stream};
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
-use std::fmt;
-use std::str::FromStr;
 
 /// Chooses one action per UAV from the scenario's current state and observations.
 pub trait Policy {
@@ -65,9 +63,6 @@ pub enum Baseline {
 }
 
 impl Baseline {
-    /// All baselines, in report order.
-    pub const ALL: [Baseline; 3] = [Baseline::Heuristic, Baseline::Hover, Baseline::Random];
-
     /// The policy, seeded from `seed` where it samples.
     pub fn policy(self, seed: u64) -> Box<dyn Policy> {
         match self {
@@ -78,29 +73,12 @@ impl Baseline {
     }
 }
 
-impl FromStr for Baseline {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "random" => Ok(Baseline::Random),
-            "hover" => Ok(Baseline::Hover),
-            "heuristic" => Ok(Baseline::Heuristic),
-            _ => Err(Error::Usage(format!(
-                "unknown policy `{s}` (valid: random, hover, heuristic)"
-            ))),
-        }
-    }
-}
-
-impl fmt::Display for Baseline {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            Baseline::Random => "random",
-            Baseline::Hover => "hover",
-            Baseline::Heuristic => "heuristic",
-        })
-    }
-}
+// Report order.
+crate::named!(Baseline, "policy", "policy", [
+    Heuristic => "heuristic",
+    Hover => "hover",
+    Random => "random",
+]);
 
 /// What [`evaluate`] shows an observer after every step of every episode.
 pub struct StepView<'a> {

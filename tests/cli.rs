@@ -107,7 +107,7 @@ fn bad_arguments_are_one_line_with_exit_2() {
     let cases: Vec<(Vec<&str>, &str)> = vec![
         (
             vec!["rollout", "--policy", "greedy"],
-            "valid: random, hover, heuristic",
+            "valid: heuristic, hover, random",
         ),
         (
             vec!["rollout", "--policy", "random", "--episodes", "0"],

@@ -5,7 +5,6 @@ use crate::error::check::{count, non_negative, positive, unit_interval};
 use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::fmt;
-use std::str::FromStr;
 
 /// How terminals are laid out at each reset (SPEC 1).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -69,63 +68,23 @@ pub enum Connectivity {
     None,
 }
 
-/// Names accepted by [`FromStr`] for the enums of this module, for error messages.
-fn unknown(kind: &str, got: &str, valid: &[&str]) -> Error {
-    Error::Usage(format!(
-        "unknown {kind} `{got}` (valid: {})",
-        valid.join(", ")
-    ))
-}
-
-impl FromStr for Connectivity {
-    type Err = Error;
-    /// `penalty` (weight 5), `shield` (undo_penalty 0) or `none`.
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "penalty" => Ok(Connectivity::Penalty { weight: 5.0 }),
-            "shield" => Ok(Connectivity::Shield { undo_penalty: 0.0 }),
-            "none" => Ok(Connectivity::None),
-            _ => Err(unknown("connectivity", s, &["penalty", "shield", "none"])),
-        }
-    }
-}
-
-impl FromStr for TerminalLayout {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "uniform" => Ok(TerminalLayout::Uniform),
-            "clustered" => Ok(TerminalLayout::CLUSTERED),
-            _ => Err(unknown("terminal layout", s, &["uniform", "clustered"])),
-        }
-    }
-}
-
-impl FromStr for IndividualReward {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "paper" => Ok(IndividualReward::Paper),
-            "exclusive" => Ok(IndividualReward::Exclusive),
-            _ => Err(unknown("individual reward", s, &["paper", "exclusive"])),
-        }
-    }
-}
-
-impl FromStr for GroupReward {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "formula" => Ok(GroupReward::Formula),
-            "component-average" => Ok(GroupReward::ComponentAverage),
-            _ => Err(unknown(
-                "group reward",
-                s,
-                &["formula", "component-average"],
-            )),
-        }
-    }
-}
+crate::named!(Connectivity, "env.connectivity", "connectivity mode", params [
+    Connectivity::Penalty { .. } => "penalty" = Connectivity::Penalty { weight: 5.0 },
+    Connectivity::Shield { .. } => "shield" = Connectivity::Shield { undo_penalty: 0.0 },
+    Connectivity::None => "none" = Connectivity::None,
+]);
+crate::named!(TerminalLayout, "env.terminal_layout", "terminal layout", params [
+    TerminalLayout::Uniform => "uniform" = TerminalLayout::Uniform,
+    TerminalLayout::Clustered { .. } => "clustered" = TerminalLayout::CLUSTERED,
+]);
+crate::named!(IndividualReward, "env.individual_reward", "individual reward", [
+    Paper => "paper",
+    Exclusive => "exclusive",
+]);
+crate::named!(GroupReward, "env.group_reward", "group reward", [
+    Formula => "formula",
+    ComponentAverage => "component-average",
+]);
 
 impl fmt::Display for Connectivity {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
@@ -145,28 +104,8 @@ impl fmt::Display for TerminalLayout {
                 clusters,
                 sigma,
                 separation,
-            } => {
-                write!(f, "clustered({clusters},{sigma},{separation})")
-            }
+            } => write!(f, "clustered({clusters},{sigma},{separation})"),
         }
-    }
-}
-
-impl fmt::Display for IndividualReward {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            IndividualReward::Paper => "paper",
-            IndividualReward::Exclusive => "exclusive",
-        })
-    }
-}
-
-impl fmt::Display for GroupReward {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            GroupReward::Formula => "formula",
-            GroupReward::ComponentAverage => "component-average",
-        })
     }
 }
 

@@ -1,9 +1,6 @@
 //! The six architectures of SPEC 2.1 on one flat parameter buffer, with the per-thread
 //! [`Workspace`] kept apart from the weights.
 
-use std::fmt;
-use std::str::FromStr;
-
 use faer::MatRef;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -39,28 +36,6 @@ pub enum Arch {
 }
 
 impl Arch {
-    /// Every architecture, in SPEC 2.1's table order.
-    pub const ALL: [Arch; 6] = [
-        Arch::MlpIndividual,
-        Arch::MlpGlobal,
-        Arch::MlpShared,
-        Arch::GcnIndividual,
-        Arch::GcnGlobal,
-        Arch::GcnShared,
-    ];
-
-    /// The command-line / config name (`mlp-individual`, ...).
-    pub fn name(self) -> &'static str {
-        match self {
-            Arch::MlpIndividual => "mlp-individual",
-            Arch::MlpGlobal => "mlp-global",
-            Arch::MlpShared => "mlp-shared",
-            Arch::GcnIndividual => "gcn-individual",
-            Arch::GcnGlobal => "gcn-global",
-            Arch::GcnShared => "gcn-shared",
-        }
-    }
-
     /// Whether actor and critic share a backbone.
     pub fn is_shared(self) -> bool {
         matches!(self, Arch::MlpShared | Arch::GcnShared)
@@ -80,27 +55,14 @@ impl Arch {
     }
 }
 
-impl fmt::Display for Arch {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl FromStr for Arch {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        Arch::ALL
-            .into_iter()
-            .find(|a| a.name() == s)
-            .ok_or_else(|| {
-                let valid: Vec<&str> = Arch::ALL.iter().map(|a| a.name()).collect();
-                Error::config(
-                    "arch",
-                    format!("unknown architecture `{s}` (valid: {})", valid.join(", ")),
-                )
-            })
-    }
-}
+crate::named!(Arch, "arch", "architecture", [
+    MlpIndividual => "mlp-individual",
+    MlpGlobal => "mlp-global",
+    MlpShared => "mlp-shared",
+    GcnIndividual => "gcn-individual",
+    GcnGlobal => "gcn-global",
+    GcnShared => "gcn-shared",
+]);
 
 /// What a [`Model`] is built from.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -3,13 +3,11 @@
 
 use std::fmt;
 use std::ops::{Deref, DerefMut};
-use std::str::FromStr;
 
 use faer::{MatMut, MatRef};
 use serde::{Deserialize, Serialize};
 
 use super::scalar::Scalar;
-use crate::{Error, Result};
 
 /// Which loss branch a parameter belongs to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -267,18 +265,6 @@ pub enum Routing {
 }
 
 impl Routing {
-    /// Every routing, in the order critic, both, actor.
-    pub const ALL: [Routing; 3] = [Routing::Critic, Routing::Both, Routing::Actor];
-
-    /// The command-line / config name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Routing::Critic => "critic",
-            Routing::Both => "both",
-            Routing::Actor => "actor",
-        }
-    }
-
     /// The owners whose parameters the actor-branch buffer updates (and is clipped over).
     pub fn actor_owners(self) -> &'static [Owner] {
         match self {
@@ -296,26 +282,11 @@ impl Routing {
     }
 }
 
-impl fmt::Display for Routing {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl FromStr for Routing {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        Routing::ALL
-            .into_iter()
-            .find(|r| r.name() == s)
-            .ok_or_else(|| {
-                Error::config(
-                    "routing",
-                    format!("unknown gradient routing `{s}` (valid: critic, both, actor)"),
-                )
-            })
-    }
-}
+crate::named!(Routing, "routing", "gradient routing", [
+    Critic => "critic",
+    Both => "both",
+    Actor => "actor",
+]);
 
 /// The global L2 norm of `grads` over the tensors whose owner is in `owners`, accumulated in
 /// f64 in buffer order.
