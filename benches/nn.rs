@@ -1,18 +1,18 @@
 //! Criterion benchmarks of the network passes (f32, one thread):
 //! - `gcn-shared fwd+bwd 1250`: forward plus backward of `gcn-shared` on a PPO minibatch of
-//!   125 steps x 10 agents (obs 95), the passes `sbppo::nn::bench::measure` times;
+//!   125 steps x 10 agents (obs 95), the passes `sbppo::bench::nn::measure` times, with the critic-only backward of the paper's routing;
 //! - `gcn-shared fwd 50`: the forward-only rollout batch (5 scenarios x 10 agents);
 //! - `matmul 1024^3`: faer's reference product.
 //!
-//! Run: `CARGO_TARGET_DIR=/work/target-nn cargo bench --bench nn`.
+//! Run: `cargo bench --bench nn`.
 
 use std::hint::black_box;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, Par};
-use sbppo::nn::Workspace;
-use sbppo::nn::bench::bench_data;
+use sbppo::bench::nn::bench_data;
+use sbppo::nn::{SharedReach, Workspace};
 
 fn nn(c: &mut Criterion) {
     let data = bench_data(sbppo::nn::Arch::GcnShared, 125, 10, 95);
@@ -24,7 +24,7 @@ fn nn(c: &mut Criterion) {
     g.bench_function("gcn-shared fwd+bwd 1250", |b| {
         b.iter(|| {
             data.forward(&mut ws);
-            data.backward(&mut ws, &mut ga, &mut gc);
+            data.backward(&mut ws, SharedReach::CRITIC, &mut ga, &mut gc);
             black_box(&ga);
         })
     });

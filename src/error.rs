@@ -30,6 +30,9 @@ pub enum Error {
     Checkpoint(String),
     /// An I/O failure, with the path involved.
     Io(String),
+    /// A run directory or sweep that cannot do what was asked (a finished run to start over,
+    /// no run to resume, runs that failed).
+    Run(String),
     /// A command-line argument that is invalid.
     Usage(String),
 }
@@ -64,6 +67,7 @@ impl fmt::Display for Error {
             }
             Error::Checkpoint(s) => write!(f, "invalid checkpoint: {s}"),
             Error::Io(s) => write!(f, "i/o error: {s}"),
+            Error::Run(s) => write!(f, "run: {s}"),
             Error::Usage(s) => write!(f, "invalid argument: {s}"),
         }
     }

@@ -4,14 +4,15 @@
 //!
 //! Layout: `DIR/plan.csv` lists every planned run; base runs live in `DIR/<arch>/seed-<s>/`,
 //! ablation variants in `DIR/<variant>/<arch>/seed-<s>/`, each with the files of
-//! [`crate::ppo::train_in`].
+//! [`crate::runs::train_in`].
 
 use crate::env::Connectivity;
 use crate::env::{GroupReward, IndividualReward, TerminalLayout};
 use crate::error::{Error, Result};
 use crate::fsutil;
-use crate::nn::{Arch, Routing};
-use crate::ppo::{IterationLog, RunStatus, TrainConfig, run_status, train_in};
+use crate::nn::Arch;
+use crate::ppo::{Checkpoint, IterationLog, Routing, TrainConfig};
+use crate::runs::{RunFiles, RunStatus, run_status, train_in};
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 use std::sync::Mutex;
@@ -106,9 +107,10 @@ impl FromStr for Shard {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
         let bad = || {
-            Error::Usage(format!(
-                "--shard `{s}` is not I/K with 1 <= I <= K (e.g. 2/4)"
-            ))
+            Error::config(
+                "shard",
+                format!("`{s}` is not I/K with 1 <= I <= K (e.g. 2/4)"),
+            )
         };
         let (i, k) = s.split_once('/').ok_or_else(bad)?;
         let (index, count) = (
@@ -195,6 +197,11 @@ pub fn plan(
 /// The header of `plan.csv`.
 pub const PLAN_HEADER: &str = "variant,arch,seed,iterations,dir";
 
+/// `DIR/plan.csv`, the run list of the sweep in `dir`.
+pub fn plan_path(dir: &Path) -> PathBuf {
+    dir.join("plan.csv")
+}
+
 /// Writes `DIR/plan.csv` (the same bytes from every shard of one sweep).
 pub fn write_plan(dir: &Path, runs: &[RunSpec]) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
@@ -209,13 +216,13 @@ pub fn write_plan(dir: &Path, runs: &[RunSpec]) -> Result<()> {
             r.dir.display()
         ));
     }
-    let path = dir.join("plan.csv");
+    let path = plan_path(dir);
     // Shards of one sweep write identical plans; a different one means mixed sweeps.
     if let Ok(old) = std::fs::read_to_string(&path)
         && old != s
     {
-        return Err(Error::Usage(format!(
-            "{} was planned with other settings; use another --out",
+        return Err(Error::Run(format!(
+            "{} was planned with other settings; use another sweep directory",
             path.display()
         )));
     }
@@ -282,11 +289,11 @@ fn one_run(
             return Ok(Outcome::Skipped);
         }
         _ => {
-            let ck: crate::ppo::Checkpoint = crate::checkpoint::load(&dir.join("checkpoint.bin"))?;
+            let ck: Checkpoint = crate::checkpoint::load(&RunFiles::new(dir).checkpoint())?;
             let mut theirs = ck.config.clone();
             theirs.ppo.iterations = target;
             if theirs != run.config {
-                return Err(Error::Usage(format!(
+                return Err(Error::Run(format!(
                     "{} holds a run with other settings than this sweep's",
                     dir.display()
                 )));

@@ -31,6 +31,7 @@ pub mod ppo;
 pub mod render;
 pub mod report;
 pub mod rng;
+pub mod runs;
 pub mod trace;
 
 pub use error::{Error, Result};

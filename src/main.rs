@@ -8,9 +8,10 @@ use sbppo::env::{
     Connectivity, EnvConfig, EpisodeMetrics, GroupReward, IndividualReward, TerminalLayout,
 };
 use sbppo::experiment::{self, Ablation, Shard};
-use sbppo::nn::{self, Arch, Routing};
+use sbppo::nn::Arch;
 use sbppo::policy::{self, Baseline, Policy};
-use sbppo::ppo::{self, Checkpoint, Learned, RunFiles, TrainConfig};
+use sbppo::ppo::{self, Checkpoint, Learned, Routing, TrainConfig};
+use sbppo::runs::{self, RunFiles};
 use sbppo::trace::{Recorder, Trace, TraceMeta};
 use sbppo::{Error, Result, render, report};
 use std::cell::RefCell;
@@ -421,8 +422,8 @@ fn train(args: TrainArgs) -> Result<()> {
             let mut cfg = TrainConfig {
                 seed: args.seed.unwrap_or(0),
                 env: args.env.config()?,
-                arch: args.arch.unwrap_or(Arch::GcnShared),
-                routing: args.routing.unwrap_or(Routing::Critic),
+                arch: args.arch.unwrap_or_default(),
+                routing: args.routing.unwrap_or_default(),
                 ..TrainConfig::default()
             };
             if let Some(k) = args.iterations {
@@ -437,7 +438,7 @@ fn train(args: TrainArgs) -> Result<()> {
         (None, None) => return Err(Error::Usage("give --out DIR or --resume DIR".into())),
     };
     let bar = progress(0, "train");
-    let t = ppo::train_in(
+    let t = runs::train_in(
         &dir,
         start,
         args.iterations.map(|k| k as usize),
@@ -568,7 +569,7 @@ fn experiment(args: ExperimentArgs) -> Result<()> {
         .collect();
     println!("failed: {}", failed.len());
     match failed.first() {
-        Some(first) => Err(Error::Usage(format!(
+        Some(first) => Err(Error::Run(format!(
             "{} run(s) failed; first: {first}",
             failed.len()
         ))),
@@ -614,7 +615,7 @@ fn run(cli: Cli) -> Result<()> {
                 BenchTarget::Nn => {
                     println!(
                         "{}",
-                        nn::bench::measure(&nn::bench::NnBenchConfig::default())
+                        sbppo::bench::nn::measure(&sbppo::bench::nn::NnBenchConfig::default())
                     )
                 }
                 BenchTarget::Train => {

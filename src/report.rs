@@ -9,12 +9,14 @@
 use crate::checkpoint;
 use crate::env::{Connectivity, EnvConfig, EpisodeMetrics};
 use crate::error::{Error, Result};
-use crate::experiment::PLAN_HEADER;
+use crate::experiment::{PLAN_HEADER, plan_path};
 use crate::fsutil;
 use crate::nn::Arch;
-use crate::policy::{Baseline, Policy, evaluate};
-use crate::ppo::{Checkpoint, Learned, TrainConfig, read_metrics};
+use crate::policy::{Baseline, Policy, evaluate, mean_metrics};
+use crate::ppo::{Checkpoint, Learned, TrainConfig};
 use crate::render::{self, Chart, Series};
+use crate::runs::RunFiles;
+use crate::runs::metrics::{Metric, Table, Timing};
 use crate::trace::record_episode;
 use std::collections::BTreeMap;
 use std::fmt::Write;
@@ -60,8 +62,8 @@ struct Run {
     iterations: u64,
     dir: PathBuf,
     state: RunState,
-    /// The `metrics.csv` columns of the rows its checkpoint accounts for, read once.
-    metrics: BTreeMap<String, Vec<f64>>,
+    /// The `metrics.csv` rows its checkpoint accounts for, read once.
+    metrics: Option<Table<Metric>>,
 }
 
 #[derive(Debug, Clone)]
@@ -73,9 +75,9 @@ enum RunState {
 }
 
 fn read_plan(dir: &Path) -> Result<Vec<Run>> {
-    let path = dir.join("plan.csv");
+    let path = plan_path(dir);
     if !path.exists() {
-        return Err(Error::Usage(format!(
+        return Err(Error::Run(format!(
             "{} holds no sweep (no plan.csv)",
             dir.display()
         )));
@@ -111,9 +113,10 @@ fn read_plan(dir: &Path) -> Result<Vec<Run>> {
             iterations: c[3].parse().map_err(|_| bad())?,
             dir: dir.join(rel),
             state: RunState::Missing,
-            metrics: BTreeMap::new(),
+            metrics: None,
         };
-        let ckp = run.dir.join("checkpoint.bin");
+        let files = RunFiles::new(&run.dir);
+        let ckp = files.checkpoint();
         if ckp.exists() {
             run.state = match checkpoint::load::<Checkpoint>(&ckp)
                 .and_then(|ck| ck.model().map(|_| ck))
@@ -129,15 +132,10 @@ fn read_plan(dir: &Path) -> Result<Vec<Run>> {
                 },
             };
             if let Some(done) = run.checkpoint().map(|c| c.iteration as usize) {
-                match read_metrics(&run.dir.join("metrics.csv")) {
-                    Ok(cols) => {
-                        run.metrics = cols
-                            .into_iter()
-                            .map(|(k, mut v)| {
-                                v.truncate(done);
-                                (k, v)
-                            })
-                            .collect()
+                match Table::<Metric>::read(&files.metrics()) {
+                    Ok(mut table) => {
+                        table.truncate(done);
+                        run.metrics = Some(table);
                     }
                     Err(e) => {
                         let e = e.to_string().replace(&format!("{}/", dir.display()), "");
@@ -149,7 +147,7 @@ fn read_plan(dir: &Path) -> Result<Vec<Run>> {
         runs.push(run);
     }
     if runs.is_empty() {
-        return Err(Error::Usage(format!("{} plans no runs", path.display())));
+        return Err(Error::Run(format!("{} plans no runs", path.display())));
     }
     Ok(runs)
 }
@@ -162,9 +160,9 @@ impl Run {
         }
     }
 
-    /// A metrics column, empty if absent.
-    fn column(&self, name: &str) -> &[f64] {
-        self.metrics.get(name).map_or(&[], Vec::as_slice)
+    /// A metrics column, empty if the run has none.
+    fn column(&self, m: Metric) -> &[f64] {
+        self.metrics.as_ref().map_or(&[], |t| t.column(m))
     }
 }
 
@@ -178,21 +176,41 @@ fn final_mean(col: &[f64]) -> f64 {
     col[col.len() - k..].iter().sum::<f64>() / k as f64
 }
 
-const METRICS: [(&str, &str, usize); 4] = [
-    ("episode_reward", "reward", 1),
-    ("coverage", "coverage", 4),
-    ("energy", "energy", 3),
-    ("connectivity", "connectivity", 3),
-];
-
-fn metric_of(m: &EpisodeMetrics, name: &str) -> f64 {
-    match name {
-        "reward" => m.reward,
-        "coverage" => m.coverage,
-        "energy" => m.energy,
-        _ => m.connectivity,
-    }
+/// A metric the tables show: its training column, its short name (table headers, figure
+/// files), its digits, and its value in evaluated episodes.
+struct Shown {
+    column: Metric,
+    name: &'static str,
+    digits: usize,
+    of: fn(&EpisodeMetrics) -> f64,
 }
+
+const SHOWN: [Shown; 4] = [
+    Shown {
+        column: Metric::EpisodeReward,
+        name: "reward",
+        digits: 1,
+        of: |m| m.reward,
+    },
+    Shown {
+        column: Metric::Coverage,
+        name: "coverage",
+        digits: 4,
+        of: |m| m.coverage,
+    },
+    Shown {
+        column: Metric::Energy,
+        name: "energy",
+        digits: 3,
+        of: |m| m.energy,
+    },
+    Shown {
+        column: Metric::Connectivity,
+        name: "connectivity",
+        digits: 3,
+        of: |m| m.connectivity,
+    },
+];
 
 /// Evaluation maps come from seed `EVAL_SEED + s` for run seed `s`: held out from training,
 /// whose maps come from seed `s`, and the same for every policy.
@@ -205,7 +223,7 @@ fn eval_mean(
     p: &mut dyn Policy,
 ) -> Result<EpisodeMetrics> {
     let m = evaluate(cfg, EVAL_SEED + seed, episodes, p, |_, _| {}, |_| {})?;
-    Ok(crate::policy::mean_metrics(&m))
+    Ok(mean_metrics(&m))
 }
 
 /// Writes `DIR/report/`; `episodes` evaluation episodes per policy and seed. `progress` hears
@@ -287,6 +305,8 @@ fn gaps(runs: &[Run], md: &mut String) {
     }
 }
 
+/// The tables of one variant: its scenario, training, shield share and evaluation. Returns the
+/// paper's method's row of the table that compares the variants.
 fn variant_tables(
     variant: &str,
     group: &[&Run],
@@ -294,156 +314,207 @@ fn variant_tables(
     md: &mut String,
     progress: &mut dyn FnMut(&str),
 ) -> Result<Option<String>> {
-    let usable: Vec<&&Run> = group.iter().filter(|r| r.checkpoint().is_some()).collect();
+    let usable: Vec<&Run> = group
+        .iter()
+        .copied()
+        .filter(|r| r.checkpoint().is_some())
+        .collect();
     let Some(first) = usable.first() else {
         let _ = writeln!(md, "## Variant `{variant}`\n\nNo usable run.\n");
         return Ok(None);
     };
     let cfg: TrainConfig = first.checkpoint().expect("usable").config.clone();
-    let env = &cfg.env;
     let _ = writeln!(
         md,
-        "## Variant `{variant}`\n\nScenario: connectivity {}, terminals {}, reward {} + {}; routing {} \
-(shared archs), value norm {}; {} iterations planned.\n",
-        env.connectivity,
-        env.terminal_layout,
-        env.individual_reward,
-        env.group_reward,
-        cfg.routing,
-        if cfg.ppo.value_norm { "on" } else { "off" },
+        "## Variant `{variant}`\n\n{}; {} iterations planned.\n",
+        scenario_line(&cfg),
         first.iterations
     );
-    // Training curves: the final 10% of iterations per seed, then mean and CI over seeds.
-    let _ = writeln!(
-        md,
-        "### Training (mean ± 95% CI over seeds of the last 10% of iterations)\n\n\
-| arch | seeds | reward | coverage | energy | connectivity |\n|---|---|---|---|---|---|"
-    );
-    // The paper's method's cells, for the table that compares all variants.
-    let mut train_cells: Vec<String> = Vec::new();
     let mut archs: Vec<Arch> = Vec::new();
     for r in &usable {
         if !archs.contains(&r.arch) {
             archs.push(r.arch);
         }
     }
-    for &arch in &archs {
-        let rs: Vec<&&&Run> = usable.iter().filter(|r| r.arch == arch).collect();
-        let row = format!("| {arch} | {} |", rs.len());
-        let mut cells = Vec::new();
-        for (col, _, digits) in METRICS {
-            let per_seed: Vec<f64> = rs.iter().map(|r| final_mean(r.column(col))).collect();
-            cells.push(fmt_ci(mean_ci(&per_seed), digits));
-        }
-        let _ = writeln!(md, "{row} {} |", cells.join(" | "));
-        if arch == Arch::GcnShared {
-            train_cells = cells;
-        }
+    let by_arch =
+        |arch: Arch| -> Vec<&Run> { usable.iter().copied().filter(|r| r.arch == arch).collect() };
+    let train_cells = training_table(&archs, &by_arch, md);
+    if let Connectivity::Shield { .. } = cfg.env.connectivity {
+        shield_share(&cfg.env, &archs, &by_arch, md);
     }
-    if let Connectivity::Shield { .. } = env.connectivity {
-        // The shield keeps every step connected; how much of that is undone moves matters.
-        let moves = (env.scenarios * env.episode_length * env.n_uavs) as f64;
-        let mut parts = Vec::new();
-        for &arch in &archs {
-            let per_seed: Vec<f64> = usable
-                .iter()
-                .filter(|r| r.arch == arch)
-                .map(|r| final_mean(r.column("shield_interventions")) / moves)
-                .collect();
-            parts.push(format!("{arch} {}", fmt_ci(mean_ci(&per_seed), 3)));
-        }
-        let _ = writeln!(
-            md,
-            "\nShare of moves undone by the shield (last 10% of iterations): {}.",
-            parts.join("; ")
-        );
-    }
-    // Evaluation on the same seeds: each run's final policy, and the baselines.
-    let seeds: Vec<u64> = {
-        let mut s: Vec<u64> = usable.iter().map(|r| r.seed).collect();
-        s.sort();
-        s.dedup();
-        s
-    };
+    let mut seeds: Vec<u64> = usable.iter().map(|r| r.seed).collect();
+    seeds.sort();
+    seeds.dedup();
     let _ = writeln!(
         md,
         "\n### Evaluation ({episodes} held-out episodes per run seed s, maps of seed {EVAL_SEED} + s; mean ± 95% CI over seeds)\n\n\
 | policy | seeds | reward | coverage | energy | connectivity | coverage - hover (paired) | covers more than hover? |\n\
 |---|---|---|---|---|---|---|---|"
     );
-    let mut hover_cov: BTreeMap<u64, f64> = BTreeMap::new();
-    let mut baseline_rows = Vec::new();
-    for b in Baseline::ALL {
-        progress(&format!("{variant}: evaluating {b}"));
-        let per: Vec<EpisodeMetrics> = seeds
-            .iter()
-            .map(|&s| eval_mean(env, s, episodes, b.policy(EVAL_SEED + s).as_mut()))
-            .collect::<Result<_>>()?;
-        if b == Baseline::Hover {
-            for (&s, m) in seeds.iter().zip(&per) {
-                hover_cov.insert(s, m.coverage);
-            }
-        }
-        baseline_rows.push((b.to_string(), seeds.clone(), per));
-    }
     let mut rows = Vec::new();
     for &arch in &archs {
-        let rs: Vec<&&&Run> = usable.iter().filter(|r| r.arch == arch).collect();
-        let mut per = Vec::new();
-        let mut ss = Vec::new();
-        for r in rs {
+        let mut row = Evaluated {
+            name: arch.to_string(),
+            ..Evaluated::default()
+        };
+        for r in by_arch(arch) {
             progress(&format!("{variant}: evaluating {arch} seed {}", r.seed));
-            let mut p =
-                Learned::from_checkpoint(r.checkpoint().expect("usable"), EVAL_SEED + r.seed)?;
-            per.push(eval_mean(env, r.seed, episodes, &mut p)?);
-            ss.push(r.seed);
+            let ck = r.checkpoint().expect("usable");
+            let mut p = Learned::from_checkpoint(ck, EVAL_SEED + r.seed)?;
+            row.per_seed
+                .push((r.seed, eval_mean(&cfg.env, r.seed, episodes, &mut p)?));
         }
-        rows.push((arch.to_string(), ss, per));
+        rows.push(row);
     }
-    rows.extend(baseline_rows);
+    for b in Baseline::ALL {
+        progress(&format!("{variant}: evaluating {b}"));
+        let mut row = Evaluated {
+            name: b.to_string(),
+            ..Evaluated::default()
+        };
+        for &s in &seeds {
+            let mut p = b.policy(EVAL_SEED + s);
+            row.per_seed
+                .push((s, eval_mean(&cfg.env, s, episodes, p.as_mut())?));
+        }
+        rows.push(row);
+    }
+    let hover: BTreeMap<u64, f64> = rows
+        .iter()
+        .find(|r| r.name == Baseline::Hover.name())
+        .map(|r| r.per_seed.iter().map(|(s, m)| (*s, m.coverage)).collect())
+        .unwrap_or_default();
     let mut variant_row = None;
-    for (name, ss, per) in rows {
-        let mut row = format!("| {name} | {} |", ss.len());
-        for (_, m, digits) in METRICS {
-            let xs: Vec<f64> = per.iter().map(|e| metric_of(e, m)).collect();
-            let _ = write!(row, " {} |", fmt_ci(mean_ci(&xs), digits));
+    for row in &rows {
+        let _ = writeln!(md, "{}", row.table_row(&hover));
+        if row.name == Arch::GcnShared.name() && !train_cells.is_empty() {
+            let (diff, verdict) = row.against_hover(&hover);
+            let cov: Vec<f64> = row.per_seed.iter().map(|(_, m)| m.coverage).collect();
+            variant_row = Some(format!(
+                "| {variant} | {} | {} | {} | {} | {verdict} |",
+                row.per_seed.len(),
+                train_cells.join(" | "),
+                fmt_ci(mean_ci(&cov), 4),
+                fmt_ci(diff, 4)
+            ));
         }
-        if name == "hover" {
-            let _ = write!(row, " - | - |");
-        } else {
-            let d: Vec<f64> = ss
-                .iter()
-                .zip(&per)
-                .map(|(s, e)| e.coverage - hover_cov[s])
-                .collect();
-            let (m, h) = mean_ci(&d);
-            let verdict = if h.is_nan() {
-                "one seed: no interval"
-            } else if m - h > 0.0 {
-                "yes"
-            } else if m + h < 0.0 {
-                "no, fewer"
-            } else {
-                "not distinguishable"
-            };
-            let _ = write!(row, " {} | {verdict} |", fmt_ci((m, h), 4));
-            if name == "gcn-shared" && !train_cells.is_empty() {
-                let cov = fmt_ci(
-                    mean_ci(&per.iter().map(|e| e.coverage).collect::<Vec<_>>()),
-                    4,
-                );
-                variant_row = Some(format!(
-                    "| {variant} | {} | {} | {cov} | {} | {verdict} |",
-                    ss.len(),
-                    train_cells.join(" | "),
-                    fmt_ci((m, h), 4)
-                ));
-            }
-        }
-        let _ = writeln!(md, "{row}");
     }
     let _ = writeln!(md);
     Ok(variant_row)
+}
+
+/// The settings a variant's runs share.
+fn scenario_line(cfg: &TrainConfig) -> String {
+    let env = &cfg.env;
+    format!(
+        "Scenario: connectivity {}, terminals {}, reward {} + {}; routing {} (shared archs), value norm {}",
+        env.connectivity,
+        env.terminal_layout,
+        env.individual_reward,
+        env.group_reward,
+        cfg.routing,
+        if cfg.ppo.value_norm { "on" } else { "off" },
+    )
+}
+
+/// Training curves: per seed the mean of the final 10% of iterations, then mean and CI over
+/// seeds. Returns the paper's method's cells, for the table that compares the variants.
+fn training_table<'a>(
+    archs: &[Arch],
+    by_arch: &dyn Fn(Arch) -> Vec<&'a Run>,
+    md: &mut String,
+) -> Vec<String> {
+    let _ = writeln!(
+        md,
+        "### Training (mean ± 95% CI over seeds of the last 10% of iterations)\n\n\
+| arch | seeds | reward | coverage | energy | connectivity |\n|---|---|---|---|---|---|"
+    );
+    let mut train_cells = Vec::new();
+    for &arch in archs {
+        let rs = by_arch(arch);
+        let cells: Vec<String> = SHOWN
+            .iter()
+            .map(|m| {
+                let per_seed: Vec<f64> =
+                    rs.iter().map(|r| final_mean(r.column(m.column))).collect();
+                fmt_ci(mean_ci(&per_seed), m.digits)
+            })
+            .collect();
+        let _ = writeln!(md, "| {arch} | {} | {} |", rs.len(), cells.join(" | "));
+        if arch == Arch::GcnShared {
+            train_cells = cells;
+        }
+    }
+    train_cells
+}
+
+/// The shield keeps every step connected; how much of that is undone moves matters.
+fn shield_share<'a>(
+    env: &EnvConfig,
+    archs: &[Arch],
+    by_arch: &dyn Fn(Arch) -> Vec<&'a Run>,
+    md: &mut String,
+) {
+    let moves = (env.scenarios * env.episode_length * env.n_uavs) as f64;
+    let parts: Vec<String> = archs
+        .iter()
+        .map(|&arch| {
+            let per_seed: Vec<f64> = by_arch(arch)
+                .iter()
+                .map(|r| final_mean(r.column(Metric::ShieldInterventions)) / moves)
+                .collect();
+            format!("{arch} {}", fmt_ci(mean_ci(&per_seed), 3))
+        })
+        .collect();
+    let _ = writeln!(
+        md,
+        "\nShare of moves undone by the shield (last 10% of iterations): {}.",
+        parts.join("; ")
+    );
+}
+
+/// One policy's held-out evaluation, per run seed.
+#[derive(Debug, Clone, Default)]
+struct Evaluated {
+    name: String,
+    per_seed: Vec<(u64, EpisodeMetrics)>,
+}
+
+impl Evaluated {
+    /// The paired coverage difference to hover on the same seeds, and its verdict.
+    fn against_hover(&self, hover: &BTreeMap<u64, f64>) -> ((f64, f64), &'static str) {
+        let d: Vec<f64> = self
+            .per_seed
+            .iter()
+            .map(|(s, e)| e.coverage - hover[s])
+            .collect();
+        let (m, h) = mean_ci(&d);
+        let verdict = if h.is_nan() {
+            "one seed: no interval"
+        } else if m - h > 0.0 {
+            "yes"
+        } else if m + h < 0.0 {
+            "no, fewer"
+        } else {
+            "not distinguishable"
+        };
+        ((m, h), verdict)
+    }
+
+    fn table_row(&self, hover: &BTreeMap<u64, f64>) -> String {
+        let mut row = format!("| {} | {} |", self.name, self.per_seed.len());
+        for m in &SHOWN {
+            let xs: Vec<f64> = self.per_seed.iter().map(|(_, e)| (m.of)(e)).collect();
+            let _ = write!(row, " {} |", fmt_ci(mean_ci(&xs), m.digits));
+        }
+        if self.name == Baseline::Hover.name() {
+            row.push_str(" - | - |");
+        } else {
+            let (diff, verdict) = self.against_hover(hover);
+            let _ = write!(row, " {} | {verdict} |", fmt_ci(diff, 4));
+        }
+        row
+    }
 }
 
 /// Figs 4-9: per metric, one figure without and one with the graph aggregator; the three
@@ -460,7 +531,8 @@ fn figures(base: &[&Run], out: &Path, md: &mut String) -> Result<()> {
         ),
     ];
     let _ = writeln!(md, "## Figures\n");
-    for (col, label, _) in &METRICS[..3] {
+    for shown in &SHOWN[..3] {
+        let label = shown.name;
         for (name, archs) in &groups {
             let mut chart = Chart::new(
                 format!("{label} {}", name.replace('-', " ")),
@@ -471,7 +543,7 @@ fn figures(base: &[&Run], out: &Path, md: &mut String) -> Result<()> {
                 let curves: Vec<Vec<f64>> = base
                     .iter()
                     .filter(|r| r.arch == *arch && r.checkpoint().is_some())
-                    .map(|r| r.column(col).to_vec())
+                    .map(|r| r.column(shown.column).to_vec())
                     .collect();
                 let len = curves.iter().map(Vec::len).min().unwrap_or(0);
                 if len == 0 {
@@ -545,12 +617,14 @@ fn wall_times(runs: &[Run], md: &mut String) {
         "## Wall time\n\n| run | iterations | seconds |\n|---|---|---|"
     );
     for r in runs.iter().filter(|r| r.checkpoint().is_some()) {
-        let secs = read_metrics(&r.dir.join("timing.csv")).ok().map(|cols| {
-            cols.iter()
-                .filter(|c| c.0 != "iteration")
-                .map(|c| c.1.iter().sum::<f64>())
-                .sum::<f64>()
-        });
+        let secs = Table::<Timing>::read(&RunFiles::new(&r.dir).timing())
+            .ok()
+            .map(|t| {
+                [Timing::RolloutSeconds, Timing::UpdateSeconds]
+                    .iter()
+                    .map(|&c| t.column(c).iter().sum::<f64>())
+                    .sum::<f64>()
+            });
         let done = r.checkpoint().map_or(0, |c| c.iteration);
         let _ = writeln!(
             md,

@@ -278,7 +278,7 @@ fn train_eval_resume_and_checkpoint_faults() {
     // A finished run is never overwritten without --resume.
     fails(
         &sbppo(&["train", "--iterations", "2", "--out", r]),
-        2,
+        1,
         "already holds a finished run",
     );
     assert_eq!(std::fs::read(&ck).unwrap(), before);
@@ -385,7 +385,7 @@ fn report_of_an_empty_or_foreign_directory_is_one_line() {
     let d = tmp("report");
     fails(
         &sbppo(&["report", d.to_str().unwrap()]),
-        2,
+        1,
         "holds no sweep",
     );
     std::fs::write(d.join("plan.csv"), "something else\n").unwrap();

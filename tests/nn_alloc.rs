@@ -11,9 +11,9 @@ use faer::{MatMut, MatRef};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use sbppo::nn::{
-    Adam, AdamConfig, Arch, LossConfig, Model, ModelConfig, N_ACTIONS, Routing, Workspace,
-    cast_slice, clip_and_combine, policy_loss, sample, value_loss,
+    Adam, AdamConfig, Arch, Model, ModelConfig, N_ACTIONS, Workspace, cast_slice, sample,
 };
+use sbppo::ppo::{PpoConfig, Routing, clip_and_combine, policy_loss, value_loss};
 
 struct Counting;
 
@@ -109,12 +109,12 @@ fn hot_path_allocates_nothing_after_warm_up() {
                 &logp[..b],
                 &adv[..b],
                 b,
-                &LossConfig::default(),
+                &PpoConfig::default().loss(),
                 dlm,
             );
             let vl = value_loss(out.values, &ret[..b], b, &mut dv[..b]);
             let dlr = MatRef::from_column_major_slice(&dl[..N_ACTIONS * b], N_ACTIONS, b);
-            m.backward(p, ws, dlr, &dv[..b], ga, gc);
+            m.backward(p, ws, dlr, &dv[..b], Routing::Both.reach(), ga, gc);
             let norms = clip_and_combine(m.layout(), Routing::Both, 0.5, ga, gc, g);
             adam.step(p, g);
             (st.actor_loss + vl + norms.actor + norms.critic).is_finite()

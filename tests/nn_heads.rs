@@ -8,10 +8,8 @@ use common::fd;
 use faer::{Mat, MatRef};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use sbppo::nn::{
-    LossConfig, N_ACTIONS, entropy, log_prob, log_softmax, logp_entropy_backward, policy_loss,
-    sample, value_loss,
-};
+use sbppo::nn::{N_ACTIONS, entropy, log_prob, log_softmax, logp_entropy_backward, sample};
+use sbppo::ppo::{PpoConfig, policy_loss, value_loss};
 
 const K: usize = N_ACTIONS;
 
@@ -110,7 +108,7 @@ fn clipped_surrogate_fd_all_regions() {
     //   r in {0.9, 1.1} inside the range with A of both signs (unclipped).
     // A step of 2h = 2e-4 on a logit moves r by at most 2e-4 r, far from 0.8 / 1.2.
     // h = 1e-4, floor 1e-8, tolerance 1e-6. Statistics checked against direct formulas (1e-14).
-    let cfg = LossConfig::default();
+    let cfg = PpoConfig::default().loss();
     let cases: [(&str, f64, f64, bool); 6] = [
         ("r<1-eps, A>0", 0.5, 1.0, true),
         ("r<1-eps, A<0", 0.5, -1.0, false),
@@ -228,7 +226,7 @@ fn clipped_surrogate_fd_all_regions() {
 fn loss_chunks_add_up() {
     // Two chunks with the full denominator give the full batch's statistics (to 1e-15) and
     // exactly the same per-column gradients.
-    let cfg = LossConfig::default();
+    let cfg = PpoConfig::default().loss();
     let b = 40;
     let ratios: Vec<f64> = fd::uniform(30, b, 0.6, 1.4);
     let (z, actions, old) = surrogate_case(31, &ratios);

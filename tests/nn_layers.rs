@@ -10,8 +10,8 @@ use faer::{Mat, MatMut, MatRef};
 use sbppo::nn::init::init_layout;
 use sbppo::nn::scalar::tanh_f32_rational;
 use sbppo::nn::{
-    Act, AggWs, GraphAggregator, Linear, Mlp, MlpWs, Owner, ParamLayout, Relu, Tanh, mix_backward,
-    mix_forward, mixing_matrices,
+    Act, AggWs, GlobalEncoder, GlobalWs, GraphAggregator, Linear, Mlp, MlpWs, Owner, ParamLayout,
+    Relu, Tanh, mix_backward, mix_forward, mixing_matrices,
 };
 use sbppo::rng::{Stream, stream};
 
@@ -480,11 +480,11 @@ fn global_critic_matches_explicit_global_state_and_fd() {
     let (obs, _) = common::env_batch(23, steps);
     let b = steps * n;
     let mut layout = ParamLayout::new();
-    let enc = Mlp::global_encoder(&mut layout, "critic.enc", d, n, 128, Owner::Critic);
-    assert_eq!(enc.in_dim(), d * (n + 1));
+    let enc = GlobalEncoder::new(&mut layout, "critic.enc", d, n, 128, Owner::Critic);
+    assert_eq!(enc.first.linear.in_dim, d * (n + 1));
     let mut p = random_params(&layout, 80);
-    let mut ws = MlpWs::new();
-    enc.forward_global(&p, &obs, steps, &mut ws);
+    let mut ws = GlobalWs::new();
+    enc.forward(&p, &obs, steps, &mut ws);
     let gd = d * (n + 1);
     let mut gs = vec![0.0; gd * b];
     for t in 0..steps {
@@ -494,8 +494,11 @@ fn global_critic_matches_explicit_global_state_and_fd() {
             col[d..].copy_from_slice(&obs[t * n * d..(t + 1) * n * d]);
         }
     }
-    let mut plain = enc.clone();
-    plain.input = sbppo::nn::MlpInput::Plain;
+    // The same tensors as a plain stack on the explicit global state.
+    let plain = Mlp {
+        layers: vec![enc.first.linear.clone(), enc.rest.layers[0].clone()],
+        acts: vec![Act::Tanh, Act::Tanh],
+    };
     let mut ws2 = MlpWs::new();
     plain.forward(&p, MatRef::from_column_major_slice(&gs, gd, b), &mut ws2);
     let (a, r) = (enc.output(&ws), plain.output(&ws2));
@@ -512,7 +515,7 @@ fn global_critic_matches_explicit_global_state_and_fd() {
 
     let g = fd::uniform(81, 128 * b, -1.0, 1.0);
     let mut grads = vec![0.0; layout.len()];
-    enc.backward_global(
+    enc.backward(
         &p,
         &obs,
         &mut ws,
@@ -539,8 +542,8 @@ fn global_critic_matches_explicit_global_state_and_fd() {
         "global backward differs from the explicit one by {gdiff:e}"
     );
     let mut f = |p: &[f64]| {
-        let mut ws = MlpWs::new();
-        enc.forward_global(p, &obs, steps, &mut ws);
+        let mut ws = GlobalWs::new();
+        enc.forward(p, &obs, steps, &mut ws);
         dot(enc.output(&ws), &g)
     };
     fd::check_tensors(

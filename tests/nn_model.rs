@@ -9,9 +9,10 @@ use faer::{Mat, MatRef};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use sbppo::nn::{
-    Arch, Grads, LossConfig, Model, ModelConfig, N_ACTIONS, Owner, Params, Routing, Workspace,
-    cast_slice, clip_and_combine, grad_norm, policy_loss, sample, value_loss,
+    Arch, Grads, Model, ModelConfig, N_ACTIONS, Owner, Params, SharedReach, Workspace, cast_slice,
+    grad_norm, sample,
 };
+use sbppo::ppo::{PpoConfig, Routing, clip_and_combine, policy_loss, value_loss};
 use sbppo::rng::{Stream, stream};
 
 fn model(arch: Arch) -> Model {
@@ -85,7 +86,7 @@ fn forward_losses(
         &bt.logp_old,
         &bt.adv,
         b,
-        &LossConfig::default(),
+        &PpoConfig::default().loss(),
         dl.as_mut(),
     );
     let mut dv = vec![0.0; b];
@@ -105,7 +106,15 @@ fn grads(m: &Model, params: &[f64], bt: &Batch) -> (Grads<f64>, Grads<f64>) {
     let (_, _, dl, dv) = forward_losses(m, &mut ws, params, bt);
     let mut ga = m.zero_grads();
     let mut gc = m.zero_grads();
-    m.backward(params, &mut ws, dl.as_ref(), &dv, &mut ga, &mut gc);
+    m.backward(
+        params,
+        &mut ws,
+        dl.as_ref(),
+        &dv,
+        SharedReach::BOTH,
+        &mut ga,
+        &mut gc,
+    );
     (ga, gc)
 }
 
@@ -492,13 +501,21 @@ fn two_threads_on_two_halves_match_the_full_batch_and_are_bit_reproducible() {
             &h.logp_old,
             &h.adv,
             full_b,
-            &LossConfig::default(),
+            &PpoConfig::default().loss(),
             dl.as_mut(),
         );
         let mut dv = vec![0.0; b];
         value_loss(out.values, &h.ret, full_b, &mut dv);
         let (mut ga, mut gc) = (m.zero_grads(), m.zero_grads());
-        m.backward(p, &mut ws, dl.as_ref(), &dv, &mut ga, &mut gc);
+        m.backward(
+            p,
+            &mut ws,
+            dl.as_ref(),
+            &dv,
+            SharedReach::BOTH,
+            &mut ga,
+            &mut gc,
+        );
         (ga, gc)
     };
     let (mut a0, mut c0) = chunk_grads(&m, &p, &halves[0]);
@@ -550,7 +567,7 @@ fn two_threads_on_two_halves_match_the_full_batch_and_are_bit_reproducible() {
             &h.old,
             &h.adv,
             full_b,
-            &LossConfig::default(),
+            &PpoConfig::default().loss(),
             dlm,
         );
         let mut dv = vec![0f32; b];
@@ -561,6 +578,7 @@ fn two_threads_on_two_halves_match_the_full_batch_and_are_bit_reproducible() {
             &mut ws,
             MatRef::from_column_major_slice(&dl, N_ACTIONS, b),
             &dv,
+            SharedReach::BOTH,
             &mut ga,
             &mut gc,
         );
@@ -623,6 +641,7 @@ fn workspace_reuse_keeps_buffers() {
             ws,
             MatRef::from_column_major_slice(&dl, N_ACTIONS, b),
             &dv,
+            SharedReach::BOTH,
             ga,
             gc,
         );

@@ -1,9 +1,9 @@
 //! Gradient buffers: norms, clipping and the routing table of SPEC 3.
 
 use sbppo::nn::{
-    Arch, GradNorms, Grads, Model, ModelConfig, Owner, ParamLayout, Routing, TensorInit,
-    clip_and_combine, clip_grad_norm, combine, grad_norm,
+    Arch, Grads, Model, ModelConfig, Owner, ParamLayout, TensorInit, clip_grad_norm, grad_norm,
 };
+use sbppo::ppo::{GradNorms, Routing, clip_and_combine, combine};
 
 /// A layout with one tensor per owner: actor (2 entries), critic (3), shared (2).
 fn layout() -> ParamLayout {

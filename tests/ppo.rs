@@ -4,12 +4,15 @@
 use sbppo::checkpoint;
 use sbppo::env::{EnvConfig, VecEnv};
 use sbppo::nn::{
-    Adam, AdamConfig, Arch, LossConfig, Model, ModelConfig, N_ACTIONS, Owner, Routing, policy_loss,
-    sample, value_loss,
+    Adam, AdamConfig, Arch, Model, ModelConfig, N_ACTIONS, Owner, SharedReach, sample,
 };
 use sbppo::policy::{Random, evaluate, mean_metrics};
-use sbppo::ppo::{Checkpoint, Learned, PpoConfig, TrainConfig, Trainer, apply_update, train_in};
+use sbppo::ppo::{
+    Checkpoint, Learned, PpoConfig, Routing, TrainConfig, Trainer, apply_update, policy_loss,
+    value_loss,
+};
 use sbppo::rng::{Stream, stream};
+use sbppo::runs::train_in;
 use std::path::{Path, PathBuf};
 
 /// Branch gradients of one real minibatch (2 time steps of env data) for `arch`, and the same
@@ -51,7 +54,7 @@ fn branch_grads(arch: Arch) -> (Model, Vec<f32>, [Vec<f32>; 3]) {
         &logp,
         &adv,
         b,
-        &LossConfig::default(),
+        &PpoConfig::default().loss(),
         dl,
     );
     value_loss(out.values, &targets, b, &mut dvalues);
@@ -59,7 +62,15 @@ fn branch_grads(arch: Arch) -> (Model, Vec<f32>, [Vec<f32>; 3]) {
     let (mut actor, mut critic, mut zero_actor, mut critic2) =
         (vec![0f32; n], vec![0f32; n], vec![0f32; n], vec![0f32; n]);
     let dl = faer::MatRef::from_column_major_slice(&dlogits, N_ACTIONS, b);
-    model.backward(&params, &mut ws, dl, &dvalues, &mut actor, &mut critic);
+    model.backward(
+        &params,
+        &mut ws,
+        dl,
+        &dvalues,
+        SharedReach::BOTH,
+        &mut actor,
+        &mut critic,
+    );
     let zeros = vec![0f32; N_ACTIONS * b];
     let dz = faer::MatRef::from_column_major_slice(&zeros, N_ACTIONS, b);
     model.backward(
@@ -67,6 +78,7 @@ fn branch_grads(arch: Arch) -> (Model, Vec<f32>, [Vec<f32>; 3]) {
         &mut ws,
         dz,
         &dvalues,
+        SharedReach::BOTH,
         &mut zero_actor,
         &mut critic2,
     );

@@ -2,7 +2,8 @@
 
 use rand::{Rng, RngExt};
 
-use super::params::{ParamLayout, TensorInit};
+use super::params::{ParamLayout, Params, TensorInit};
+use super::scalar::Scalar;
 
 /// One standard normal pair by Box-Muller, `sqrt(-2 ln(1 - u1)) (cos, sin)(2 pi u2)` with
 /// `u1, u2` uniform in [0, 1) (rand 0.10 has no `Normal`).
@@ -84,4 +85,17 @@ pub fn init_layout<R: Rng + ?Sized>(layout: &ParamLayout, rng: &mut R) -> Vec<f6
         }
     }
     out
+}
+
+impl<T: Scalar> Params<T> {
+    /// Fresh parameters of `layout` from `rng` (SPEC 2): orthogonal weights, zero biases, drawn
+    /// in f64 in layout order ([`init_layout`]), then rounded to `T`.
+    pub fn init<R: Rng + ?Sized>(layout: &ParamLayout, rng: &mut R) -> Self {
+        Params::from_vec(
+            init_layout(layout, rng)
+                .into_iter()
+                .map(T::from_f64)
+                .collect(),
+        )
+    }
 }

@@ -7,8 +7,20 @@
 use faer::prelude::ReborrowMut;
 use faer::{MatMut, MatRef};
 
-use super::layers::Act;
+use serde::{Deserialize, Serialize};
+
 use super::scalar::Scalar;
+
+/// An element-wise activation, fused into the [`Linear`](super::Linear) passes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Act {
+    /// No activation.
+    Identity,
+    /// `tanh` (see [`Scalar::act_tanh`]).
+    Tanh,
+    /// `max(x, 0)`; its derivative is taken as 0 at 0.
+    Relu,
+}
 
 #[inline(always)]
 fn col_mut<'a, T: Scalar>(m: &'a mut MatMut<'_, T>, j: usize) -> &'a mut [T] {

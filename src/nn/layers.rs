@@ -6,24 +6,13 @@
 //! the flat gradient slice they are given.
 
 use faer::linalg::matmul::matmul;
-use faer::prelude::{Reborrow, ReborrowMut};
+use faer::prelude::ReborrowMut;
 use faer::{Accum, MatMut, MatRef, Par};
 use serde::{Deserialize, Serialize};
 
-use super::kernels;
+use super::kernels::{self, Act};
 use super::params::{Owner, ParamLayout, TensorInit};
 use super::scalar::Scalar;
-
-/// An element-wise activation, fused into the [`Linear`] passes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub enum Act {
-    /// No activation.
-    Identity,
-    /// `tanh` (see [`Scalar::act_tanh`]).
-    Tanh,
-    /// `max(x, 0)`; its derivative is taken as 0 at 0.
-    Relu,
-}
 
 /// A growable scratch buffer that never shrinks, so that once it has held `n` scalars, any
 /// request for at most `n` does not allocate.
@@ -120,15 +109,10 @@ impl Linear {
         &params[self.b_off..self.b_off + self.out_dim]
     }
 
-    fn dw_mut<'a, T: Scalar>(&self, grads: &'a mut [T]) -> MatMut<'a, T> {
-        MatMut::from_column_major_slice_mut(
-            &mut grads[self.w_off..self.w_off + self.out_dim * self.in_dim],
-            self.out_dim,
-            self.in_dim,
-        )
-    }
-
-    fn split_grads<'a, T: Scalar>(&self, grads: &'a mut [T]) -> (MatMut<'a, T>, &'a mut [T]) {
+    pub(crate) fn split_grads<'a, T: Scalar>(
+        &self,
+        grads: &'a mut [T],
+    ) -> (MatMut<'a, T>, &'a mut [T]) {
         // The bias follows the weight directly (see `new`).
         debug_assert_eq!(self.b_off, self.w_off + self.out_dim * self.in_dim);
         let (w, rest) = grads[self.w_off..].split_at_mut(self.out_dim * self.in_dim);
@@ -173,7 +157,7 @@ impl Linear {
     }
 
     /// `dW = dz x^T`, `dx = W^T dz`: the two products of the backward pass.
-    fn backward_weights_input<T: Scalar>(
+    pub(crate) fn backward_weights_input<T: Scalar>(
         &self,
         params: &[T],
         x: MatRef<'_, T>,
@@ -192,70 +176,6 @@ impl Linear {
                 Par::Seq,
             );
         }
-    }
-
-    /// The global-state variant used by the global critic (SPEC 2.1): the input of sample
-    /// `t*n + i` is conceptually `[obs(t,i); obs(t,0); ...; obs(t,n-1)]` (`d (n+1)` features),
-    /// but it is never built. With `W = [W_own | W_all]`, `W g = W_own obs(t,i) + W_all s_t`,
-    /// where `s_t` (the step's `n` observations stacked, `d n` values) is exactly column `t` of
-    /// the observation slice seen as a `(d n x T)` matrix. `c` receives `W_all S` (`out x T`).
-    #[allow(clippy::too_many_arguments)]
-    pub(crate) fn forward_global<T: Scalar>(
-        &self,
-        params: &[T],
-        obs: &[T],
-        obs_dim: usize,
-        n_agents: usize,
-        steps: usize,
-        mut y: MatMut<'_, T>,
-        mut c: MatMut<'_, T>,
-        act: Act,
-    ) {
-        let b = n_agents * steps;
-        let x = MatRef::from_column_major_slice(&obs[..obs_dim * b], obs_dim, b);
-        let s = MatRef::from_column_major_slice(&obs[..obs_dim * b], obs_dim * n_agents, steps);
-        let w = self.w(params);
-        let w_own = w.subcols(0, obs_dim);
-        let w_all = w.subcols(obs_dim, obs_dim * n_agents);
-        matmul(y.rb_mut(), Accum::Replace, w_own, x, T::ONE, Par::Seq);
-        matmul(c.rb_mut(), Accum::Replace, w_all, s, T::ONE, Par::Seq);
-        kernels::bias_group_act(y, c.rb(), n_agents, self.b(params), act);
-    }
-
-    /// Backward of [`Linear::forward_global`] given `dz` (pre-activation gradient, bias gradient
-    /// already written): `dW_own = dz X^T`, `dC[:, t] = sum_i dz[:, t n + i]`, `dW_all = dC S^T`.
-    #[allow(clippy::too_many_arguments)]
-    pub(crate) fn backward_global<T: Scalar>(
-        &self,
-        obs: &[T],
-        obs_dim: usize,
-        n_agents: usize,
-        steps: usize,
-        dz: MatRef<'_, T>,
-        mut dc: MatMut<'_, T>,
-        grads: &mut [T],
-    ) {
-        let b = n_agents * steps;
-        let x = MatRef::from_column_major_slice(&obs[..obs_dim * b], obs_dim, b);
-        let s = MatRef::from_column_major_slice(&obs[..obs_dim * b], obs_dim * n_agents, steps);
-        kernels::group_sums(dz, n_agents, dc.rb_mut());
-        let mut dw = self.dw_mut(grads);
-        matmul(
-            dw.rb_mut().subcols_mut(0, obs_dim),
-            Accum::Replace,
-            dz,
-            x.transpose(),
-            T::ONE,
-            Par::Seq,
-        );
-        matmul(
-            dw.subcols_mut(obs_dim, obs_dim * n_agents),
-            Accum::Replace,
-            dc.rb(),
-            s.transpose(),
-            T::ONE,
-            Par::Seq,
-        );
     }
 }
 
@@ -310,31 +230,33 @@ fn elementwise<T: Scalar>(mut y: MatMut<'_, T>, act: Act) {
     }
 }
 
-/// The input of an [`Mlp`]'s first layer.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub enum MlpInput {
-    /// The input matrix as given.
-    Plain,
-    /// The agent-specific global state built from the observations of `n_agents` agents
-    /// (see [`Linear`]'s global variant); only the observation slice is given.
-    Global {
-        /// Agents per time step.
-        n_agents: usize,
-        /// Observation length of one agent.
-        obs_dim: usize,
-    },
-}
-
-/// A stack of [`Linear`] layers with one activation after each (e.g. the SPEC Encoder
-/// `Linear(obs,128)-tanh-Linear(128,128)-tanh`, or a head `Linear(128,128)-tanh-Linear(128,17)`).
+/// A stack of [`Linear`] layers with one activation after each (e.g. the Encoder
+/// `Linear(obs,128)-tanh-Linear(128,128)-tanh`, or a head `Linear(128,128)-tanh-Linear(128,17)`;
+/// see `docs/architectures.md`).
+///
+/// ```
+/// use faer::{Mat, MatRef};
+/// use sbppo::nn::{Act, Mlp, MlpWs, Owner, ParamLayout, Params};
+/// use sbppo::rng::{Stream, stream};
+///
+/// let mut layout = ParamLayout::new();
+/// let enc = Mlp::encoder(&mut layout, "enc", 4, 8, Owner::Actor);
+/// let params: Params<f64> = Params::init(&layout, &mut stream(0, Stream::Init));
+/// let x = Mat::<f64>::from_fn(4, 3, |i, j| (i + j) as f64 / 10.0); // 3 samples
+/// let mut ws = MlpWs::new();
+/// enc.forward(&params, x.as_ref(), &mut ws);
+/// assert_eq!(enc.output(&ws).shape(), (8, 3));
+/// // Backward of sum(h): every weight and bias gradient is written.
+/// let mut grads = layout.zero_grads::<f64>();
+/// enc.backward(&params, x.as_ref(), &mut ws, Mat::ones(8, 3).as_ref(), &mut grads, None);
+/// assert!(grads.iter().all(|g| g.is_finite()) && grads.iter().any(|g| *g != 0.0));
+/// ```
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Mlp {
     /// The layers, input first.
     pub layers: Vec<Linear>,
     /// The activation after each layer.
     pub acts: Vec<Act>,
-    /// What the first layer reads.
-    pub input: MlpInput,
 }
 
 /// The per-thread cache and scratch of one [`Mlp`].
@@ -342,9 +264,7 @@ pub struct Mlp {
 pub struct MlpWs<T> {
     outs: Vec<Buf<T>>,
     g: [Buf<T>; 2],
-    group: Buf<T>,
     cols: usize,
-    steps: usize,
 }
 
 impl<T: Scalar> MlpWs<T> {
@@ -353,15 +273,12 @@ impl<T: Scalar> MlpWs<T> {
         MlpWs {
             outs: Vec::new(),
             g: [Buf::default(), Buf::default()],
-            group: Buf::default(),
             cols: 0,
-            steps: 0,
         }
     }
     pub(crate) fn footprint(&self, out: &mut Vec<(usize, usize)>) {
         out.extend(self.outs.iter().map(Buf::footprint));
         out.extend(self.g.iter().map(Buf::footprint));
-        out.push(self.group.footprint());
     }
 }
 
@@ -392,11 +309,10 @@ impl Mlp {
         Mlp {
             layers,
             acts: acts.to_vec(),
-            input: MlpInput::Plain,
         }
     }
 
-    /// The SPEC Encoder: `Linear(in,h)-tanh-Linear(h,h)-tanh`, gains sqrt 2.
+    /// The Encoder: `Linear(in,h)-tanh-Linear(h,h)-tanh`, gains sqrt 2.
     pub fn encoder(
         layout: &mut ParamLayout,
         prefix: &str,
@@ -415,20 +331,6 @@ impl Mlp {
         )
     }
 
-    /// The encoder structure on the agent-specific global state (`obs_dim (n + 1)` inputs).
-    pub fn global_encoder(
-        layout: &mut ParamLayout,
-        prefix: &str,
-        obs_dim: usize,
-        n_agents: usize,
-        hidden: usize,
-        owner: Owner,
-    ) -> Self {
-        let mut m = Mlp::encoder(layout, prefix, obs_dim * (n_agents + 1), hidden, owner);
-        m.input = MlpInput::Global { n_agents, obs_dim };
-        m
-    }
-
     /// Input features.
     pub fn in_dim(&self) -> usize {
         self.layers[0].in_dim
@@ -440,81 +342,22 @@ impl Mlp {
     }
 
     /// Forward on the `B = x.ncols()` columns of `x`, caching every layer's output in `ws`.
-    /// For a [`MlpInput::Global`] stack use [`Mlp::forward_global`] instead.
     pub fn forward<T: Scalar>(&self, params: &[T], x: MatRef<'_, T>, ws: &mut MlpWs<T>) {
-        assert_eq!(
-            self.input,
-            MlpInput::Plain,
-            "nn: global-state Mlp needs forward_global"
-        );
         assert_eq!(
             x.nrows(),
             self.in_dim(),
             "nn: Mlp input has the wrong number of rows"
         );
         let b = x.ncols();
-        self.prepare(ws, b, 0);
-        let (first, rest) = ws.outs.split_at_mut(1);
-        self.layers[0].forward(
-            params,
-            x,
-            first[0].mat_mut(self.layers[0].out_dim, b),
-            self.acts[0],
-        );
-        self.forward_rest(params, first, rest, b);
-    }
-
-    /// Forward of a global-state stack on the observation slice (sample-major, `steps * n`
-    /// samples).
-    pub fn forward_global<T: Scalar>(
-        &self,
-        params: &[T],
-        obs: &[T],
-        steps: usize,
-        ws: &mut MlpWs<T>,
-    ) {
-        let MlpInput::Global { n_agents, obs_dim } = self.input else {
-            panic!("nn: forward_global on a plain Mlp");
-        };
-        let b = steps * n_agents;
-        assert!(obs.len() >= obs_dim * b, "nn: observation slice too short");
-        self.prepare(ws, b, steps);
-        let l0 = &self.layers[0];
-        let (first, rest) = ws.outs.split_at_mut(1);
-        l0.forward_global(
-            params,
-            obs,
-            obs_dim,
-            n_agents,
-            steps,
-            first[0].mat_mut(l0.out_dim, b),
-            ws.group.mat_mut(l0.out_dim, steps),
-            self.acts[0],
-        );
-        self.forward_rest(params, first, rest, b);
-    }
-
-    fn prepare<T: Scalar>(&self, ws: &mut MlpWs<T>, b: usize, steps: usize) {
         if ws.outs.len() != self.layers.len() {
             ws.outs.resize_with(self.layers.len(), Buf::default);
         }
         ws.cols = b;
-        ws.steps = steps;
-    }
-
-    fn forward_rest<T: Scalar>(
-        &self,
-        params: &[T],
-        first: &mut [Buf<T>],
-        rest: &mut [Buf<T>],
-        b: usize,
-    ) {
-        let mut prev: &Buf<T> = &first[0];
-        for (l, out) in rest.iter_mut().enumerate() {
-            let layer = &self.layers[l + 1];
-            let x = prev.mat(layer.in_dim, b);
-            layer.forward(params, x, out.mat_mut(layer.out_dim, b), self.acts[l + 1]);
-            prev = out;
+        let mut prev: Option<&Buf<T>> = None;
+        for ((layer, &act), out) in self.layers.iter().zip(&self.acts).zip(ws.outs.iter_mut()) {
+            let input = prev.map_or(x, |p| p.mat(layer.in_dim, b));
+            layer.forward(params, input, out.mat_mut(layer.out_dim, b), act);
+            prev = Some(out);
         }
     }
 
@@ -523,15 +366,9 @@ impl Mlp {
         ws.outs[self.layers.len() - 1].mat(self.out_dim(), ws.cols)
     }
 
-    /// The output of layer `l` (after its activation) of the last forward.
-    pub fn layer_output<'a, T: Scalar>(&self, ws: &'a MlpWs<T>, l: usize) -> MatRef<'a, T> {
-        ws.outs[l].mat(self.layers[l].out_dim, ws.cols)
-    }
-
     /// Backward of the last forward: `dout` is the gradient w.r.t. the output. Writes every
     /// layer's weight and bias gradient into `grads`, and `dx` (gradient w.r.t. the input) if
-    /// asked. `x` must be the forward's input (for a global stack, pass the observation slice
-    /// to [`Mlp::backward_global`]).
+    /// asked. `x` must be the forward's input.
     pub fn backward<T: Scalar>(
         &self,
         params: &[T],
@@ -539,40 +376,7 @@ impl Mlp {
         ws: &mut MlpWs<T>,
         dout: MatRef<'_, T>,
         grads: &mut [T],
-        dx: Option<MatMut<'_, T>>,
-    ) {
-        assert_eq!(
-            self.input,
-            MlpInput::Plain,
-            "nn: global-state Mlp needs backward_global"
-        );
-        self.backward_impl(params, Input::Mat(x), ws, dout, grads, dx);
-    }
-
-    /// Backward of a global-state stack (no input gradient: the input is the observations).
-    pub fn backward_global<T: Scalar>(
-        &self,
-        params: &[T],
-        obs: &[T],
-        ws: &mut MlpWs<T>,
-        dout: MatRef<'_, T>,
-        grads: &mut [T],
-    ) {
-        assert!(
-            matches!(self.input, MlpInput::Global { .. }),
-            "nn: backward_global on a plain Mlp"
-        );
-        self.backward_impl(params, Input::Obs(obs), ws, dout, grads, None);
-    }
-
-    fn backward_impl<T: Scalar>(
-        &self,
-        params: &[T],
-        x: Input<'_, T>,
-        ws: &mut MlpWs<T>,
-        dout: MatRef<'_, T>,
-        grads: &mut [T],
-        dx: Option<MatMut<'_, T>>,
+        mut dx: Option<MatMut<'_, T>>,
     ) {
         let b = ws.cols;
         let nl = self.layers.len();
@@ -586,13 +390,7 @@ impl Mlp {
             b,
             "nn: Mlp output gradient has the wrong columns"
         );
-        let MlpWs {
-            outs,
-            g,
-            group,
-            steps,
-            ..
-        } = ws;
+        let MlpWs { outs, g, .. } = ws;
         let [g0, g1] = g;
         let (mut cur, mut other) = (g0, g1);
         // dz of the last layer: dout itself for an identity output, else dout * act'(y).
@@ -608,7 +406,6 @@ impl Mlp {
                 self.acts[nl - 1],
             );
         }
-        let mut dx = dx;
         for l in (0..nl).rev() {
             let layer = &self.layers[l];
             let dz: MatRef<'_, T> = if l == nl - 1 && identity_out {
@@ -618,48 +415,24 @@ impl Mlp {
             } else {
                 cur.mat(layer.out_dim, b)
             };
-            if l > 0 {
-                let xin = outs[l - 1].mat(layer.in_dim, b);
-                let (dw, _) = layer.split_grads(grads);
-                let mut dprev = other.mat_mut(layer.in_dim, b);
-                layer.backward_weights_input(params, xin, dz, dw, Some(dprev.rb_mut()));
-                let prev = &self.layers[l - 1];
-                let (_, db) = prev.split_grads(grads);
-                kernels::act_backward_inplace(
-                    outs[l - 1].mat(prev.out_dim, b),
-                    dprev,
-                    Some(db),
-                    self.acts[l - 1],
-                );
-                std::mem::swap(&mut cur, &mut other);
-            } else {
-                match x {
-                    Input::Mat(x) => {
-                        let (dw, _) = layer.split_grads(grads);
-                        layer.backward_weights_input(params, x, dz, dw, dx.take());
-                    }
-                    Input::Obs(obs) => {
-                        let MlpInput::Global { n_agents, obs_dim } = self.input else {
-                            unreachable!()
-                        };
-                        layer.backward_global(
-                            obs,
-                            obs_dim,
-                            n_agents,
-                            *steps,
-                            dz,
-                            group.mat_mut(layer.out_dim, *steps),
-                            grads,
-                        );
-                    }
-                }
+            let (dw, _) = layer.split_grads(grads);
+            if l == 0 {
+                layer.backward_weights_input(params, x, dz, dw, dx.take());
+                break;
             }
+            // The previous layer's dz: W^T dz through its activation, with its bias gradient.
+            let xin = outs[l - 1].mat(layer.in_dim, b);
+            let mut dprev = other.mat_mut(layer.in_dim, b);
+            layer.backward_weights_input(params, xin, dz, dw, Some(dprev.rb_mut()));
+            let prev = &self.layers[l - 1];
+            let (_, db) = prev.split_grads(grads);
+            kernels::act_backward_inplace(
+                outs[l - 1].mat(prev.out_dim, b),
+                dprev,
+                Some(db),
+                self.acts[l - 1],
+            );
+            std::mem::swap(&mut cur, &mut other);
         }
     }
-}
-
-#[derive(Clone, Copy)]
-enum Input<'a, T> {
-    Mat(MatRef<'a, T>),
-    Obs(&'a [T]),
 }

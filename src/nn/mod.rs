@@ -14,111 +14,87 @@
 //! as `T n n` values, step `t`'s `(i, j)` entry at `t n n + i n + j`. A `Linear(in, out)` weight
 //! is stored `(out x in)` column-major inside the flat parameter buffer, so `Y = W X + b`.
 //!
-//! # Parameters, gradients, routing
+//! # Parameters and gradients
 //! [`ParamLayout`] names every tensor (`actor.enc.0.weight`, ...) with its shape, offset and
-//! [`Owner`]. Parameters are one flat [`Params`]; a backward pass fills two [`Grads`] of the
-//! same layout, one per loss branch. [`clip_and_combine`] clips each to its global norm over
-//! the parameters it updates under a [`Routing`] and merges them into the optimiser's gradient.
+//! [`Owner`] (actor, critic or the shared backbone). Parameters are one flat [`Params`]; a
+//! backward pass fills two [`Grads`] of the same layout, one per loss branch, and carries each
+//! head's gradient into a shared backbone only where [`SharedReach`] asks for it. What the
+//! branches update, and how they are clipped and combined, is PPO's business
+//! (`sbppo::ppo::routing`); [`clip_grad_norm`] is the clipping primitive it uses.
 //!
 //! # Threads and determinism
 //! A [`Model`] holds no weights and no batch state; every thread owns a [`Workspace`] and two
 //! gradient buffers. Every product is `matmul(.., Par::Seq)`, element-wise passes use only IEEE
 //! `+ - * /`, and all sums run in a fixed order, so the result of a chunk does not depend on the
-//! number of threads. Summing chunk buffers in a fixed order (e.g. always two chunks, first +
-//! second) gives bit-identical updates whatever the thread count.
+//! number of threads. Summing chunk buffers in a fixed order gives bit-identical updates
+//! whatever the thread count.
 //!
 //! # Allocation
 //! Workspaces grow to the largest batch seen and never shrink: after one forward/backward on
 //! `B` columns, any forward/backward on at most `B` columns allocates nothing (faer's packing
 //! memory is a per-thread buffer allocated on the thread's first large product).
 //!
-//! # Example: one PPO minibatch on two threads
+//! # Example: one gradient step on a made-up loss
 //! ```
-//! use faer::{MatMut, MatRef};
+//! use faer::MatRef;
 //! use sbppo::nn::*;
 //! use sbppo::rng::{Stream, stream};
 //!
 //! # fn main() -> sbppo::Result<()> {
 //! let model = Model::new(ModelConfig::default())?; // gcn-shared, obs 95, 10 agents, alpha 0.5
-//! let (n, d, k) = (10, 95, N_ACTIONS);
-//! let mut params: Params<f32> = model.init_params(&mut stream(42, Stream::Init));
-//! let mut adam = Adam::<f32>::new(model.n_params(), AdamConfig::default());
-//! let loss_cfg = LossConfig::default();
-//!
-//! // A minibatch of whole time steps, as the rollout buffer would hand it out.
-//! let steps = 4;
+//! let (n, d, k, steps) = (10, 95, N_ACTIONS, 2);
 //! let b = steps * n;
+//! let mut params: Params<f32> = model.init_params(&mut stream(42, Stream::Init));
 //! let obs: Vec<f32> = (0..b * d).map(|i| ((i % 13) as f32 - 6.0) / 6.0).collect();
-//! let adj: Vec<f32> = (0..steps * n * n).map(|e| f32::from(u8::from(e % (n + 1) == 0 || e % 7 == 0))).collect();
-//! let actions: Vec<usize> = (0..b).map(|j| j % k).collect();
-//! let logp_old = vec![-(k as f32).ln(); b];
-//! let adv: Vec<f32> = (0..b).map(|j| (j as f32 - 20.0) / 20.0).collect();
-//! let ret = vec![0.5f32; b];
+//! // Two steps of a ring: each UAV linked to itself and its two neighbours.
+//! let adj: Vec<f32> = (0..steps * n * n)
+//!     .map(|e| { let (i, j) = ((e / n) % n, e % n); f32::from(u8::from((i + n - j) % n <= 1 || (j + n - i) % n <= 1)) })
+//!     .collect();
+//! let mut ws = Workspace::new();
+//! let out = model.forward(&params, &mut ws, &obs, &adj, steps);
+//! assert_eq!((out.logits.nrows(), out.logits.ncols(), out.values.len()), (k, b, b));
 //!
-//! // Per thread, kept across minibatches: a workspace, two branch buffers, loss gradients.
-//! struct Slot { ws: Workspace<f32>, ga: Grads<f32>, gc: Grads<f32>, dl: Vec<f32>, dv: Vec<f32> }
-//! let new_slot = || Slot { ws: Workspace::new(), ga: model.zero_grads(), gc: model.zero_grads(),
-//!                          dl: vec![0.0; k * b], dv: vec![0.0; b] };
-//! let mut slots = [new_slot(), new_slot()];
+//! // Loss = mean logit of action 0 (actor branch) + mean value (critic branch).
+//! let dlogits: Vec<f32> = (0..k * b).map(|e| if e % k == 0 { 1.0 / b as f32 } else { 0.0 }).collect();
+//! let dvalues = vec![1.0 / b as f32; b];
+//! let (mut ga, mut gc) = (model.zero_grads::<f32>(), model.zero_grads::<f32>());
+//! model.backward(&params, &mut ws, MatRef::from_column_major_slice(&dlogits, k, b), &dvalues,
+//!                SharedReach::BOTH, &mut ga, &mut gc);
 //!
-//! // Each thread takes half of the steps; every mean divides by the full minibatch size `b`.
-//! let half = steps / 2;
-//! let run = |h: usize, s: &mut Slot| {
-//!     let (t0, cols) = (h * half, half * n);
-//!     let c0 = t0 * n;
-//!     let out = model.forward(&params, &mut s.ws, &obs[c0 * d..(c0 + cols) * d],
-//!                             &adj[t0 * n * n..(t0 + half) * n * n], half);
-//!     let dl = MatMut::from_column_major_slice_mut(&mut s.dl[..k * cols], k, cols);
-//!     let st = policy_loss(out.logits, &actions[c0..c0 + cols], &logp_old[c0..c0 + cols],
-//!                          &adv[c0..c0 + cols], b, &loss_cfg, dl);
-//!     let vl = value_loss(out.values, &ret[c0..c0 + cols], b, &mut s.dv[..cols]);
-//!     let dl = MatRef::from_column_major_slice(&s.dl[..k * cols], k, cols);
-//!     model.backward(&params, &mut s.ws, dl, &s.dv[..cols], &mut s.ga, &mut s.gc);
-//!     (st, vl)
-//! };
-//! let [s0, s1] = &mut slots;
-//! let ((st0, vl0), (st1, vl1)) = std::thread::scope(|sc| {
-//!     let a = sc.spawn(|| run(0, s0));
-//!     let b = sc.spawn(|| run(1, s1));
-//!     (a.join().unwrap(), b.join().unwrap())
-//! });
-//! let stats = st0 + st1; // chunk statistics add up to the minibatch's
-//! let value_loss_total = vl0 + vl1;
-//!
-//! // Fixed-order sum (first half + second half), whatever the thread count.
-//! let [s0, s1] = &mut slots;
-//! s0.ga.add_assign(&s1.ga);
-//! s0.gc.add_assign(&s1.gc);
-//! // SPEC 3: clip each branch to 0.5 over what it updates, combine per routing, step Adam.
+//! // Both branches reach the shared aggregator; step Adam on their sum.
 //! let mut g = model.zero_grads::<f32>();
-//! let norms = clip_and_combine(model.layout(), Routing::Critic, 0.5, &mut s0.ga, &mut s0.gc, &mut g);
+//! for ((o, a), c) in g.iter_mut().zip(ga.iter()).zip(gc.iter()) { *o = a + c; }
+//! let mut adam = Adam::<f32>::new(model.n_params(), AdamConfig::default());
+//! let before = params.values.clone();
 //! adam.step(&mut params, &g);
-//! assert!(stats.policy_loss.is_finite() && value_loss_total.is_finite() && norms.actor > 0.0);
+//! assert_ne!(before, params.values);
 //! # Ok(())
 //! # }
 //! ```
 
 pub mod adam;
-pub mod bench;
+pub mod global;
 pub mod graph;
 pub mod heads;
 pub mod init;
 mod kernels;
 pub mod layers;
-pub mod loss;
 pub mod model;
 pub mod params;
 pub mod scalar;
 
 pub use adam::{Adam, AdamConfig};
+pub use global::{GlobalEncoder, GlobalLinear, GlobalWs};
 pub use graph::{AggWs, GraphAggregator, mix_backward, mix_forward, mixing_matrices};
-pub use heads::{N_ACTIONS, entropy, log_prob, log_softmax, logp_entropy_backward, sample};
+pub use heads::{
+    N_ACTIONS, entropy, log_prob, log_softmax, logp_entropy_backward, logp_entropy_col, sample,
+};
 pub use init::orthogonal;
-pub use layers::{Act, Linear, Mlp, MlpInput, MlpWs, Relu, Tanh};
-pub use loss::{LossConfig, PolicyStats, policy_loss, value_loss};
-pub use model::{Arch, HIDDEN, Model, ModelConfig, Outputs, Workspace};
+pub use kernels::Act;
+pub use layers::{Linear, Mlp, MlpWs, Relu, Tanh};
+pub use model::{Arch, HIDDEN, Model, ModelConfig, Outputs, SharedReach, Workspace};
 pub use params::{
-    GradNorms, Grads, Owner, ParamLayout, Params, Routing, TensorInfo, TensorInit, cast_slice,
-    clip_and_combine, clip_grad_norm, combine, grad_norm,
+    Grads, Owner, ParamLayout, Params, TensorInfo, TensorInit, cast_slice, clip_grad_norm,
+    grad_norm,
 };
 pub use scalar::Scalar;

@@ -5,10 +5,11 @@ use faer::MatRef;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
+use super::global::{GlobalEncoder, GlobalWs};
 use super::graph::{AggWs, GraphAggregator};
 use super::heads::N_ACTIONS;
-use super::init::init_layout;
-use super::layers::{Act, Buf, Mlp, MlpInput, MlpWs};
+use super::kernels::Act;
+use super::layers::{Buf, Mlp, MlpWs};
 use super::params::{Owner, ParamLayout, Params};
 use super::scalar::Scalar;
 use crate::{Error, Result};
@@ -94,12 +95,38 @@ impl Default for ModelConfig {
     }
 }
 
+/// What turns observations into the `hidden x B` features a head reads.
 #[derive(Debug, Clone, PartialEq)]
 enum Trunk {
-    /// An encoder on the own observation (or, with a global input, on the global state).
+    /// The Encoder on the own observation.
     Mlp(Mlp),
+    /// The global critic's encoder on the agent-specific global state.
+    Global(GlobalEncoder),
     /// The graph aggregator.
     Graph(GraphAggregator),
+}
+
+/// The per-thread cache of a [`Trunk`].
+#[derive(Debug, Clone, Default)]
+struct TrunkWs<T> {
+    mlp: MlpWs<T>,
+    global: GlobalWs<T>,
+    graph: AggWs<T>,
+}
+
+impl<T: Scalar> TrunkWs<T> {
+    fn new() -> Self {
+        TrunkWs {
+            mlp: MlpWs::new(),
+            global: GlobalWs::new(),
+            graph: AggWs::new(),
+        }
+    }
+    fn footprint(&self, out: &mut Vec<(usize, usize)>) {
+        self.mlp.footprint(out);
+        self.global.footprint(out);
+        self.graph.footprint(out);
+    }
 }
 
 impl Trunk {
@@ -110,21 +137,21 @@ impl Trunk {
         obs_dim: usize,
         adj: &[T],
         steps: usize,
-        ws: &mut AggWs<T>,
+        ws: &mut TrunkWs<T>,
     ) {
-        let b = obs.len() / obs_dim;
-        let x = MatRef::from_column_major_slice(obs, obs_dim, b);
+        let x = MatRef::from_column_major_slice(obs, obs_dim, obs.len() / obs_dim);
         match self {
-            Trunk::Mlp(m) if m.input == MlpInput::Plain => m.forward(params, x, &mut ws.enc),
-            Trunk::Mlp(m) => m.forward_global(params, obs, steps, &mut ws.enc),
-            Trunk::Graph(g) => g.forward(params, x, adj, ws),
+            Trunk::Mlp(m) => m.forward(params, x, &mut ws.mlp),
+            Trunk::Global(g) => g.forward(params, obs, steps, &mut ws.global),
+            Trunk::Graph(g) => g.forward(params, x, adj, &mut ws.graph),
         }
     }
 
-    fn output<'a, T: Scalar>(&self, ws: &'a AggWs<T>) -> MatRef<'a, T> {
+    fn output<'a, T: Scalar>(&self, ws: &'a TrunkWs<T>) -> MatRef<'a, T> {
         match self {
-            Trunk::Mlp(m) => m.output(&ws.enc),
-            Trunk::Graph(g) => g.output(ws),
+            Trunk::Mlp(m) => m.output(&ws.mlp),
+            Trunk::Global(g) => g.output(&ws.global),
+            Trunk::Graph(g) => g.output(&ws.graph),
         }
     }
 
@@ -133,27 +160,76 @@ impl Trunk {
         params: &[T],
         obs: &[T],
         obs_dim: usize,
-        ws: &mut AggWs<T>,
+        ws: &mut TrunkWs<T>,
         dh: MatRef<'_, T>,
         grads: &mut [T],
     ) {
-        let b = obs.len() / obs_dim;
-        let x = MatRef::from_column_major_slice(obs, obs_dim, b);
+        let x = MatRef::from_column_major_slice(obs, obs_dim, obs.len() / obs_dim);
         match self {
-            Trunk::Mlp(m) if m.input == MlpInput::Plain => {
-                m.backward(params, x, &mut ws.enc, dh, grads, None)
-            }
-            Trunk::Mlp(m) => m.backward_global(params, obs, &mut ws.enc, dh, grads),
-            Trunk::Graph(g) => g.backward(params, x, ws, dh, grads),
+            Trunk::Mlp(m) => m.backward(params, x, &mut ws.mlp, dh, grads, None),
+            Trunk::Global(g) => g.backward(params, obs, &mut ws.global, dh, grads),
+            Trunk::Graph(g) => g.backward(params, x, &mut ws.graph, dh, grads),
         }
     }
 
-    fn encoder(&self) -> &Mlp {
+    /// Multiply-add count `2 m n k` of the products of one forward and one backward (no input
+    /// gradient) on `steps` steps of `n` agents.
+    fn matmul_flops(&self, steps: u64, n: u64) -> (u64, u64) {
         match self {
-            Trunk::Mlp(m) => m,
-            Trunk::Graph(g) => &g.encoder,
+            Trunk::Mlp(m) => mlp_flops(m, steps * n, false),
+            Trunk::Global(g) => {
+                let (o, d) = (g.first.linear.out_dim as u64, g.first.obs_dim as u64);
+                // W_own X over the samples, W_all S over the steps; dW of both, no dX.
+                let first = 2 * o * d * steps * n + 2 * o * d * n * steps;
+                let (f, b) = mlp_flops(&g.rest, steps * n, true);
+                (first + f, first + b)
+            }
+            Trunk::Graph(g) => {
+                let (f, b) = mlp_flops(&g.encoder, steps * n, false);
+                let mix = 2 * g.encoder.out_dim() as u64 * n * n * steps;
+                (f + mix, b + mix)
+            }
         }
     }
+}
+
+/// `(forward, backward)` products of an [`Mlp`] on `b` columns; `input_grad`: whether the
+/// backward also computes the gradient of its input.
+fn mlp_flops(m: &Mlp, b: u64, input_grad: bool) -> (u64, u64) {
+    let (mut f, mut bw) = (0, 0);
+    for (l, layer) in m.layers.iter().enumerate() {
+        let prod = 2 * layer.out_dim as u64 * layer.in_dim as u64 * b;
+        f += prod;
+        bw += prod; // dW
+        if l > 0 || input_grad {
+            bw += prod; // dX
+        }
+    }
+    (f, bw)
+}
+
+/// Which heads' gradients the backward pass propagates into a shared backbone. A branch whose
+/// gradient the optimiser discards need not be computed: under the paper's critic-only update,
+/// the actor head's gradient stops at the backbone (§3.2.3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SharedReach {
+    /// The actor loss reaches the shared backbone.
+    pub actor: bool,
+    /// The critic loss reaches the shared backbone.
+    pub critic: bool,
+}
+
+impl SharedReach {
+    /// Both losses reach the backbone: both branch buffers are complete.
+    pub const BOTH: SharedReach = SharedReach {
+        actor: true,
+        critic: true,
+    };
+    /// Only the critic loss reaches the backbone (the paper's update, §3.2.3).
+    pub const CRITIC: SharedReach = SharedReach {
+        actor: false,
+        critic: true,
+    };
 }
 
 /// One of the six networks: its configuration, its [`ParamLayout`] and where each layer's
@@ -183,8 +259,8 @@ pub struct Outputs<'a, T> {
 #[derive(Debug, Clone, Default)]
 pub struct Workspace<T> {
     obs: Buf<T>,
-    actor: AggWs<T>,
-    critic: AggWs<T>,
+    actor: TrunkWs<T>,
+    critic: TrunkWs<T>,
     actor_head: MlpWs<T>,
     critic_head: MlpWs<T>,
     dh_actor: Buf<T>,
@@ -198,8 +274,8 @@ impl<T: Scalar> Workspace<T> {
     pub fn new() -> Self {
         Workspace {
             obs: Buf::default(),
-            actor: AggWs::new(),
-            critic: AggWs::new(),
+            actor: TrunkWs::new(),
+            critic: TrunkWs::new(),
             actor_head: MlpWs::new(),
             critic_head: MlpWs::new(),
             dh_actor: Buf::default(),
@@ -296,7 +372,7 @@ impl Model {
         let critic_trunk = if arch.is_shared() {
             None
         } else if arch.has_global_critic() {
-            Some(Trunk::Mlp(Mlp::global_encoder(
+            Some(Trunk::Global(GlobalEncoder::new(
                 &mut layout,
                 "critic.enc",
                 obs_dim,
@@ -363,12 +439,7 @@ impl Model {
     /// Fresh parameters from `rng` (SPEC 2): orthogonal weights (gain sqrt 2 hidden, 0.01 actor
     /// output, 1 critic output), zero biases, drawn in f64 in layout order, then rounded to `T`.
     pub fn init_params<T: Scalar, R: Rng + ?Sized>(&self, rng: &mut R) -> Params<T> {
-        Params::from_vec(
-            init_layout(&self.layout, rng)
-                .into_iter()
-                .map(T::from_f64)
-                .collect(),
-        )
+        Params::init(&self.layout, rng)
     }
 
     /// A zero gradient buffer.
@@ -452,20 +523,22 @@ impl Model {
     /// Backward of the last forward on `ws`, given the loss gradients w.r.t. the logits
     /// (`n_actions x B`) and the values (`B`).
     ///
-    /// `actor_grads` receives d(actor loss)/d(params) over the actor-owned and shared tensors,
-    /// `critic_grads` d(critic loss)/d(params) over the critic-owned and shared tensors: for the
-    /// shared architectures the backbone is back-propagated twice, once from each head, so
-    /// every routing is a choice of buffer, never a recomputation. Every entry of both buffers
-    /// is written: tensors a branch does not reach are set to 0.
+    /// `actor_grads` receives d(actor loss)/d(params) over the actor-owned tensors,
+    /// `critic_grads` d(critic loss)/d(params) over the critic-owned ones. A shared backbone is
+    /// back-propagated from each head that `reach` names, into that head's buffer, so that a
+    /// routing is a choice of buffers, never a recomputation; a shared tensor a branch does not
+    /// reach is set to 0 in its buffer, as is every tensor of the other branch's owner.
     ///
     /// # Panics
     /// If a shape does not match the last forward.
+    #[allow(clippy::too_many_arguments)]
     pub fn backward<T: Scalar>(
         &self,
         params: &[T],
         ws: &mut Workspace<T>,
         dlogits: MatRef<'_, T>,
         dvalues: &[T],
+        reach: SharedReach,
         actor_grads: &mut [T],
         critic_grads: &mut [T],
     ) {
@@ -480,6 +553,10 @@ impl Model {
             actor_grads.len() == n && critic_grads.len() == n,
             "nn: gradient buffers do not match the layout"
         );
+        let shared = self.critic_trunk.is_none();
+        // Whether each head's gradient continues into the (actor or shared) trunk.
+        let actor_into_trunk = !shared || reach.actor;
+        let critic_into_trunk = !shared || reach.critic;
         let dv = MatRef::from_column_major_slice(dvalues, 1, b);
         let hidden = c.hidden;
         let Workspace {
@@ -501,7 +578,7 @@ impl Model {
                 actor_head,
                 dlogits,
                 actor_grads,
-                Some(dh_actor.mat_mut(hidden, b)),
+                actor_into_trunk.then(|| dh_actor.mat_mut(hidden, b)),
             );
             let hc = match &self.critic_trunk {
                 Some(t) => t.output(critic),
@@ -513,72 +590,49 @@ impl Model {
                 critic_head,
                 dv,
                 critic_grads,
-                Some(dh_critic.mat_mut(hidden, b)),
+                critic_into_trunk.then(|| dh_critic.mat_mut(hidden, b)),
             );
         }
-        let dha = dh_actor.mat(hidden, b);
-        let dhc = dh_critic.mat(hidden, b);
-        self.actor_trunk
-            .backward(params, obs, c.obs_dim, actor, dha, actor_grads);
-        match &self.critic_trunk {
-            Some(t) => t.backward(params, obs, c.obs_dim, critic, dhc, critic_grads),
-            None => self
-                .actor_trunk
-                .backward(params, obs, c.obs_dim, actor, dhc, critic_grads),
+        if actor_into_trunk {
+            let dha = dh_actor.mat(hidden, b);
+            self.actor_trunk
+                .backward(params, obs, c.obs_dim, actor, dha, actor_grads);
+        }
+        if critic_into_trunk {
+            let dhc = dh_critic.mat(hidden, b);
+            let (trunk, tws) = match &self.critic_trunk {
+                Some(t) => (t, critic),
+                None => (&self.actor_trunk, actor),
+            };
+            trunk.backward(params, obs, c.obs_dim, tws, dhc, critic_grads);
         }
         for t in self.layout.tensors() {
+            let r = t.range();
             match t.owner {
-                Owner::Critic => actor_grads[t.range()].fill(T::ZERO),
-                Owner::Actor => critic_grads[t.range()].fill(T::ZERO),
+                Owner::Critic => actor_grads[r].fill(T::ZERO),
+                Owner::Actor => critic_grads[r].fill(T::ZERO),
+                Owner::Shared if !actor_into_trunk => actor_grads[r].fill(T::ZERO),
+                Owner::Shared if !critic_into_trunk => critic_grads[r].fill(T::ZERO),
                 Owner::Shared => {}
             }
         }
     }
 
     /// Multiply-add count of the matrix products of one forward and one backward on `steps`
-    /// time steps, counted as `2 m n k` per product (`(forward, backward)`).
-    pub fn matmul_flops(&self, steps: usize) -> (u64, u64) {
-        let c = &self.config;
-        let b = (steps * c.n_agents) as u64;
-        let t = steps as u64;
-        let n = c.n_agents as u64;
-        let mlp = |m: &Mlp, input_grad: bool| -> (u64, u64) {
-            let (mut f, mut bw) = (0u64, 0u64);
-            for (l, layer) in m.layers.iter().enumerate() {
-                let (o, i) = (layer.out_dim as u64, layer.in_dim as u64);
-                let prod = match (l, m.input) {
-                    (0, MlpInput::Global { n_agents, obs_dim }) => {
-                        let d = obs_dim as u64;
-                        2 * o * d * b + 2 * o * d * n_agents as u64 * t
-                    }
-                    _ => 2 * o * i * b,
-                };
-                f += prod;
-                bw += prod; // dW
-                if l > 0 || input_grad {
-                    bw += prod; // dX
-                }
-            }
-            (f, bw)
-        };
-        let trunk = |tr: &Trunk| -> (u64, u64) {
-            let (f, bw) = mlp(tr.encoder(), false);
-            match tr {
-                Trunk::Graph(_) => {
-                    let h = c.hidden as u64;
-                    let mix = 2 * h * n * n * t;
-                    (f + mix, bw + mix)
-                }
-                Trunk::Mlp(_) => (f, bw),
-            }
-        };
-        let (af, ab) = trunk(&self.actor_trunk);
-        let (hf, hb) = mlp(&self.actor_head, true);
-        let (cf, cb) = mlp(&self.critic_head, true);
+    /// time steps with `reach`, counted as `2 m n k` per product (`(forward, backward)`).
+    pub fn matmul_flops(&self, steps: usize, reach: SharedReach) -> (u64, u64) {
+        let (t, n) = (steps as u64, self.config.n_agents as u64);
+        let shared = self.critic_trunk.is_none();
+        let (actor_in, critic_in) = (!shared || reach.actor, !shared || reach.critic);
+        let (af, ab) = self.actor_trunk.matmul_flops(t, n);
+        let (hf, hb) = mlp_flops(&self.actor_head, t * n, actor_in);
+        let (cf, cb) = mlp_flops(&self.critic_head, t * n, critic_in);
         let (tf, tb) = match &self.critic_trunk {
-            Some(tr) => trunk(tr),
-            None => (0, ab), // the shared backbone is back-propagated a second time
+            Some(tr) => tr.matmul_flops(t, n),
+            // The shared backbone is back-propagated once more, from the critic head.
+            None => (0, if critic_in { ab } else { 0 }),
         };
+        let ab = if actor_in { ab } else { 0 };
         (af + hf + cf + tf, ab + hb + cb + tb)
     }
 }

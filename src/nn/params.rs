@@ -1,10 +1,9 @@
 //! Flat parameter and gradient buffers, the named tensor table that describes them, and the
-//! gradient routing of the shared backbone (SPEC 2.1 and the "gradients" row of SPEC 3).
+//! global-norm clipping over a set of owners (SPEC 3).
 
 use std::fmt;
 use std::ops::{Deref, DerefMut};
 
-use faer::{MatMut, MatRef};
 use serde::{Deserialize, Serialize};
 
 use super::scalar::Scalar;
@@ -158,18 +157,6 @@ impl ParamLayout {
             values: vec![T::ZERO; self.len],
         }
     }
-
-    /// A view of tensor `t` in `buf` as a `rows x cols` column-major matrix.
-    pub fn view<'a, T: Scalar>(&self, buf: &'a [T], t: usize) -> MatRef<'a, T> {
-        let info = &self.tensors[t];
-        MatRef::from_column_major_slice(&buf[info.range()], info.rows, info.cols)
-    }
-
-    /// A mutable view of tensor `t` in `buf`.
-    pub fn view_mut<'a, T: Scalar>(&self, buf: &'a mut [T], t: usize) -> MatMut<'a, T> {
-        let info = &self.tensors[t];
-        MatMut::from_column_major_slice_mut(&mut buf[info.range()], info.rows, info.cols)
-    }
 }
 
 /// The flat parameter buffer of a model (the layout lives in the [`super::Model`]).
@@ -220,14 +207,6 @@ macro_rules! flat_buffer {
                     *a += *b;
                 }
             }
-            /// The entries of tensor `t` of `layout`.
-            pub fn tensor(&self, layout: &ParamLayout, t: usize) -> &[T] {
-                &self.values[layout.tensors()[t].range()]
-            }
-            /// The entries of tensor `t` of `layout`, mutable.
-            pub fn tensor_mut(&mut self, layout: &ParamLayout, t: usize) -> &mut [T] {
-                &mut self.values[layout.tensors()[t].range()]
-            }
         }
         impl<T> Deref for $ty<T> {
             type Target = [T];
@@ -249,44 +228,6 @@ flat_buffer!(Grads);
 pub fn cast_slice<T: Scalar, U: Scalar>(xs: &[T]) -> Vec<U> {
     xs.iter().map(|x| U::from_f64(x.to_f64())).collect()
 }
-
-/// Which loss updates the shared backbone (SPEC 2.1): `critic` (default, the paper's §3.2.2),
-/// `both` (sum of the two clipped branch gradients) or `actor`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Routing {
-    /// Only the critic loss updates the shared part (default).
-    #[default]
-    Critic,
-    /// Both losses update it.
-    Both,
-    /// Only the actor loss updates it.
-    Actor,
-}
-
-impl Routing {
-    /// The owners whose parameters the actor-branch buffer updates (and is clipped over).
-    pub fn actor_owners(self) -> &'static [Owner] {
-        match self {
-            Routing::Critic => &[Owner::Actor],
-            Routing::Both | Routing::Actor => &[Owner::Actor, Owner::Shared],
-        }
-    }
-
-    /// The owners whose parameters the critic-branch buffer updates (and is clipped over).
-    pub fn critic_owners(self) -> &'static [Owner] {
-        match self {
-            Routing::Actor => &[Owner::Critic],
-            Routing::Both | Routing::Critic => &[Owner::Critic, Owner::Shared],
-        }
-    }
-}
-
-crate::named!(Routing, "routing", "gradient routing", [
-    Critic => "critic",
-    Both => "both",
-    Actor => "actor",
-]);
 
 /// The global L2 norm of `grads` over the tensors whose owner is in `owners`, accumulated in
 /// f64 in buffer order.
@@ -335,72 +276,4 @@ pub fn clip_grad_norm<T: Scalar>(
         }
     }
     norm
-}
-
-/// Writes into `out` the one gradient the optimiser applies (SPEC 3): actor-owned tensors take
-/// `actor`, critic-owned take `critic`, shared take `critic` (`Routing::Critic`), `actor`
-/// (`Routing::Actor`) or `actor + critic` (`Routing::Both`). No clipping; see
-/// [`clip_and_combine`].
-pub fn combine<T: Scalar>(
-    layout: &ParamLayout,
-    routing: Routing,
-    actor: &[T],
-    critic: &[T],
-    out: &mut [T],
-) {
-    let n = layout.len();
-    assert!(
-        actor.len() == n && critic.len() == n && out.len() == n,
-        "nn: gradient buffers do not match the layout"
-    );
-    for t in layout.tensors() {
-        let r = t.range();
-        match (t.owner, routing) {
-            (Owner::Actor, _) | (Owner::Shared, Routing::Actor) => {
-                out[r.clone()].copy_from_slice(&actor[r]);
-            }
-            (Owner::Critic, _) | (Owner::Shared, Routing::Critic) => {
-                out[r.clone()].copy_from_slice(&critic[r]);
-            }
-            (Owner::Shared, Routing::Both) => {
-                for ((o, a), c) in out[r.clone()]
-                    .iter_mut()
-                    .zip(&actor[r.clone()])
-                    .zip(&critic[r])
-                {
-                    *o = *a + *c;
-                }
-            }
-        }
-    }
-}
-
-/// The pre-clip norms returned by [`clip_and_combine`].
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-pub struct GradNorms {
-    /// Norm of the actor-branch buffer over [`Routing::actor_owners`], before clipping.
-    pub actor: f64,
-    /// Norm of the critic-branch buffer over [`Routing::critic_owners`], before clipping.
-    pub critic: f64,
-}
-
-/// SPEC 3 in one call: clips the actor buffer to `max_norm` (0.5 in SPEC 3) over the parameters
-/// it updates under `routing` ([`Routing::actor_owners`]), the critic buffer likewise
-/// ([`Routing::critic_owners`]), both in place, then [`combine`]s them into `out`. Returns both
-/// pre-clip norms.
-pub fn clip_and_combine<T: Scalar>(
-    layout: &ParamLayout,
-    routing: Routing,
-    max_norm: f64,
-    actor: &mut [T],
-    critic: &mut [T],
-    out: &mut [T],
-) -> GradNorms {
-    let a = clip_grad_norm(layout, actor, routing.actor_owners(), max_norm);
-    let c = clip_grad_norm(layout, critic, routing.critic_owners(), max_norm);
-    combine(layout, routing, actor, critic, out);
-    GradNorms {
-        actor: a,
-        critic: c,
-    }
 }

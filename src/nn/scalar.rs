@@ -19,7 +19,7 @@ use serde::de::DeserializeOwned;
 /// correctly rounded-ish `f64::tanh` of the platform (so that finite-difference checks see the
 /// exact function whose derivative `1 - y^2` the backward pass uses); for `f32` it is a
 /// branch-free rational approximation (the one of Eigen / XLA) that vectorises, with a measured
-/// maximum absolute error below `3e-7` (see `tests/nn_scalar.rs`). It uses only IEEE `+ * /`
+/// maximum absolute error below `3e-7` (see `tests/nn_layers.rs`). It uses only IEEE `+ * /`
 /// and comparisons, so its results do not depend on the SIMD width the compiler picks.
 pub trait Scalar:
     RealField
@@ -39,21 +39,11 @@ pub trait Scalar:
     const ZERO: Self;
     /// 1.
     const ONE: Self;
-    /// `true` for `f32`.
-    const IS_F32: bool;
-    /// The type's name, `"f32"` or `"f64"`.
-    const NAME: &'static str;
 
     /// The nearest value of this type (a cast).
     fn from_f64(x: f64) -> Self;
     /// The exact value as `f64`.
     fn to_f64(self) -> f64;
-    /// `x as Self` for a count.
-    fn from_usize(x: usize) -> Self {
-        Self::from_f64(x as f64)
-    }
-    /// Hyperbolic tangent of the platform's math library.
-    fn tanh(self) -> Self;
     /// The tanh used as activation (see the trait docs).
     fn act_tanh(self) -> Self;
     /// `e^x`.
@@ -68,15 +58,11 @@ pub trait Scalar:
     fn max(self, other: Self) -> Self;
     /// The smaller of the two (the non-NaN one if one is NaN).
     fn min(self, other: Self) -> Self;
-    /// Whether the value is neither infinite nor NaN.
-    fn is_finite(self) -> bool;
 }
 
 impl Scalar for f64 {
     const ZERO: Self = 0.0;
     const ONE: Self = 1.0;
-    const IS_F32: bool = false;
-    const NAME: &'static str = "f64";
 
     #[inline(always)]
     fn from_f64(x: f64) -> Self {
@@ -85,10 +71,6 @@ impl Scalar for f64 {
     #[inline(always)]
     fn to_f64(self) -> f64 {
         self
-    }
-    #[inline(always)]
-    fn tanh(self) -> Self {
-        f64::tanh(self)
     }
     #[inline(always)]
     fn act_tanh(self) -> Self {
@@ -118,17 +100,11 @@ impl Scalar for f64 {
     fn min(self, other: Self) -> Self {
         f64::min(self, other)
     }
-    #[inline(always)]
-    fn is_finite(self) -> bool {
-        f64::is_finite(self)
-    }
 }
 
 impl Scalar for f32 {
     const ZERO: Self = 0.0;
     const ONE: Self = 1.0;
-    const IS_F32: bool = true;
-    const NAME: &'static str = "f32";
 
     #[inline(always)]
     fn from_f64(x: f64) -> Self {
@@ -137,10 +113,6 @@ impl Scalar for f32 {
     #[inline(always)]
     fn to_f64(self) -> f64 {
         f64::from(self)
-    }
-    #[inline(always)]
-    fn tanh(self) -> Self {
-        f32::tanh(self)
     }
     #[inline(always)]
     fn act_tanh(self) -> Self {
@@ -169,10 +141,6 @@ impl Scalar for f32 {
     #[inline(always)]
     fn min(self, other: Self) -> Self {
         f32::min(self, other)
-    }
-    #[inline(always)]
-    fn is_finite(self) -> bool {
-        f32::is_finite(self)
     }
 }
 

@@ -1,26 +1,62 @@
-//! Shared Backbone PPO (paper §3.2.3, Algorithm 1; SPEC sections 3 and 4).
+//! Shared Backbone PPO (paper §3.2.3, Algorithm 1; SPEC sections 3 and 4), in the order data
+//! flows:
 //!
-//! [`Trainer`] holds the whole training state and runs one iteration at a time: a rollout of
-//! one episode in each parallel scenario, GAE, then epochs of clipped-PPO minibatch updates
-//! whose two gradient branches are clipped and routed as SPEC 3 says. [`train_in`] drives a trainer
-//! inside an output directory (metrics, timing, checkpoints, curves) and resumes it exactly.
+//! - [`rollout`]: one episode in every parallel scenario into a [`RolloutBuffer`];
+//! - [`gae()`]: generalised advantage estimation with the time-limit bootstrap;
+//!   [`ValueNorm`]: the critic's running return statistics;
+//! - [`update`]: epochs of minibatches: [`normalize_advantages`], the clipped surrogate and
+//!   value losses of [`loss`] ([`policy_loss`], [`value_loss`]), the backward into two branch
+//!   buffers, per-branch clipping and the shared backbone's [`routing`] ([`clip_and_combine`]),
+//!   and the Adam step ([`apply_update`]);
+//! - [`Trainer`]: the whole training state, one [`Trainer::iterate`] per iteration, and its
+//!   [`Checkpoint`] for exact resume; [`Learned`]: a trained actor as a policy.
+//!
+//! Run directories (metrics files, curves, resume) are the business of `sbppo::runs`, above
+//! this module.
+//!
+//! # Example: two iterations of a tiny run
+//! ```
+//! use sbppo::env::EnvConfig;
+//! use sbppo::ppo::{PpoConfig, TrainConfig, Trainer};
+//!
+//! # fn main() -> sbppo::Result<()> {
+//! let cfg = TrainConfig {
+//!     env: EnvConfig { episode_length: 8, scenarios: 2, ..EnvConfig::default() },
+//!     ppo: PpoConfig { iterations: 2, epochs: 2, minibatches: 2, ..PpoConfig::default() },
+//!     ..TrainConfig::default() // gcn-shared, critic routing
+//! };
+//! let mut trainer = Trainer::new(cfg)?;
+//! while !trainer.finished() {
+//!     let log = trainer.iterate()?;
+//!     assert!(log.policy_loss.is_finite() && log.episode.coverage >= 0.0);
+//! }
+//! assert_eq!(trainer.checkpoint().iteration, 2);
+//! # Ok(())
+//! # }
+//! ```
 
 mod gae;
 mod learned;
-mod run;
+pub mod loss;
+pub mod rollout;
+pub mod routing;
 mod trainer;
+pub mod update;
 mod value_norm;
 
 pub use gae::gae;
 pub use learned::Learned;
-pub use run::{METRICS_HEADER, RunFiles, RunStatus, read_metrics, run_status, train_in};
-pub use trainer::{CHUNKS, Checkpoint, IterationLog, Trainer, apply_update};
+pub use loss::{LossConfig, PolicyStats, policy_loss, value_loss};
+pub use rollout::RolloutBuffer;
+pub use routing::{GradNorms, Routing, clip_and_combine, combine};
+pub use trainer::{Checkpoint, IterationLog, Trainer};
+pub use update::{CHUNKS, apply_update, normalize_advantages};
 pub use value_norm::ValueNorm;
 
 use crate::env::EnvConfig;
 use crate::error::check::{count, non_negative, positive, unit_interval};
 use crate::error::{Error, Result};
-use crate::nn::{AdamConfig, Arch, Routing};
+use crate::nn::{AdamConfig, Arch};
 use serde::{Deserialize, Serialize};
 
 /// PPO hyper-parameters (SPEC 3).
@@ -46,6 +82,16 @@ pub struct PpoConfig {
     pub value_norm: bool,
     /// Adam hyper-parameters (lr 5e-4, betas 0.9 / 0.999, eps 1e-5).
     pub adam: AdamConfig,
+}
+
+impl PpoConfig {
+    /// The loss hyper-parameters.
+    pub fn loss(&self) -> LossConfig {
+        LossConfig {
+            clip_eps: self.clip_eps,
+            entropy_coef: self.entropy_coef,
+        }
+    }
 }
 
 impl Default for PpoConfig {
@@ -87,8 +133,8 @@ impl Default for TrainConfig {
         TrainConfig {
             seed: 0,
             env: EnvConfig::default(),
-            arch: Arch::GcnShared,
-            routing: Routing::Critic,
+            arch: Arch::default(),
+            routing: Routing::default(),
             alpha: 0.5,
             ppo: PpoConfig::default(),
         }

@@ -1,17 +1,14 @@
 //! One training run's state and its iteration, top to bottom like Algorithm 1 of the paper:
 //! rollout -> GAE -> value targets -> epochs of minibatch updates -> log.
 
+use super::rollout::{Acting, Envs, RolloutBuffer, collect};
+use super::update::Updater;
 use super::{TrainConfig, ValueNorm, gae};
 use crate::env::{EpisodeMetrics, VecEnv, VecStep};
 use crate::error::{Error, Result};
-use crate::nn::{
-    Adam, GradNorms, Grads, LossConfig, Model, ModelConfig, N_ACTIONS, Params, PolicyStats,
-    Routing, Workspace, clip_and_combine, policy_loss, sample, value_loss,
-};
+use crate::nn::{Adam, Model, ModelConfig, Params, Workspace};
 use crate::policy::mean_metrics;
 use crate::rng::{self, Stream};
-use faer::MatMut;
-use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
@@ -99,43 +96,6 @@ pub struct IterationLog {
     pub update_seconds: f64,
 }
 
-/// The rollout buffer of one iteration. Time steps of all scenarios are "units" of n agents,
-/// numbered `u = t * scenarios + s`; agent i of unit u is sample `u * n + i`.
-#[derive(Debug, Clone, Default)]
-struct Rollout {
-    obs: Vec<f32>,
-    adj: Vec<f32>,
-    actions: Vec<usize>,
-    logp: Vec<f32>,
-    values: Vec<f64>,
-    rewards: Vec<f64>,
-    bootstrap: Vec<f64>,
-    advantages: Vec<f64>,
-    returns: Vec<f64>,
-    targets: Vec<f32>,
-}
-
-/// One thread's share of a minibatch: whole units, their workspace and gradient buffers.
-#[derive(Debug, Clone)]
-struct Chunk {
-    units: usize,
-    obs: Vec<f32>,
-    adj: Vec<f32>,
-    actions: Vec<usize>,
-    logp: Vec<f32>,
-    adv: Vec<f32>,
-    targets: Vec<f32>,
-    dlogits: Vec<f32>,
-    dvalues: Vec<f32>,
-    ws: Workspace<f32>,
-    actor: Grads<f32>,
-    critic: Grads<f32>,
-}
-
-/// A minibatch is always split into this many chunks, whatever the thread count, and their
-/// gradients are summed in chunk order: the update's bits do not depend on the threads.
-pub const CHUNKS: usize = 2;
-
 /// The training state of one run.
 pub struct Trainer {
     cfg: TrainConfig,
@@ -147,13 +107,10 @@ pub struct Trainer {
     action_rng: ChaCha8Rng,
     minibatch_rng: ChaCha8Rng,
     iteration: u64,
-    threads: usize,
     step: VecStep,
-    rollout: Rollout,
+    rollout: RolloutBuffer,
     rollout_ws: Workspace<f32>,
-    chunks: Vec<Chunk>,
-    combined: Grads<f32>,
-    order: Vec<usize>,
+    updater: Updater,
 }
 
 impl std::fmt::Debug for Trainer {
@@ -191,30 +148,12 @@ impl Trainer {
         let model = ck.model()?;
         let mut env = VecEnv::new(ck.config.env.clone(), ck.config.seed)?;
         env.set_rngs(ck.scenario_rngs)?;
-        let chunk = Chunk {
-            units: 0,
-            obs: Vec::new(),
-            adj: Vec::new(),
-            actions: Vec::new(),
-            logp: Vec::new(),
-            adv: Vec::new(),
-            targets: Vec::new(),
-            dlogits: Vec::new(),
-            dvalues: Vec::new(),
-            ws: Workspace::new(),
-            actor: model.zero_grads(),
-            critic: model.zero_grads(),
-        };
-        let threads = std::thread::available_parallelism()
-            .map_or(1, |n| n.get())
-            .min(CHUNKS);
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
         Ok(Trainer {
             step: env.buffers(),
-            combined: model.zero_grads(),
-            chunks: vec![chunk; CHUNKS],
-            rollout: Rollout::default(),
+            updater: Updater::new(&model, threads),
+            rollout: RolloutBuffer::default(),
             rollout_ws: Workspace::new(),
-            order: Vec::new(),
             cfg: ck.config,
             model,
             params: Params::from_vec(ck.params),
@@ -224,14 +163,13 @@ impl Trainer {
             action_rng: ck.action_rng,
             minibatch_rng: ck.minibatch_rng,
             iteration: ck.iteration,
-            threads,
         })
     }
 
-    /// Runs the chunks of a minibatch on `threads` threads (1 or 2); the results are the same
-    /// bits either way.
+    /// Runs the chunks of a minibatch on `threads` threads (1 ..= [`super::CHUNKS`]); the
+    /// results are the same bits either way.
     pub fn set_threads(&mut self, threads: usize) {
-        self.threads = threads.clamp(1, CHUNKS);
+        self.updater.set_threads(threads);
     }
 
     /// The configuration.
@@ -245,10 +183,13 @@ impl Trainer {
         cfg.ppo.iterations = iterations;
         cfg.validate()?;
         if (iterations as u64) < self.iteration {
-            return Err(Error::Usage(format!(
-                "--iterations {iterations} is below the {} iterations already done",
-                self.iteration
-            )));
+            return Err(Error::config(
+                "ppo.iterations",
+                format!(
+                    "{iterations} is below the {} iterations already done",
+                    self.iteration
+                ),
+            ));
         }
         self.cfg = cfg;
         Ok(())
@@ -288,93 +229,56 @@ impl Trainer {
         }
     }
 
-    /// One iteration of Algorithm 1: an episode in every scenario, then the PPO update.
+    /// One iteration of Algorithm 1: an episode in every scenario, GAE, then the PPO update.
     pub fn iterate(&mut self) -> Result<IterationLog> {
         let t0 = Instant::now();
-        let episode = self.collect()?;
+        let per_scenario = collect(
+            &mut self.rollout,
+            Envs {
+                env: &mut self.env,
+                step: &mut self.step,
+            },
+            Acting {
+                model: &self.model,
+                params: &self.params,
+                ws: &mut self.rollout_ws,
+                rng: &mut self.action_rng,
+                value_norm: self.cfg.ppo.value_norm.then_some(&self.value_norm),
+            },
+        )?;
         let rollout_seconds = t0.elapsed().as_secs_f64();
-        let explained_variance = self.advantages();
+        let explained_variance = self.advantages_and_targets();
         let t1 = Instant::now();
-        let (stats, value_loss, updates) = self.update();
+        let stats = self.updater.update(
+            &self.cfg,
+            &self.model,
+            &mut self.params,
+            &mut self.adam,
+            &self.rollout,
+            &mut self.minibatch_rng,
+        );
         let update_seconds = t1.elapsed().as_secs_f64();
         self.iteration += 1;
-        let k = updates.max(1) as f64;
+        let k = stats.updates.max(1) as f64;
         let c = &self.cfg.env;
         Ok(IterationLog {
             iteration: self.iteration,
             agent_steps: self.iteration * (c.episode_length * c.scenarios * c.n_uavs) as u64,
-            episode,
-            policy_loss: stats.policy_loss / k,
-            value_loss: value_loss / k,
-            entropy: stats.entropy / k,
-            approx_kl: stats.approx_kl / k,
-            clip_frac: stats.clip_frac / k,
+            episode: mean_metrics(&per_scenario),
+            policy_loss: stats.policy.policy_loss / k,
+            value_loss: stats.value_loss / k,
+            entropy: stats.policy.entropy / k,
+            approx_kl: stats.policy.approx_kl / k,
+            clip_frac: stats.policy.clip_frac / k,
             explained_variance,
             rollout_seconds,
             update_seconds,
         })
     }
 
-    /// Rollout: one episode per scenario with one batched forward per step for all agents of
-    /// all scenarios; stores observations, adjacency, actions, log-probs, values and rewards.
-    fn collect(&mut self) -> Result<EpisodeMetrics> {
-        let c = &self.cfg.env;
-        let (n, dim, s, steps) = (c.n_uavs, c.obs_dim(), c.scenarios, c.episode_length);
-        let width = s * n;
-        let r = &mut self.rollout;
-        r.obs.resize(steps * width * dim, 0.0);
-        r.adj.resize(steps * s * n * n, 0.0);
-        r.actions.resize(steps * width, 0);
-        r.logp.resize(steps * width, 0.0);
-        r.values.resize(steps * width, 0.0);
-        r.rewards.resize(steps * width, 0.0);
-        r.bootstrap.resize(width, 0.0);
-        self.env.reset(None, &mut self.step)?;
-        for t in 0..steps {
-            let at = t * width;
-            r.obs[at * dim..(at + width) * dim].copy_from_slice(&self.step.obs);
-            r.adj[t * s * n * n..(t + 1) * s * n * n].copy_from_slice(&self.step.adj);
-            let out = self.model.forward(
-                &self.params,
-                &mut self.rollout_ws,
-                &self.step.obs,
-                &self.step.adj,
-                s,
-            );
-            sample(
-                out.logits,
-                &mut self.action_rng,
-                &mut r.actions[at..at + width],
-                &mut r.logp[at..at + width],
-            );
-            for (v, &o) in r.values[at..at + width].iter_mut().zip(out.values) {
-                *v = denormalize(&self.value_norm, self.cfg.ppo.value_norm, o);
-            }
-            self.env.step(&r.actions[at..at + width], &mut self.step)?;
-            r.rewards[at..at + width].copy_from_slice(&self.step.rewards);
-        }
-        // The episode ends by its time limit: bootstrap the last state with V (SPEC 3).
-        let out = self.model.forward(
-            &self.params,
-            &mut self.rollout_ws,
-            &self.step.obs,
-            &self.step.adj,
-            s,
-        );
-        for (v, &o) in r.bootstrap.iter_mut().zip(out.values) {
-            *v = denormalize(&self.value_norm, self.cfg.ppo.value_norm, o);
-        }
-        let per: Vec<EpisodeMetrics> = self
-            .env
-            .scenarios()
-            .iter()
-            .map(|s| s.episode_metrics())
-            .collect();
-        Ok(mean_metrics(&per))
-    }
-
-    /// GAE, returns, and the critic's targets; returns the explained variance of the values.
-    fn advantages(&mut self) -> f64 {
+    /// GAE and returns, the value-normalisation update (once per iteration), and the critic's
+    /// targets; returns the explained variance of the rollout's values.
+    fn advantages_and_targets(&mut self) -> f64 {
         let c = &self.cfg;
         let r = &mut self.rollout;
         let width = c.env.scenarios * c.env.n_uavs;
@@ -402,208 +306,6 @@ impl Trainer {
             }) as f32
         }));
         explained_variance(&r.values, &r.returns)
-    }
-
-    /// Epochs of shuffled minibatches of whole units; returns summed stats and update count.
-    fn update(&mut self) -> (PolicyStats, f64, usize) {
-        let c = &self.cfg;
-        let (n, dim) = (c.env.n_uavs, c.env.obs_dim());
-        let units = c.env.episode_length * c.env.scenarios;
-        let (epochs, minibatches, routing, max_norm) = (
-            c.ppo.epochs,
-            c.ppo.minibatches,
-            c.routing,
-            c.ppo.max_grad_norm,
-        );
-        let loss_cfg = LossConfig {
-            clip_eps: c.ppo.clip_eps,
-            entropy_coef: c.ppo.entropy_coef,
-        };
-        let (mut stats, mut vloss, mut updates) = (PolicyStats::default(), 0.0, 0);
-        let mut order = std::mem::take(&mut self.order);
-        order.clear();
-        order.extend(0..units);
-        for _ in 0..epochs {
-            order.shuffle(&mut self.minibatch_rng);
-            let mut start = 0;
-            for m in 0..minibatches {
-                // Minibatch sizes differ by at most one unit when they do not divide evenly.
-                let len = units / minibatches + usize::from(m < units % minibatches);
-                self.gather(&order[start..start + len], n, dim);
-                start += len;
-                let (st, vl) = self.minibatch_gradients(len * n, &loss_cfg);
-                stats += st;
-                vloss += vl;
-                updates += 1;
-                // Sum the chunk buffers in chunk order, then clip, route and step.
-                let (first, rest) = self.chunks.split_at_mut(1);
-                for other in rest.iter().filter(|c| c.units > 0) {
-                    first[0].actor.add_assign(&other.actor);
-                    first[0].critic.add_assign(&other.critic);
-                }
-                let Chunk { actor, critic, .. } = &mut first[0];
-                apply_update(
-                    &self.model,
-                    routing,
-                    max_norm,
-                    actor,
-                    critic,
-                    &mut self.combined,
-                    &mut self.adam,
-                    &mut self.params,
-                );
-            }
-        }
-        self.order = order;
-        (stats, vloss, updates)
-    }
-
-    /// Copies the minibatch's units into the chunks, normalising its advantages (mean,
-    /// unbiased std + 1e-8, SPEC 3) over the whole minibatch.
-    fn gather(&mut self, mb: &[usize], n: usize, dim: usize) {
-        let r = &self.rollout;
-        let samples = mb.len() * n;
-        let mean = mb
-            .iter()
-            .flat_map(|&u| &r.advantages[u * n..(u + 1) * n])
-            .sum::<f64>()
-            / samples as f64;
-        let var = mb
-            .iter()
-            .flat_map(|&u| &r.advantages[u * n..(u + 1) * n])
-            .map(|a| (a - mean) * (a - mean))
-            .sum::<f64>()
-            / (samples.max(2) - 1) as f64;
-        let scale = 1.0 / (var.sqrt() + 1e-8);
-        let per_chunk = mb.len().div_ceil(CHUNKS);
-        for (k, chunk) in self.chunks.iter_mut().enumerate() {
-            let lo = (k * per_chunk).min(mb.len());
-            let hi = ((k + 1) * per_chunk).min(mb.len());
-            let units = &mb[lo..hi];
-            chunk.units = units.len();
-            chunk.obs.clear();
-            chunk.adj.clear();
-            chunk.actions.clear();
-            chunk.logp.clear();
-            chunk.adv.clear();
-            chunk.targets.clear();
-            for &u in units {
-                chunk
-                    .obs
-                    .extend_from_slice(&r.obs[u * n * dim..(u + 1) * n * dim]);
-                chunk
-                    .adj
-                    .extend_from_slice(&r.adj[u * n * n..(u + 1) * n * n]);
-                chunk
-                    .actions
-                    .extend_from_slice(&r.actions[u * n..(u + 1) * n]);
-                chunk.logp.extend_from_slice(&r.logp[u * n..(u + 1) * n]);
-                chunk.adv.extend(
-                    r.advantages[u * n..(u + 1) * n]
-                        .iter()
-                        .map(|a| ((a - mean) * scale) as f32),
-                );
-                chunk
-                    .targets
-                    .extend_from_slice(&r.targets[u * n..(u + 1) * n]);
-            }
-            chunk.dlogits.resize(N_ACTIONS * units.len() * n, 0.0);
-            chunk.dvalues.resize(units.len() * n, 0.0);
-        }
-    }
-
-    /// Forward, losses and backward of every chunk, on up to two threads.
-    fn minibatch_gradients(&mut self, denom: usize, loss_cfg: &LossConfig) -> (PolicyStats, f64) {
-        let (model, params) = (&self.model, &self.params.values);
-        let results: Vec<(PolicyStats, f64)> = if self.threads > 1 {
-            let (first, rest) = self.chunks.split_at_mut(1);
-            std::thread::scope(|scope| {
-                let handles: Vec<_> = rest
-                    .iter_mut()
-                    .map(|c| {
-                        scope.spawn(move || chunk_gradients(model, params, c, denom, loss_cfg))
-                    })
-                    .collect();
-                let mut out = vec![chunk_gradients(
-                    model,
-                    params,
-                    &mut first[0],
-                    denom,
-                    loss_cfg,
-                )];
-                for h in handles {
-                    out.push(h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
-                }
-                out
-            })
-        } else {
-            self.chunks
-                .iter_mut()
-                .map(|c| chunk_gradients(model, params, c, denom, loss_cfg))
-                .collect()
-        };
-        results
-            .into_iter()
-            .fold((PolicyStats::default(), 0.0), |(s, v), (s2, v2)| {
-                (s + s2, v + v2)
-            })
-    }
-}
-
-/// The optimiser step of SPEC 3 from the two branch buffers of a minibatch: each is clipped
-/// to `max_norm` over the parameters it updates under `routing`, the routing picks which
-/// buffer (or the sum) updates the shared parameters, and Adam applies the result. The actor
-/// buffer never reaches the shared parameters under `Routing::Critic`.
-#[allow(clippy::too_many_arguments)]
-pub fn apply_update(
-    model: &Model,
-    routing: Routing,
-    max_norm: f64,
-    actor: &mut [f32],
-    critic: &mut [f32],
-    combined: &mut [f32],
-    adam: &mut Adam<f32>,
-    params: &mut [f32],
-) -> GradNorms {
-    let norms = clip_and_combine(model.layout(), routing, max_norm, actor, critic, combined);
-    adam.step(params, combined);
-    norms
-}
-
-/// One chunk's forward, clipped-surrogate and value losses (means over the whole minibatch,
-/// `denom` samples), and backward into its two branch buffers.
-fn chunk_gradients(
-    model: &Model,
-    params: &[f32],
-    c: &mut Chunk,
-    denom: usize,
-    loss_cfg: &LossConfig,
-) -> (PolicyStats, f64) {
-    if c.units == 0 {
-        return (PolicyStats::default(), 0.0);
-    }
-    let cols = c.actions.len();
-    let out = model.forward(params, &mut c.ws, &c.obs, &c.adj, c.units);
-    let dl = MatMut::from_column_major_slice_mut(&mut c.dlogits, N_ACTIONS, cols);
-    let stats = policy_loss(out.logits, &c.actions, &c.logp, &c.adv, denom, loss_cfg, dl);
-    let vl = value_loss(out.values, &c.targets, denom, &mut c.dvalues);
-    let dl = faer::MatRef::from_column_major_slice(&c.dlogits, N_ACTIONS, cols);
-    model.backward(
-        params,
-        &mut c.ws,
-        dl,
-        &c.dvalues,
-        &mut c.actor,
-        &mut c.critic,
-    );
-    (stats, vl)
-}
-
-fn denormalize(norm: &ValueNorm, on: bool, v: f32) -> f64 {
-    if on {
-        norm.denormalize(f64::from(v))
-    } else {
-        f64::from(v)
     }
 }
 

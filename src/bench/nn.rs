@@ -12,8 +12,7 @@ use rand::RngExt;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::model::{Arch, Model, ModelConfig, Workspace};
-use super::params::{Grads, Params};
+use crate::nn::{Arch, Grads, Model, ModelConfig, Params, SharedReach, Workspace};
 
 /// What [`measure`] runs.
 #[derive(Debug, Clone, PartialEq)]
@@ -34,6 +33,8 @@ pub struct NnBenchConfig {
     pub matmul_repeats: usize,
     /// Steps of the forward-only rollout batch (5 scenarios x 10 agents = 50 columns).
     pub rollout_steps: usize,
+    /// Which heads' gradients enter the shared backbone (the paper's critic-only update).
+    pub reach: SharedReach,
 }
 
 impl Default for NnBenchConfig {
@@ -47,6 +48,7 @@ impl Default for NnBenchConfig {
             matmul_size: 1024,
             matmul_repeats: 10,
             rollout_steps: 5,
+            reach: SharedReach::CRITIC,
         }
     }
 }
@@ -207,11 +209,17 @@ impl BenchData {
     }
 
     /// One backward of the last forward.
-    pub fn backward(&self, ws: &mut Workspace<f32>, ga: &mut Grads<f32>, gc: &mut Grads<f32>) {
+    pub fn backward(
+        &self,
+        ws: &mut Workspace<f32>,
+        reach: SharedReach,
+        ga: &mut Grads<f32>,
+        gc: &mut Grads<f32>,
+    ) {
         let b = self.steps * self.model.config().n_agents;
         let dl = MatRef::from_column_major_slice(&self.dlogits, self.model.config().n_actions, b);
         self.model
-            .backward(&self.params, ws, dl, &self.dvalues, ga, gc);
+            .backward(&self.params, ws, dl, &self.dvalues, reach, ga, gc);
     }
 
     /// A forward on the first `steps` time steps only (the rollout batch).
@@ -267,14 +275,14 @@ pub fn measure(cfg: &NnBenchConfig) -> NnBenchReport {
     let mut gc = model.zero_grads::<f32>();
     for _ in 0..3 {
         data.forward(&mut ws);
-        data.backward(&mut ws, &mut ga, &mut gc);
+        data.backward(&mut ws, cfg.reach, &mut ga, &mut gc);
     }
     let (mut fwd, mut bwd, mut both) = (f64::INFINITY, f64::INFINITY, f64::INFINITY);
     for _ in 0..cfg.repeats.max(1) {
         let t0 = Instant::now();
         data.forward(&mut ws);
         let t1 = Instant::now();
-        data.backward(&mut ws, &mut ga, &mut gc);
+        data.backward(&mut ws, cfg.reach, &mut ga, &mut gc);
         let t2 = Instant::now();
         fwd = fwd.min((t1 - t0).as_secs_f64());
         bwd = bwd.min((t2 - t1).as_secs_f64());
@@ -289,7 +297,7 @@ pub fn measure(cfg: &NnBenchConfig) -> NnBenchReport {
         data.forward_steps(&mut rws, cfg.rollout_steps);
         roll = roll.min(t0.elapsed().as_secs_f64());
     }
-    let (ff, bf) = model.matmul_flops(cfg.steps);
+    let (ff, bf) = model.matmul_flops(cfg.steps, cfg.reach);
     let flops = ff + bf;
     let gflops = flops as f64 / both / 1e9;
     let matmul_gflops = square_matmul_gflops(cfg.matmul_size, cfg.matmul_repeats);

@@ -1,4 +1,6 @@
-//! PPO loss pieces with their gradients w.r.t. the logits and the values (SPEC 3).
+//! The PPO losses (§3.2.3, SPEC 3) with their gradients w.r.t. the logits and the values: the
+//! clipped surrogate with its entropy bonus (actor branch) and the 0.5 MSE value loss (critic
+//! branch).
 //!
 //! A minibatch may be split across threads; every mean therefore divides by an explicit
 //! `denom` (the full minibatch size), so that the chunks' losses, statistics and gradients
@@ -10,25 +12,15 @@ use faer::prelude::ReborrowMut;
 use faer::{MatMut, MatRef};
 use serde::{Deserialize, Serialize};
 
-use super::heads::logp_entropy_col;
-use super::scalar::Scalar;
+use crate::nn::{Scalar, logp_entropy_col};
 
-/// Loss hyper-parameters (SPEC 3 defaults).
+/// The loss hyper-parameters, as [`super::PpoConfig`] sets them ([`super::PpoConfig::loss`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct LossConfig {
-    /// PPO clip epsilon (0.2).
+    /// PPO clip epsilon.
     pub clip_eps: f64,
-    /// Entropy bonus coefficient (0.01).
+    /// Entropy bonus coefficient.
     pub entropy_coef: f64,
-}
-
-impl Default for LossConfig {
-    fn default() -> Self {
-        LossConfig {
-            clip_eps: 0.2,
-            entropy_coef: 0.01,
-        }
-    }
 }
 
 /// Statistics of a (chunk of a) minibatch, each already divided by `denom`, so that adding the
@@ -85,13 +77,13 @@ pub fn policy_loss<T: Scalar>(
 ) -> PolicyStats {
     let k = logits.nrows();
     let b = logits.ncols();
-    assert!(k <= 256, "nn: at most 256 actions");
-    assert!(denom > 0, "nn: zero denominator");
+    assert!(k <= 256, "ppo: at most 256 actions");
+    assert!(denom > 0, "ppo: zero denominator");
     assert!(
         actions.len() >= b && logp_old.len() >= b && advantages.len() >= b,
-        "nn: loss inputs shorter than the batch"
+        "ppo: loss inputs shorter than the batch"
     );
-    assert_eq!(dlogits.shape(), logits.shape(), "nn: dlogits shape");
+    assert_eq!(dlogits.shape(), logits.shape(), "ppo: dlogits shape");
     let inv = T::from_f64(1.0 / denom as f64);
     let coef = T::from_f64(cfg.entropy_coef);
     let lo = T::from_f64(1.0 - cfg.clip_eps);
@@ -102,7 +94,7 @@ pub fn policy_loss<T: Scalar>(
         let z = logits
             .col(j)
             .try_as_col_major()
-            .expect("nn: unit row stride")
+            .expect("ppo: unit row stride")
             .as_slice();
         let lp = &mut lp[..k];
         let a = actions[j];
@@ -127,7 +119,7 @@ pub fn policy_loss<T: Scalar>(
             .rb_mut()
             .col_mut(j)
             .try_as_col_major_mut()
-            .expect("nn: unit row stride")
+            .expect("ppo: unit row stride")
             .as_slice_mut();
         for (c, (o, l)) in d.iter_mut().zip(lp.iter()).enumerate() {
             let p = l.exp();
@@ -147,10 +139,10 @@ pub fn policy_loss<T: Scalar>(
 /// The critic-branch loss `0.5 * mean((v - target)^2)` (SPEC 3: "0.5 MSE", no value clipping)
 /// over `denom`, with `dvalues = (v - target) / denom` (overwritten). Returns the loss.
 pub fn value_loss<T: Scalar>(values: &[T], targets: &[T], denom: usize, dvalues: &mut [T]) -> f64 {
-    assert!(denom > 0, "nn: zero denominator");
+    assert!(denom > 0, "ppo: zero denominator");
     assert!(
         targets.len() >= values.len() && dvalues.len() >= values.len(),
-        "nn: slices too short"
+        "ppo: slices too short"
     );
     let inv = T::from_f64(1.0 / denom as f64);
     let mut s = 0.0f64;

@@ -1,6 +1,8 @@
 //! Throughput measurements shared by `sbppo bench` and the criterion benches. Speed is measured
 //! here, never asserted in tests.
 
+pub mod nn;
+
 use crate::env::{EnvConfig, N_ACTIONS, Scenario, VecEnv};
 use crate::error::Result;
 use crate::nn::Arch;

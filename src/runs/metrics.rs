@@ -1,0 +1,294 @@
+//! The two CSV files a run writes, each from one column table: `metrics.csv` (one
+//! deterministic row per iteration, [`Metric`]) and `timing.csv` (wall seconds, [`Timing`]).
+//! The header, the row writer, the reader, the curves and the report all take their columns
+//! from these tables.
+
+use crate::error::{Error, Result};
+use crate::fsutil;
+use crate::ppo::IterationLog;
+use std::fmt;
+use std::path::Path;
+
+/// The columns of `metrics.csv` (SPEC 3's logged quantities), in file order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Metric {
+    /// Iterations completed, from 1.
+    Iteration,
+    /// Agent steps collected so far.
+    AgentSteps,
+    /// Mean episode reward over the parallel scenarios (§3.1.3).
+    EpisodeReward,
+    /// Mean coverage index (§4.1).
+    Coverage,
+    /// Mean energy index (§4.1).
+    Energy,
+    /// Mean share of connected steps.
+    Connectivity,
+    /// Mean clipped-surrogate loss over the minibatch updates.
+    PolicyLoss,
+    /// Mean value loss.
+    ValueLoss,
+    /// Mean policy entropy.
+    Entropy,
+    /// Mean approximate KL divergence.
+    ApproxKl,
+    /// Mean fraction of clipped ratios.
+    ClipFrac,
+    /// Explained variance of the rollout's values.
+    ExplainedVariance,
+    /// Moves undone by the shield, total over the iteration's episodes.
+    ShieldInterventions,
+}
+
+crate::named!(Metric, "metrics.csv", "metrics column", [
+    Iteration => "iteration",
+    AgentSteps => "agent_steps",
+    EpisodeReward => "episode_reward",
+    Coverage => "coverage",
+    Energy => "energy",
+    Connectivity => "connectivity",
+    PolicyLoss => "policy_loss",
+    ValueLoss => "value_loss",
+    Entropy => "entropy",
+    ApproxKl => "approx_kl",
+    ClipFrac => "clip_frac",
+    ExplainedVariance => "explained_variance",
+    ShieldInterventions => "shield_interventions",
+]);
+
+/// The columns of `timing.csv`, in file order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Timing {
+    /// Iterations completed, from 1.
+    Iteration,
+    /// Wall seconds of the rollout.
+    RolloutSeconds,
+    /// Wall seconds of the update.
+    UpdateSeconds,
+}
+
+crate::named!(Timing, "timing.csv", "timing column", [
+    Iteration => "iteration",
+    RolloutSeconds => "rollout_seconds",
+    UpdateSeconds => "update_seconds",
+]);
+
+/// One cell of a row, formatted as the file stores it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Cell {
+    /// A count, as an integer.
+    Count(u64),
+    /// A real number, shortest round-trip form.
+    Real(f64),
+    /// Wall seconds, to the microsecond.
+    Seconds(f64),
+}
+
+impl fmt::Display for Cell {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Cell::Count(k) => write!(f, "{k}"),
+            Cell::Real(x) => write!(f, "{x}"),
+            Cell::Seconds(s) => write!(f, "{s:.6}"),
+        }
+    }
+}
+
+impl Metric {
+    /// What a chart calls it.
+    pub fn label(self) -> &'static str {
+        match self {
+            Metric::EpisodeReward => "episode reward",
+            Metric::Coverage => "coverage index",
+            Metric::Energy => "energy index",
+            Metric::Connectivity => "connectivity rate",
+            other => other.name(),
+        }
+    }
+}
+
+/// A CSV file of one column table.
+pub trait Schema: Copy + Eq + 'static {
+    /// Every column, in file order.
+    const COLUMNS: &'static [Self];
+    /// The column's header name.
+    fn column_name(self) -> &'static str;
+    /// The column's cell in an iteration's row.
+    fn cell(self, l: &IterationLog) -> Cell;
+
+    /// The header line (without newline).
+    fn header() -> String {
+        let names: Vec<&str> = Self::COLUMNS.iter().map(|c| c.column_name()).collect();
+        names.join(",")
+    }
+
+    /// The row of an iteration, with its newline.
+    fn row(l: &IterationLog) -> String {
+        let cells: Vec<String> = Self::COLUMNS
+            .iter()
+            .map(|c| c.cell(l).to_string())
+            .collect();
+        format!("{}\n", cells.join(","))
+    }
+}
+
+impl Schema for Metric {
+    const COLUMNS: &'static [Self] = &Metric::ALL;
+    fn column_name(self) -> &'static str {
+        self.name()
+    }
+    fn cell(self, l: &IterationLog) -> Cell {
+        let e = &l.episode;
+        match self {
+            Metric::Iteration => Cell::Count(l.iteration),
+            Metric::AgentSteps => Cell::Count(l.agent_steps),
+            Metric::EpisodeReward => Cell::Real(e.reward),
+            Metric::Coverage => Cell::Real(e.coverage),
+            Metric::Energy => Cell::Real(e.energy),
+            Metric::Connectivity => Cell::Real(e.connectivity),
+            Metric::PolicyLoss => Cell::Real(l.policy_loss),
+            Metric::ValueLoss => Cell::Real(l.value_loss),
+            Metric::Entropy => Cell::Real(l.entropy),
+            Metric::ApproxKl => Cell::Real(l.approx_kl),
+            Metric::ClipFrac => Cell::Real(l.clip_frac),
+            Metric::ExplainedVariance => Cell::Real(l.explained_variance),
+            Metric::ShieldInterventions => Cell::Count(e.interventions as u64),
+        }
+    }
+}
+
+impl Schema for Timing {
+    const COLUMNS: &'static [Self] = &Timing::ALL;
+    fn column_name(self) -> &'static str {
+        self.name()
+    }
+    fn cell(self, l: &IterationLog) -> Cell {
+        match self {
+            Timing::Iteration => Cell::Count(l.iteration),
+            Timing::RolloutSeconds => Cell::Seconds(l.rollout_seconds),
+            Timing::UpdateSeconds => Cell::Seconds(l.update_seconds),
+        }
+    }
+}
+
+/// A CSV file of schema `S`, read into columns.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Table<S> {
+    columns: Vec<Vec<f64>>,
+    _schema: std::marker::PhantomData<S>,
+}
+
+/// The largest metrics or timing file read (a run of 10 M iterations is about 2 GB; one of the
+/// paper's 2,000 iterations about 400 KB).
+const MAX_BYTES: u64 = 1 << 30;
+
+impl<S: Schema> Table<S> {
+    /// Reads `path`; its header must be `S`'s. A last row cut short (a kill during a write) is
+    /// dropped: the run's checkpoint does not count it.
+    pub fn read(path: &Path) -> Result<Self> {
+        let text = read_text(path)?;
+        let mut lines = text.lines();
+        check_header::<S>(path, lines.next())?;
+        let mut columns = vec![Vec::new(); S::COLUMNS.len()];
+        for (k, line) in lines.enumerate() {
+            let cells: Vec<&str> = line.split(',').collect();
+            if cells.len() != columns.len() {
+                break;
+            }
+            for (c, cell) in columns.iter_mut().zip(cells) {
+                let v = cell.parse::<f64>().map_err(|_| {
+                    Error::Io(format!(
+                        "{}: line {}: `{cell}` is not a number",
+                        path.display(),
+                        k + 2
+                    ))
+                })?;
+                c.push(v);
+            }
+        }
+        Ok(Table {
+            columns,
+            _schema: std::marker::PhantomData,
+        })
+    }
+
+    /// The values of `column`, one per row.
+    pub fn column(&self, column: S) -> &[f64] {
+        let k = S::COLUMNS
+            .iter()
+            .position(|c| *c == column)
+            .expect("a column of the schema");
+        &self.columns[k]
+    }
+
+    /// Rows read.
+    pub fn rows(&self) -> usize {
+        self.columns.first().map_or(0, Vec::len)
+    }
+
+    /// Keeps the first `rows` rows.
+    pub fn truncate(&mut self, rows: usize) {
+        for c in &mut self.columns {
+            c.truncate(rows);
+        }
+    }
+}
+
+fn read_text(path: &Path) -> Result<String> {
+    String::from_utf8(fsutil::read_bounded(path, MAX_BYTES)?)
+        .map_err(|_| Error::Io(format!("{}: not UTF-8", path.display())))
+}
+
+fn check_header<S: Schema>(path: &Path, line: Option<&str>) -> Result<()> {
+    match line {
+        Some(h) if h == S::header() => Ok(()),
+        Some(_) => Err(Error::Io(format!("{}: unexpected header", path.display()))),
+        None => Err(Error::Io(format!("{}: empty", path.display()))),
+    }
+}
+
+/// Writes a file of schema `S` holding its header alone (atomically).
+pub fn create<S: Schema>(path: &Path) -> Result<()> {
+    fsutil::write_atomic(path, format!("{}\n", S::header()).as_bytes())
+}
+
+/// Appends the row of `l` to a file of schema `S`.
+pub fn append<S: Schema>(path: &Path, l: &IterationLog) -> Result<()> {
+    use std::io::Write;
+    let mut f = std::fs::OpenOptions::new()
+        .append(true)
+        .create(true)
+        .open(path)
+        .map_err(|e| Error::io(path, e))?;
+    f.write_all(S::row(l).as_bytes())
+        .and_then(|_| f.flush())
+        .map_err(|e| Error::io(path, e))
+}
+
+/// Keeps the header and the first `rows` rows of a file of schema `S` (atomically), so that a
+/// run killed between two checkpoints resumes with exactly the rows its checkpoint accounts
+/// for.
+pub fn truncate<S: Schema>(path: &Path, rows: u64) -> Result<()> {
+    let text = read_text(path)?;
+    let mut lines = text.lines();
+    check_header::<S>(path, lines.next())?;
+    let kept: Vec<&str> = lines
+        .filter(|l| !l.is_empty())
+        .take(rows as usize)
+        .collect();
+    if (kept.len() as u64) < rows {
+        return Err(Error::Io(format!(
+            "{}: {} rows, the checkpoint is at iteration {rows}",
+            path.display(),
+            kept.len()
+        )));
+    }
+    let mut out = String::with_capacity(text.len());
+    out.push_str(&S::header());
+    out.push('\n');
+    for l in kept {
+        out.push_str(l);
+        out.push('\n');
+    }
+    fsutil::write_atomic(path, out.as_bytes())
+}
