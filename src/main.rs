@@ -586,11 +586,11 @@ fn run(cli: Cli) -> Result<()> {
         Command::Report { dir, episodes } => {
             let spinner = ProgressBar::new_spinner();
             spinner.enable_steady_tick(std::time::Duration::from_millis(200));
-            let out = report::write_report(&dir, episodes as usize, &mut |what| {
+            let summary = report::write_report(&dir, episodes as usize, &mut |what| {
                 spinner.set_message(format!("report: {what}"))
             })?;
             spinner.finish_and_clear();
-            println!("wrote {}", out.join("summary.md").display());
+            println!("wrote {}", summary.display());
             Ok(())
         }
         Command::Replay { trace } => {

@@ -226,15 +226,21 @@ fn eval_mean(
     Ok(mean_metrics(&m))
 }
 
-/// Writes `DIR/report/`; `episodes` evaluation episodes per policy and seed. `progress` hears
-/// what is being evaluated (the evaluations are the slow part).
+/// `DIR/report/`, where the report of the sweep in `dir` goes.
+pub fn report_dir(dir: &Path) -> PathBuf {
+    dir.join("report")
+}
+
+/// Writes `DIR/report/` and returns the path of its `summary.md`; `episodes` evaluation
+/// episodes per policy and seed. `progress` hears what is being evaluated (the evaluations are
+/// the slow part).
 pub fn write_report(
     dir: &Path,
     episodes: usize,
     progress: &mut dyn FnMut(&str),
 ) -> Result<PathBuf> {
     let runs = read_plan(dir)?;
-    let out = dir.join("report");
+    let out = report_dir(dir);
     std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
     let mut md = String::new();
     let _ = writeln!(md, "# sbppo sweep report\n");
@@ -273,8 +279,9 @@ eval coverage - hover | covers more than hover? |\n|---|---|---|---|---|---|---|
     figures(&base, &out, &mut md)?;
     scenes(&base, &out, &mut md)?;
     wall_times(&runs, &mut md);
-    fsutil::write_atomic(&out.join("summary.md"), md.as_bytes())?;
-    Ok(out)
+    let summary = out.join("summary.md");
+    fsutil::write_atomic(&summary, md.as_bytes())?;
+    Ok(summary)
 }
 
 fn gaps(runs: &[Run], md: &mut String) {

@@ -1,6 +1,8 @@
 //! The command line as a user meets it: `name: value` output, and bad input that ends in one
 //! line on stderr, a non-zero exit and nothing overwritten.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -12,8 +14,7 @@ fn sbppo(args: &[&str]) -> Output {
 }
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("sbppo-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
+    let d = common::tmp_dir("cli", name);
     std::fs::create_dir_all(&d).unwrap();
     d
 }

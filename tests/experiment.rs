@@ -1,6 +1,8 @@
 //! The sweep of issue 5 on a tiny configuration: interruption and restart, shards, and reports
 //! of partial or damaged sweeps.
 
+mod common;
+
 use sbppo::env::EnvConfig;
 use sbppo::experiment::{Ablation, Outcome, Shard, plan, run_sweep, write_plan};
 use sbppo::nn::Arch;
@@ -27,9 +29,7 @@ fn base() -> TrainConfig {
 }
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("sbppo-exp-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+    common::tmp_dir("exp", name)
 }
 
 const ARCHS: [Arch; 2] = [Arch::GcnShared, Arch::MlpIndividual];
@@ -68,12 +68,7 @@ fn sweep(dir: &Path, workers: usize, stop_after: usize) -> Vec<Outcome> {
 
 /// The summary without its last section, the wall times, which differ between any two sweeps.
 fn summary(dir: &Path) -> String {
-    let text = std::fs::read_to_string(
-        write_report(dir, 2, &mut |_| {})
-            .unwrap()
-            .join("summary.md"),
-    )
-    .unwrap();
+    let text = std::fs::read_to_string(write_report(dir, 2, &mut |_| {}).unwrap()).unwrap();
     text[..text.find("## Wall time").unwrap()].to_string()
 }
 
@@ -165,9 +160,7 @@ fn a_partial_or_damaged_sweep_is_reported_with_its_gaps() {
     let second = d.join(&runs[1].dir);
     std::fs::create_dir_all(&second).unwrap();
     std::fs::write(second.join("checkpoint.bin"), b"not a checkpoint").unwrap();
-    let text =
-        std::fs::read_to_string(write_report(&d, 1, &mut |_| {}).unwrap().join("summary.md"))
-            .unwrap();
+    let text = std::fs::read_to_string(write_report(&d, 1, &mut |_| {}).unwrap()).unwrap();
     assert!(text.contains("2 of 8 planned runs finished"), "{text}");
     assert!(text.contains("## Ablations of gcn-shared"), "{text}");
     assert!(text.contains("| routing-both | 1 |"), "{text}");

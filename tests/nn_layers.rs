@@ -532,11 +532,7 @@ fn global_critic_matches_explicit_global_state_and_fd() {
         &mut grads2,
         None::<MatMut<'_, f64>>,
     );
-    let gdiff = grads
-        .iter()
-        .zip(&grads2)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0, f64::max);
+    let gdiff = common::max_abs_diff(&grads, &grads2);
     assert!(
         gdiff <= 1e-11,
         "global backward differs from the explicit one by {gdiff:e}"

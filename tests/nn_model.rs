@@ -102,19 +102,21 @@ fn losses(m: &Model, ws: &mut Workspace<f64>, params: &[f64], bt: &Batch) -> (f6
 
 /// Analytic branch gradients.
 fn grads(m: &Model, params: &[f64], bt: &Batch) -> (Grads<f64>, Grads<f64>) {
+    grads_reaching(m, params, bt, SharedReach::BOTH)
+}
+
+/// Analytic branch gradients, each head's reaching a shared backbone only as `reach` says.
+fn grads_reaching(
+    m: &Model,
+    params: &[f64],
+    bt: &Batch,
+    reach: SharedReach,
+) -> (Grads<f64>, Grads<f64>) {
     let mut ws = Workspace::new();
     let (_, _, dl, dv) = forward_losses(m, &mut ws, params, bt);
     let mut ga = m.zero_grads();
     let mut gc = m.zero_grads();
-    m.backward(
-        params,
-        &mut ws,
-        dl.as_ref(),
-        &dv,
-        SharedReach::BOTH,
-        &mut ga,
-        &mut gc,
-    );
+    m.backward(params, &mut ws, dl.as_ref(), &dv, reach, &mut ga, &mut gc);
     (ga, gc)
 }
 
@@ -255,6 +257,57 @@ fn end_to_end_fd_every_arch_every_tensor_every_routing() {
             fds.len(),
             m.n_params()
         );
+    }
+}
+
+#[test]
+fn a_branch_left_out_of_the_backbone_changes_nothing_else() {
+    // Skipping a head's backward into a shared backbone (what a routing discards) leaves every
+    // other gradient entry bit-identical and zeroes that branch's shared entries; for the
+    // non-shared architectures the reach is irrelevant.
+    let skip_actor = SharedReach {
+        actor: false,
+        critic: true,
+    };
+    let skip_critic = SharedReach {
+        actor: true,
+        critic: false,
+    };
+    for arch in Arch::ALL {
+        let m = model(arch);
+        let p = noisy_params(&m, 7);
+        let bt = batch(&m, &p, 8, 2);
+        let (fa, fc) = grads(&m, &p, &bt);
+        for (reach, skipped_actor) in [(skip_actor, true), (skip_critic, false)] {
+            let (ga, gc) = grads_reaching(&m, &p, &bt, reach);
+            for t in m.layout().tensors() {
+                let r = t.range();
+                let (full, got, skipped) = if skipped_actor {
+                    (
+                        &fa[r.clone()],
+                        &ga[r.clone()],
+                        gc[r.clone()] == fc[r.clone()],
+                    )
+                } else {
+                    (
+                        &fc[r.clone()],
+                        &gc[r.clone()],
+                        ga[r.clone()] == fa[r.clone()],
+                    )
+                };
+                assert!(skipped, "{arch}: {}: the kept branch changed", t.name);
+                if t.owner == Owner::Shared {
+                    assert!(
+                        got.iter().all(|&g| g == 0.0),
+                        "{arch}: {} not zeroed",
+                        t.name
+                    );
+                    assert!(full.iter().any(|&g| g != 0.0), "{arch}: {} is zero", t.name);
+                } else {
+                    assert_eq!(full, got, "{arch}: {} changed", t.name);
+                }
+            }
+        }
     }
 }
 

@@ -1,6 +1,8 @@
 //! Shared Backbone PPO against SPEC sections 2.1, 3 and 4: routing, determinism, exact resume,
 //! and learning. Small configurations test the logic; run in release mode.
 
+mod common;
+
 use sbppo::checkpoint;
 use sbppo::env::{EnvConfig, VecEnv};
 use sbppo::nn::{
@@ -179,30 +181,10 @@ fn both_routing_lets_the_actor_loss_reach_the_backbone_and_actor_routing_stops_t
     }
 }
 
-/// A configuration small enough for logic tests: 2 scenarios of 12 steps, 2 x 2 minibatches.
-fn tiny(seed: u64, arch: Arch, iterations: usize) -> TrainConfig {
-    TrainConfig {
-        seed,
-        arch,
-        env: EnvConfig {
-            scenarios: 2,
-            episode_length: 12,
-            ..EnvConfig::default()
-        },
-        ppo: PpoConfig {
-            iterations,
-            epochs: 2,
-            minibatches: 2,
-            ..PpoConfig::default()
-        },
-        ..TrainConfig::default()
-    }
-}
+use common::tiny_train as tiny;
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("sbppo-ppo-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+    common::tmp_dir("ppo", name)
 }
 
 fn bytes(dir: &Path, file: &str) -> Vec<u8> {

@@ -24,6 +24,13 @@ pub enum TerminalLayout {
     },
 }
 
+impl Connectivity {
+    /// The `penalty` mode with its default weight 5 (the paper's scenario).
+    pub const PENALTY: Connectivity = Connectivity::Penalty { weight: 5.0 };
+    /// The `shield` mode with its default undo penalty 0.
+    pub const SHIELD: Connectivity = Connectivity::Shield { undo_penalty: 0.0 };
+}
+
 impl TerminalLayout {
     /// The `clustered` layout with SPEC's defaults.
     pub const CLUSTERED: TerminalLayout = TerminalLayout::Clustered {
@@ -69,8 +76,8 @@ pub enum Connectivity {
 }
 
 crate::named!(Connectivity, "env.connectivity", "connectivity mode", params [
-    Connectivity::Penalty { .. } => "penalty" = Connectivity::Penalty { weight: 5.0 },
-    Connectivity::Shield { .. } => "shield" = Connectivity::Shield { undo_penalty: 0.0 },
+    Connectivity::Penalty { .. } => "penalty" = Connectivity::PENALTY,
+    Connectivity::Shield { .. } => "shield" = Connectivity::SHIELD,
     Connectivity::None => "none" = Connectivity::None,
 ]);
 crate::named!(TerminalLayout, "env.terminal_layout", "terminal layout", params [
@@ -174,7 +181,7 @@ impl Default for EnvConfig {
             accel_high: 1.0,
             v_max: 2.0,
             drag: 0.8,
-            connectivity: Connectivity::Penalty { weight: 5.0 },
+            connectivity: Connectivity::PENALTY,
             individual_reward: IndividualReward::Paper,
             group_reward: GroupReward::Formula,
             sensed_terminals: 12,

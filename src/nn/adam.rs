@@ -30,6 +30,16 @@ impl Default for AdamConfig {
 
 /// The optimiser state: moments and step count, serialisable so that a checkpoint restores it
 /// exactly.
+///
+/// ```
+/// use sbppo::nn::{Adam, AdamConfig};
+///
+/// // The first bias-corrected step moves each parameter by about lr against its gradient.
+/// let mut adam = Adam::<f64>::new(2, AdamConfig::default());
+/// let mut p = [1.0, 1.0];
+/// adam.step(&mut p, &[0.3, -2.0]);
+/// assert!((p[0] - (1.0 - 5e-4)).abs() < 1e-7 && (p[1] - (1.0 + 5e-4)).abs() < 1e-7);
+/// ```
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(bound = "T: Scalar")]
 pub struct Adam<T> {

@@ -21,6 +21,22 @@ use super::scalar::Scalar;
 /// `P_ij` at `t n n + i n + j`). `adj` is laid out the same way (SPEC 1.5: symmetric 0/1, unit
 /// diagonal). A row with zero degree (no self loop) gets zero normalised weights. The
 /// normalisation is computed in f64, then rounded to `T`.
+///
+/// ```
+/// use faer::mat;
+/// use sbppo::nn::{mix_forward, mixing_matrices};
+///
+/// // Two linked UAVs (degree 2 each, self loops included), alpha 0.5:
+/// // P = 0.5 I + 0.5 [[1/2, 1/2], [1/2, 1/2]] = [[0.75, 0.25], [0.25, 0.75]].
+/// let mut p = [0.0f64; 4];
+/// mixing_matrices(&[1.0, 1.0, 1.0, 1.0], 2, 1, 0.5, &mut p);
+/// let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+/// assert!(close(p[0], 0.75) && close(p[1], 0.25) && close(p[2], 0.25) && close(p[3], 0.75));
+/// // h_i = sum_j P_ij x_j, one feature row, the two agents as columns.
+/// let (x, mut h) = (mat![[4.0, 8.0]], mat![[0.0, 0.0]]);
+/// mix_forward(&p, x.as_ref(), 2, h.as_mut());
+/// assert!(close(h[(0, 0)], 5.0) && close(h[(0, 1)], 7.0));
+/// ```
 pub fn mixing_matrices<T: Scalar>(adj: &[T], n: usize, steps: usize, alpha: f64, out: &mut [T]) {
     let nn = n * n;
     assert!(adj.len() >= steps * nn, "nn: adjacency slice too short");
@@ -87,7 +103,23 @@ pub fn mix_backward<T: Scalar>(mix: &[T], dh: MatRef<'_, T>, n: usize, mut dx: M
     }
 }
 
-/// Encoder plus normalised-adjacency mixing (SPEC 2). Its only parameters are the encoder's.
+/// Encoder plus normalised-adjacency mixing (§3.2.1). Its only parameters are the encoder's.
+///
+/// ```
+/// use faer::Mat;
+/// use sbppo::nn::{AggWs, GraphAggregator, Owner, ParamLayout, Params};
+/// use sbppo::rng::{Stream, stream};
+///
+/// let (d, h, n, steps) = (4, 8, 3, 2);
+/// let mut layout = ParamLayout::new();
+/// let agg = GraphAggregator::new(&mut layout, "agg", d, h, n, 0.5, Owner::Shared);
+/// let p: Params<f64> = Params::init(&layout, &mut stream(0, Stream::Init));
+/// let obs = Mat::<f64>::from_fn(d, n * steps, |i, j| (i + 2 * j) as f64 / 10.0);
+/// let adj: Vec<f64> = (0..steps * n * n).map(|e| f64::from(u8::from(e % (n + 1) == 0))).collect();
+/// let mut ws = AggWs::new();
+/// agg.forward(&p, obs.as_ref(), &adj, &mut ws); // no links: h = x, the encoder's output
+/// assert_eq!(agg.output(&ws).shape(), (h, n * steps));
+/// ```
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GraphAggregator {
     /// The encoder `Linear(obs,h)-tanh-Linear(h,h)-tanh`.

@@ -112,6 +112,18 @@ pub fn logp_entropy_backward<T: Scalar>(
 /// the first `k` whose cumulative probability (in f64, from the log-softmax) exceeds
 /// `u * total`; rounding that leaves `u * total` past the last cumulative value picks the last
 /// action of non-zero probability.
+///
+/// ```
+/// use faer::Mat;
+/// use sbppo::nn::{log_prob, sample};
+/// use sbppo::rng::{Stream, stream};
+///
+/// let logits = Mat::<f32>::from_fn(17, 5, |k, j| (k * j) as f32 / 20.0);
+/// let (mut actions, mut logp, mut check) = ([0usize; 5], [0f32; 5], [0f32; 5]);
+/// sample(logits.as_ref(), &mut stream(1, Stream::Actions), &mut actions, &mut logp);
+/// log_prob(logits.as_ref(), &actions, &mut check);
+/// assert!(actions.iter().all(|&a| a < 17) && logp == check);
+/// ```
 pub fn sample<T: Scalar, R: Rng + ?Sized>(
     logits: MatRef<'_, T>,
     rng: &mut R,

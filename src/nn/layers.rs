@@ -44,6 +44,22 @@ impl<T: Scalar> Buf<T> {
 }
 
 /// `Y = W X + b` with `W` stored `(out x in)` column-major in the flat buffer.
+///
+/// ```
+/// use faer::Mat;
+/// use sbppo::nn::{Act, Linear, Owner, ParamLayout, Params};
+/// use sbppo::rng::{Stream, stream};
+///
+/// let mut layout = ParamLayout::new();
+/// let lin = Linear::new(&mut layout, "l", 3, 2, Owner::Actor, 1.0);
+/// let p: Params<f64> = Params::init(&layout, &mut stream(0, Stream::Init));
+/// let x = Mat::<f64>::from_fn(3, 4, |i, j| (i * 4 + j) as f64); // 4 samples
+/// let mut y = Mat::<f64>::zeros(2, 4);
+/// lin.forward(&p, x.as_ref(), y.as_mut(), Act::Identity);
+/// let (w, b) = (lin.w(&p), lin.b(&p));
+/// let y12 = (0..3).map(|k| w[(1, k)] * x[(k, 2)]).sum::<f64>() + b[1];
+/// assert!((y[(1, 2)] - y12).abs() < 1e-12);
+/// ```
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Linear {
     /// Input features.
@@ -180,6 +196,18 @@ impl Linear {
 }
 
 /// The tanh layer (stateless; the forward output is what the backward needs).
+///
+/// ```
+/// use faer::mat;
+/// use sbppo::nn::Tanh;
+///
+/// let x = mat![[0.0f64, 0.5]];
+/// let (mut y, mut dx) = (x.clone(), x.clone());
+/// Tanh::forward(x.as_ref(), y.as_mut());
+/// Tanh::backward(y.as_ref(), mat![[1.0, 1.0]].as_ref(), dx.as_mut());
+/// assert_eq!((y[(0, 0)], dx[(0, 0)]), (0.0, 1.0));
+/// assert!((dx[(0, 1)] - (1.0 - 0.5f64.tanh().powi(2))).abs() < 1e-15);
+/// ```
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Tanh;
 
@@ -196,6 +224,17 @@ impl Tanh {
 }
 
 /// The ReLU layer.
+///
+/// ```
+/// use faer::mat;
+/// use sbppo::nn::Relu;
+///
+/// let x = mat![[-1.0f64, 2.0]];
+/// let (mut y, mut dx) = (x.clone(), x.clone());
+/// Relu::forward(x.as_ref(), y.as_mut());
+/// Relu::backward(y.as_ref(), mat![[3.0, 3.0]].as_ref(), dx.as_mut());
+/// assert_eq!((y[(0, 0)], y[(0, 1)], dx[(0, 0)], dx[(0, 1)]), (0.0, 2.0, 0.0, 3.0));
+/// ```
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Relu;
 

@@ -85,7 +85,7 @@ pub struct ModelConfig {
 impl Default for ModelConfig {
     fn default() -> Self {
         ModelConfig {
-            arch: Arch::GcnShared,
+            arch: Arch::default(),
             obs_dim: 95,
             n_agents: 10,
             alpha: 0.5,

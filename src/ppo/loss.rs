@@ -64,6 +64,21 @@ impl AddAssign for PolicyStats {
 /// minimum (`r A <= clip(r) A`, which includes every `r` inside the clip range) and 0
 /// otherwise.
 ///
+/// ```
+/// use faer::Mat;
+/// use sbppo::nn::log_prob;
+/// use sbppo::ppo::{PpoConfig, policy_loss};
+///
+/// // At the rollout policy itself (ratio 1) the surrogate is -mean(A).
+/// let logits = Mat::<f64>::from_fn(17, 2, |k, j| (k + j) as f64 / 10.0);
+/// let (actions, adv) = ([3, 9], [1.0, 3.0]);
+/// let mut old = [0.0; 2];
+/// log_prob(logits.as_ref(), &actions, &mut old);
+/// let mut d = Mat::<f64>::zeros(17, 2);
+/// let st = policy_loss(logits.as_ref(), &actions, &old, &adv, 2, &PpoConfig::default().loss(), d.as_mut());
+/// assert!((st.policy_loss + 2.0).abs() < 1e-12 && st.clip_frac == 0.0);
+/// ```
+///
 /// # Panics
 /// If the slices are shorter than the number of columns, or `denom` is 0.
 pub fn policy_loss<T: Scalar>(

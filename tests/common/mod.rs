@@ -105,6 +105,44 @@ pub fn env_dims() -> (usize, usize) {
     (cfg.n_uavs, cfg.obs_dim())
 }
 
+/// A path under the temp dir unique to this test process, `sbppo-{tag}-{pid}-{name}`, with
+/// whatever an earlier run left there removed.
+pub fn tmp_dir(tag: &str, name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("sbppo-{tag}-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// A training configuration small enough for logic tests: 2 scenarios of 12 steps,
+/// 2 epochs x 2 minibatches.
+pub fn tiny_train(seed: u64, arch: sbppo::nn::Arch, iterations: usize) -> sbppo::ppo::TrainConfig {
+    sbppo::ppo::TrainConfig {
+        seed,
+        arch,
+        env: EnvConfig {
+            scenarios: 2,
+            episode_length: 12,
+            ..EnvConfig::default()
+        },
+        ppo: sbppo::ppo::PpoConfig {
+            iterations,
+            epochs: 2,
+            minibatches: 2,
+            ..sbppo::ppo::PpoConfig::default()
+        },
+        ..sbppo::ppo::TrainConfig::default()
+    }
+}
+
+/// `max_k |a_k - b_k|` (0 for empty slices).
+pub fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len(), "lengths differ");
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
 pub fn to_f64(xs: &[f32]) -> Vec<f64> {
     xs.iter().map(|&x| f64::from(x)).collect()
 }
