@@ -13,8 +13,9 @@ use std::path::Path;
 
 /// Identifies an sbppo checkpoint.
 pub const MAGIC: &[u8; 8] = b"SBPPO-CK";
-/// The format version this build writes and reads.
-pub const VERSION: u32 = 1;
+/// The format version this build writes and reads (2: the checkpoint holds the digest of the
+/// run's logged rows).
+pub const VERSION: u32 = 2;
 /// Largest checkpoint read or decoded (the paper-size models need a few MiB).
 pub const MAX_BYTES: usize = 256 * 1024 * 1024;
 
@@ -24,11 +25,19 @@ fn bincode_config() -> impl bincode::config::Config {
     bincode::config::standard().with_limit::<MAX_BYTES>()
 }
 
+/// The FNV-1a digest of no bytes.
+pub const FNV_BASIS: u64 = 0xcbf2_9ce4_8422_2325;
+
 /// 64-bit FNV-1a: enough to catch accidental corruption (not an authenticity check).
 pub fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
-        (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
-    })
+    fnv1a_extend(FNV_BASIS, bytes)
+}
+
+/// The FNV-1a digest of the bytes behind digest `h` followed by `bytes`.
+pub fn fnv1a_extend(h: u64, bytes: &[u8]) -> u64 {
+    bytes
+        .iter()
+        .fold(h, |h, &b| (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3))
 }
 
 /// Frames `payload` as checkpoint bytes.
@@ -44,27 +53,40 @@ pub fn encode<T: Serialize>(payload: &T) -> Result<Vec<u8>> {
     Ok(out)
 }
 
-/// Unframes and decodes checkpoint bytes, naming the first fault found.
-pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T> {
-    if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
+/// Checks the frame's header (tag, version, then the payload length against [`MAX_BYTES`]) and
+/// returns the whole frame's length in bytes.
+fn frame_len(head: &[u8]) -> Result<u64> {
+    if head.len() < MAGIC.len() || &head[..MAGIC.len()] != MAGIC {
         return Err(Error::Checkpoint(
             "not an sbppo checkpoint (no SBPPO-CK tag)".into(),
         ));
     }
-    if bytes.len() < HEADER {
+    if head.len() < HEADER {
         return Err(Error::Checkpoint(format!(
             "truncated: {} bytes, header alone is {HEADER}",
-            bytes.len()
+            head.len()
         )));
     }
-    let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
+    let version = u32::from_le_bytes(head[8..12].try_into().expect("4 bytes"));
     if version != VERSION {
         return Err(Error::Checkpoint(format!(
             "format version {version}, this build reads version {VERSION}"
         )));
     }
-    let len = u64::from_le_bytes(bytes[12..20].try_into().expect("8 bytes"));
+    let len = u64::from_le_bytes(head[12..20].try_into().expect("8 bytes"));
     let want = (HEADER as u64).saturating_add(len).saturating_add(8);
+    if want > MAX_BYTES as u64 {
+        return Err(Error::Checkpoint(format!(
+            "claims {want} bytes, more than the {MAX_BYTES} a checkpoint may have"
+        )));
+    }
+    Ok(want)
+}
+
+/// Unframes and decodes checkpoint bytes, naming the first fault found.
+pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T> {
+    let want = frame_len(bytes)?;
+    let len = want - HEADER as u64 - 8;
     if (bytes.len() as u64) < want {
         return Err(Error::Checkpoint(format!(
             "truncated: {} of {want} bytes",
@@ -97,13 +119,43 @@ pub fn save<T: Serialize>(path: &Path, payload: &T) -> Result<()> {
     fsutil::write_atomic(path, &encode(payload)?)
 }
 
-/// Reads a checkpoint, bounded to [`MAX_BYTES`]; errors name the file.
+/// Reads a checkpoint; errors name the file. Only a regular file is read, its header first,
+/// and no more bytes than the header announces (at most [`MAX_BYTES`]), so that a device, a
+/// directory or a foreign file is refused before anything large is read.
 pub fn load<T: DeserializeOwned>(path: &Path) -> Result<T> {
-    let bytes = fsutil::read_bounded(path, MAX_BYTES as u64)?;
-    decode(&bytes).map_err(|e| match e {
+    use std::io::Read;
+    let named = |e: Error| match e {
         Error::Checkpoint(m) => Error::Checkpoint(format!("{}: {m}", path.display())),
         other => other,
-    })
+    };
+    let f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let meta = f.metadata().map_err(|e| Error::io(path, e))?;
+    if !meta.is_file() {
+        return Err(named(Error::Checkpoint("not a regular file".into())));
+    }
+    let mut bytes = Vec::with_capacity(HEADER);
+    let mut f = f;
+    f.by_ref()
+        .take(HEADER as u64)
+        .read_to_end(&mut bytes)
+        .map_err(|e| Error::io(path, e))?;
+    let want = frame_len(&bytes).map_err(named)?;
+    if meta.len() < want {
+        return Err(named(Error::Checkpoint(format!(
+            "truncated: {} of {want} bytes",
+            meta.len()
+        ))));
+    }
+    if meta.len() > want {
+        return Err(named(Error::Checkpoint(format!(
+            "{} trailing bytes after the checkpoint",
+            meta.len() - want
+        ))));
+    }
+    f.take(want - HEADER as u64)
+        .read_to_end(&mut bytes)
+        .map_err(|e| Error::io(path, e))?;
+    decode(&bytes).map_err(named)
 }
 
 #[cfg(test)]

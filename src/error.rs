@@ -33,6 +33,10 @@ pub enum Error {
     /// A run directory or sweep that cannot do what was asked (a finished run to start over,
     /// no run to resume, runs that failed).
     Run(String),
+    /// Another process holds the run directory (it is training there now).
+    Busy(String),
+    /// Training met a non-finite loss, gradient or parameter; the last checkpoint is intact.
+    Diverged(String),
     /// A command-line argument that is invalid.
     Usage(String),
 }
@@ -68,6 +72,8 @@ impl fmt::Display for Error {
             Error::Checkpoint(s) => write!(f, "invalid checkpoint: {s}"),
             Error::Io(s) => write!(f, "i/o error: {s}"),
             Error::Run(s) => write!(f, "run: {s}"),
+            Error::Busy(s) => write!(f, "busy: {s}"),
+            Error::Diverged(s) => write!(f, "training diverged: {s}"),
             Error::Usage(s) => write!(f, "invalid argument: {s}"),
         }
     }

@@ -12,7 +12,7 @@ use crate::error::{Error, Result};
 use crate::fsutil;
 use crate::nn::Arch;
 use crate::ppo::{Checkpoint, IterationLog, Routing, TrainConfig};
-use crate::runs::{RunFiles, RunStatus, run_status, train_in};
+use crate::runs::{RunFiles, RunLock, RunStatus, run_status, train_locked};
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 use std::sync::Mutex;
@@ -234,6 +234,8 @@ pub fn write_plan(dir: &Path, runs: &[RunSpec]) -> Result<()> {
 pub enum Outcome {
     /// Already finished: skipped.
     Skipped,
+    /// Another process is training it: skipped.
+    Busy,
     /// Trained (from scratch or resumed) to its end.
     Trained,
     /// Stopped on request before its end.
@@ -283,6 +285,12 @@ fn one_run(
     observe: &dyn Fn(&IterationLog) -> bool,
 ) -> Result<Outcome> {
     let target = run.config.ppo.iterations;
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let lock = match RunLock::acquire(dir) {
+        Ok(lock) => lock,
+        Err(Error::Busy(_)) => return Ok(Outcome::Busy),
+        Err(e) => return Err(e),
+    };
     let start = match run_status(dir)? {
         RunStatus::Empty => Some(run.config.clone()),
         RunStatus::Finished { iteration } if iteration >= target as u64 => {
@@ -302,7 +310,7 @@ fn one_run(
         }
     };
     let mut stopped = false;
-    let t = train_in(dir, start, Some(target), checkpoint_every, 1, |_, log| {
+    let t = train_locked(&lock, start, Some(target), checkpoint_every, 1, |_, log| {
         let go = observe(log);
         stopped = !go;
         go

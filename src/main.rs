@@ -414,8 +414,7 @@ fn resumed_mismatch(args: &TrainArgs, cfg: &TrainConfig) -> Result<()> {
 fn train(args: TrainArgs) -> Result<()> {
     let (dir, start) = match (&args.resume, &args.out) {
         (Some(dir), _) => {
-            let ck: Checkpoint = checkpoint::load(&RunFiles::new(dir).checkpoint())?;
-            resumed_mismatch(&args, &ck.config)?;
+            resumed_mismatch(&args, &runs::load_run(dir)?.config)?;
             (dir.clone(), None)
         }
         (None, Some(out)) => {
@@ -556,6 +555,10 @@ fn experiment(args: ExperimentArgs) -> Result<()> {
     println!(
         "skipped: {}",
         count(|o| matches!(o, experiment::Outcome::Skipped))
+    );
+    println!(
+        "busy: {}",
+        count(|o| matches!(o, experiment::Outcome::Busy))
     );
     let failed: Vec<&String> = outcomes
         .iter()

@@ -346,9 +346,14 @@ fn train_eval_resume_and_checkpoint_faults() {
     let mut flipped = before.clone();
     flipped[before.len() / 2] ^= 0x10;
     fails(&bad("flip.bin", &flipped), 1, "checksum mismatch");
-    let mut v2 = before.clone();
-    v2[8] = 2;
-    fails(&bad("v2.bin", &v2), 1, "format version 2");
+    let mut v9 = before.clone();
+    v9[8] = 9;
+    fails(&bad("v9.bin", &v9), 1, "format version 9");
+    fails(
+        &sbppo(&["eval", "--checkpoint", "/dev/zero", "--episodes", "1"]),
+        1,
+        "not a regular file",
+    );
     fails(
         &sbppo(&["eval", "--checkpoint", d.join("nope.bin").to_str().unwrap()]),
         1,

@@ -33,6 +33,10 @@ pub struct Checkpoint {
     pub minibatch_rng: ChaCha8Rng,
     /// Each scenario's placement stream.
     pub scenario_rngs: Vec<ChaCha8Rng>,
+    /// A digest of the rows logged for the first `iteration` iterations, kept by whoever
+    /// writes the logs ([`crate::runs`]), so that a resumed run can tell its own log from
+    /// another's. Training carries it along and never reads it.
+    pub log_digest: u64,
 }
 
 impl Checkpoint {
@@ -63,6 +67,20 @@ impl Checkpoint {
                 self.scenario_rngs.len(),
                 self.config.env.scenarios
             )));
+        }
+        for (what, values) in [
+            ("parameters", &self.params),
+            ("Adam first moments", &self.adam.m),
+            ("Adam second moments", &self.adam.v),
+        ] {
+            if let Some(t) = first_non_finite(&model, values) {
+                return Err(Error::Checkpoint(format!("holds non-finite {what} in {t}")));
+            }
+        }
+        if !self.value_norm.is_finite() {
+            return Err(Error::Checkpoint(
+                "holds non-finite value-normalisation statistics".into(),
+            ));
         }
         Ok(model)
     }
@@ -107,6 +125,7 @@ pub struct Trainer {
     action_rng: ChaCha8Rng,
     minibatch_rng: ChaCha8Rng,
     iteration: u64,
+    log_digest: u64,
     step: VecStep,
     rollout: RolloutBuffer,
     rollout_ws: Workspace<f32>,
@@ -139,6 +158,7 @@ impl Trainer {
             action_rng: rng::stream(cfg.seed, Stream::Actions),
             minibatch_rng: rng::stream(cfg.seed, Stream::Minibatch),
             scenario_rngs: VecEnv::new(cfg.env.clone(), cfg.seed)?.rngs(),
+            log_digest: crate::checkpoint::FNV_BASIS,
             config: cfg,
         })
     }
@@ -163,6 +183,7 @@ impl Trainer {
             action_rng: ck.action_rng,
             minibatch_rng: ck.minibatch_rng,
             iteration: ck.iteration,
+            log_digest: ck.log_digest,
         })
     }
 
@@ -226,10 +247,23 @@ impl Trainer {
             action_rng: self.action_rng.clone(),
             minibatch_rng: self.minibatch_rng.clone(),
             scenario_rngs: self.env.rngs(),
+            log_digest: self.log_digest,
         }
     }
 
+    /// The digest of the rows logged so far (see [`Checkpoint::log_digest`]).
+    pub fn log_digest(&self) -> u64 {
+        self.log_digest
+    }
+
+    /// Sets the digest of the rows logged so far.
+    pub fn set_log_digest(&mut self, digest: u64) {
+        self.log_digest = digest;
+    }
+
     /// One iteration of Algorithm 1: an episode in every scenario, GAE, then the PPO update.
+    /// A non-finite loss, gradient or parameter ends it with [`Error::Diverged`] naming the
+    /// tensor; the trainer must then be rebuilt from its last checkpoint.
     pub fn iterate(&mut self) -> Result<IterationLog> {
         let t0 = Instant::now();
         let per_scenario = collect(
@@ -249,14 +283,26 @@ impl Trainer {
         let rollout_seconds = t0.elapsed().as_secs_f64();
         let explained_variance = self.advantages_and_targets();
         let t1 = Instant::now();
-        let stats = self.updater.update(
-            &self.cfg,
-            &self.model,
-            &mut self.params,
-            &mut self.adam,
-            &self.rollout,
-            &mut self.minibatch_rng,
-        );
+        let at = |e: Error| match e {
+            Error::Diverged(m) => Error::Diverged(format!("iteration {}: {m}", self.iteration + 1)),
+            other => other,
+        };
+        let stats = self
+            .updater
+            .update(
+                &self.cfg,
+                &self.model,
+                &mut self.params,
+                &mut self.adam,
+                &self.rollout,
+                &mut self.minibatch_rng,
+            )
+            .map_err(at)?;
+        if let Some(t) = first_non_finite(&self.model, &self.params) {
+            return Err(at(Error::Diverged(format!(
+                "non-finite parameters in {t} after the update"
+            ))));
+        }
         let update_seconds = t1.elapsed().as_secs_f64();
         self.iteration += 1;
         let k = stats.updates.max(1) as f64;
@@ -324,6 +370,16 @@ fn explained_variance(values: &[f64], returns: &[f64]) -> f64 {
     } else {
         1.0 - var_e / var_r
     }
+}
+
+/// The name of the first tensor of `model` with a non-finite entry in `values`.
+pub(crate) fn first_non_finite<'m>(model: &'m Model, values: &[f32]) -> Option<&'m str> {
+    model
+        .layout()
+        .tensors()
+        .iter()
+        .find(|t| values[t.range()].iter().any(|v| !v.is_finite()))
+        .map(|t| t.name.as_str())
 }
 
 /// The network a configuration describes.

@@ -11,7 +11,9 @@
 use super::loss::{LossConfig, PolicyStats, policy_loss, value_loss};
 use super::rollout::RolloutBuffer;
 use super::routing::{GradNorms, Routing, clip_and_combine};
+use super::trainer::first_non_finite;
 use super::{PpoConfig, TrainConfig};
+use crate::error::{Error, Result};
 use crate::nn::{Adam, Grads, Model, N_ACTIONS, Params, SharedReach, Workspace};
 use faer::{MatMut, MatRef};
 use rand::seq::SliceRandom;
@@ -130,6 +132,7 @@ impl Updater {
     }
 
     /// Epochs of shuffled minibatches of whole units over the rollout, each a full PPO step.
+    /// A non-finite loss or gradient stops the update before it reaches the parameters.
     pub fn update(
         &mut self,
         cfg: &TrainConfig,
@@ -138,7 +141,7 @@ impl Updater {
         adam: &mut Adam<f32>,
         rollout: &RolloutBuffer,
         minibatch_rng: &mut ChaCha8Rng,
-    ) -> UpdateStats {
+    ) -> Result<UpdateStats> {
         let PpoConfig {
             epochs,
             minibatches,
@@ -163,6 +166,12 @@ impl Updater {
                 normalize_advantages(&self.mb.raw_advantages, &mut self.mb.advantages);
                 let (policy, value_loss) =
                     self.gradients(model, params, &loss, cfg.routing.reach());
+                if !(policy.actor_loss.is_finite() && value_loss.is_finite()) {
+                    return Err(Error::Diverged(format!(
+                        "non-finite loss (actor {}, critic {value_loss})",
+                        policy.actor_loss
+                    )));
+                }
                 stats.policy += policy;
                 stats.value_loss += value_loss;
                 stats.updates += 1;
@@ -176,11 +185,11 @@ impl Updater {
                     &mut self.combined,
                     adam,
                     params,
-                );
+                )?;
             }
         }
         self.order = order;
-        stats
+        Ok(stats)
     }
 
     /// Forward, losses and backward of every chunk of the minibatch, on up to
@@ -282,7 +291,8 @@ fn chunk_gradients(
 /// The optimiser step of SPEC 3 from the two branch buffers of a minibatch: each is clipped
 /// to `max_norm` over the parameters it updates under `routing`, the routing picks which
 /// buffer (or the sum) updates the shared parameters, and Adam applies the result. The actor
-/// buffer never reaches the shared parameters under `Routing::Critic`.
+/// buffer never reaches the shared parameters under `Routing::Critic`. A non-finite gradient
+/// (seen as a non-finite norm) is an error naming its first tensor, and nothing is applied.
 #[allow(clippy::too_many_arguments)]
 pub fn apply_update(
     model: &Model,
@@ -293,8 +303,19 @@ pub fn apply_update(
     combined: &mut [f32],
     adam: &mut Adam<f32>,
     params: &mut [f32],
-) -> GradNorms {
+) -> Result<GradNorms> {
     let norms = clip_and_combine(model.layout(), routing, max_norm, actor, critic, combined);
+    for (branch, norm, grads) in [
+        ("actor", norms.actor, &*actor),
+        ("critic", norms.critic, &*critic),
+    ] {
+        if !norm.is_finite() {
+            let t = first_non_finite(model, grads).unwrap_or("a tensor");
+            return Err(Error::Diverged(format!(
+                "non-finite gradient of the {branch} loss in {t}"
+            )));
+        }
+    }
     adam.step(params, combined);
-    norms
+    Ok(norms)
 }

@@ -49,6 +49,13 @@ impl ValueNorm {
         (mean, var.sqrt())
     }
 
+    /// Whether every statistic is a finite number.
+    pub fn is_finite(&self) -> bool {
+        [self.mean, self.mean_sq, self.debias]
+            .iter()
+            .all(|x| x.is_finite())
+    }
+
     /// (x - mean) / std.
     pub fn normalize(&self, x: f64) -> f64 {
         let (m, s) = self.mean_std();

@@ -3,6 +3,7 @@
 //! The header, the row writer, the reader, the curves and the report all take their columns
 //! from these tables.
 
+use crate::checkpoint;
 use crate::error::{Error, Result};
 use crate::fsutil;
 use crate::ppo::IterationLog;
@@ -252,23 +253,31 @@ pub fn create<S: Schema>(path: &Path) -> Result<()> {
     fsutil::write_atomic(path, format!("{}\n", S::header()).as_bytes())
 }
 
-/// Appends the row of `l` to a file of schema `S`.
-pub fn append<S: Schema>(path: &Path, l: &IterationLog) -> Result<()> {
+/// Appends the row of `l` to a file of schema `S`; returns `digest` extended by the row (the
+/// digest of a log is that of its rows' bytes, [`crate::checkpoint::fnv1a`]).
+pub fn append<S: Schema>(path: &Path, l: &IterationLog, digest: u64) -> Result<u64> {
     use std::io::Write;
+    let row = S::row(l);
     let mut f = std::fs::OpenOptions::new()
         .append(true)
         .create(true)
         .open(path)
         .map_err(|e| Error::io(path, e))?;
-    f.write_all(S::row(l).as_bytes())
+    f.write_all(row.as_bytes())
         .and_then(|_| f.flush())
-        .map_err(|e| Error::io(path, e))
+        .map_err(|e| Error::io(path, e))?;
+    Ok(checkpoint::fnv1a_extend(digest, row.as_bytes()))
 }
 
 /// Keeps the header and the first `rows` rows of a file of schema `S` (atomically), so that a
 /// run killed between two checkpoints resumes with exactly the rows its checkpoint accounts
-/// for.
-pub fn truncate<S: Schema>(path: &Path, rows: u64) -> Result<()> {
+/// for; returns the digest of those rows. A missing file is written with its header when no
+/// row is needed (a run killed between its first checkpoint and its logs).
+pub fn truncate<S: Schema>(path: &Path, rows: u64) -> Result<u64> {
+    if rows == 0 && !path.exists() {
+        create::<S>(path)?;
+        return Ok(checkpoint::FNV_BASIS);
+    }
     let text = read_text(path)?;
     let mut lines = text.lines();
     check_header::<S>(path, lines.next())?;
@@ -286,9 +295,13 @@ pub fn truncate<S: Schema>(path: &Path, rows: u64) -> Result<()> {
     let mut out = String::with_capacity(text.len());
     out.push_str(&S::header());
     out.push('\n');
+    let mut digest = checkpoint::FNV_BASIS;
     for l in kept {
+        let at = out.len();
         out.push_str(l);
         out.push('\n');
+        digest = checkpoint::fnv1a_extend(digest, out[at..].as_bytes());
     }
-    fsutil::write_atomic(path, out.as_bytes())
+    fsutil::write_atomic(path, out.as_bytes())?;
+    Ok(digest)
 }

@@ -1,7 +1,15 @@
 //! A training run in an output directory ([`RunFiles`]): `metrics.csv` (one deterministic row
-//! per iteration), `timing.csv` (wall seconds), `checkpoint.bin` (atomic), `curves.svg`. A
-//! stopped run resumes from its last checkpoint and ends with the same bytes as an
-//! uninterrupted one. This module sits above [`crate::ppo`]: training knows nothing of files.
+//! per iteration), `timing.csv` (wall seconds), `checkpoint.bin` (atomic), `curves.svg`. This
+//! module sits above [`crate::ppo`]: training knows nothing of files.
+//!
+//! The checkpoint is the authority. A run starts by writing the checkpoint of iteration 0,
+//! then the log headers, so a directory killed at any instant either holds no checkpoint (and
+//! so no run: a fresh start overwrites whatever a start left there) or a checkpoint whose logs
+//! are cut back to its iteration on resume, ending with the same bytes as an uninterrupted
+//! run. The checkpoint carries a digest of the metrics rows it accounts for, so a checkpoint
+//! and a log of different runs are never stitched together. One process at a time trains in a
+//! directory: it holds an advisory lock on `.lock`, which the system releases when the process
+//! ends, however it ends.
 
 pub mod metrics;
 
@@ -43,6 +51,89 @@ impl RunFiles {
     pub fn curves(&self) -> PathBuf {
         self.dir.join("curves.svg")
     }
+    /// `.lock`, the advisory lock of the process training here.
+    pub fn lock(&self) -> PathBuf {
+        self.dir.join(".lock")
+    }
+}
+
+/// The advisory lock of a run directory, held while it lives.
+#[derive(Debug)]
+pub struct RunLock {
+    dir: PathBuf,
+    _file: std::fs::File,
+}
+
+impl RunLock {
+    /// Takes the lock of `dir` (which must exist), or fails with [`Error::Busy`] if another
+    /// process holds it. A lock left by a killed process is released by the system, never
+    /// stale.
+    pub fn acquire(dir: &Path) -> Result<RunLock> {
+        let path = RunFiles::new(dir).lock();
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+            .map_err(|e| Error::io(&path, e))?;
+        match file.try_lock() {
+            Ok(()) => Ok(RunLock {
+                dir: dir.to_path_buf(),
+                _file: file,
+            }),
+            Err(std::fs::TryLockError::WouldBlock) => Err(Error::Busy(format!(
+                "{} is being trained by another process",
+                dir.display()
+            ))),
+            Err(std::fs::TryLockError::Error(e)) => Err(Error::io(&path, e)),
+        }
+    }
+}
+
+/// Removes the temp files that atomic writes in `dir` left behind when their process died
+/// (`.NAME.tmpPID`). Called under the run's lock, when no other process writes there.
+fn remove_stale_temp_files(dir: &Path) -> Result<()> {
+    let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        if fsutil::is_temp_name(&name) {
+            let path = entry.path();
+            std::fs::remove_file(&path).map_err(|e| Error::io(&path, e))?;
+        }
+    }
+    Ok(())
+}
+
+/// Why `dir` holds no run to resume, if it holds none.
+fn nothing_to_resume(dir: &Path) -> Option<Error> {
+    let files = RunFiles::new(dir);
+    if !dir.is_dir() {
+        Some(Error::Run(format!(
+            "{} is not a run directory",
+            dir.display()
+        )))
+    } else if !files.checkpoint().exists() {
+        let hint = if files.metrics().exists() {
+            " (it stopped before its first checkpoint: start it again)"
+        } else {
+            ""
+        };
+        Some(Error::Run(format!(
+            "{} holds no run to resume{hint}",
+            dir.display()
+        )))
+    } else {
+        None
+    }
+}
+
+/// The checkpoint of the run in `dir`, or an error that says why there is none to resume.
+pub fn load_run(dir: &Path) -> Result<Checkpoint> {
+    match nothing_to_resume(dir) {
+        Some(e) => Err(e),
+        None => checkpoint::load(&RunFiles::new(dir).checkpoint()),
+    }
 }
 
 /// What a directory holds.
@@ -64,16 +155,11 @@ pub enum RunStatus {
     },
 }
 
-/// Reads what `dir` holds; a damaged checkpoint is an error naming it.
+/// Reads what `dir` holds; a damaged checkpoint is an error naming it. Without a checkpoint a
+/// directory holds no run, whatever a start that never checkpointed left in it.
 pub fn run_status(dir: &Path) -> Result<RunStatus> {
     let f = RunFiles::new(dir);
     if !f.checkpoint().exists() {
-        if f.metrics().exists() {
-            return Err(Error::Run(format!(
-                "{} has metrics.csv but no checkpoint.bin to resume from",
-                dir.display()
-            )));
-        }
         return Ok(RunStatus::Empty);
     }
     let ck: Checkpoint = checkpoint::load(&f.checkpoint())?;
@@ -132,17 +218,41 @@ pub fn train_in(
     iterations: Option<usize>,
     checkpoint_every: usize,
     threads: usize,
+    observe: impl FnMut(&Trainer, &IterationLog) -> bool,
+) -> Result<Trainer> {
+    if start.is_some() {
+        if dir.exists() && !dir.is_dir() {
+            return Err(Error::Run(format!("{} is not a directory", dir.display())));
+        }
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    } else if let Some(e) = nothing_to_resume(dir) {
+        return Err(e);
+    }
+    let lock = RunLock::acquire(dir)?;
+    train_locked(&lock, start, iterations, checkpoint_every, threads, observe)
+}
+
+/// [`train_in`] in the directory whose lock the caller holds (so that it can decide what to
+/// do from the directory's state with no other process changing it meanwhile).
+pub fn train_locked(
+    lock: &RunLock,
+    start: Option<TrainConfig>,
+    iterations: Option<usize>,
+    checkpoint_every: usize,
+    threads: usize,
     mut observe: impl FnMut(&Trainer, &IterationLog) -> bool,
 ) -> Result<Trainer> {
+    let dir = lock.dir.as_path();
     let files = RunFiles::new(dir);
+    remove_stale_temp_files(dir)?;
     let status = run_status(dir)?;
     let mut trainer = match (start, status) {
         (Some(cfg), RunStatus::Empty) => {
-            std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
             let t = Trainer::new(cfg)?;
+            // The checkpoint first: once it exists, the run resumes from any later instant.
+            checkpoint::save(&files.checkpoint(), &t.checkpoint())?;
             metrics::create::<Metric>(&files.metrics())?;
             metrics::create::<Timing>(&files.timing())?;
-            checkpoint::save(&files.checkpoint(), &t.checkpoint())?;
             t
         }
         (Some(_), RunStatus::Finished { iteration }) => {
@@ -165,7 +275,13 @@ pub fn train_in(
         }
         (None, _) => {
             let t = Trainer::from_checkpoint(checkpoint::load(&files.checkpoint())?)?;
-            metrics::truncate::<Metric>(&files.metrics(), t.iteration())?;
+            let digest = metrics::truncate::<Metric>(&files.metrics(), t.iteration())?;
+            if digest != t.log_digest() {
+                return Err(Error::Run(format!(
+                    "{}: metrics.csv is not the log of checkpoint.bin (another run's checkpoint or an edited log); refusing to mix two runs",
+                    dir.display()
+                )));
+            }
             metrics::truncate::<Timing>(&files.timing(), t.iteration())?;
             t
         }
@@ -178,8 +294,9 @@ pub fn train_in(
     let title = trainer.config().arch.to_string();
     while !trainer.finished() {
         let log = trainer.iterate()?;
-        metrics::append::<Metric>(&files.metrics(), &log)?;
-        metrics::append::<Timing>(&files.timing(), &log)?;
+        let digest = metrics::append::<Metric>(&files.metrics(), &log, trainer.log_digest())?;
+        trainer.set_log_digest(digest);
+        metrics::append::<Timing>(&files.timing(), &log, 0)?;
         if log.iteration % every == 0 || trainer.finished() {
             checkpoint::save(&files.checkpoint(), &trainer.checkpoint())?;
             write_curves(&files, &title)?;
