@@ -300,7 +300,7 @@ pub fn truncate<S: Schema>(path: &Path, rows: u64) -> Result<u64> {
         let at = out.len();
         out.push_str(l);
         out.push('\n');
-        digest = checkpoint::fnv1a_extend(digest, out[at..].as_bytes());
+        digest = checkpoint::fnv1a_extend(digest, &out.as_bytes()[at..]);
     }
     fsutil::write_atomic(path, out.as_bytes())?;
     Ok(digest)
