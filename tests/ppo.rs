@@ -113,7 +113,8 @@ fn one_update(
         &mut combined,
         &mut adam,
         &mut p,
-    );
+    )
+    .expect("finite gradients");
     p
 }
 
