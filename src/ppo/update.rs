@@ -166,12 +166,6 @@ impl Updater {
                 normalize_advantages(&self.mb.raw_advantages, &mut self.mb.advantages);
                 let (policy, value_loss) =
                     self.gradients(model, params, &loss, cfg.routing.reach());
-                if !(policy.actor_loss.is_finite() && value_loss.is_finite()) {
-                    return Err(Error::Diverged(format!(
-                        "non-finite loss (actor {}, critic {value_loss})",
-                        policy.actor_loss
-                    )));
-                }
                 stats.policy += policy;
                 stats.value_loss += value_loss;
                 stats.updates += 1;
@@ -186,6 +180,13 @@ impl Updater {
                     adam,
                     params,
                 )?;
+                // Finite gradients but a non-finite loss (an overflow the gradients skipped).
+                if !(policy.actor_loss.is_finite() && value_loss.is_finite()) {
+                    return Err(Error::Diverged(format!(
+                        "non-finite loss (actor {}, critic {value_loss})",
+                        policy.actor_loss
+                    )));
+                }
             }
         }
         self.order = order;
