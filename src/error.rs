@@ -118,6 +118,19 @@ pub(crate) mod check {
         }
     }
 
+    /// A size a configuration implies (a product of fields, computed without overflow), at
+    /// most `max`; `what` says what is counted and from which fields.
+    pub fn implied(field: &'static str, what: &str, value: u128, max: u128) -> Result<()> {
+        if value <= max {
+            Ok(())
+        } else {
+            Err(Error::config(
+                field,
+                format!("implies {value} {what}, more than the {max} allowed"),
+            ))
+        }
+    }
+
     /// A count in `lo..=hi`.
     pub fn count(field: &'static str, x: usize, lo: usize, hi: usize) -> Result<()> {
         if (lo..=hi).contains(&x) {

@@ -384,3 +384,44 @@ fn resuming_what_is_not_a_run_says_so_in_one_line() {
         assert!(err.contains(needle) && !err.contains("os error"), "{err}");
     }
 }
+
+#[test]
+fn a_crafted_config_that_implies_huge_buffers_is_refused_in_one_line() {
+    let mut c = cfg();
+    c.env.episode_length = 1_000_000;
+    let e = c.validate().unwrap_err().to_string();
+    assert!(e.contains("bytes of rollout buffer"), "{e}");
+    let mut c = cfg();
+    c.env.n_terminals = 10_000_000;
+    let e = c.validate().unwrap_err().to_string();
+    assert!(e.contains("terminal"), "{e}");
+    let mut c = cfg();
+    c.env.n_uavs = 4_000;
+    c.env.scenarios = 100;
+    c.env.min_separation = 0.01;
+    let e = c.validate().unwrap_err().to_string();
+    assert!(e.contains("values per step"), "{e}");
+    // The same through a checkpoint from elsewhere: refused before anything is allocated.
+    let d = common::tmp_dir("hard", "crafted");
+    train_in(&d, Some(cfg()), None, 1, 1, |_, l| l.iteration < 1).unwrap();
+    let path = RunFiles::new(&d).checkpoint();
+    let mut ck: Checkpoint = checkpoint::load(&path).unwrap();
+    ck.config.env.episode_length = 1_000_000;
+    checkpoint::save(&path, &ck).unwrap();
+    for args in [
+        vec!["train", "--resume", d.to_str().unwrap()],
+        vec![
+            "eval",
+            "--checkpoint",
+            path.to_str().unwrap(),
+            "--episodes",
+            "1",
+        ],
+    ] {
+        let out = sbppo().args(&args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+        assert!(err.contains("rollout buffer"), "{err}");
+    }
+}

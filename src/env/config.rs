@@ -1,7 +1,7 @@
 //! The scenario's configuration (SPEC section 1): one struct whose `Default` is the paper's
 //! setting, with this project's choices marked where the paper is silent.
 
-use crate::error::check::{count, non_negative, positive, unit_interval};
+use crate::error::check::{count, implied, non_negative, positive, unit_interval};
 use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -195,6 +195,10 @@ impl Default for EnvConfig {
 /// Bounds that keep every buffer of a scenario allocatable.
 const MAX_UAVS: usize = 4_096;
 const MAX_TERMINALS: usize = 10_000_000;
+/// Observation and adjacency values of one step of all scenarios (2^28 f32 values: 1 GiB).
+const MAX_STEP_VALUES: u128 = 1 << 28;
+/// Terminal-steps of one episode (the coverage work: about a second per 10^8).
+const MAX_TERMINAL_STEPS: u128 = 200_000_000;
 const MAX_STEPS: usize = 1_000_000;
 const MAX_SLOTS: usize = 4_096;
 
@@ -269,7 +273,31 @@ impl EnvConfig {
             1,
             100_000_000,
         )?;
-        Ok(())
+        self.validate_implied_sizes()
+    }
+
+    /// Each field is bounded, but their products are what the buffers and an episode's work
+    /// grow with: bound those too, so that a crafted config is refused, not run out of memory.
+    fn validate_implied_sizes(&self) -> Result<()> {
+        let (s, n) = (self.scenarios as u128, self.n_uavs as u128);
+        implied(
+            "env.scenarios",
+            "observation and adjacency values per step (scenarios x n_uavs x (obs_dim + n_uavs))",
+            s * n * (self.obs_dim() as u128 + n),
+            MAX_STEP_VALUES,
+        )?;
+        implied(
+            "env.scenarios",
+            "terminals over the parallel scenarios (scenarios x n_terminals)",
+            s * self.n_terminals as u128,
+            MAX_TERMINALS as u128,
+        )?;
+        implied(
+            "env.episode_length",
+            "terminal-steps per episode (episode_length x n_terminals)",
+            self.episode_length as u128 * self.n_terminals as u128,
+            MAX_TERMINAL_STEPS,
+        )
     }
 
     /// Neighbour UAV slots in the observation (n - 1 unless `uav_slots` bounds it).

@@ -54,10 +54,13 @@ pub use update::{CHUNKS, apply_update, normalize_advantages};
 pub use value_norm::ValueNorm;
 
 use crate::env::EnvConfig;
-use crate::error::check::{count, non_negative, positive, unit_interval};
+use crate::error::check::{count, implied, non_negative, positive, unit_interval};
 use crate::error::{Error, Result};
 use crate::nn::{AdamConfig, Arch};
 use serde::{Deserialize, Serialize};
+
+/// The largest rollout buffer a configuration may imply (4 GiB; the paper's needs 5 MB).
+const MAX_ROLLOUT_BYTES: u128 = 4 << 30;
 
 /// PPO hyper-parameters (SPEC 3).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -171,6 +174,17 @@ impl TrainConfig {
                 return Err(Error::config(f, format!("must be in [0, 1), got {b}")));
             }
         }
+        // The rollout buffer holds every step of every scenario: observations, adjacency and
+        // seven per-sample values (action, log-prob, value, reward, advantage, return, target).
+        let e = &self.env;
+        let samples = (e.episode_length * e.scenarios) as u128 * e.n_uavs as u128;
+        let bytes = samples * (4 * (e.obs_dim() + e.n_uavs) as u128 + 48);
+        implied(
+            "env.episode_length",
+            "bytes of rollout buffer (episode_length x scenarios x n_uavs samples)",
+            bytes,
+            MAX_ROLLOUT_BYTES,
+        )?;
         Ok(())
     }
 }
