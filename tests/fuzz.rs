@@ -5,7 +5,7 @@
 
 mod common;
 
-use rand::{Rng, RngExt, SeedableRng};
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use sbppo::checkpoint::{self, MAX_BYTES};
 use sbppo::nn::Arch;
