@@ -2,7 +2,7 @@
 //! told apart by its stream number, so that no stream's draws depend on how many draws another
 //! stream made. Nothing is ever seeded from time or thread scheduling.
 
-use rand::SeedableRng;
+use rand::{Rng, RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 /// The purpose of a random stream; its discriminant is the ChaCha stream number.
@@ -36,10 +36,19 @@ pub fn stream(master_seed: u64, stream: Stream) -> ChaCha8Rng {
     rng
 }
 
+/// One Box-Muller draw in polar form: the radius `sqrt(-2 ln(1 - u1))` and the angle `2 pi u2`
+/// of two uniforms `u1, u2` in [0, 1), drawn in that order. `(r cos, r sin)` of them are two
+/// independent standard normals (rand 0.10 has no `Normal`); callers scale `r` before the
+/// cosine where they need a standard deviation, so that the rounding stays theirs.
+pub fn box_muller<R: Rng + ?Sized>(rng: &mut R) -> (f64, f64) {
+    let u1: f64 = rng.random();
+    let u2: f64 = rng.random();
+    ((-2.0 * (1.0 - u1).ln()).sqrt(), std::f64::consts::TAU * u2)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rand::Rng;
 
     #[test]
     fn streams_are_distinct_and_repeatable() {

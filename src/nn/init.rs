@@ -1,16 +1,12 @@
 //! Seeded initialisation (SPEC 2): orthogonal weights like PyTorch's `orthogonal_`, zero biases.
 
-use rand::{Rng, RngExt};
+use rand::Rng;
 
 use super::params::{ParamLayout, TensorInit};
 
-/// One standard normal pair by Box-Muller, `sqrt(-2 ln(1 - u1)) (cos, sin)(2 pi u2)` with
-/// `u1, u2` uniform in [0, 1) (rand 0.10 has no `Normal`).
+/// One standard normal pair by Box-Muller ([`crate::rng::box_muller`]).
 pub fn gaussian_pair<R: Rng + ?Sized>(rng: &mut R) -> (f64, f64) {
-    let u1: f64 = rng.random();
-    let u2: f64 = rng.random();
-    let r = (-2.0 * (1.0 - u1).ln()).sqrt();
-    let th = std::f64::consts::TAU * u2;
+    let (r, th) = crate::rng::box_muller(rng);
     (r * th.cos(), r * th.sin())
 }
 
