@@ -111,7 +111,7 @@ pub fn env_lattice_agent_steps_per_second(cfg: &EnvConfig, seconds: f64) -> Resu
         let at = (k % 97) * n;
         sc.step(&table[at..at + n], &mut rewards)?;
         sc.write_observations(&mut obs);
-        sc.write_adjacency(&mut adj);
+        sc.graph().write_adjacency(&mut adj);
         Ok(())
     })
 }
@@ -120,7 +120,7 @@ pub fn env_lattice_agent_steps_per_second(cfg: &EnvConfig, seconds: f64) -> Resu
 pub fn mean_start_degree(cfg: &EnvConfig) -> Result<f64> {
     let mut sc = Scenario::new(cfg.clone(), rng::stream(0, Stream::Scenario(0)))?;
     sc.reset()?;
-    let links: usize = (0..cfg.n_uavs).map(|i| sc.neighbors(i).len()).sum();
+    let links: usize = (0..cfg.n_uavs).map(|i| sc.graph().neighbors(i).len()).sum();
     Ok(links as f64 / cfg.n_uavs as f64)
 }
 

@@ -47,7 +47,7 @@ fn start_is_connected_at_rest_on_map_and_separated_for_hundreds_of_seeds() {
                 connected(p, cfg.comm_range),
                 "seed {seed} starts disconnected"
             );
-            assert!(s.is_connected());
+            assert!(s.graph().is_connected());
             assert!(s.velocities().iter().all(|v| *v == [0.0, 0.0]));
             let on_map = |q: &[f64; 2]| q.iter().all(|&c| (0.0..=cfg.map_size).contains(&c));
             assert!(p.iter().all(on_map) && s.terminals().iter().all(on_map));
@@ -220,7 +220,7 @@ fn reward_overlapping_discs_count_shared_terminals_for_both() {
     let (s, r) = hand_built(base.clone(), &t, &u, &[[0.0; 2]; 2], &[0, 0]);
     // Paper: n_0 = 5, n_1 = 3, total 6; reward = (n_i + 0.1 (6 - n_i)) / 0.5.
     assert_eq!(r, vec![(5.0 + 0.1 * 1.0) / 0.5, (3.0 + 0.1 * 3.0) / 0.5]);
-    assert_eq!(s.cover_counts(), &[1, 1, 1, 2, 2, 1, 0]);
+    assert_eq!(s.coverage().counts(), &[1, 1, 1, 2, 2, 1, 0]);
     // Exclusive + component-average: n_0 = 3, n_1 = 1; one component of 2, total_c = 6.
     let soft = EnvConfig {
         individual_reward: IndividualReward::Exclusive,
@@ -266,7 +266,7 @@ fn penalty_hits_agents_outside_the_largest_component_with_ties_to_the_lowest_id(
     // Components {0,1} and {2,3}: a tie, so {0,1} (holding id 0) is the largest.
     let u = [[10.0, 10.0], [30.0, 10.0], [150.0, 10.0], [170.0, 10.0]];
     let (s, r) = hand_built(cfg.clone(), &t, &u, &[[0.0; 2]; 4], &[0; 4]);
-    assert!(!s.is_connected());
+    assert!(!s.graph().is_connected());
     assert_eq!(r, vec![-2.0, -2.0, -7.0, -7.0]);
     // {0} alone and {1,2,3}: the three are the largest.
     let u = [[10.0, 10.0], [130.0, 10.0], [150.0, 10.0], [170.0, 10.0]];
@@ -310,7 +310,7 @@ fn shield_undoes_the_breaking_move_and_charges_its_penalty() {
         &[[0.0; 2], [2.0, 0.0]],
         &[0, 9],
     );
-    assert!(s.is_connected());
+    assert!(s.graph().is_connected());
     assert_eq!(s.positions()[1], [39.5, 10.0]);
     assert_eq!(s.velocities()[1], [0.0, 0.0]);
     assert_eq!(r, vec![-2.0, -2.0 - 1.0]);
@@ -432,8 +432,8 @@ fn adjacency_is_symmetric_with_unit_diagonal_and_normalises_as_the_formula_says(
     let mut obs = vec![0.0f32; 950];
     let (mut a, mut norm) = (vec![0.0f32; 100], vec![0.0f64; 100]);
     for _ in 0..50 {
-        s.write_adjacency(&mut a);
-        s.write_normalized_adjacency(&mut norm);
+        s.graph().write_adjacency(&mut a);
+        s.graph().write_normalized_adjacency(&mut norm);
         let p = s.positions();
         for i in 0..10 {
             assert_eq!(a[i * 10 + i], 1.0);
@@ -542,7 +542,7 @@ fn grid_queries_match_all_pairs_on_a_large_swarm() {
             }
         }
     }
-    assert_eq!(s.cover_counts(), &counts[..]);
+    assert_eq!(s.coverage().counts(), &counts[..]);
     for i in (0..1000).step_by(37) {
         let mut want: Vec<u32> = (0..1000u32)
             .filter(|&j| {
@@ -550,7 +550,7 @@ fn grid_queries_match_all_pairs_on_a_large_swarm() {
                 j as usize != i && (q[0] - p[i][0]).powi(2) + (q[1] - p[i][1]).powi(2) <= 900.0
             })
             .collect();
-        let mut got = s.neighbors(i).to_vec();
+        let mut got = s.graph().neighbors(i).to_vec();
         got.sort();
         want.sort();
         assert_eq!(got, want);

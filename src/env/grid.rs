@@ -4,13 +4,15 @@
 /// Points bucketed into square cells whose side is at least the query radius, so that a radius
 /// query only visits the 3 x 3 cells around its centre. Stored as compressed rows (counting sort),
 /// points inside a cell in increasing index order.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct Grid {
     cells_per_axis: usize,
     inv_cell: f64,
     start: Vec<u32>,
     items: Vec<u32>,
     cell_of: Vec<u32>,
+    /// Fill cursor per cell, kept between rebuilds so that a rebuild does not allocate.
+    cursor: Vec<u32>,
 }
 
 /// Upper bound on cells per axis, so that a tiny radius on a big map cannot allocate without bound.
@@ -26,6 +28,7 @@ impl Grid {
             start: vec![0; m * m + 1],
             items: Vec::new(),
             cell_of: Vec::new(),
+            cursor: vec![0; m * m],
         }
     }
 
@@ -49,10 +52,10 @@ impl Grid {
         }
         self.items.resize(points.len(), 0);
         // Fill back to front with a decrementing cursor, so each cell ends up in index order.
-        let mut cursor = self.start[1..].to_vec();
+        self.cursor.copy_from_slice(&self.start[1..]);
         for (i, &c) in self.cell_of.iter().enumerate().rev() {
-            cursor[c as usize] -= 1;
-            self.items[cursor[c as usize] as usize] = i as u32;
+            self.cursor[c as usize] -= 1;
+            self.items[self.cursor[c as usize] as usize] = i as u32;
         }
     }
 

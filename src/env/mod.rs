@@ -1,18 +1,64 @@
 //! The multi-UAV coverage scenario (paper §3.1 and §4.2; SPEC section 1).
 //!
 //! A [`Scenario`] is one map with `n` UAVs and static terminals; [`VecEnv`] steps the parallel
-//! scenarios of one PPO update together, in the spirit of PettingZoo's parallel API, writing
-//! into caller-provided buffers. All arithmetic is plain scalar IEEE f64, so an episode is fully
-//! determined by its initial state and its actions.
+//! scenarios of one PPO update together (§4.3), in the spirit of PettingZoo's parallel API,
+//! writing into caller-provided buffers. One file per concept:
+//!
+//! | file | concept |
+//! |---|---|
+//! | `config.rs` | [`EnvConfig`]: every field of SPEC 1, defaults from §4.2 |
+//! | `state.rs` | the swarm (positions, velocities, the moves of this step) and the terminals |
+//! | `placement.rs` | initial placement: terminal layouts, a connected swarm at rest (SPEC 1.1) |
+//! | `dynamics.rs` | one step of the UAV dynamics (§3.1.2, SPEC 1.1b) |
+//! | `comm_graph.rs` | [`CommGraph`]: links within comm range, components, A and D^-1/2 A D^-1/2 (§3.2.1) |
+//! | `connectivity.rs` | connectivity preservation: the shield and the penalty term (SPEC 1.4) |
+//! | `coverage.rs` | [`Coverage`]: which UAVs cover which terminals (§3.1.3) |
+//! | `reward.rs` | individual, group and energy terms of the reward (§3.1.3, §4.3) |
+//! | `observation.rs` | the observation of each agent (§3.1.2, SPEC 1.5) |
+//! | `scenario.rs` | [`Scenario`]: reset, step (integrate, shield, cover, reward) and metrics |
+//! | `grid.rs` | [`Grid`]: radius queries in O(points nearby) |
+//!
+//! [`CommGraph::of`] and [`Coverage::of`] compute the graph and the coverage of any set of
+//! positions, so that output formats (e.g. the scenes of `render`) take the physics from here.
+//! All arithmetic is plain scalar IEEE f64, so an episode is fully determined by its initial
+//! state and its actions (SPEC 4). This module depends only on `rng`, `error` and `names`.
+//!
+//! ```
+//! use sbppo::env::{EnvConfig, Scenario};
+//! use sbppo::policy::{Hover, Policy};
+//! use sbppo::rng::{Stream, stream};
+//!
+//! let cfg = EnvConfig::default();
+//! let mut sc = Scenario::new(cfg.clone(), stream(7, Stream::Scenario(0)))?;
+//! sc.reset()?;
+//! let (mut obs, mut actions) = (vec![0.0f32; cfg.n_uavs * cfg.obs_dim()], vec![0; cfg.n_uavs]);
+//! let mut rewards = vec![0.0; cfg.n_uavs];
+//! sc.write_observations(&mut obs);
+//! Hover.act(&sc, &obs, &mut actions);
+//! let info = sc.step(&actions, &mut rewards)?;
+//! assert!(info.connected && sc.graph().is_connected());
+//! assert_eq!(info.covered, sc.coverage().covered());
+//! # Ok::<(), sbppo::Error>(())
+//! ```
 
+mod comm_graph;
 mod config;
+mod connectivity;
+mod coverage;
+mod dynamics;
 mod grid;
+mod observation;
+mod placement;
+mod reward;
 mod scenario;
+mod state;
 mod vec_env;
 
+pub use comm_graph::CommGraph;
 pub use config::{
     Connectivity, EnvConfig, GroupReward, IndividualReward, POSITION_BITS, TerminalLayout,
 };
+pub use coverage::Coverage;
 pub use grid::Grid;
 pub use scenario::{EpisodeMetrics, Scenario, StepInfo};
 pub use vec_env::{VecEnv, VecStep};
@@ -58,3 +104,10 @@ pub const ACTIONS: [(Thrust, [f64; 2]); N_ACTIONS] = [
 
 /// Weight of the group reward (§3.1.3: 0.1).
 pub const GROUP_WEIGHT: f64 = 0.1;
+
+/// Squared distance; every radius test of the scenario compares it with a squared radius
+/// (inclusive, SPEC 1.1b), so that all of them round alike.
+fn dist2(a: [f64; 2], b: [f64; 2]) -> f64 {
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    dx * dx + dy * dy
+}

@@ -119,7 +119,8 @@ impl VecEnv {
         let (n, dim) = (self.cfg.n_uavs, self.cfg.obs_dim());
         for (k, s) in self.scenarios.iter_mut().enumerate() {
             s.write_observations(&mut out.obs[k * n * dim..(k + 1) * n * dim]);
-            s.write_adjacency(&mut out.adj[k * n * n..(k + 1) * n * n]);
+            s.graph()
+                .write_adjacency(&mut out.adj[k * n * n..(k + 1) * n * n]);
         }
     }
 }

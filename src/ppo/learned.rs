@@ -48,7 +48,7 @@ impl Learned {
 
 impl Policy for Learned {
     fn act(&mut self, scenario: &Scenario, obs: &[f32], actions: &mut [usize]) {
-        scenario.write_adjacency(&mut self.adj);
+        scenario.graph().write_adjacency(&mut self.adj);
         let out = self
             .model
             .forward(&self.params, &mut self.ws, obs, &self.adj, 1);

@@ -2,7 +2,7 @@
 //! finite-difference utilities.
 //!
 //! The environment inputs come from the project's environment, `sbppo::env` (`EnvConfig`,
-//! `Scenario::new(cfg, rng)`, `reset`, `write_observations`, `write_adjacency`, `step`,
+//! `Scenario::new(cfg, rng)`, `reset`, `write_observations`, `graph().write_adjacency`, `step`,
 //! `Connectivity::None`), with fixed seeds: scenario stream `Scenario(0)` and action stream
 //! `Actions` of the seed. (This file was first written against a stand-in with the same API;
 //! the switch to the real environment touched this file only.)
@@ -36,7 +36,8 @@ pub fn batch_with(cfg: &EnvConfig, seed: u64, steps: usize) -> (Vec<f64>, Vec<f6
     let mut rewards = vec![0f64; n];
     for t in 0..steps {
         sc.write_observations(&mut obs[t * n * d..(t + 1) * n * d]);
-        sc.write_adjacency(&mut adj[t * n * n..(t + 1) * n * n]);
+        sc.graph()
+            .write_adjacency(&mut adj[t * n * n..(t + 1) * n * n]);
         if t + 1 < steps {
             let actions: Vec<usize> = (0..n).map(|_| act_rng.random_range(0..17usize)).collect();
             sc.step(&actions, &mut rewards).expect("step");
@@ -70,7 +71,7 @@ pub fn isolated_agent_batch(steps: usize) -> (Vec<f64>, Vec<f64>, u64, usize, us
             let mut o = vec![0f32; n * d];
             let mut a = vec![0f32; n * n];
             sc.write_observations(&mut o);
-            sc.write_adjacency(&mut a);
+            sc.graph().write_adjacency(&mut a);
             hist_obs.push(o);
             hist_adj.push(a.clone());
             let isolated = (0..n).find(|&i| (0..n).all(|j| (a[i * n + j] != 0.0) == (i == j)));
