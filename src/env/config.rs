@@ -8,6 +8,7 @@ use std::fmt;
 
 /// How terminals are laid out at each reset (SPEC 1).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum TerminalLayout {
     /// Uniform on the map (paper §4.2).
     Uniform,
@@ -35,6 +36,7 @@ impl TerminalLayout {
 
 /// The individual reward term (SPEC 1.3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum IndividualReward {
     /// n_i = terminals within coverage radius of i; -1 if none (paper §3.1.3).
     Paper,
@@ -44,6 +46,7 @@ pub enum IndividualReward {
 
 /// The group reward term (SPEC 1.3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum GroupReward {
     /// 0.1 (total - n_i), the paper's formula.
     Formula,
@@ -53,6 +56,7 @@ pub enum GroupReward {
 
 /// Connectivity preservation (SPEC 1.4; the paper names the goal, not the mechanism).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum Connectivity {
     /// Agents outside the largest component get `-weight` (ties: the component of the lowest id).
     Penalty {
@@ -68,6 +72,8 @@ pub enum Connectivity {
     None,
 }
 
+// The names of the command line and of configs; serde's kebab-case variant names, which trace
+// headers use, are the same (pinned by a test in `trace`).
 crate::named!(Connectivity, "env.connectivity", "connectivity mode", params [
     Connectivity::Penalty { .. } => "penalty" = Connectivity::Penalty { weight: 5.0 },
     Connectivity::Shield { .. } => "shield" = Connectivity::Shield { undo_penalty: 0.0 },

@@ -36,15 +36,11 @@
 //! ```
 //!
 //! * The first line is the magic and version line `# sbppo-trace v1`.
-//! * Header lines `# key=value` follow: `meta.policy` (the policy name, with `\`, line breaks
-//!   and other control characters escaped as `\\`, `\n`, `\r`, `\u{..}`), `meta.seed` (the
-//!   evaluation seed), `meta.episode` (the episode index within that evaluation), then one
-//!   `env.<field>` line per field of [`EnvConfig`] in declaration order. The enums are written
-//!   by name (`env.terminal_layout=uniform|clustered`, `env.connectivity=penalty|shield|none`,
-//!   `env.individual_reward=paper|exclusive`, `env.group_reward=formula|component-average`)
-//!   with their parameters as sub-keys (`env.terminal_layout.clusters`, `.sigma`,
-//!   `.separation`; `env.connectivity.weight` or `env.connectivity.undo_penalty`), and
-//!   `env.uav_slots` is `none` or a number. Other `#` lines are free comments.
+//! * Header lines `# key=value` follow, derived by serde from [`TraceMeta`] (`meta.policy`,
+//!   `meta.seed`, `meta.episode`) and then [`EnvConfig`] (one `env.<field>` line per field, in
+//!   declaration order): enums by name with their parameters as sub-keys
+//!   (`env.connectivity=penalty`, `env.connectivity.weight=5`), options as `none` or the value,
+//!   text escaped (`\\`, `\n`, `\r`, `\u{..}`). Other `#` lines are free comments.
 //! * Then one CSV table with a header row. Every row has the same 14 columns; a column that
 //!   does not apply to a row's kind is empty (pandas reads it as NaN):
 //!
@@ -113,13 +109,14 @@
 //! # Ok::<(), sbppo::Error>(())
 //! ```
 
-use crate::env::{Connectivity, EnvConfig, EpisodeMetrics, N_ACTIONS, Scenario, TerminalLayout};
+use crate::env::{EnvConfig, EpisodeMetrics, N_ACTIONS, Scenario, StepInfo};
 use crate::error::{Error, Result};
 use crate::fsutil;
 use crate::policy::{Policy, StepView, evaluate};
 use crate::rng::{self, Stream};
+use serde::{Deserialize, Serialize};
 use std::cell::RefCell;
-use std::fmt::Write as _;
+use std::fmt::{Display, Write as _};
 use std::path::Path;
 
 /// The first line of every trace file: magic and format version.
@@ -132,10 +129,16 @@ pub const COLUMNS: &str =
 /// Largest trace file [`Trace::read_csv`] reads (512 MiB).
 pub const MAX_TRACE_BYTES: u64 = 512 << 20;
 
+/// Prefix of the header keys of [`TraceMeta`].
+const META: &str = "meta";
+/// Prefix of the header keys of [`EnvConfig`].
+const ENV: &str = "env";
+
+mod header;
 mod read;
 
 /// Where a trace comes from: written into the header, not used by the replay.
-#[derive(Debug, Clone, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct TraceMeta {
     /// The policy's name (e.g. `random`, `heuristic`, a checkpoint path).
     pub policy: String,
@@ -316,108 +319,18 @@ fn show(s: &str) -> String {
     format!("{t:?}")
 }
 
-fn escape(s: &str) -> String {
-    let mut out = String::with_capacity(s.len());
-    for c in s.chars() {
-        match c {
-            '\\' => out.push_str("\\\\"),
-            '\n' => out.push_str("\\n"),
-            '\r' => out.push_str("\\r"),
-            c if c.is_control() => {
-                let _ = write!(out, "\\u{{{:x}}}", c as u32);
-            }
-            c => out.push(c),
-        }
-    }
-    out
+/// `None` if `p` lies on the `map` square, else `(x, y) is off the map [0, map]`.
+fn off_map(map: f64, p: [f64; 2]) -> Option<String> {
+    let on = p.iter().all(|&c| (0.0..=map).contains(&c));
+    (!on).then(|| format!("({}, {}) is off the map [0, {map}]", p[0], p[1]))
 }
 
-fn config_entries(c: &EnvConfig) -> Vec<(&'static str, String)> {
-    // Destructured so that a new field of EnvConfig is a compile error here until it is traced.
-    let EnvConfig {
-        map_size,
-        n_uavs,
-        n_terminals,
-        terminal_layout,
-        coverage_radius,
-        sensing_radius,
-        comm_range,
-        episode_length,
-        scenarios,
-        dt,
-        accel_low,
-        accel_high,
-        v_max,
-        drag,
-        connectivity,
-        individual_reward,
-        group_reward,
-        sensed_terminals,
-        uav_slots,
-        min_separation,
-        placement_redraws,
-    } = c;
-    let mut e: Vec<(&'static str, String)> = vec![
-        ("env.map_size", map_size.to_string()),
-        ("env.n_uavs", n_uavs.to_string()),
-        ("env.n_terminals", n_terminals.to_string()),
-    ];
-    match terminal_layout {
-        TerminalLayout::Uniform => e.push(("env.terminal_layout", "uniform".into())),
-        TerminalLayout::Clustered {
-            clusters,
-            sigma,
-            separation,
-        } => {
-            e.push(("env.terminal_layout", "clustered".into()));
-            e.push(("env.terminal_layout.clusters", clusters.to_string()));
-            e.push(("env.terminal_layout.sigma", sigma.to_string()));
-            e.push(("env.terminal_layout.separation", separation.to_string()));
-        }
-    }
-    e.extend([
-        ("env.coverage_radius", coverage_radius.to_string()),
-        ("env.sensing_radius", sensing_radius.to_string()),
-        ("env.comm_range", comm_range.to_string()),
-        ("env.episode_length", episode_length.to_string()),
-        ("env.scenarios", scenarios.to_string()),
-        ("env.dt", dt.to_string()),
-        ("env.accel_low", accel_low.to_string()),
-        ("env.accel_high", accel_high.to_string()),
-        ("env.v_max", v_max.to_string()),
-        ("env.drag", drag.to_string()),
-    ]);
-    match connectivity {
-        Connectivity::Penalty { weight } => {
-            e.push(("env.connectivity", "penalty".into()));
-            e.push(("env.connectivity.weight", weight.to_string()));
-        }
-        Connectivity::Shield { undo_penalty } => {
-            e.push(("env.connectivity", "shield".into()));
-            e.push(("env.connectivity.undo_penalty", undo_penalty.to_string()));
-        }
-        Connectivity::None => e.push(("env.connectivity", "none".into())),
-    }
-    e.extend([
-        ("env.individual_reward", individual_reward.to_string()),
-        ("env.group_reward", group_reward.to_string()),
-        ("env.sensed_terminals", sensed_terminals.to_string()),
-        (
-            "env.uav_slots",
-            uav_slots.map_or_else(|| "none".to_string(), |k| k.to_string()),
-        ),
-        ("env.min_separation", min_separation.to_string()),
-        ("env.placement_redraws", placement_redraws.to_string()),
-    ]);
-    e
-}
-
-fn on_map(map: f64, p: [f64; 2]) -> bool {
-    p.iter().all(|&c| (0.0..=map).contains(&c))
-}
-
-fn fmt_point(p: [f64; 2]) -> String {
-    format!("({}, {})", p[0], p[1])
+/// The first of `points` off the map, with its index.
+fn first_off_map(map: f64, points: &[[f64; 2]]) -> Option<(usize, String)> {
+    points
+        .iter()
+        .enumerate()
+        .find_map(|(k, &p)| off_map(map, p).map(|m| (k, m)))
 }
 
 impl Trace {
@@ -448,23 +361,14 @@ impl Trace {
                 self.initial_velocities.len()
             )));
         }
-        if let Some(k) = self.terminals.iter().position(|&p| !on_map(map, p)) {
-            return Err(trace_err(format!(
-                "terminal {k} at {} is off the map [0, {map}]",
-                fmt_point(self.terminals[k])
-            )));
+        if let Some((k, off)) = first_off_map(map, &self.terminals) {
+            return Err(trace_err(format!("terminal {k} at {off}")));
         }
-        if let Some(i) = self.initial_positions.iter().position(|&p| !on_map(map, p)) {
-            return Err(trace_err(format!(
-                "step 0: uav {i} at {} is off the map [0, {map}]",
-                fmt_point(self.initial_positions[i])
-            )));
+        if let Some((i, off)) = first_off_map(map, &self.initial_positions) {
+            return Err(trace_err(format!("step 0: uav {i} at {off}")));
         }
-        if let Some(i) = self
-            .initial_velocities
-            .iter()
-            .position(|v| !v.iter().all(|x| x.is_finite()))
-        {
+        let finite = |v: &[f64; 2]| v.iter().all(|x| x.is_finite());
+        if let Some(i) = self.initial_velocities.iter().position(|v| !finite(v)) {
             return Err(trace_err(format!("step 0: uav {i} velocity is not finite")));
         }
         let len = c.episode_length;
@@ -475,63 +379,8 @@ impl Trace {
             )));
         }
         for (k, s) in self.steps.iter().enumerate() {
-            let t = k + 1;
-            let lens = [
-                s.actions.len(),
-                s.positions.len(),
-                s.velocities.len(),
-                s.rewards.len(),
-                s.energy.len(),
-            ];
-            if lens.iter().any(|&l| l != n) {
-                return Err(trace_err(format!(
-                    "step {t}: {} actions, {} positions, {} velocities, {} rewards, {} energies \
-                     for {n} UAVs",
-                    lens[0], lens[1], lens[2], lens[3], lens[4]
-                )));
-            }
-            for i in 0..n {
-                if s.actions[i] >= N_ACTIONS {
-                    return Err(trace_err(format!(
-                        "step {t}: action {} of uav {i} is not in 0..{N_ACTIONS}",
-                        s.actions[i]
-                    )));
-                }
-                if !on_map(map, s.positions[i]) {
-                    return Err(trace_err(format!(
-                        "step {t}: uav {i} at {} is off the map [0, {map}]",
-                        fmt_point(s.positions[i])
-                    )));
-                }
-                let v = [
-                    s.velocities[i][0],
-                    s.velocities[i][1],
-                    s.rewards[i],
-                    s.energy[i],
-                ];
-                if let Some(j) = v.iter().position(|x| !x.is_finite()) {
-                    let what = ["vx", "vy", "reward", "energy"][j];
-                    return Err(trace_err(format!("step {t}: uav {i} {what} is not finite")));
-                }
-            }
-            if !(0.0..=1.0).contains(&s.coverage) {
-                return Err(trace_err(format!(
-                    "step {t}: coverage {} is not in [0, 1]",
-                    s.coverage
-                )));
-            }
-            if s.covered > m {
-                return Err(trace_err(format!(
-                    "step {t}: {} covered terminals of {m}",
-                    s.covered
-                )));
-            }
-            if s.interventions > n {
-                return Err(trace_err(format!(
-                    "step {t}: {} interventions for {n} UAVs",
-                    s.interventions
-                )));
-            }
+            s.check(c)
+                .map_err(|e| trace_err(format!("step {}: {e}", k + 1)))?;
         }
         Ok(())
     }
@@ -558,12 +407,13 @@ impl Trace {
              # step 0 is the initial state; uav rows of step t hold the action taken at step t\n\
              # and the state, reward and energy after it; step rows hold the swarm's values.\n",
         );
-        let meta = &self.meta;
-        let _ = writeln!(s, "# meta.policy={}", escape(&meta.policy));
-        let _ = writeln!(s, "# meta.seed={}", meta.seed);
-        let _ = writeln!(s, "# meta.episode={}", meta.episode);
-        for (k, v) in config_entries(&self.config) {
-            let _ = writeln!(s, "# {k}={v}");
+        for lines in [
+            header::lines(META, &self.meta),
+            header::lines(ENV, &self.config),
+        ] {
+            for (k, v) in lines.map_err(|e| trace_err(e.0))? {
+                let _ = writeln!(s, "# {k}={v}");
+            }
         }
         s.push_str(COLUMNS);
         s.push('\n');
@@ -625,7 +475,6 @@ impl Trace {
     pub fn replay(&self) -> Result<ReplayReport> {
         self.validate()?;
         let cfg = &self.config;
-        let n = cfg.n_uavs;
         let mut sc = Scenario::new(
             cfg.clone(),
             rng::stream(self.meta.seed, Stream::Scenario(0)),
@@ -635,69 +484,124 @@ impl Trace {
             &self.initial_positions,
             &self.initial_velocities,
         )?;
-        let mut rewards = vec![0.0; n];
+        let mut rewards = vec![0.0; cfg.n_uavs];
         let mut values = 0;
         for (k, st) in self.steps.iter().enumerate() {
-            let t = k + 1;
             let info = sc.step(&st.actions, &mut rewards)?;
-            let (pos, vel, energy) = (sc.positions(), sc.velocities(), sc.energy());
-            for i in 0..n {
-                let pairs = [
-                    ("x", st.positions[i][0], pos[i][0]),
-                    ("y", st.positions[i][1], pos[i][1]),
-                    ("vx", st.velocities[i][0], vel[i][0]),
-                    ("vy", st.velocities[i][1], vel[i][1]),
-                    ("reward", st.rewards[i], rewards[i]),
-                    ("energy", st.energy[i], energy[i]),
-                ];
-                for (what, rec, sim) in pairs {
-                    if rec.to_bits() != sim.to_bits() {
-                        return Err(Error::ReplayMismatch {
-                            step: t,
-                            what: format!("uav {i} {what}: recorded {rec}, simulated {sim}"),
-                        });
-                    }
-                }
-                values += pairs.len();
-            }
-            let mismatch = |what: &str, rec: String, sim: String| Error::ReplayMismatch {
-                step: t,
-                what: format!("{what}: recorded {rec}, simulated {sim}"),
-            };
-            if st.coverage.to_bits() != info.coverage.to_bits() {
-                return Err(mismatch(
-                    "coverage",
-                    st.coverage.to_string(),
-                    info.coverage.to_string(),
-                ));
-            }
-            if st.covered != info.covered {
-                return Err(mismatch(
-                    "covered",
-                    st.covered.to_string(),
-                    info.covered.to_string(),
-                ));
-            }
-            if st.connected != info.connected {
-                return Err(mismatch(
-                    "connected",
-                    st.connected.to_string(),
-                    info.connected.to_string(),
-                ));
-            }
-            if st.interventions != info.interventions {
-                return Err(mismatch(
-                    "interventions",
-                    st.interventions.to_string(),
-                    info.interventions.to_string(),
-                ));
-            }
-            values += 4;
+            values += st
+                .compare(&sc, &rewards, &info)
+                .map_err(|what| Error::ReplayMismatch { step: k + 1, what })?;
         }
         Ok(ReplayReport {
             steps: self.steps.len(),
             values,
             metrics: sc.episode_metrics(),
         })
+    }
+}
+
+/// The swarm values of a step: coverage in [0, 1], at most every terminal covered, at most
+/// every move undone.
+fn check_swarm(
+    c: &EnvConfig,
+    coverage: f64,
+    covered: usize,
+    interventions: usize,
+) -> std::result::Result<(), String> {
+    if !(0.0..=1.0).contains(&coverage) {
+        return Err(format!("coverage {coverage} is not in [0, 1]"));
+    }
+    if covered > c.n_terminals {
+        return Err(format!("{covered} covered terminals of {}", c.n_terminals));
+    }
+    if interventions > c.n_uavs {
+        return Err(format!(
+            "{interventions} interventions for {} UAVs",
+            c.n_uavs
+        ));
+    }
+    Ok(())
+}
+
+impl TraceStep {
+    /// Checks one entry per UAV, actions in range, positions on the map, finite values and
+    /// swarm values in range; the error says what is wrong (the caller names the step).
+    fn check(&self, c: &EnvConfig) -> std::result::Result<(), String> {
+        let n = c.n_uavs;
+        let lens = [
+            self.actions.len(),
+            self.positions.len(),
+            self.velocities.len(),
+            self.rewards.len(),
+            self.energy.len(),
+        ];
+        if lens.iter().any(|&l| l != n) {
+            return Err(format!(
+                "{} actions, {} positions, {} velocities, {} rewards, {} energies for {n} UAVs",
+                lens[0], lens[1], lens[2], lens[3], lens[4]
+            ));
+        }
+        for i in 0..n {
+            if self.actions[i] >= N_ACTIONS {
+                return Err(format!(
+                    "action {} of uav {i} is not in 0..{N_ACTIONS}",
+                    self.actions[i]
+                ));
+            }
+            if let Some(off) = off_map(c.map_size, self.positions[i]) {
+                return Err(format!("uav {i} at {off}"));
+            }
+            let [vx, vy] = self.velocities[i];
+            let values = [vx, vy, self.rewards[i], self.energy[i]];
+            if let Some(j) = values.iter().position(|x| !x.is_finite()) {
+                let what = ["vx", "vy", "reward", "energy"][j];
+                return Err(format!("uav {i} {what} is not finite"));
+            }
+        }
+        check_swarm(c, self.coverage, self.covered, self.interventions)
+    }
+
+    /// Compares the recorded step with the scenario right after re-simulating it, bit for bit;
+    /// returns the number of values compared, or the first difference.
+    fn compare(
+        &self,
+        sc: &Scenario,
+        rewards: &[f64],
+        info: &StepInfo,
+    ) -> std::result::Result<usize, String> {
+        let differ = |what: &str, rec: &dyn Display, sim: &dyn Display| {
+            Err(format!("{what}: recorded {rec}, simulated {sim}"))
+        };
+        let (pos, vel, energy) = (sc.positions(), sc.velocities(), sc.energy());
+        for i in 0..pos.len() {
+            let uav = [
+                ("x", self.positions[i][0], pos[i][0]),
+                ("y", self.positions[i][1], pos[i][1]),
+                ("vx", self.velocities[i][0], vel[i][0]),
+                ("vy", self.velocities[i][1], vel[i][1]),
+                ("reward", self.rewards[i], rewards[i]),
+                ("energy", self.energy[i], energy[i]),
+            ];
+            if let Some((what, rec, sim)) = uav.iter().find(|v| v.1.to_bits() != v.2.to_bits()) {
+                return differ(&format!("uav {i} {what}"), rec, sim);
+            }
+        }
+        // Display is the shortest text that reads back to the same bits, so equal text is
+        // equal bits.
+        let t = |x: &dyn Display| x.to_string();
+        let swarm = [
+            ("coverage", t(&self.coverage), t(&info.coverage)),
+            ("covered", t(&self.covered), t(&info.covered)),
+            ("connected", t(&self.connected), t(&info.connected)),
+            (
+                "interventions",
+                t(&self.interventions),
+                t(&info.interventions),
+            ),
+        ];
+        if let Some((what, rec, sim)) = swarm.iter().find(|v| v.1 != v.2) {
+            return differ(what, rec, sim);
+        }
+        Ok(6 * pos.len() + swarm.len())
     }
 }
