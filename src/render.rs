@@ -5,17 +5,21 @@
 //!   hollow otherwise), each UAV's translucent coverage disc, the communication links between
 //!   UAVs within comm range, each UAV's path from the start up to that step, the UAV markers
 //!   with their ids, and a caption (step, coverage, connectivity). The y axis points up, as in
-//!   the paper's plots.
+//!   the paper's plots. The physics comes from the environment: links from
+//!   [`CommGraph::of`](crate::env::CommGraph::of), covered terminals from
+//!   [`Coverage::of`](crate::env::Coverage::of) of the positions at that step.
 //! * [`Chart`] is a generic line chart (title, axis labels, round-number ticks, a legend,
 //!   distinct colours, optional shaded bands); [`grid_svg`] lays several charts out in one SVG,
 //!   e.g. reward, coverage and energy against iteration for `curves.svg`.
 //! * [`moving_average`] smooths a curve with a trailing window, as the paper averages every 10
 //!   episodes (§4.3).
 //!
-//! Every function accepts any data without panicking: NaN and infinite values are left out
+//! An output format: it depends on `env` and `trace`, never the reverse. Every function
+//! accepts any data without panicking: NaN and infinite values are left out
 //! of lines (they break a line into pieces), empty series draw nothing, and an empty chart
 //! draws its axes over [0, 1].
 
+use crate::env::{CommGraph, Connectivity, Coverage};
 use crate::error::{Error, Result};
 use crate::fsutil;
 use crate::trace::Trace;
@@ -61,35 +65,10 @@ fn svg_open(out: &mut String, w: f64, h: f64) {
     );
 }
 
-fn dist2(a: [f64; 2], b: [f64; 2]) -> f64 {
-    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-    dx * dx + dy * dy
-}
-
-/// Whether the UAVs at `pos` form one connected graph with links of length <= `range`.
-fn connected(pos: &[[f64; 2]], range: f64) -> bool {
-    let n = pos.len();
-    if n == 0 {
-        return true;
-    }
-    let r2 = range * range;
-    let mut seen = vec![false; n];
-    let mut stack = vec![0];
-    seen[0] = true;
-    while let Some(i) = stack.pop() {
-        for j in 0..n {
-            if !seen[j] && dist2(pos[i], pos[j]) <= r2 {
-                seen[j] = true;
-                stack.push(j);
-            }
-        }
-    }
-    seen.iter().all(|&s| s)
-}
-
 /// The scene of `trace` at `step` (0 is the initial state; `None` is the last recorded step)
 /// as an SVG document. A step beyond the trace is an [`Error::Usage`] naming the valid range;
-/// an inconsistent trace is an [`Error::Trace`].
+/// an inconsistent trace is an [`Error::Trace`]. Links and coverage come from the
+/// environment's [`CommGraph`] and [`Coverage`] of the positions at that step.
 pub fn scene_svg(trace: &Trace, step: Option<usize>) -> Result<String> {
     trace.check(false)?;
     let last = trace.steps.len();
@@ -100,14 +79,50 @@ pub fn scene_svg(trace: &Trace, step: Option<usize>) -> Result<String> {
         )));
     }
     let cfg = &trace.config;
-    let map = cfg.map_size;
-    let scale = MAP_PX / map;
-    let px = |x: f64| MARGIN + x * scale;
-    let py = |y: f64| MARGIN + CAPTION + (map - y) * scale;
     let pos = trace.positions_at(s).unwrap_or(&trace.initial_positions);
-    let (w, h) = (MAP_PX + 2.0 * MARGIN, MAP_PX + 2.0 * MARGIN + CAPTION);
+    let graph = CommGraph::of(cfg, pos);
+    let coverage = Coverage::of(cfg, &trace.terminals, pos);
+    let view = MapView {
+        map: cfg.map_size,
+        scale: MAP_PX / cfg.map_size,
+    };
     let mut out = String::with_capacity(64 * (trace.terminals.len() + 8 * pos.len()) + 4096);
-    svg_open(&mut out, w, h);
+    scene_frame(&mut out, trace, s, &view);
+    scene_discs(&mut out, &view, pos, cfg.coverage_radius);
+    scene_links(&mut out, &view, pos, &graph);
+    scene_trails(&mut out, &view, trace, s);
+    scene_terminals(&mut out, &view, &trace.terminals, coverage.counts());
+    scene_uavs(&mut out, &view, pos);
+    scene_caption(&mut out, trace, s, &graph, &coverage);
+    out.push_str("</svg>\n");
+    Ok(out)
+}
+
+/// Map coordinates to pixels: the map square inside the margin, below the caption band, with
+/// the y axis pointing up as in the paper's plots.
+struct MapView {
+    map: f64,
+    scale: f64,
+}
+
+impl MapView {
+    fn px(&self, x: f64) -> f64 {
+        MARGIN + x * self.scale
+    }
+
+    fn py(&self, y: f64) -> f64 {
+        MARGIN + CAPTION + (self.map - y) * self.scale
+    }
+}
+
+fn uav_colour(i: usize) -> &'static str {
+    PALETTE[i % PALETTE.len()]
+}
+
+/// The document, its title, the background and the map square.
+fn scene_frame(out: &mut String, trace: &Trace, s: usize, view: &MapView) {
+    let (w, h) = (MAP_PX + 2.0 * MARGIN, MAP_PX + 2.0 * MARGIN + CAPTION);
+    svg_open(out, w, h);
     let meta = &trace.meta;
     let _ = writeln!(
         out,
@@ -124,77 +139,68 @@ pub fn scene_svg(trace: &Trace, step: Option<usize>) -> Result<String> {
         out,
         "<rect class=\"map\" x=\"{:.2}\" y=\"{:.2}\" width=\"{MAP_PX:.2}\" height=\"{MAP_PX:.2}\" \
          fill=\"#fafafa\" stroke=\"#333\" stroke-width=\"1\"/>",
-        px(0.0),
-        py(map)
+        view.px(0.0),
+        view.py(view.map)
     );
-    let colour = |i: usize| PALETTE[i % PALETTE.len()];
+}
 
-    // Coverage discs.
+/// Each UAV's translucent coverage disc.
+fn scene_discs(out: &mut String, view: &MapView, pos: &[[f64; 2]], radius: f64) {
     out.push_str("<g class=\"discs\">\n");
-    let r = cfg.coverage_radius * scale;
+    let r = radius * view.scale;
     for (i, p) in pos.iter().enumerate() {
         let _ = writeln!(
             out,
             "<circle class=\"disc\" cx=\"{:.2}\" cy=\"{:.2}\" r=\"{r:.2}\" fill=\"{c}\" \
              fill-opacity=\"0.15\" stroke=\"{c}\" stroke-opacity=\"0.5\"/>",
-            px(p[0]),
-            py(p[1]),
-            c = colour(i)
+            view.px(p[0]),
+            view.py(p[1]),
+            c = uav_colour(i)
         );
     }
     out.push_str("</g>\n");
+}
 
-    // Communication links.
+/// The communication links.
+fn scene_links(out: &mut String, view: &MapView, pos: &[[f64; 2]], graph: &CommGraph) {
     out.push_str("<g class=\"links\" stroke=\"#555\" stroke-width=\"1\" stroke-opacity=\"0.6\">\n");
-    let rc2 = cfg.comm_range * cfg.comm_range;
-    let mut links = 0;
-    for i in 0..pos.len() {
-        for j in i + 1..pos.len() {
-            if dist2(pos[i], pos[j]) <= rc2 {
-                links += 1;
-                let _ = writeln!(
-                    out,
-                    "<line class=\"link\" x1=\"{:.2}\" y1=\"{:.2}\" x2=\"{:.2}\" y2=\"{:.2}\"/>",
-                    px(pos[i][0]),
-                    py(pos[i][1]),
-                    px(pos[j][0]),
-                    py(pos[j][1])
-                );
-            }
-        }
+    for (i, j) in graph.links() {
+        let _ = writeln!(
+            out,
+            "<line class=\"link\" x1=\"{:.2}\" y1=\"{:.2}\" x2=\"{:.2}\" y2=\"{:.2}\"/>",
+            view.px(pos[i][0]),
+            view.py(pos[i][1]),
+            view.px(pos[j][0]),
+            view.py(pos[j][1])
+        );
     }
     out.push_str("</g>\n");
+}
 
-    // Paths from the start up to the step.
+/// Each UAV's path from the start up to step `s`.
+fn scene_trails(out: &mut String, view: &MapView, trace: &Trace, s: usize) {
     out.push_str("<g class=\"paths\" fill=\"none\" stroke-width=\"1.5\">\n");
-    for i in 0..pos.len() {
+    for i in 0..trace.config.n_uavs {
         let _ = write!(
             out,
             "<polyline class=\"path\" stroke=\"{}\" points=\"",
-            colour(i)
+            uav_colour(i)
         );
         for t in 0..=s {
             let p = trace.positions_at(t).map_or([0.0; 2], |q| q[i]);
-            let _ = write!(
-                out,
-                "{}{:.2},{:.2}",
-                if t == 0 { "" } else { " " },
-                px(p[0]),
-                py(p[1])
-            );
+            let sep = if t == 0 { "" } else { " " };
+            let _ = write!(out, "{sep}{:.2},{:.2}", view.px(p[0]), view.py(p[1]));
         }
         out.push_str("\"/>\n");
     }
     out.push_str("</g>\n");
+}
 
-    // Terminals: filled when covered at this step.
-    let r2 = cfg.coverage_radius * cfg.coverage_radius;
-    let mut covered = 0;
+/// The terminals, filled where covered.
+fn scene_terminals(out: &mut String, view: &MapView, terminals: &[[f64; 2]], counts: &[u32]) {
     out.push_str("<g class=\"terminals\">\n");
-    for t in &trace.terminals {
-        let is_covered = pos.iter().any(|&p| dist2(p, *t) <= r2);
-        covered += usize::from(is_covered);
-        let style = if is_covered {
+    for (t, &c) in terminals.iter().zip(counts) {
+        let style = if c > 0 {
             "class=\"terminal covered\" fill=\"#222\" stroke=\"#222\""
         } else {
             "class=\"terminal uncovered\" fill=\"white\" stroke=\"#222\""
@@ -202,56 +208,57 @@ pub fn scene_svg(trace: &Trace, step: Option<usize>) -> Result<String> {
         let _ = writeln!(
             out,
             "<circle {style} cx=\"{:.2}\" cy=\"{:.2}\" r=\"2.5\" stroke-width=\"1\"/>",
-            px(t[0]),
-            py(t[1])
+            view.px(t[0]),
+            view.py(t[1])
         );
     }
     out.push_str("</g>\n");
+}
 
-    // UAV markers with ids.
+/// The UAV markers with their ids.
+fn scene_uavs(out: &mut String, view: &MapView, pos: &[[f64; 2]]) {
     out.push_str("<g class=\"uavs\">\n");
     for (i, p) in pos.iter().enumerate() {
-        let (x, y) = (px(p[0]), py(p[1]));
+        let (x, y) = (view.px(p[0]), view.py(p[1]));
         let _ = writeln!(
             out,
             "<circle class=\"uav\" cx=\"{x:.2}\" cy=\"{y:.2}\" r=\"5\" fill=\"{}\" stroke=\"black\" \
              stroke-width=\"1\"/>\n<text class=\"uav-id\" x=\"{:.2}\" y=\"{:.2}\" font-size=\"11\">{i}</text>",
-            colour(i),
+            uav_colour(i),
             x + 6.0,
             y - 6.0
         );
     }
     out.push_str("</g>\n");
+}
 
-    // Caption: recorded values where the trace has them, computed ones at step 0.
+/// Step, coverage, connectivity and links: the recorded values where the trace has them, the
+/// computed ones at step 0.
+fn scene_caption(out: &mut String, trace: &Trace, s: usize, graph: &CommGraph, cov: &Coverage) {
     let m = trace.terminals.len();
-    let (coverage, covered, is_connected, interventions) = match s {
-        0 => (
-            covered as f64 / m.max(1) as f64,
-            covered,
-            connected(pos, cfg.comm_range),
-            None,
-        ),
+    let (coverage, covered, connected, interventions) = match s {
+        0 => {
+            let covered = cov.covered();
+            let coverage = covered as f64 / m.max(1) as f64;
+            (coverage, covered, graph.is_connected(), None)
+        }
         t => {
             let st = &trace.steps[t - 1];
-            (
-                st.coverage,
-                st.covered,
-                st.connected,
-                Some(st.interventions),
-            )
+            let (c, k) = (st.coverage, st.covered);
+            (c, k, st.connected, Some(st.interventions))
         }
     };
     let mut caption = format!(
-        "step {s} of {} | coverage {coverage:.3} ({covered}/{m}) | {} | {links} links",
-        cfg.episode_length,
-        if is_connected {
+        "step {s} of {} | coverage {coverage:.3} ({covered}/{m}) | {} | {} links",
+        trace.config.episode_length,
+        if connected {
             "connected"
         } else {
             "not connected"
-        }
+        },
+        graph.links().count()
     );
-    if let (crate::env::Connectivity::Shield { .. }, Some(k)) = (cfg.connectivity, interventions) {
+    if let (Connectivity::Shield { .. }, Some(k)) = (trace.config.connectivity, interventions) {
         let _ = write!(caption, " | {k} moves undone");
     }
     let _ = writeln!(
@@ -260,8 +267,6 @@ pub fn scene_svg(trace: &Trace, step: Option<usize>) -> Result<String> {
         MARGIN + 16.0,
         xml(&caption)
     );
-    out.push_str("</svg>\n");
-    Ok(out)
 }
 
 /// Writes an SVG document to `path` atomically.
@@ -489,72 +494,49 @@ impl Chart {
 
     /// Draws the chart into a 640 x 400 area at the origin; `id` tells clip paths apart.
     fn draw(&self, out: &mut String, id: usize) {
-        let (w, h) = (CHART_W, CHART_H);
-        let (x0, x1) = (PAD[0], w - PAD[1]);
-        let (y0, y1) = (PAD[2], h - PAD[3]);
         let range = self.ranges();
-        let (xr, yr) = range.unwrap_or(([0.0, 1.0], [0.0, 1.0]));
-        let (xt, yt) = (nice_ticks(xr[0], xr[1], 7), nice_ticks(yr[0], yr[1], 6));
-        let (xa, xb) = (xt[0], xt[xt.len() - 1]);
-        let (ya, yb) = (yt[0], yt[yt.len() - 1]);
-        let sx = move |x: f64| x0 + (x - xa) / (xb - xa) * (x1 - x0);
-        let sy = move |y: f64| y1 - (y - ya) / (yb - ya) * (y1 - y0);
+        let plot = Plot::new(range.unwrap_or(([0.0, 1.0], [0.0, 1.0])));
+        self.draw_frame(out, &plot, id);
+        plot.draw_grid(out);
+        self.draw_axes(out, &plot, range.is_none());
+        let _ = writeln!(out, "<g class=\"data\" clip-path=\"url(#plot{id})\">");
+        // Bands under all lines.
+        for (k, s) in self.series.iter().enumerate() {
+            draw_band(out, &plot, s, k);
+        }
+        for (k, s) in self.series.iter().enumerate() {
+            draw_line(out, &plot, s, k);
+        }
+        out.push_str("</g>\n");
+        self.draw_legend(out, &plot);
+    }
+
+    /// The background, the title and the plot area's clip path.
+    fn draw_frame(&self, out: &mut String, plot: &Plot, id: usize) {
         let _ = writeln!(
             out,
-            "<rect x=\"0\" y=\"0\" width=\"{w:.0}\" height=\"{h:.0}\" fill=\"white\"/>"
+            "<rect x=\"0\" y=\"0\" width=\"{CHART_W:.0}\" height=\"{CHART_H:.0}\" fill=\"white\"/>"
         );
         let _ = writeln!(
             out,
             "<text class=\"title\" x=\"{:.1}\" y=\"22\" text-anchor=\"middle\" font-size=\"15\" \
              font-weight=\"bold\">{}</text>",
-            w / 2.0,
+            CHART_W / 2.0,
             xml(&self.title)
         );
+        let (x0, y0) = (plot.x0, plot.y0);
         let _ = writeln!(
             out,
             "<clipPath id=\"plot{id}\"><rect x=\"{x0:.1}\" y=\"{y0:.1}\" width=\"{:.1}\" \
              height=\"{:.1}\"/></clipPath>",
-            x1 - x0,
-            y1 - y0
+            plot.x1 - x0,
+            plot.y1 - y0
         );
-        // Grid lines, ticks and tick labels.
-        out.push_str("<g class=\"grid\" stroke=\"#e0e0e0\" stroke-width=\"1\">\n");
-        for &t in &xt {
-            let x = sx(t);
-            let _ = writeln!(
-                out,
-                "<line x1=\"{x:.2}\" y1=\"{y0:.1}\" x2=\"{x:.2}\" y2=\"{y1:.1}\"/>"
-            );
-        }
-        for &t in &yt {
-            let y = sy(t);
-            let _ = writeln!(
-                out,
-                "<line x1=\"{x0:.1}\" y1=\"{y:.2}\" x2=\"{x1:.1}\" y2=\"{y:.2}\"/>"
-            );
-        }
-        out.push_str("</g>\n<g class=\"ticks\" font-size=\"11\" fill=\"#333\">\n");
-        let xstep = if xt.len() > 1 { xt[1] - xt[0] } else { 1.0 };
-        let ystep = if yt.len() > 1 { yt[1] - yt[0] } else { 1.0 };
-        for &t in &xt {
-            let _ = writeln!(
-                out,
-                "<text x=\"{:.2}\" y=\"{:.1}\" text-anchor=\"middle\">{}</text>",
-                sx(t),
-                y1 + 16.0,
-                xml(&tick_label(t, xstep))
-            );
-        }
-        for &t in &yt {
-            let _ = writeln!(
-                out,
-                "<text x=\"{:.1}\" y=\"{:.2}\" text-anchor=\"end\">{}</text>",
-                x0 - 6.0,
-                sy(t) + 4.0,
-                xml(&tick_label(t, ystep))
-            );
-        }
-        out.push_str("</g>\n");
+    }
+
+    /// The axes box, the axis labels, and `no data` over an empty chart.
+    fn draw_axes(&self, out: &mut String, plot: &Plot, empty: bool) {
+        let (x0, x1, y0, y1) = (plot.x0, plot.x1, plot.y0, plot.y1);
         let _ = writeln!(
             out,
             "<rect class=\"axes\" x=\"{x0:.1}\" y=\"{y0:.1}\" width=\"{:.1}\" height=\"{:.1}\" \
@@ -566,7 +548,7 @@ impl Chart {
             out,
             "<text class=\"x-label\" x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\">{}</text>",
             (x0 + x1) / 2.0,
-            h - 12.0,
+            CHART_H - 12.0,
             xml(&self.x_label)
         );
         let _ = writeln!(
@@ -576,7 +558,7 @@ impl Chart {
             (y0 + y1) / 2.0,
             xml(&self.y_label)
         );
-        if range.is_none() {
+        if empty {
             let _ = writeln!(
                 out,
                 "<text class=\"no-data\" x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\" \
@@ -585,142 +567,217 @@ impl Chart {
                 (y0 + y1) / 2.0
             );
         }
-        let colour = |k: usize| PALETTE[k % PALETTE.len()];
-        let dash = |k: usize| {
-            if k >= PALETTE.len() {
-                " stroke-dasharray=\"6 3\""
-            } else {
-                ""
-            }
-        };
-        let _ = writeln!(out, "<g class=\"data\" clip-path=\"url(#plot{id})\">");
-        // Bands under all lines.
-        for (k, s) in self.series.iter().enumerate() {
-            let Some((lo, hi)) = &s.band else { continue };
-            let mut run: Vec<(f64, f64, f64)> = Vec::new();
-            let mut polys = Vec::new();
-            for ((&x, &l), &u) in s.x.iter().zip(lo).zip(hi) {
-                if finite((x, l)) && finite((x, u)) {
-                    run.push((sx(x), sy(l), sy(u)));
-                } else if !run.is_empty() {
-                    polys.push(std::mem::take(&mut run));
-                }
-            }
-            polys.push(run);
-            for p in polys.iter().filter(|p| p.len() >= 2) {
-                let _ = write!(
-                    out,
-                    "<polygon class=\"band\" fill=\"{}\" fill-opacity=\"0.2\" points=\"",
-                    colour(k)
-                );
-                for &(x, _, u) in p.iter() {
-                    let _ = write!(out, "{x:.2},{u:.2} ");
-                }
-                for &(x, l, _) in p.iter().rev() {
-                    let _ = write!(out, "{x:.2},{l:.2} ");
-                }
-                out.push_str("\"/>\n");
-            }
-        }
-        for (k, s) in self.series.iter().enumerate() {
-            let pts =
-                s.x.iter()
-                    .zip(&s.y)
-                    .map(|(&x, &y)| finite((x, y)).then(|| (sx(x), sy(y))));
-            let (d, singles) = path_runs(pts);
-            if !d.is_empty() {
-                let _ = writeln!(
-                    out,
-                    "<path class=\"line\" d=\"{d}\" fill=\"none\" stroke=\"{}\" stroke-width=\"1.8\"{}/>",
-                    colour(k),
-                    dash(k)
-                );
-            }
-            for (x, y) in singles {
-                let _ = writeln!(
-                    out,
-                    "<circle class=\"point\" cx=\"{x:.2}\" cy=\"{y:.2}\" r=\"2.5\" fill=\"{}\"/>",
-                    colour(k)
-                );
-            }
-        }
-        out.push_str("</g>\n");
-        // Legend, top right inside the plot area.
+    }
+
+    /// The legend of the named series, in the plot corner where it hides the fewest points.
+    fn draw_legend(&self, out: &mut String, plot: &Plot) {
         let named: Vec<(usize, &Series)> = self
             .series
             .iter()
             .enumerate()
             .filter(|(_, s)| !s.name.is_empty())
             .collect();
-        if !named.is_empty() {
-            let longest = named
-                .iter()
-                .map(|(_, s)| s.name.chars().count())
-                .max()
-                .unwrap_or(0);
-            let lw = 40.0 + 6.5 * longest.min(60) as f64;
-            let lh = 8.0 + 16.0 * named.len() as f64;
-            // The plot corner whose legend box would hide the fewest data points.
-            let corners = [
-                (x1 - lw - 8.0, y0 + 8.0),
-                (x0 + 8.0, y0 + 8.0),
-                (x1 - lw - 8.0, y1 - lh - 8.0),
-                (x0 + 8.0, y1 - lh - 8.0),
-            ];
-            let hidden = |&(cx, cy): &(f64, f64)| {
-                let inside = |x: f64, y: f64| {
-                    let (px, py) = (sx(x), sy(y));
-                    px >= cx && px <= cx + lw && py >= cy && py <= cy + lh
-                };
-                self.series
-                    .iter()
-                    .map(|s| {
-                        let line = s.x.iter().zip(&s.y);
-                        let mut k = line
-                            .filter(|(x, y)| finite((**x, **y)) && inside(**x, **y))
-                            .count();
-                        if let Some((lo, hi)) = &s.band {
-                            for b in [lo, hi] {
-                                k +=
-                                    s.x.iter()
-                                        .zip(b)
-                                        .filter(|(x, y)| finite((**x, **y)) && inside(**x, **y))
-                                        .count();
-                            }
-                        }
-                        k
-                    })
-                    .sum::<usize>()
-            };
-            let (lx, ly) = corners
-                .iter()
-                .min_by_key(|c| hidden(c))
-                .copied()
-                .unwrap_or(corners[0]);
+        if named.is_empty() {
+            return;
+        }
+        let longest = named.iter().map(|(_, s)| s.name.chars().count()).max();
+        let lw = 40.0 + 6.5 * longest.unwrap_or(0).min(60) as f64;
+        let lh = 8.0 + 16.0 * named.len() as f64;
+        let (x0, x1, y0, y1) = (plot.x0, plot.x1, plot.y0, plot.y1);
+        let corners = [
+            (x1 - lw - 8.0, y0 + 8.0),
+            (x0 + 8.0, y0 + 8.0),
+            (x1 - lw - 8.0, y1 - lh - 8.0),
+            (x0 + 8.0, y1 - lh - 8.0),
+        ];
+        let (lx, ly) = corners
+            .iter()
+            .min_by_key(|&&(cx, cy)| self.points_inside(plot, [cx, cx + lw], [cy, cy + lh]))
+            .copied()
+            .unwrap_or(corners[0]);
+        let _ = writeln!(
+            out,
+            "<g class=\"legend\">\n<rect x=\"{lx:.1}\" y=\"{ly:.1}\" width=\"{lw:.1}\" \
+             height=\"{lh:.1}\" fill=\"white\" fill-opacity=\"0.85\" stroke=\"#ccc\"/>"
+        );
+        for (row, (k, s)) in named.iter().enumerate() {
+            let y = ly + 14.0 + 16.0 * row as f64;
             let _ = writeln!(
                 out,
-                "<g class=\"legend\">\n<rect x=\"{lx:.1}\" y=\"{ly:.1}\" width=\"{lw:.1}\" \
-                 height=\"{lh:.1}\" fill=\"white\" fill-opacity=\"0.85\" stroke=\"#ccc\"/>"
+                "<line x1=\"{:.1}\" y1=\"{:.1}\" x2=\"{:.1}\" y2=\"{:.1}\" stroke=\"{}\" \
+                 stroke-width=\"2\"{}/>\n<text x=\"{:.1}\" y=\"{:.1}\" font-size=\"11\">{}</text>",
+                lx + 6.0,
+                y - 4.0,
+                lx + 28.0,
+                y - 4.0,
+                series_colour(*k),
+                series_dash(*k),
+                lx + 34.0,
+                y,
+                xml(&s.name)
             );
-            for (row, (k, s)) in named.iter().enumerate() {
-                let y = ly + 14.0 + 16.0 * row as f64;
-                let _ = writeln!(
-                    out,
-                    "<line x1=\"{:.1}\" y1=\"{:.1}\" x2=\"{:.1}\" y2=\"{:.1}\" stroke=\"{}\" \
-                     stroke-width=\"2\"{}/>\n<text x=\"{:.1}\" y=\"{:.1}\" font-size=\"11\">{}</text>",
-                    lx + 6.0,
-                    y - 4.0,
-                    lx + 28.0,
-                    y - 4.0,
-                    colour(*k),
-                    dash(*k),
-                    lx + 34.0,
-                    y,
-                    xml(&s.name)
-                );
-            }
-            out.push_str("</g>\n");
         }
+        out.push_str("</g>\n");
+    }
+
+    /// Finite points of lines and bands drawn inside the pixel box `xs` x `ys`.
+    fn points_inside(&self, plot: &Plot, xs: [f64; 2], ys: [f64; 2]) -> usize {
+        let inside = |(x, y): (&f64, &f64)| {
+            let (px, py) = (plot.sx(*x), plot.sy(*y));
+            finite((*x, *y)) && px >= xs[0] && px <= xs[1] && py >= ys[0] && py <= ys[1]
+        };
+        let count = |s: &Series, y: &[f64]| s.x.iter().zip(y).filter(|&p| inside(p)).count();
+        self.series
+            .iter()
+            .map(|s| {
+                let band = s
+                    .band
+                    .as_ref()
+                    .map_or(0, |(lo, hi)| count(s, lo) + count(s, hi));
+                count(s, &s.y) + band
+            })
+            .sum()
+    }
+}
+
+fn series_colour(k: usize) -> &'static str {
+    PALETTE[k % PALETTE.len()]
+}
+
+/// Series beyond the palette are dashed.
+fn series_dash(k: usize) -> &'static str {
+    if k >= PALETTE.len() {
+        " stroke-dasharray=\"6 3\""
+    } else {
+        ""
+    }
+}
+
+/// The plot area of a chart (pixels) and its round-number ticks, which span the data.
+struct Plot {
+    x0: f64,
+    x1: f64,
+    y0: f64,
+    y1: f64,
+    xt: Vec<f64>,
+    yt: Vec<f64>,
+}
+
+impl Plot {
+    fn new((xr, yr): ([f64; 2], [f64; 2])) -> Plot {
+        Plot {
+            x0: PAD[0],
+            x1: CHART_W - PAD[1],
+            y0: PAD[2],
+            y1: CHART_H - PAD[3],
+            xt: nice_ticks(xr[0], xr[1], 7),
+            yt: nice_ticks(yr[0], yr[1], 6),
+        }
+    }
+
+    /// Pixel x of data x.
+    fn sx(&self, x: f64) -> f64 {
+        let (xa, xb) = (self.xt[0], self.xt[self.xt.len() - 1]);
+        self.x0 + (x - xa) / (xb - xa) * (self.x1 - self.x0)
+    }
+
+    /// Pixel y of data y (up).
+    fn sy(&self, y: f64) -> f64 {
+        let (ya, yb) = (self.yt[0], self.yt[self.yt.len() - 1]);
+        self.y1 - (y - ya) / (yb - ya) * (self.y1 - self.y0)
+    }
+
+    /// Grid lines, ticks and tick labels.
+    fn draw_grid(&self, out: &mut String) {
+        let (x0, x1, y0, y1) = (self.x0, self.x1, self.y0, self.y1);
+        out.push_str("<g class=\"grid\" stroke=\"#e0e0e0\" stroke-width=\"1\">\n");
+        for x in self.xt.iter().map(|&t| self.sx(t)) {
+            let _ = writeln!(
+                out,
+                "<line x1=\"{x:.2}\" y1=\"{y0:.1}\" x2=\"{x:.2}\" y2=\"{y1:.1}\"/>"
+            );
+        }
+        for y in self.yt.iter().map(|&t| self.sy(t)) {
+            let _ = writeln!(
+                out,
+                "<line x1=\"{x0:.1}\" y1=\"{y:.2}\" x2=\"{x1:.1}\" y2=\"{y:.2}\"/>"
+            );
+        }
+        out.push_str("</g>\n<g class=\"ticks\" font-size=\"11\" fill=\"#333\">\n");
+        let step = |t: &[f64]| if t.len() > 1 { t[1] - t[0] } else { 1.0 };
+        let (xstep, ystep) = (step(&self.xt), step(&self.yt));
+        for &t in &self.xt {
+            let _ = writeln!(
+                out,
+                "<text x=\"{:.2}\" y=\"{:.1}\" text-anchor=\"middle\">{}</text>",
+                self.sx(t),
+                y1 + 16.0,
+                xml(&tick_label(t, xstep))
+            );
+        }
+        for &t in &self.yt {
+            let _ = writeln!(
+                out,
+                "<text x=\"{:.1}\" y=\"{:.2}\" text-anchor=\"end\">{}</text>",
+                x0 - 6.0,
+                self.sy(t) + 4.0,
+                xml(&tick_label(t, ystep))
+            );
+        }
+        out.push_str("</g>\n");
+    }
+}
+
+/// Series `k`'s shaded band, one polygon per run of finite points.
+fn draw_band(out: &mut String, plot: &Plot, s: &Series, k: usize) {
+    let Some((lo, hi)) = &s.band else { return };
+    let mut run: Vec<(f64, f64, f64)> = Vec::new();
+    let mut polys = Vec::new();
+    for ((&x, &l), &u) in s.x.iter().zip(lo).zip(hi) {
+        if finite((x, l)) && finite((x, u)) {
+            run.push((plot.sx(x), plot.sy(l), plot.sy(u)));
+        } else if !run.is_empty() {
+            polys.push(std::mem::take(&mut run));
+        }
+    }
+    polys.push(run);
+    for p in polys.iter().filter(|p| p.len() >= 2) {
+        let _ = write!(
+            out,
+            "<polygon class=\"band\" fill=\"{}\" fill-opacity=\"0.2\" points=\"",
+            series_colour(k)
+        );
+        for &(x, _, u) in p.iter() {
+            let _ = write!(out, "{x:.2},{u:.2} ");
+        }
+        for &(x, l, _) in p.iter().rev() {
+            let _ = write!(out, "{x:.2},{l:.2} ");
+        }
+        out.push_str("\"/>\n");
+    }
+}
+
+/// Series `k`'s line, broken at non-finite points; isolated points are dots.
+fn draw_line(out: &mut String, plot: &Plot, s: &Series, k: usize) {
+    let pts =
+        s.x.iter()
+            .zip(&s.y)
+            .map(|(&x, &y)| finite((x, y)).then(|| (plot.sx(x), plot.sy(y))));
+    let (d, singles) = path_runs(pts);
+    if !d.is_empty() {
+        let _ = writeln!(
+            out,
+            "<path class=\"line\" d=\"{d}\" fill=\"none\" stroke=\"{}\" stroke-width=\"1.8\"{}/>",
+            series_colour(k),
+            series_dash(k)
+        );
+    }
+    for (x, y) in singles {
+        let _ = writeln!(
+            out,
+            "<circle class=\"point\" cx=\"{x:.2}\" cy=\"{y:.2}\" r=\"2.5\" fill=\"{}\"/>",
+            series_colour(k)
+        );
     }
 }
 
