@@ -15,9 +15,9 @@
 //!   episodes (§4.3).
 //!
 //! An output format: it depends on `env` and `trace`, never the reverse. Every function
-//! accepts any data without panicking: NaN and infinite values are left out
-//! of lines (they break a line into pieces), empty series draw nothing, and an empty chart
-//! draws its axes over [0, 1].
+//! accepts any data without panicking: NaN and infinite values are left out of lines (they
+//! break a line into pieces), empty series draw nothing, and an empty chart draws its axes over
+//! [0, 1].
 
 use crate::env::{CommGraph, Connectivity, Coverage};
 use crate::error::{Error, Result};

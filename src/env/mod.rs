@@ -16,30 +16,12 @@
 //! | `reward.rs` | individual, group and energy terms of the reward (§3.1.3, §4.3) |
 //! | `observation.rs` | the observation of each agent (§3.1.2, SPEC 1.5) |
 //! | `scenario.rs` | [`Scenario`]: reset, step (integrate, shield, cover, reward) and metrics |
-//! | `grid.rs` | [`Grid`]: radius queries in O(points nearby) |
+//! | `grid.rs` | a uniform grid: radius queries in O(points nearby) |
 //!
 //! [`CommGraph::of`] and [`Coverage::of`] compute the graph and the coverage of any set of
 //! positions, so that output formats (e.g. the scenes of `render`) take the physics from here.
 //! All arithmetic is plain scalar IEEE f64, so an episode is fully determined by its initial
 //! state and its actions (SPEC 4). This module depends only on `rng`, `error` and `names`.
-//!
-//! ```
-//! use sbppo::env::{EnvConfig, Scenario};
-//! use sbppo::policy::{Hover, Policy};
-//! use sbppo::rng::{Stream, stream};
-//!
-//! let cfg = EnvConfig::default();
-//! let mut sc = Scenario::new(cfg.clone(), stream(7, Stream::Scenario(0)))?;
-//! sc.reset()?;
-//! let (mut obs, mut actions) = (vec![0.0f32; cfg.n_uavs * cfg.obs_dim()], vec![0; cfg.n_uavs]);
-//! let mut rewards = vec![0.0; cfg.n_uavs];
-//! sc.write_observations(&mut obs);
-//! Hover.act(&sc, &obs, &mut actions);
-//! let info = sc.step(&actions, &mut rewards)?;
-//! assert!(info.connected && sc.graph().is_connected());
-//! assert_eq!(info.covered, sc.coverage().covered());
-//! # Ok::<(), sbppo::Error>(())
-//! ```
 
 mod comm_graph;
 mod config;
@@ -59,7 +41,7 @@ pub use config::{
     Connectivity, EnvConfig, GroupReward, IndividualReward, POSITION_BITS, TerminalLayout,
 };
 pub use coverage::Coverage;
-pub use grid::Grid;
+use grid::Grid;
 pub use scenario::{EpisodeMetrics, Scenario, StepInfo};
 pub use vec_env::{VecEnv, VecStep};
 

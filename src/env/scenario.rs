@@ -57,7 +57,30 @@ struct Accumulator {
 /// the adjacency, [`CommGraph::write_adjacency`] of [`Scenario::graph`]) with
 /// [`Scenario::step`] until [`StepInfo::truncated`]. Every buffer is sized at construction:
 /// a step allocates only when a neighbour or coverage list outgrows its largest size so far.
-/// See the [module docs](super) for an example.
+///
+/// ```
+/// use sbppo::env::{EnvConfig, Scenario};
+/// use sbppo::policy::{Policy, Random};
+/// use sbppo::rng::{Stream, stream};
+///
+/// let cfg = EnvConfig::default();
+/// let mut sc = Scenario::new(cfg.clone(), stream(7, Stream::Scenario(0)))?;
+/// sc.reset()?;
+/// let (n, mut policy) = (cfg.n_uavs, Random::new(7));
+/// let (mut obs, mut actions, mut rewards) = (vec![0.0; n * cfg.obs_dim()], vec![0; n], vec![0.0; n]);
+/// loop {
+///     sc.write_observations(&mut obs);
+///     policy.act(&sc, &obs, &mut actions);
+///     let info = sc.step(&actions, &mut rewards)?;
+///     assert_eq!(info.connected, sc.graph().is_connected());
+///     if info.truncated {
+///         break;
+///     }
+/// }
+/// assert_eq!(sc.steps(), cfg.episode_length);
+/// assert!(sc.episode_metrics().coverage > 0.0);
+/// # Ok::<(), sbppo::Error>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct Scenario {
     cfg: EnvConfig,

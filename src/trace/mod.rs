@@ -10,6 +10,11 @@
 //! (SPEC 4: the environment is plain scalar IEEE arithmetic) and compares every recorded value
 //! bit for bit.
 //!
+//! An output format: it depends on `env` (and `policy`, to record), never the reverse. The
+//! header lines are derived from [`TraceMeta`] and [`EnvConfig`] by serde (`header.rs`), so a
+//! new config field needs no edit here; `read.rs` parses the table, naming the line of every
+//! problem.
+//!
 //! # File layout (version 1)
 //!
 //! ```text
