@@ -250,8 +250,8 @@ trait Source {
 /// One `# key=value` line of a trace file.
 #[derive(Debug, Clone)]
 pub(super) struct Entry {
-    pub key: String,
-    pub value: String,
+    key: String,
+    value: String,
     pub line: usize,
     used: bool,
 }
