@@ -341,6 +341,7 @@ fn rollout(args: RolloutArgs) -> Result<()> {
     let meta = TraceMeta {
         policy: name.clone(),
         seed: args.seed,
+        scenario: 0,
         episode: 0,
     };
     // Both hooks touch the recorder: the first creates it, the second fills it.

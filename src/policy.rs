@@ -86,6 +86,8 @@ pub struct StepView<'a> {
     pub episode: usize,
     /// The scenario after the step.
     pub scenario: &'a Scenario,
+    /// The observations the actions were chosen from (the state before the step).
+    pub observations: &'a [f32],
     /// The actions taken.
     pub actions: &'a [usize],
     /// The rewards received.
@@ -120,6 +122,7 @@ pub fn evaluate(
             on_step(StepView {
                 episode,
                 scenario: &sc,
+                observations: &obs,
                 actions: &actions,
                 rewards: &rewards,
                 info: &info,

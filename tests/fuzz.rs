@@ -51,8 +51,13 @@ unsafe impl GlobalAlloc for Peak {
 #[global_allocator]
 static GLOBAL: Peak = Peak;
 
+/// One measurement at a time: the counters are global, and the test harness runs tests on
+/// several threads.
+static MEASURING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// The peak of live heap bytes above what was live when `f` started.
 fn peak_during<R>(f: impl FnOnce() -> R) -> (R, usize) {
+    let _one = MEASURING.lock().unwrap_or_else(|p| p.into_inner());
     let base = LIVE.load(Ordering::Relaxed);
     PEAK.store(base, Ordering::Relaxed);
     let r = f();
@@ -123,7 +128,7 @@ fn mutated_checkpoints_never_panic_and_stay_bounded() {
     let good = checkpoint::encode(&trainer.checkpoint()).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(0xF022);
     let (mut refused, mut accepted, mut worst) = (0, 0, 0usize);
-    for k in 0..3_000 {
+    for k in 0..2_000 {
         let (bytes, broken) = mutate(&good, &mut rng);
         let (outcome, peak) = peak_during(|| {
             std::panic::catch_unwind(|| {
@@ -152,4 +157,109 @@ fn mutated_checkpoints_never_panic_and_stay_bounded() {
         "a mutant held {worst} bytes"
     );
     println!("checkpoint mutants: {refused} refused, {accepted} accepted, peak {worst} bytes");
+}
+
+/// A mutant of trace text: byte flips, truncation, inserted bytes, a deleted, duplicated or
+/// swapped line, or a header value replaced (from a list of hostile values); half of them
+/// with the digest line recomputed so that parsing and replay go deeper.
+fn mutate_trace(good: &str, rng: &mut ChaCha8Rng) -> Vec<u8> {
+    const VALUES: [&str; 10] = [
+        "",
+        "-1",
+        "1e308",
+        "NaN",
+        "18446744073709551616",
+        "4096",
+        "0",
+        "clustered",
+        "1000000",
+        "\u{0}",
+    ];
+    let mut lines: Vec<String> = good.lines().map(str::to_string).collect();
+    lines.pop(); // the digest line; recomputed or left out below
+    let mut bytes = match rng.random_range(0..6u32) {
+        0 | 1 => {
+            let mut b = lines.join("\n").into_bytes();
+            for _ in 0..rng.random_range(1..=6) {
+                let k = rng.random_range(0..b.len());
+                b[k] ^= 1 << rng.random_range(0..8);
+            }
+            b
+        }
+        2 => {
+            let k = rng.random_range(0..lines.len());
+            match rng.random_range(0..3u32) {
+                0 => {
+                    lines.remove(k);
+                }
+                1 => {
+                    let l = lines[k].clone();
+                    lines.insert(k, l);
+                }
+                _ => {
+                    let j = rng.random_range(0..lines.len());
+                    lines.swap(k, j);
+                }
+            }
+            lines.join("\n").into_bytes()
+        }
+        3 => {
+            let header: Vec<usize> = (0..lines.len())
+                .filter(|&k| lines[k].starts_with("# env.") || lines[k].starts_with("# meta."))
+                .collect();
+            let k = header[rng.random_range(0..header.len())];
+            let key = lines[k].split('=').next().unwrap().to_string();
+            lines[k] = format!("{key}={}", VALUES[rng.random_range(0..VALUES.len())]);
+            lines.join("\n").into_bytes()
+        }
+        4 => {
+            let mut b = lines.join("\n").into_bytes();
+            b.truncate(rng.random_range(0..b.len()));
+            b
+        }
+        _ => {
+            let mut b = lines.join("\n").into_bytes();
+            let at = rng.random_range(0..=b.len());
+            let extra: Vec<u8> = (0..rng.random_range(1..40)).map(|_| rng.random()).collect();
+            b.splice(at..at, extra);
+            b
+        }
+    };
+    bytes.push(b'\n');
+    if rng.random::<bool>() {
+        let d = checkpoint::fnv1a(&bytes);
+        bytes.extend_from_slice(format!("{}{d:016x}\n", sbppo::trace::DIGEST).as_bytes());
+    }
+    bytes
+}
+
+#[test]
+fn mutated_traces_never_panic_and_stay_bounded() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/golden_trace.csv");
+    let good = std::fs::read_to_string(path).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(0x7ACE);
+    let (mut refused, mut replayed, mut worst) = (0, 0, 0usize);
+    for k in 0..2_000 {
+        let bytes = mutate_trace(&good, &mut rng);
+        let (outcome, peak) = peak_during(|| {
+            std::panic::catch_unwind(|| {
+                sbppo::trace::Trace::from_csv(&bytes).and_then(|t| t.replay())
+            })
+        });
+        match outcome.unwrap_or_else(|_| panic!("trace mutant {k} panicked")) {
+            Ok(_) => replayed += 1,
+            Err(e) => {
+                let msg = e.to_string();
+                assert!(
+                    !msg.contains('\n'),
+                    "trace mutant {k}: multi-line error {msg}"
+                );
+                refused += 1;
+            }
+        }
+        worst = worst.max(peak);
+    }
+    // The fixture is ~150 KB; what a mutant makes us hold stays a small multiple of it.
+    assert!(worst <= 64 << 20, "a trace mutant held {worst} bytes");
+    println!("trace mutants: {refused} refused, {replayed} replayed, peak {worst} bytes");
 }

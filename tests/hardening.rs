@@ -425,3 +425,94 @@ fn a_crafted_config_that_implies_huge_buffers_is_refused_in_one_line() {
         assert!(err.contains("rollout buffer"), "{err}");
     }
 }
+
+/// The golden fixture with `edit` applied to its text, re-read and replayed; with `fix` the
+/// digest line is recomputed, as a deliberate tamperer would.
+fn tampered(edit: impl Fn(&str) -> String, fix: bool) -> sbppo::Result<sbppo::trace::ReplayReport> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/golden_trace.csv");
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut t = edit(&text);
+    assert_ne!(t, text, "the edit changed nothing");
+    if fix {
+        let body_end = t.trim_end().rfind('\n').unwrap() + 1;
+        let body = t[..body_end].to_string();
+        t = format!(
+            "{body}{}{:016x}\n",
+            sbppo::trace::DIGEST,
+            checkpoint::fnv1a(body.as_bytes())
+        );
+    }
+    sbppo::trace::Trace::from_csv(t.as_bytes()).and_then(|t| t.replay())
+}
+
+#[test]
+fn replay_refuses_every_tampering_and_names_the_value() {
+    let header = |key: &'static str, value: &'static str| {
+        move |t: &str| {
+            t.lines()
+                .map(|l| match l.strip_prefix(&format!("# {key}=")) {
+                    Some(_) => format!("# {key}={value}\n"),
+                    None => format!("{l}\n"),
+                })
+                .collect::<String>()
+        }
+    };
+    // A terminal moved by a hair (terminal 7 lies in a corner no UAV of the fixture reaches).
+    let moved = |t: &str| {
+        t.replacen(
+            "terminal,0,7,,190.37634152974442",
+            "terminal,0,7,,190.375",
+            1,
+        )
+    };
+    let cases: Vec<(&str, Box<dyn Fn(&str) -> String>, &str)> = vec![
+        (
+            "moved terminal",
+            Box::new(moved),
+            "terminal 7 x is 190.375 in the trace",
+        ),
+        (
+            "meta.seed",
+            Box::new(header("meta.seed", "8")),
+            "re-derived from seed 8",
+        ),
+        (
+            "env.min_separation",
+            Box::new(header("env.min_separation", "5")),
+            "step 0",
+        ),
+        (
+            "env.sensed_terminals",
+            Box::new(header("env.sensed_terminals", "11")),
+            "observations' digest",
+        ),
+        (
+            "env.uav_slots",
+            Box::new(header("env.uav_slots", "8")),
+            "observations' digest",
+        ),
+        (
+            "env.scenarios",
+            Box::new(header("env.scenarios", "6")),
+            "edited after it was written",
+        ),
+    ];
+    for (what, edit, needle) in &cases {
+        for fix in [false, true] {
+            let result = tampered(edit, fix);
+            // With the digest recomputed, an edit that changes nothing in the episode (the
+            // number of parallel scenarios of a training run) is the one thing left
+            // undetectable: the episode does follow from the edited header too.
+            if fix && *what == "env.scenarios" {
+                assert!(result.is_ok());
+                continue;
+            }
+            let e = result.unwrap_err();
+            let msg = e.to_string();
+            assert!(
+                matches!(e, Error::ReplayMismatch { .. }) && msg.contains(needle),
+                "{what} (digest fixed: {fix}): {msg}"
+            );
+        }
+    }
+}

@@ -105,6 +105,7 @@ fn random_policy_trace_round_trips_and_replays() {
     let meta = TraceMeta {
         policy: "random".into(),
         seed: 11,
+        scenario: 0,
         episode: 1,
     };
     let metrics = evaluate(
@@ -140,7 +141,8 @@ fn random_policy_trace_round_trips_and_replays() {
     );
     let report = back.replay().unwrap();
     assert_eq!(report.steps, 100);
-    assert_eq!(report.values, 100 * (10 * 6 + 4));
+    // Start: 2 per terminal and 4 per UAV; per step: the observation digest, 6 per UAV, 4.
+    assert_eq!(report.values, 2 * 120 + 4 * 10 + 100 * (1 + 10 * 6 + 4));
     assert_eq!(report.metrics, metrics[1]);
     assert!(!report.to_string().contains('\n'));
     // The convenience function records the same episode.
@@ -165,6 +167,7 @@ fn recorder_ignores_other_episodes() {
                 *recorder.borrow_mut() = Some(Recorder::new(
                     sc,
                     TraceMeta {
+                        seed: 3,
                         episode: 0,
                         ..TraceMeta::default()
                     },
@@ -263,13 +266,14 @@ fn golden_trace_matches_fixture_and_replays() {
         TraceMeta {
             policy: "scripted".into(),
             seed: 7,
+            scenario: 0,
             episode: 0
         }
     );
     assert_eq!(t.steps[0].actions, vec![3, 8, 13, 1, 6, 11, 16, 4, 9, 14]);
     let report = t.replay().unwrap();
     assert_eq!(report.steps, 100);
-    assert_eq!(report.values, 6400);
+    assert_eq!(report.values, 2 * 120 + 4 * 10 + 100 * (1 + 10 * 6 + 4));
 }
 
 #[test]
@@ -287,7 +291,7 @@ fn empty_and_foreign_files_are_named() {
     assert!(e.contains("empty file") && e.contains("empty.csv"), "{e}");
     assert!(parse_err("\n \n").contains("empty file"));
     assert!(parse_err("kind,step\nuav,1\n").contains("not an sbppo trace"));
-    assert!(parse_err("# sbppo-trace v2\n").contains("unsupported trace version \"v2\""));
+    assert!(parse_err("# sbppo-trace v1\n").contains("unsupported trace version \"v1\""));
     assert!(parse_err(&format!("{MAGIC}\n")).contains("truncated file"));
 }
 

@@ -100,7 +100,7 @@
 //!
 //! let cfg = EnvConfig { episode_length: 10, ..EnvConfig::default() };
 //! let rec: RefCell<Option<Recorder>> = RefCell::new(None);
-//! let meta = TraceMeta { policy: "hover".into(), seed: 7, episode: 0 };
+//! let meta = TraceMeta { policy: "hover".into(), seed: 7, scenario: 0, episode: 0 };
 //! evaluate(&cfg, 7, 1, &mut Hover,
 //!     |_, sc| *rec.borrow_mut() = Some(Recorder::new(sc, meta.clone())),
 //!     |view| {
@@ -124,12 +124,16 @@ use std::cell::RefCell;
 use std::fmt::{Display, Write as _};
 use std::path::Path;
 
-/// The first line of every trace file: magic and format version.
-pub const MAGIC: &str = "# sbppo-trace v1";
+/// The first line of every trace file: magic and format version (2: the start is re-derived
+/// from `meta.seed`, `meta.scenario` and `meta.episode`, steps carry an observation digest, and
+/// the last line is the file's digest).
+pub const MAGIC: &str = "# sbppo-trace v2";
 
 /// The column header row of the table.
-pub const COLUMNS: &str =
-    "kind,step,id,action,x,y,vx,vy,reward,energy,coverage,covered,connected,interventions";
+pub const COLUMNS: &str = "kind,step,id,action,x,y,vx,vy,reward,energy,coverage,covered,connected,interventions,observations";
+
+/// The start of the last line: the FNV-1a digest (16 hex digits) of every byte before it.
+pub const DIGEST: &str = "# digest=";
 
 /// Largest trace file [`Trace::read_csv`] reads (512 MiB).
 pub const MAX_TRACE_BYTES: u64 = 512 << 20;
@@ -142,15 +146,43 @@ const ENV: &str = "env";
 mod header;
 mod read;
 
-/// Where a trace comes from: written into the header, not used by the replay.
+/// Where a trace comes from. The replay re-derives the episode's start from it: the placement
+/// after `episode + 1` resets of stream `Scenario(scenario)` of `seed`.
 #[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct TraceMeta {
     /// The policy's name (e.g. `random`, `heuristic`, a checkpoint path).
     pub policy: String,
-    /// The evaluation seed (placements come from its stream `Scenario(0)`).
+    /// The seed whose scenario stream placed the episode.
     pub seed: u64,
-    /// The episode's index within the evaluation, from 0.
+    /// Which scenario stream of the seed (0 for [`evaluate`]; `k` for scenario `k` of a
+    /// [`crate::env::VecEnv`]).
+    pub scenario: u32,
+    /// The episode's index in that stream, from 0.
     pub episode: usize,
+}
+
+/// The largest `meta.episode` a trace may claim (the replay re-derives the start by that many
+/// resets).
+pub const MAX_EPISODE: usize = 1_000_000;
+
+/// The digest of a set of observations: FNV-1a of their f32 values' little-endian bytes.
+pub fn observation_digest(obs: &[f32]) -> u64 {
+    obs.iter().fold(crate::checkpoint::FNV_BASIS, |h, x| {
+        crate::checkpoint::fnv1a_extend(h, &x.to_le_bytes())
+    })
+}
+
+/// What the file a trace was read from says about its own integrity.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FileDigest {
+    /// Recorded in memory, not read from a file.
+    Recorded,
+    /// The file's last line holds the digest of everything before it, and it matches.
+    Matches,
+    /// The file has no digest line.
+    Missing,
+    /// The digest line does not match the content: the file was edited after it was written.
+    Differs,
 }
 
 /// Everything recorded about one step (1-based step t: the state after the t-th action).
@@ -174,10 +206,13 @@ pub struct TraceStep {
     pub connected: bool,
     /// Moves undone by the shield at this step.
     pub interventions: usize,
+    /// [`observation_digest`] of every UAV's observation the actions were chosen from.
+    pub observations: u64,
 }
 
-/// One recorded episode of one scenario.
-#[derive(Debug, Clone, PartialEq)]
+/// One recorded episode of one scenario. Two traces are equal when their content is, wherever
+/// they come from (`file_digest` aside).
+#[derive(Debug, Clone)]
 pub struct Trace {
     /// The scenario's configuration.
     pub config: EnvConfig,
@@ -191,6 +226,19 @@ pub struct Trace {
     pub initial_velocities: Vec<[f64; 2]>,
     /// The steps, `steps[t - 1]` being step t; a complete trace has `episode_length` of them.
     pub steps: Vec<TraceStep>,
+    /// Whether the file it was read from is as written.
+    pub file_digest: FileDigest,
+}
+
+impl PartialEq for Trace {
+    fn eq(&self, o: &Self) -> bool {
+        self.config == o.config
+            && self.meta == o.meta
+            && self.terminals == o.terminals
+            && self.initial_positions == o.initial_positions
+            && self.initial_velocities == o.initial_velocities
+            && self.steps == o.steps
+    }
 }
 
 /// What a successful [`Trace::replay`] checked.
@@ -198,7 +246,9 @@ pub struct Trace {
 pub struct ReplayReport {
     /// Steps re-simulated.
     pub steps: usize,
-    /// Recorded values found bit-identical to the re-simulation (6 per UAV and 4 per step).
+    /// Recorded values found bit-identical to the re-derivation and re-simulation: 2 per
+    /// terminal and 4 per UAV at the start, then per step the observation digest, 6 per UAV
+    /// and 4 swarm values.
     pub values: usize,
     /// The re-simulated episode's metrics.
     pub metrics: EpisodeMetrics,
@@ -241,6 +291,7 @@ impl Recorder {
                 initial_positions: scenario.positions().to_vec(),
                 initial_velocities: scenario.velocities().to_vec(),
                 steps: Vec::with_capacity(scenario.config().episode_length),
+                file_digest: FileDigest::Recorded,
             },
         }
     }
@@ -261,6 +312,7 @@ impl Recorder {
             covered: view.info.covered,
             connected: view.info.connected,
             interventions: view.info.interventions,
+            observations: observation_digest(view.observations),
         });
     }
 
@@ -288,6 +340,7 @@ pub fn record_episode(
     let meta = TraceMeta {
         policy: policy_name.to_string(),
         seed,
+        scenario: 0,
         episode,
     };
     evaluate(
@@ -352,6 +405,12 @@ impl Trace {
         let c = &self.config;
         c.validate()
             .map_err(|e| trace_err(format!("config: {e}")))?;
+        if self.meta.episode > MAX_EPISODE {
+            return Err(trace_err(format!(
+                "meta.episode {} is beyond {MAX_EPISODE}",
+                self.meta.episode
+            )));
+        }
         let (n, m, map) = (c.n_uavs, c.n_terminals, c.map_size);
         if self.terminals.len() != m {
             return Err(trace_err(format!(
@@ -423,7 +482,7 @@ impl Trace {
         s.push_str(COLUMNS);
         s.push('\n');
         for (k, p) in self.terminals.iter().enumerate() {
-            let _ = writeln!(s, "terminal,0,{k},,{},{},,,,,,,,", p[0], p[1]);
+            let _ = writeln!(s, "terminal,0,{k},,{},{},,,,,,,,,", p[0], p[1]);
         }
         for (i, (p, v)) in self
             .initial_positions
@@ -431,27 +490,29 @@ impl Trace {
             .zip(&self.initial_velocities)
             .enumerate()
         {
-            let _ = writeln!(s, "uav,0,{i},,{},{},{},{},,,,,,", p[0], p[1], v[0], v[1]);
+            let _ = writeln!(s, "uav,0,{i},,{},{},{},{},,,,,,,", p[0], p[1], v[0], v[1]);
         }
         for (k, st) in self.steps.iter().enumerate() {
             let t = k + 1;
             let _ = writeln!(
                 s,
-                "step,{t},,,,,,,,,{},{},{},{}",
+                "step,{t},,,,,,,,,{},{},{},{},{:016x}",
                 st.coverage,
                 st.covered,
                 u8::from(st.connected),
-                st.interventions
+                st.interventions,
+                st.observations
             );
             for i in 0..n {
                 let (p, v) = (st.positions[i], st.velocities[i]);
                 let _ = writeln!(
                     s,
-                    "uav,{t},{i},{},{},{},{},{},{},{},,,,",
+                    "uav,{t},{i},{},{},{},{},{},{},{},,,,,",
                     st.actions[i], p[0], p[1], v[0], v[1], st.rewards[i], st.energy[i]
                 );
             }
         }
+        let _ = writeln!(s, "{DIGEST}{:016x}", crate::checkpoint::fnv1a(s.as_bytes()));
         Ok(s)
     }
 
@@ -474,28 +535,80 @@ impl Trace {
         read::parse(bytes).map_err(trace_err)
     }
 
-    /// Re-simulates the episode from the recorded initial state and actions and compares every
-    /// recorded value bit for bit. The first difference is an [`Error::ReplayMismatch`] naming
-    /// the step and the value; an invalid trace is an [`Error::Trace`].
+    /// Re-derives the episode's start from the recorded seed, scenario stream, episode and
+    /// config, re-simulates every recorded action, and compares every recorded value bit for
+    /// bit: terminals and the initial UAV state, then per step the observations the actions
+    /// were chosen from (their digest), the state, rewards and swarm values; last, that the
+    /// file is as it was written (its digest line), which catches edits of header values that
+    /// do not change the episode. So a trace that replays follows from (seed, config, actions)
+    /// alone. The first difference is an [`Error::ReplayMismatch`] naming the step (0: the
+    /// start) and the value; an invalid trace is an [`Error::Trace`].
     pub fn replay(&self) -> Result<ReplayReport> {
         self.validate()?;
         let cfg = &self.config;
+        let m = &self.meta;
         let mut sc = Scenario::new(
             cfg.clone(),
-            rng::stream(self.meta.seed, Stream::Scenario(0)),
+            rng::stream(m.seed, Stream::Scenario(m.scenario)),
         )?;
-        sc.reset_to(
-            &self.terminals,
-            &self.initial_positions,
-            &self.initial_velocities,
-        )?;
-        let mut rewards = vec![0.0; cfg.n_uavs];
+        for _ in 0..=m.episode {
+            sc.reset()?;
+        }
+        let start = |what: String| Error::ReplayMismatch { step: 0, what };
+        let from = format!(
+            "re-derived from seed {}, scenario {}, episode {}",
+            m.seed, m.scenario, m.episode
+        );
         let mut values = 0;
+        for (name, recorded, derived) in [
+            ("terminal", &self.terminals, sc.terminals()),
+            ("uav position", &self.initial_positions, sc.positions()),
+            ("uav velocity", &self.initial_velocities, sc.velocities()),
+        ] {
+            for (k, (a, b)) in recorded.iter().zip(derived).enumerate() {
+                for axis in 0..2 {
+                    if a[axis].to_bits() != b[axis].to_bits() {
+                        return Err(start(format!(
+                            "{name} {k} {} is {} in the trace, {} {from}",
+                            ["x", "y"][axis],
+                            a[axis],
+                            b[axis]
+                        )));
+                    }
+                }
+                values += 2;
+            }
+        }
+        let mut rewards = vec![0.0; cfg.n_uavs];
+        let mut obs = vec![0.0f32; cfg.n_uavs * cfg.obs_dim()];
         for (k, st) in self.steps.iter().enumerate() {
+            sc.write_observations(&mut obs);
+            let digest = observation_digest(&obs);
+            if digest != st.observations {
+                return Err(Error::ReplayMismatch {
+                    step: k + 1,
+                    what: format!(
+                        "the observations' digest is {:016x} in the trace, {digest:016x} re-simulated",
+                        st.observations
+                    ),
+                });
+            }
             let info = sc.step(&st.actions, &mut rewards)?;
-            values += st
+            values += 1 + st
                 .compare(&sc, &rewards, &info)
                 .map_err(|what| Error::ReplayMismatch { step: k + 1, what })?;
+        }
+        let edited = match self.file_digest {
+            FileDigest::Recorded | FileDigest::Matches => None,
+            FileDigest::Missing => {
+                Some("the file has no digest line, so its header cannot be checked")
+            }
+            FileDigest::Differs => Some(
+                "the episode replays, but the file differs from its digest line: it was edited after it was written",
+            ),
+        };
+        if let Some(what) = edited {
+            return Err(start(what.into()));
         }
         Ok(ReplayReport {
             steps: self.steps.len(),

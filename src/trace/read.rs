@@ -1,8 +1,11 @@
-//! Reading version-1 trace CSV (see the module docs of [`crate::trace`]): the header (through
+//! Reading version-2 trace CSV (see the module docs of [`crate::trace`]): the header (through
 //! [`Header`]), the rows, and the checks that name every problem with its line.
 
 use super::header::{Header, keys};
-use super::{COLUMNS, ENV, MAGIC, META, Trace, TraceMeta, TraceStep, check_swarm, off_map, show};
+use super::{
+    COLUMNS, DIGEST, ENV, FileDigest, MAGIC, META, Trace, TraceMeta, TraceStep, check_swarm,
+    off_map, show,
+};
 use crate::env::{EnvConfig, N_ACTIONS};
 use crate::error::Error;
 
@@ -31,6 +34,7 @@ const C_COVERAGE: usize = 10;
 const C_COVERED: usize = 11;
 const C_CONNECTED: usize = 12;
 const C_INTERVENTIONS: usize = 13;
+const C_OBSERVATIONS: usize = 14;
 
 fn column(c: usize) -> &'static str {
     COLUMNS.split(',').nth(c).unwrap_or("?")
@@ -42,6 +46,7 @@ pub(super) fn parse(bytes: &[u8]) -> Parse<Trace> {
     let complete = text.rfind('\n').map_or("", |p| &text[..=p]);
     let n_complete = complete.bytes().filter(|&b| b == b'\n').count();
     let cut = (!text[complete.len()..].trim().is_empty()).then_some(n_complete + 1);
+    let file_digest = file_digest(complete);
     let mut lines = complete
         .lines()
         .enumerate()
@@ -75,7 +80,28 @@ pub(super) fn parse(bytes: &[u8]) -> Parse<Trace> {
         .map(|(no, l)| parse_row(l, no, &config, &layout))
         .collect::<Parse<Vec<Row>>>()?;
     rows.sort_by_key(|r| r.ord);
-    assemble(config, meta, &layout, &rows, cut)
+    let mut trace = assemble(config, meta, &layout, &rows, cut)?;
+    trace.file_digest = file_digest;
+    Ok(trace)
+}
+
+/// Checks the last line of `complete` (the text up to its last line end) against the digest of
+/// every byte before it.
+fn file_digest(complete: &str) -> FileDigest {
+    let body = complete.strip_suffix('\n').unwrap_or(complete);
+    let start = body.rfind('\n').map_or(0, |p| p + 1);
+    let digest = body[start..]
+        .trim_end_matches('\r')
+        .strip_prefix(DIGEST)
+        .filter(|h| h.len() == 16)
+        .and_then(|h| u64::from_str_radix(h, 16).ok());
+    match digest {
+        None => FileDigest::Missing,
+        Some(d) if d == crate::checkpoint::fnv1a(&complete.as_bytes()[..start]) => {
+            FileDigest::Matches
+        }
+        Some(_) => FileDigest::Differs,
+    }
 }
 
 /// The text of a trace file: without a byte-order mark, starting with the magic line, UTF-8.
@@ -89,8 +115,9 @@ fn decode(bytes: &[u8]) -> Parse<&str> {
     if first != MAGIC.as_bytes() {
         if let Some(v) = first.strip_prefix(b"# sbppo-trace ") {
             return Err(format!(
-                "unsupported trace version {} (this build reads v1)",
-                show(&String::from_utf8_lossy(v))
+                "unsupported trace version {} (this build reads {})",
+                show(&String::from_utf8_lossy(v)),
+                MAGIC.trim_start_matches("# sbppo-trace ")
             ));
         }
         return Err(format!(
@@ -148,7 +175,7 @@ enum Data {
     Terminal([f64; 2]),
     Initial([f64; 4]),
     Uav(u8, [f64; 6]),
-    Step(f64, u32, bool, u32),
+    Step(f64, u32, bool, u32, u64),
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -388,7 +415,13 @@ fn step_row(c: &Cells, step: u64, cfg: &EnvConfig) -> Parse<(Slot, Data)> {
             c.no, cfg.episode_length
         ));
     }
-    c.only(&[C_COVERAGE, C_COVERED, C_CONNECTED, C_INTERVENTIONS])?;
+    c.only(&[
+        C_COVERAGE,
+        C_COVERED,
+        C_CONNECTED,
+        C_INTERVENTIONS,
+        C_OBSERVATIONS,
+    ])?;
     let coverage = c.num(C_COVERAGE)?;
     let covered = c.int(C_COVERED)? as usize;
     let connected = match c.f[C_CONNECTED] {
@@ -398,7 +431,18 @@ fn step_row(c: &Cells, step: u64, cfg: &EnvConfig) -> Parse<(Slot, Data)> {
     };
     let interventions = c.int(C_INTERVENTIONS)? as usize;
     check_swarm(cfg, coverage, covered, interventions).map_err(|e| c.err(e))?;
-    let data = Data::Step(coverage, covered as u32, connected, interventions as u32);
+    let o = c.f[C_OBSERVATIONS];
+    let observations = (o.len() == 16)
+        .then(|| u64::from_str_radix(o, 16).ok())
+        .flatten()
+        .ok_or_else(|| c.err(format!("observations {} is not 16 hex digits", show(o))))?;
+    let data = Data::Step(
+        coverage,
+        covered as u32,
+        connected,
+        interventions as u32,
+        observations,
+    );
     Ok((Slot::Step(step), data))
 }
 
@@ -418,6 +462,7 @@ fn assemble(
         initial_positions: Vec::new(),
         initial_velocities: Vec::new(),
         steps: Vec::new(),
+        file_digest: FileDigest::Missing,
         config,
     };
     let mut expected = 0u64;
@@ -466,7 +511,7 @@ fn add_row(trace: &mut Trace, data: Data, n: usize) {
             trace.initial_positions.push([x, y]);
             trace.initial_velocities.push([vx, vy]);
         }
-        Data::Step(coverage, covered, connected, interventions) => {
+        Data::Step(coverage, covered, connected, interventions, observations) => {
             trace.steps.push(TraceStep {
                 actions: Vec::with_capacity(n),
                 positions: Vec::with_capacity(n),
@@ -477,6 +522,7 @@ fn add_row(trace: &mut Trace, data: Data, n: usize) {
                 covered: covered as usize,
                 connected,
                 interventions: interventions as usize,
+                observations,
             });
         }
         Data::Uav(a, [x, y, vx, vy, reward, energy]) => {
