@@ -465,7 +465,8 @@ fn replay_refuses_every_tampering_and_names_the_value() {
             1,
         )
     };
-    let cases: Vec<(&str, Box<dyn Fn(&str) -> String>, &str)> = vec![
+    type Edit = Box<dyn Fn(&str) -> String>;
+    let cases: Vec<(&str, Edit, &str)> = vec![
         (
             "moved terminal",
             Box::new(moved),

@@ -569,9 +569,10 @@ mod tests {
     }
 
     #[test]
-    fn columns_are_fourteen() {
-        assert_eq!(N_COLS, 14);
+    fn columns_are_fifteen() {
+        assert_eq!(N_COLS, 15);
         assert_eq!(column(C_INTERVENTIONS), "interventions");
+        assert_eq!(column(C_OBSERVATIONS), "observations");
         assert_eq!(column(C_ACTION), "action");
     }
 }
