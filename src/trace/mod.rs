@@ -6,22 +6,23 @@
 //! the full [`EnvConfig`], metadata ([`TraceMeta`]), the terminals, the initial UAV state and,
 //! per step, every action and every recorded value. [`Trace::write_csv`] writes it,
 //! [`Trace::read_csv`] reads it back (every problem is one [`Error::Trace`] line naming it), and
-//! [`Trace::replay`] re-simulates the episode from the recorded initial state and actions
-//! (SPEC 4: the environment is plain scalar IEEE arithmetic) and compares every recorded value
-//! bit for bit.
+//! [`Trace::replay`] re-derives the episode's start from its seed and config, re-simulates the
+//! recorded actions (the environment is plain scalar IEEE arithmetic) and compares every
+//! recorded value bit for bit, so a trace that replays follows from (seed, config, actions).
 //!
 //! An output format: it depends on `env` (and `policy`, to record), never the reverse. The
 //! header lines are derived from [`TraceMeta`] and [`EnvConfig`] by serde (`header.rs`), so a
 //! new config field needs no edit here; `read.rs` parses the table, naming the line of every
 //! problem.
 //!
-//! # File layout (version 1)
+//! # File layout (version 2)
 //!
 //! ```text
-//! # sbppo-trace v1
+//! # sbppo-trace v2
 //! # One episode of the sbppo multi-UAV coverage scenario. ...
 //! # meta.policy=random
 //! # meta.seed=7
+//! # meta.scenario=0
 //! # meta.episode=0
 //! # env.map_size=200
 //! # env.n_uavs=10
@@ -30,23 +31,24 @@
 //! # env.connectivity.weight=5
 //! # env.uav_slots=none
 //! # ... (every field of EnvConfig)
-//! kind,step,id,action,x,y,vx,vy,reward,energy,coverage,covered,connected,interventions
-//! terminal,0,0,,12.25,130.5,,,,,,,,
+//! kind,step,id,action,x,y,vx,vy,reward,energy,coverage,covered,connected,interventions,observations
+//! terminal,0,0,,12.25,130.5,,,,,,,,,
 //! ...
-//! uav,0,0,,101.5,88.25,0,0,,,,,,
+//! uav,0,0,,101.5,88.25,0,0,,,,,,,
 //! ...
-//! step,1,,,,,,,,,0.108,13,1,0
-//! uav,1,0,7,101.5,87.75,0,-0.5,2.1,0.625,,,,
+//! step,1,,,,,,,,,0.108,13,1,0,1f0621a8cdcfbac4
+//! uav,1,0,7,101.5,87.75,0,-0.5,2.1,0.625,,,,,
 //! ...
+//! # digest=48a562e20310f09d
 //! ```
 //!
-//! * The first line is the magic and version line `# sbppo-trace v1`.
+//! * The first line is the magic and version line `# sbppo-trace v2`.
 //! * Header lines `# key=value` follow, derived by serde from [`TraceMeta`] (`meta.policy`,
-//!   `meta.seed`, `meta.episode`) and then [`EnvConfig`] (one `env.<field>` line per field, in
+//!   `meta.seed`, `meta.scenario`, `meta.episode`) and then [`EnvConfig`] (one `env.<field>` line per field, in
 //!   declaration order): enums by name with their parameters as sub-keys
 //!   (`env.connectivity=penalty`, `env.connectivity.weight=5`), options as `none` or the value,
 //!   text escaped (`\\`, `\n`, `\r`, `\u{..}`). Other `#` lines are free comments.
-//! * Then one CSV table with a header row. Every row has the same 14 columns; a column that
+//! * Then one CSV table with a header row. Every row has the same 15 columns; a column that
 //!   does not apply to a row's kind is empty (pandas reads it as NaN):
 //!
 //! | column | meaning |
@@ -63,6 +65,10 @@
 //! | `covered` | step rows: distinct covered terminals |
 //! | `connected` | step rows: 1 if the communication graph is connected after step t, else 0 |
 //! | `interventions` | step rows: moves undone by the shield at step t (SPEC 1.4) |
+//! | `observations` | step rows: FNV-1a of every UAV's observation the step-t actions were chosen from (f32, little-endian), 16 hex digits |
+//!
+//! * The last line, `# digest=` and 16 hex digits, is the FNV-1a digest of every byte before
+//!   it: [`Trace::replay`] refuses a file edited after it was written.
 //!
 //! The writer emits the terminal rows, the step-0 uav rows, then for each step its `step` row
 //! followed by its uav rows in id order; the reader accepts the rows in any order, but every row
