@@ -13,7 +13,8 @@
 //!   of §3.2.2, losses, gradient buffers and Adam;
 //! - [`ppo`]: rollout buffer -> GAE -> losses -> two gradient branches -> routing -> Adam
 //!   (Algorithm 1), checkpoints ([`checkpoint`]) and exact resume;
-//! - [`experiment`] and [`report`]: the paper's comparison over seeds, shards and ablations.
+//! - [`experiment`] and [`report`]: the paper's comparison over seeds, shards and ablations;
+//! - [`export`]: a trained actor as a blob for the on-board runtime `sbppo-actor`.
 //!
 //! Every random stream derives from one master seed ([`rng`]); the same seed, config and
 //! binary give the same bits whatever the thread count.
@@ -23,6 +24,7 @@ pub mod checkpoint;
 pub mod env;
 pub mod error;
 pub mod experiment;
+pub mod export;
 pub mod fsutil;
 pub mod nn;
 pub mod policy;

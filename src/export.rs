@@ -1,0 +1,181 @@
+//! The actor of a trained network for on-board inference (`sbppo export`): the tensors the
+//! greedy policy needs, the encoder or graph aggregator and the actor head (no critic, no
+//! optimiser state), as an [`sbppo_actor`] blob (`actor.bin`) and its C header (`actor.h`).
+//!
+//! The blob is written and validated by `sbppo-actor` itself, so the exporter and the on-board
+//! reader cannot disagree on the format.
+
+use std::path::{Path, PathBuf};
+
+use sbppo_actor as onboard;
+use sbppo_actor::{Accel, Activation, LayerShape, ObsLayout, Spec};
+
+use crate::env::{EnvConfig, POSITION_BITS};
+use crate::error::{Error, Result};
+use crate::nn::Model;
+use crate::ppo::{Checkpoint, RunFiles};
+use crate::{checkpoint, fsutil};
+
+/// The blob's file name in an export directory.
+pub const BLOB_FILE: &str = "actor.bin";
+/// The C header's file name in an export directory.
+pub const HEADER_FILE: &str = "actor.h";
+
+/// The actor's dense layers in running order: the prefix of each `Linear` in the model's
+/// parameter table and its activation (SPEC 2: Encoder `Linear(obs,128)-tanh-Linear(128,128)-
+/// tanh`, actor head `Linear(128,128)-tanh-Linear(128,17)`). The trunk is named as
+/// `Model::new` names it: `actor` or `shared` (shared backbones), then `.agg` for the graph
+/// aggregator, then `.enc`. The first two layers are the encoder.
+fn actor_layers(model: &Model) -> [(String, Activation); 4] {
+    let arch = model.arch();
+    let owner = if arch.is_shared() { "shared" } else { "actor" };
+    let trunk = if arch.uses_graph() {
+        format!("{owner}.agg.enc")
+    } else {
+        format!("{owner}.enc")
+    };
+    [
+        (format!("{trunk}.0"), Activation::Tanh),
+        (format!("{trunk}.1"), Activation::Tanh),
+        ("actor.head.0".to_string(), Activation::Tanh),
+        ("actor.head.1".to_string(), Activation::Identity),
+    ]
+}
+
+/// The blob of the actor of `model` with parameters `params`, acting in scenario `env` (whose
+/// observation layout and action magnitudes the blob records).
+///
+/// # Errors
+/// [`Error::Checkpoint`] if the parameters do not fit the model, a tensor is missing, a value
+/// is not finite, or the model does not match the scenario's observation.
+pub fn actor_blob(model: &Model, params: &[f32], env: &EnvConfig) -> Result<Vec<u8>> {
+    let refuse = |what: String| Error::Checkpoint(format!("cannot export the actor: {what}"));
+    if params.len() != model.n_params() {
+        return Err(refuse(format!(
+            "{} parameters for a model of {}",
+            params.len(),
+            model.n_params()
+        )));
+    }
+    let layout = model.layout();
+    let mut shapes = Vec::new();
+    let mut values = Vec::new();
+    for (prefix, activation) in actor_layers(model) {
+        let tensor = |suffix: &str| {
+            layout
+                .find(&format!("{prefix}.{suffix}"))
+                .ok_or_else(|| refuse(format!("the model has no tensor {prefix}.{suffix}")))
+        };
+        let (w, b) = (tensor("weight")?, tensor("bias")?);
+        shapes.push(LayerShape {
+            inputs: w.cols,
+            outputs: w.rows,
+            activation,
+        });
+        values.extend_from_slice(&params[w.range()]);
+        values.extend_from_slice(&params[b.range()]);
+    }
+    let arch = model.arch();
+    let spec = Spec {
+        arch: onboard::Arch::from_name(arch.name())
+            .ok_or_else(|| refuse(format!("no on-board architecture `{arch}`")))?,
+        alpha: model.config().alpha,
+        obs: ObsLayout {
+            n_agents: env.n_uavs,
+            position_bits: POSITION_BITS,
+            sensed_terminals: env.sensed_terminals,
+            uav_slots: env.uav_slot_count(),
+            map_size: env.map_size,
+            v_max: env.v_max,
+            sensing_radius: env.sensing_radius,
+            comm_range: env.comm_range,
+        },
+        accel: Accel {
+            low: env.accel_low,
+            high: env.accel_high,
+        },
+        encoder_layers: 2,
+        layers: &shapes,
+    };
+    let mut blob = vec![0u8; onboard::encoded_len(&spec).map_err(|e| refuse(e.to_string()))?];
+    onboard::encode(&spec, &values, &mut blob).map_err(|e| refuse(e.to_string()))?;
+    Ok(blob)
+}
+
+/// The blob of a checkpoint's actor.
+///
+/// # Errors
+/// As [`Checkpoint::model`] and [`actor_blob`].
+pub fn checkpoint_blob(ck: &Checkpoint) -> Result<Vec<u8>> {
+    actor_blob(&ck.model()?, &ck.params, &ck.config.env)
+}
+
+/// The C header (`actor.h`) of a blob.
+///
+/// # Errors
+/// [`Error::Checkpoint`] if the blob is not valid.
+pub fn c_header(blob: &[u8]) -> Result<String> {
+    let actor = onboard::Actor::new(blob)
+        .map_err(|e| Error::Checkpoint(format!("invalid actor blob: {e}")))?;
+    let mut text = String::new();
+    onboard::write_c_header(&actor, &mut text).expect("writing to a String cannot fail");
+    Ok(text)
+}
+
+/// What [`export`] wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Exported {
+    /// The checkpoint read.
+    pub checkpoint: PathBuf,
+    /// Its architecture's name.
+    pub arch: String,
+    /// Its iteration.
+    pub iteration: u64,
+    /// The blob written.
+    pub blob: PathBuf,
+    /// The C header written.
+    pub header: PathBuf,
+    /// Bytes of the blob.
+    pub bytes: usize,
+    /// Weights and biases in the blob.
+    pub values: usize,
+    /// The blob's checksum.
+    pub checksum: u64,
+}
+
+/// Reads the checkpoint at `source` (a `checkpoint.bin`, or a run directory holding one) and
+/// writes its actor as `out/actor.bin` and `out/actor.h`, creating `out` if needed. Both files
+/// are built in memory and checked before anything is written, and each is written atomically
+/// (temp file, then rename), so a failure leaves no half-written file; the header names the
+/// blob's checksum, so a stale pair is recognisable.
+///
+/// # Errors
+/// The checkpoint's read or validation error, an export error (see [`actor_blob`]), or the I/O
+/// error of `out`.
+pub fn export(source: &Path, out: &Path) -> Result<Exported> {
+    let path = if source.is_dir() {
+        RunFiles::new(source).checkpoint()
+    } else {
+        source.to_path_buf()
+    };
+    let ck: Checkpoint = checkpoint::load(&path)?;
+    let blob = checkpoint_blob(&ck)?;
+    let header = c_header(&blob)?;
+    let actor = onboard::Actor::new(&blob)
+        .map_err(|e| Error::Checkpoint(format!("invalid actor blob: {e}")))?;
+    let (values, checksum) = (actor.header().data_len, actor.header().checksum);
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    let (blob_path, header_path) = (out.join(BLOB_FILE), out.join(HEADER_FILE));
+    fsutil::write_atomic(&blob_path, &blob)?;
+    fsutil::write_atomic(&header_path, header.as_bytes())?;
+    Ok(Exported {
+        checkpoint: path,
+        arch: ck.config.arch.to_string(),
+        iteration: ck.iteration,
+        blob: blob_path,
+        header: header_path,
+        bytes: blob.len(),
+        values,
+        checksum,
+    })
+}
