@@ -64,6 +64,15 @@ enum Command {
         #[arg(long, value_name = "T")]
         step: Option<usize>,
     },
+    /// Write a checkpoint's actor for on-board inference: DIR/actor.bin and DIR/actor.h.
+    Export {
+        /// A checkpoint file, or a run directory holding checkpoint.bin.
+        #[arg(long, value_name = "FILE|RUNDIR")]
+        checkpoint: PathBuf,
+        /// The output directory (created if needed).
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+    },
     /// Measure throughput.
     Bench {
         /// What to measure.
@@ -601,6 +610,17 @@ fn run(cli: Cli) -> Result<()> {
             let svg = render::scene_svg(&Trace::read_csv(&trace)?, step)?;
             render::write_svg(&out, &svg)?;
             println!("wrote {}", out.display());
+            Ok(())
+        }
+        Command::Export { checkpoint, out } => {
+            let e = sbppo::export::export(&checkpoint, &out)?;
+            println!("arch: {}", e.arch);
+            println!("iteration: {}", e.iteration);
+            println!("blob: {}", e.blob.display());
+            println!("header: {}", e.header.display());
+            println!("blob_bytes: {}", e.bytes);
+            println!("values: {}", e.values);
+            println!("checksum: 0x{:016x}", e.checksum);
             Ok(())
         }
         Command::Bench {

@@ -391,3 +391,69 @@ fn report_of_an_empty_or_foreign_directory_is_one_line() {
     std::fs::write(d.join("plan.csv"), "something else\n").unwrap();
     fails(&sbppo(&["report", d.to_str().unwrap()]), 1, "not a plan");
 }
+
+#[test]
+fn export_writes_the_actor_and_refuses_bad_input_whole() {
+    let d = tmp("export");
+    let run = d.join("run");
+    let r = run.to_str().unwrap();
+    stdout(&sbppo(&[
+        "train",
+        "--arch",
+        "gcn-individual",
+        "--seed",
+        "2",
+        "--iterations",
+        "1",
+        "--out",
+        r,
+    ]));
+    let out = d.join("onboard");
+    let o = out.to_str().unwrap();
+    let text = stdout(&sbppo(&["export", "--checkpoint", r, "--out", o]));
+    assert!(text.contains("arch: gcn-individual"), "{text}");
+    let blob = std::fs::read(out.join("actor.bin")).unwrap();
+    assert_eq!(value(&text, "blob_bytes"), blob.len() as f64);
+    let actor = sbppo_actor::Actor::new(&blob).unwrap();
+    let header = std::fs::read_to_string(out.join("actor.h")).unwrap();
+    let sum = format!("0x{:016x}", actor.header().checksum);
+    assert!(text.contains(&format!("checksum: {sum}")), "{text}");
+    assert!(header.contains(&format!("SBPPO_ACTOR_CHECKSUM {sum}ull")));
+    // The checkpoint file itself gives the same blob.
+    let again = d.join("again");
+    let ck = run.join("checkpoint.bin");
+    stdout(&sbppo(&[
+        "export",
+        "--checkpoint",
+        ck.to_str().unwrap(),
+        "--out",
+        again.to_str().unwrap(),
+    ]));
+    assert_eq!(std::fs::read(again.join("actor.bin")).unwrap(), blob);
+    // Bad input: one line, and neither a new directory nor a changed file.
+    let export = |from: &Path, to: &Path| {
+        sbppo(&[
+            "export",
+            "--checkpoint",
+            from.to_str().unwrap(),
+            "--out",
+            to.to_str().unwrap(),
+        ])
+    };
+    let fresh = d.join("fresh");
+    fails(&export(&d.join("nope.bin"), &fresh), 1, "nope.bin");
+    let mut flipped = std::fs::read(&ck).unwrap();
+    let mid = flipped.len() / 2;
+    flipped[mid] ^= 0x08;
+    let bad = d.join("flipped.bin");
+    std::fs::write(&bad, &flipped).unwrap();
+    fails(&export(&bad, &fresh), 1, "checksum mismatch");
+    fails(&export(&bad, &out), 1, "checksum mismatch");
+    assert!(!fresh.exists());
+    assert_eq!(std::fs::read(out.join("actor.bin")).unwrap(), blob);
+    let file = d.join("a-file");
+    std::fs::write(&file, b"keep").unwrap();
+    fails(&export(&ck, &file), 1, "a-file");
+    assert_eq!(std::fs::read(&file).unwrap(), b"keep");
+    fails(&sbppo(&["export", "--checkpoint", r]), 2, "--out");
+}
