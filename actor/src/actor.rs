@@ -169,16 +169,18 @@ impl<'a> Actor<'a> {
         self.header.accel.of(action)
     }
 
-    /// `f32` values of scratch that [`Actor::encode`] and [`Actor::act`] need.
+    /// `f32` values of scratch that [`Actor::encode`] and [`Actor::act`] need: one mixed
+    /// encoding and two layer buffers.
     pub fn scratch_len(&self) -> usize {
         self.header.hidden() + 2 * self.header.max_width()
     }
 
-    /// `f32` values of scratch that [`Actor::swarm_step`] needs: the encodings of all agents,
-    /// one mixed encoding, two layer buffers and the degrees.
+    /// `f32` values of scratch that [`Actor::swarm_step`] needs: every agent's encoding and
+    /// mixed encoding, two layer buffers per agent (the layers run on all agents at once, so
+    /// that each weight is read once per group of agents, not once per agent), the degrees.
     pub fn swarm_scratch_len(&self) -> usize {
         let h = &self.header;
-        (h.n_agents() + 1) * h.hidden() + 2 * h.max_width() + h.n_agents()
+        h.n_agents() * (2 * h.hidden() + 2 * h.max_width() + 1)
     }
 
     /// Writes the encoding `h` of one observation (the first [`Header::encoder_layers`]
@@ -282,8 +284,8 @@ impl<'a> Actor<'a> {
             check_len("adj", adj.len(), n * n)?;
         }
         let (hs, rest) = scratch.split_at_mut(n * hid);
-        let (m, rest) = rest.split_at_mut(hid);
-        let (pp, rest) = rest.split_at_mut(2 * hd.max_width());
+        let (ms, rest) = rest.split_at_mut(n * hid);
+        let (pp, rest) = rest.split_at_mut(2 * n * hd.max_width());
         let degrees = &mut rest[..n];
         if graph {
             for (i, (row, deg)) in adj.chunks_exact(n).zip(degrees.iter_mut()).enumerate() {
@@ -296,32 +298,26 @@ impl<'a> Actor<'a> {
                 *deg = row.iter().filter(|&&a| a == 1.0).count() as f32;
             }
         }
-        for (o, hi) in obs.chunks_exact(d).zip(hs.chunks_exact_mut(hid)) {
-            self.run(0..hd.encoder_layers, o, hi, pp);
-        }
-        for (i, (li, act)) in logits
-            .chunks_exact_mut(k)
-            .zip(actions.iter_mut())
-            .enumerate()
-        {
-            let own = &hs[i * hid..(i + 1) * hid];
-            if !graph {
-                *act = self.head(own, pp, li);
-                continue;
-            }
-            m.fill(0.0);
-            let di = degrees[i] as usize;
-            for (j, (hj, &a)) in hs
-                .chunks_exact(hid)
-                .zip(&adj[i * n..(i + 1) * n])
-                .enumerate()
-            {
-                if a == 1.0 {
-                    let w = self.mix_weight(i == j, di, degrees[j] as usize);
-                    self.kernel.axpy(m, hj, w);
+        self.run(0..hd.encoder_layers, obs, hs, pp);
+        let head_in: &[f32] = if graph {
+            for (i, m) in ms.chunks_exact_mut(hid).enumerate() {
+                m.fill(0.0);
+                let di = degrees[i] as usize;
+                let row = &adj[i * n..(i + 1) * n];
+                for (j, (hj, &a)) in hs.chunks_exact(hid).zip(row).enumerate() {
+                    if a == 1.0 {
+                        let w = self.mix_weight(i == j, di, degrees[j] as usize);
+                        self.kernel.axpy(m, hj, w);
+                    }
                 }
             }
-            *act = self.head(m, pp, li);
+            ms
+        } else {
+            hs
+        };
+        self.run(hd.encoder_layers..hd.layers().len(), head_in, logits, pp);
+        for (l, a) in logits.chunks_exact(k).zip(actions.iter_mut()) {
+            *a = argmax(l);
         }
         Ok(())
     }
@@ -354,32 +350,39 @@ impl<'a> Actor<'a> {
         &self.data[4 * offset..4 * (offset + len)]
     }
 
-    /// Layers `range` from `x` into `y`, the intermediate outputs alternating between the two
-    /// halves of `pp` (each [`Header::max_width`] long).
-    fn run(&self, range: Range<usize>, x: &[f32], y: &mut [f32], pp: &mut [f32]) {
-        let w = self.header.max_width();
-        let (ping, pong) = pp[..2 * w].split_at_mut(w);
+    /// Layers `range` from the samples `xs` into `ys` (any number of samples, one after the
+    /// other), the intermediate outputs alternating between the two halves of `pp` (each
+    /// [`Header::max_width`] values per sample).
+    fn run(&self, range: Range<usize>, xs: &[f32], ys: &mut [f32], pp: &mut [f32]) {
         let layers = &self.header.layers()[range];
-        let last = layers.len().saturating_sub(1);
+        let (Some(first), Some(end)) = (layers.first(), layers.last()) else {
+            return;
+        };
+        let samples = xs.len() / first.shape.inputs;
+        let half = samples * self.header.max_width();
+        let (ping, pong) = pp[..2 * half].split_at_mut(half);
+        let last = layers.len() - 1;
         for (s, l) in layers.iter().enumerate() {
             let (i, o) = (l.shape.inputs, l.shape.outputs);
             let (src, dst): (&[f32], &mut [f32]) = if s == 0 {
-                (x, if s == last { &mut *y } else { &mut *ping })
+                (xs, if s == last { &mut *ys } else { &mut *ping })
             } else {
                 let (from, to) = if s % 2 == 1 {
                     (&*ping, &mut *pong)
                 } else {
                     (&*pong, &mut *ping)
                 };
-                (from, if s == last { &mut *y } else { to })
+                (from, if s == last { &mut *ys } else { to })
             };
             self.kernel.dense(
                 self.tensor(l.weight, i * o),
                 self.tensor(l.bias, o),
-                &src[..i],
-                &mut dst[..o],
+                &src[..samples * i],
+                &mut dst[..samples * o],
+                i,
                 l.shape.activation,
             );
         }
+        debug_assert_eq!(ys.len(), samples * end.shape.outputs);
     }
 }

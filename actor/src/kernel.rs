@@ -5,7 +5,8 @@
 //! Both compute every output as the training library's matrix product does for these sizes: a
 //! chain of fused multiply-adds over the inputs in order, starting from zero,
 //! `s = fma(W[o, i], x[i], s)` for `i = 0, 1, ...`, then `act(s + b[o])`. Vectorising over the
-//! outputs (not over the inputs) keeps that order, so the SIMD kernel is exact, not merely close.
+//! outputs and the samples (never over the inputs) keeps that order, so the SIMD kernel is
+//! exact, not merely close.
 
 use crate::blob::Activation;
 use crate::math::{fma, tanh};
@@ -16,7 +17,8 @@ pub enum Kernel {
     /// Plain Rust on any target: one software fused multiply-add ([`crate::math::fma`]) per
     /// weight.
     Portable,
-    /// x86-64 AVX2 + FMA: eight hardware fused multiply-adds per instruction.
+    /// x86-64 AVX2 + FMA: eight hardware fused multiply-adds per instruction, each weight load
+    /// serving up to six samples.
     X86Fma,
 }
 
@@ -38,24 +40,36 @@ impl Kernel {
         }
     }
 
-    /// `y = act(W x + b)` with `W` (`y.len() x x.len()`, column-major) and `b` given as
-    /// little-endian `f32` bytes. The caller guarantees the lengths (`w` holds `4 y.len()
-    /// x.len()` bytes, `b` `4 y.len()`) and that the kernel is available.
-    pub(crate) fn dense(self, w: &[u8], b: &[u8], x: &[f32], y: &mut [f32], act: Activation) {
+    /// `y = act(W x + b)` for every sample: `xs` holds the samples' inputs one after the other,
+    /// `ys` their outputs, `W` (`outputs x inputs`, column-major) and `b` are little-endian `f32`
+    /// bytes. The caller guarantees the kernel is available.
+    pub(crate) fn dense(
+        self,
+        w: &[u8],
+        b: &[u8],
+        xs: &[f32],
+        ys: &mut [f32],
+        inputs: usize,
+        act: Activation,
+    ) {
+        let outputs = b.len() / 4;
         assert!(
-            w.len() == 4 * x.len() * y.len() && b.len() == 4 * y.len(),
-            "sbppo-actor: layer tensors do not match the layer shape"
+            w.len() == 4 * inputs * outputs
+                && inputs > 0
+                && outputs > 0
+                && xs.len() / inputs == ys.len() / outputs
+                && xs.len().is_multiple_of(inputs)
+                && ys.len().is_multiple_of(outputs),
+            "sbppo-actor: layer tensors or buffers do not match the layer shape"
         );
         match self {
-            Kernel::Portable => dense_portable(w, x, y),
-            Kernel::X86Fma => x86::dense(w, x, y),
-        }
-        for (v, b) in y.iter_mut().zip(b.as_chunks::<4>().0) {
-            let z = *v + f32::from_le_bytes(*b);
-            *v = match act {
-                Activation::Identity => z,
-                Activation::Tanh => tanh(z),
-            };
+            Kernel::Portable => {
+                for (x, y) in xs.chunks_exact(inputs).zip(ys.chunks_exact_mut(outputs)) {
+                    dense_portable(w, x, y);
+                }
+                bias_act(ys, b, act);
+            }
+            Kernel::X86Fma => x86::dense(w, b, xs, ys, inputs, outputs, act),
         }
     }
 
@@ -69,12 +83,28 @@ impl Kernel {
     }
 }
 
-/// `y = W x` as fused multiply-add chains over the inputs in order.
+/// `y = W x` for one sample, as fused multiply-add chains over the inputs in order.
 fn dense_portable(w: &[u8], x: &[f32], y: &mut [f32]) {
     y.fill(0.0);
-    for (col, &xk) in w.chunks_exact(4 * y.len().max(1)).zip(x) {
+    for (col, &xk) in w.chunks_exact(4 * y.len()).zip(x) {
         for (v, wb) in y.iter_mut().zip(col.as_chunks::<4>().0) {
             *v = fma(f32::from_le_bytes(*wb), xk, *v);
+        }
+    }
+}
+
+/// `y = act(y + b)` for every sample in `ys`. Plain IEEE arithmetic (Rust never fuses it), so
+/// the bits are the same at any vector width the compiler picks.
+#[inline(always)]
+fn bias_act(ys: &mut [f32], b: &[u8], act: Activation) {
+    let bias = b.as_chunks::<4>().0;
+    for y in ys.chunks_exact_mut(bias.len()) {
+        for (v, b) in y.iter_mut().zip(bias) {
+            let z = *v + f32::from_le_bytes(*b);
+            *v = match act {
+                Activation::Identity => z,
+                Activation::Tanh => tanh(z),
+            };
         }
     }
 }
@@ -85,6 +115,7 @@ fn axpy_portable(y: &mut [f32], x: &[f32], a: f32) {
 
 #[cfg(target_arch = "x86_64")]
 mod x86 {
+    use crate::blob::Activation;
     use core::arch::x86_64::*;
 
     /// AVX2 and FMA, with the OS saving the 256-bit registers: CPUID leaf 1 (FMA, OSXSAVE,
@@ -118,10 +149,27 @@ mod x86 {
         _mm_cvtss_f32(_mm_fmadd_ss(_mm_set_ss(a), _mm_set_ss(b), _mm_set_ss(c)))
     }
 
-    pub(super) fn dense(w: &[u8], x: &[f32], y: &mut [f32]) {
+    pub(super) fn dense(
+        w: &[u8],
+        b: &[u8],
+        xs: &[f32],
+        ys: &mut [f32],
+        inputs: usize,
+        outputs: usize,
+        act: Activation,
+    ) {
         // SAFETY: only reached through `Kernel::X86Fma`, which an `Actor` takes only after
         // `available()` said yes.
-        unsafe { dense_fma(w, x, y) }
+        unsafe {
+            dense_fma(w, xs, ys, inputs, outputs);
+            bias_act(ys, b, act);
+        }
+    }
+
+    /// [`super::bias_act`] compiled for AVX2 (eight lanes).
+    #[target_feature(enable = "avx2,fma")]
+    fn bias_act(ys: &mut [f32], b: &[u8], act: Activation) {
+        super::bias_act(ys, b, act)
     }
 
     pub(super) fn axpy(y: &mut [f32], x: &[f32], a: f32) {
@@ -129,55 +177,102 @@ mod x86 {
         unsafe { axpy_fma(y, x, a) }
     }
 
-    /// Rows in blocks of 64 (eight accumulators, enough to hide the FMA latency), then 8, then
-    /// one at a time; each block runs over all inputs in order.
+    /// Samples in groups of up to six, each group through [`block`] with as many row vectors
+    /// per tile as keep eight to twelve accumulators in flight (enough to hide the FMA
+    /// latency, few enough for the 16 AVX registers).
     #[target_feature(enable = "avx2,fma")]
-    fn dense_fma(w: &[u8], x: &[f32], y: &mut [f32]) {
-        let (rows, cols) = (y.len(), x.len());
-        // The loads below read `w` as `f32`s at indices `k rows + r + 8 v + 0..8` with
-        // `k < cols`, `r + 8 v + 8 <= rows`: all inside `w`, checked here once.
-        assert!(w.len() >= 4 * rows * cols);
+    fn dense_fma(w: &[u8], xs: &[f32], ys: &mut [f32], inputs: usize, outputs: usize) {
+        // Every load reads `f32` index `k outputs + r + 0..8` of `w` with `k < inputs` and
+        // `r + 8 <= outputs` (or fewer lanes, masked): inside `w`, checked here once.
+        assert!(w.len() >= 4 * inputs * outputs);
         let wp = w.as_ptr().cast::<f32>();
+        for (x, y) in xs.chunks(6 * inputs).zip(ys.chunks_mut(6 * outputs)) {
+            match y.len() / outputs {
+                6 => block::<6, 2>(wp, x, y, inputs, outputs),
+                5 => block::<5, 2>(wp, x, y, inputs, outputs),
+                4 => block::<4, 2>(wp, x, y, inputs, outputs),
+                3 => block::<3, 4>(wp, x, y, inputs, outputs),
+                2 => block::<2, 4>(wp, x, y, inputs, outputs),
+                _ => block::<1, 8>(wp, x, y, inputs, outputs),
+            }
+        }
+    }
+
+    /// `S` samples at once: rows in tiles of `8 V`, then of 8, then a masked tile of the last
+    /// 1..7 rows. Each weight load feeds `S` samples, which keeps the loop off the cache
+    /// bandwidth.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn block<const S: usize, const V: usize>(
+        wp: *const f32,
+        xs: &[f32],
+        ys: &mut [f32],
+        inputs: usize,
+        rows: usize,
+    ) {
+        let x: [&[f32]; S] = core::array::from_fn(|s| &xs[s * inputs..(s + 1) * inputs]);
         let mut r = 0;
-        while r + 64 <= rows {
-            let mut acc = [_mm256_setzero_ps(); 8];
-            for (k, &xk) in x.iter().enumerate() {
-                let xv = _mm256_set1_ps(xk);
-                for (v, a) in acc.iter_mut().enumerate() {
-                    // SAFETY: in bounds (see above); `loadu` has no alignment requirement, and
-                    // x86-64 is little-endian, so the bytes are the stored `f32`s.
-                    let wv = unsafe { _mm256_loadu_ps(wp.add(k * rows + r + 8 * v)) };
-                    *a = _mm256_fmadd_ps(wv, xv, *a);
-                }
-            }
-            for (v, a) in acc.iter().enumerate() {
-                let out = &mut y[r + 8 * v..r + 8 * v + 8];
-                // SAFETY: `out` holds eight floats.
-                unsafe { _mm256_storeu_ps(out.as_mut_ptr(), *a) };
-            }
-            r += 64;
+        while r + 8 * V <= rows {
+            tile::<S, V>(wp, &x, ys, r, rows, None);
+            r += 8 * V;
         }
         while r + 8 <= rows {
-            let mut a = _mm256_setzero_ps();
-            for (k, &xk) in x.iter().enumerate() {
-                // SAFETY: in bounds (see above).
-                let wv = unsafe { _mm256_loadu_ps(wp.add(k * rows + r)) };
-                a = _mm256_fmadd_ps(wv, _mm256_set1_ps(xk), a);
-            }
-            let out = &mut y[r..r + 8];
-            // SAFETY: `out` holds eight floats.
-            unsafe { _mm256_storeu_ps(out.as_mut_ptr(), a) };
+            tile::<S, 1>(wp, &x, ys, r, rows, None);
             r += 8;
         }
-        while r < rows {
-            let mut s = 0.0;
-            for (k, &xk) in x.iter().enumerate() {
-                let i = 4 * (k * rows + r);
-                let wk = f32::from_le_bytes([w[i], w[i + 1], w[i + 2], w[i + 3]]);
-                s = fma1(wk, xk, s);
+        if r < rows {
+            let live = _mm256_set1_epi32((rows - r) as i32);
+            let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+            tile::<S, 1>(wp, &x, ys, r, rows, Some(_mm256_cmpgt_epi32(live, lanes)));
+        }
+    }
+
+    /// Rows `r..r + 8 V` (or the lanes of `mask`, for `V = 1`) of the `S` samples: one
+    /// accumulator per vector and sample, over all inputs in order.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn tile<const S: usize, const V: usize>(
+        wp: *const f32,
+        x: &[&[f32]; S],
+        ys: &mut [f32],
+        r: usize,
+        rows: usize,
+        mask: Option<__m256i>,
+    ) {
+        let mut acc = [[_mm256_setzero_ps(); V]; S];
+        for k in 0..x[0].len() {
+            let wv: [__m256; V] = core::array::from_fn(|v| {
+                let p = wp.wrapping_add(k * rows + r + 8 * v);
+                // SAFETY: in bounds of `w` (see `dense_fma`); masked lanes are not read;
+                // neither load needs alignment, and x86-64 is little-endian, so the bytes are
+                // the stored `f32`s.
+                unsafe {
+                    match mask {
+                        Some(m) => _mm256_maskload_ps(p, m),
+                        None => _mm256_loadu_ps(p),
+                    }
+                }
+            });
+            for (a, xs) in acc.iter_mut().zip(x) {
+                let xv = _mm256_set1_ps(xs[k]);
+                for (a, w) in a.iter_mut().zip(&wv) {
+                    *a = _mm256_fmadd_ps(*w, xv, *a);
+                }
             }
-            y[r] = s;
-            r += 1;
+        }
+        for (s, a) in acc.iter().enumerate() {
+            let out = &mut ys[s * rows + r..(s + 1) * rows];
+            for (v, a) in a.iter().enumerate() {
+                // SAFETY: without a mask `out` holds at least `8 V` floats (`r + 8 V <= rows`);
+                // with one, the unmasked lanes are its `rows - r` floats.
+                unsafe {
+                    let p = out.as_mut_ptr().add(8 * v);
+                    match mask {
+                        Some(m) => _mm256_maskstore_ps(p, m, *a),
+                        None => _mm256_storeu_ps(p, *a),
+                    }
+                }
+            }
         }
     }
 
@@ -209,9 +304,20 @@ mod x86 {
         false
     }
 
-    pub(super) fn dense(w: &[u8], x: &[f32], y: &mut [f32]) {
-        // Never chosen off x86-64 (`available()` is false); stay correct regardless.
-        super::dense_portable(w, x, y)
+    // Never chosen off x86-64 (`available()` is false); kept correct regardless.
+    pub(super) fn dense(
+        w: &[u8],
+        b: &[u8],
+        xs: &[f32],
+        ys: &mut [f32],
+        inputs: usize,
+        outputs: usize,
+        act: crate::blob::Activation,
+    ) {
+        for (x, y) in xs.chunks_exact(inputs).zip(ys.chunks_exact_mut(outputs)) {
+            super::dense_portable(w, x, y);
+        }
+        super::bias_act(ys, b, act);
     }
 
     pub(super) fn axpy(y: &mut [f32], x: &[f32], a: f32) {
