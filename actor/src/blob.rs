@@ -556,24 +556,22 @@ pub fn encode(spec: &Spec<'_>, data: &[f32], out: &mut [u8]) -> Result<usize, Bl
     Ok(len)
 }
 
-fn u32_at(b: &[u8], at: usize) -> Result<u32, BlobError> {
-    b.get(at..at + 4)
+/// The `N` bytes at `at`.
+fn bytes_at<const N: usize>(b: &[u8], at: usize) -> Result<[u8; N], BlobError> {
+    b.get(at..at + N)
         .and_then(|s| s.try_into().ok())
-        .map(u32::from_le_bytes)
         .ok_or(BlobError::Truncated {
             len: b.len(),
-            need: (at + 4) as u64,
+            need: (at + N) as u64,
         })
 }
 
+fn u32_at(b: &[u8], at: usize) -> Result<u32, BlobError> {
+    bytes_at(b, at).map(u32::from_le_bytes)
+}
+
 fn f64_at(b: &[u8], at: usize) -> Result<f64, BlobError> {
-    b.get(at..at + 8)
-        .and_then(|s| s.try_into().ok())
-        .map(f64::from_le_bytes)
-        .ok_or(BlobError::Truncated {
-            len: b.len(),
-            need: (at + 8) as u64,
-        })
+    bytes_at(b, at).map(f64::from_le_bytes)
 }
 
 /// A count field in `lo..=hi`.
@@ -648,11 +646,7 @@ pub(crate) fn parse(blob: &[u8]) -> Result<Header, BlobError> {
         return Err(BlobError::TrailingBytes { extra: len - total });
     }
     let body = blob.len() - TRAILER;
-    let checksum = u64::from_le_bytes(
-        blob[body..]
-            .try_into()
-            .map_err(|_| BlobError::Field { name: "checksum" })?,
-    );
+    let checksum = u64::from_le_bytes(bytes_at(blob, body)?);
     if fnv1a(&blob[..body]) != checksum {
         return Err(BlobError::Checksum);
     }

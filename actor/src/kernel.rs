@@ -36,7 +36,10 @@ impl Kernel {
     pub fn is_available(self) -> bool {
         match self {
             Kernel::Portable => true,
+            #[cfg(target_arch = "x86_64")]
             Kernel::X86Fma => x86::available(),
+            #[cfg(not(target_arch = "x86_64"))]
+            Kernel::X86Fma => false,
         }
     }
 
@@ -63,13 +66,15 @@ impl Kernel {
             "sbppo-actor: layer tensors or buffers do not match the layer shape"
         );
         match self {
-            Kernel::Portable => {
+            #[cfg(target_arch = "x86_64")]
+            Kernel::X86Fma => x86::dense(w, b, xs, ys, inputs, outputs, act),
+            // Off x86-64 `X86Fma` is never available, so never chosen.
+            _ => {
                 for (x, y) in xs.chunks_exact(inputs).zip(ys.chunks_exact_mut(outputs)) {
                     dense_portable(w, x, y);
                 }
                 bias_act(ys, b, act);
             }
-            Kernel::X86Fma => x86::dense(w, b, xs, ys, inputs, outputs, act),
         }
     }
 
@@ -77,8 +82,9 @@ impl Kernel {
     pub(crate) fn axpy(self, y: &mut [f32], x: &[f32], a: f32) {
         assert_eq!(x.len(), y.len(), "sbppo-actor: axpy lengths differ");
         match self {
-            Kernel::Portable => axpy_portable(y, x, a),
+            #[cfg(target_arch = "x86_64")]
             Kernel::X86Fma => x86::axpy(y, x, a),
+            _ => y.iter_mut().zip(x).for_each(|(y, &x)| *y = fma(x, a, *y)),
         }
     }
 }
@@ -107,10 +113,6 @@ fn bias_act(ys: &mut [f32], b: &[u8], act: Activation) {
             };
         }
     }
-}
-
-fn axpy_portable(y: &mut [f32], x: &[f32], a: f32) {
-    y.iter_mut().zip(x).for_each(|(y, &x)| *y = fma(x, a, *y));
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -295,32 +297,5 @@ mod x86 {
         for (yv, &xv) in yt.iter_mut().zip(xt) {
             *yv = fma1(xv, a, *yv);
         }
-    }
-}
-
-#[cfg(not(target_arch = "x86_64"))]
-mod x86 {
-    pub(super) fn available() -> bool {
-        false
-    }
-
-    // Never chosen off x86-64 (`available()` is false); kept correct regardless.
-    pub(super) fn dense(
-        w: &[u8],
-        b: &[u8],
-        xs: &[f32],
-        ys: &mut [f32],
-        inputs: usize,
-        outputs: usize,
-        act: crate::blob::Activation,
-    ) {
-        for (x, y) in xs.chunks_exact(inputs).zip(ys.chunks_exact_mut(outputs)) {
-            super::dense_portable(w, x, y);
-        }
-        super::bias_act(ys, b, act);
-    }
-
-    pub(super) fn axpy(y: &mut [f32], x: &[f32], a: f32) {
-        super::axpy_portable(y, x, a)
     }
 }
