@@ -110,8 +110,9 @@ fn check_scratch(found: usize, expected: usize) -> Result<(), ActError> {
 /// A trained actor, borrowed from its blob: validated once by [`Actor::new`], then every call
 /// reads only the blob and the caller's buffers, and allocates nothing.
 ///
-/// The result of every call equals, bit for bit, the greedy output of the training library's
-/// forward pass on the same inputs (see the crate documentation for why).
+/// On a CPU with FMA (where the training library's products are fused too) the logits of every
+/// call equal the library's forward pass on the same inputs bit for bit, whichever [`Kernel`]
+/// runs; see the crate documentation for why.
 #[derive(Debug, Clone)]
 pub struct Actor<'a> {
     header: Header,
