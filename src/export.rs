@@ -115,11 +115,17 @@ pub fn checkpoint_blob(ck: &Checkpoint) -> Result<Vec<u8>> {
 /// # Errors
 /// [`Error::Checkpoint`] if the blob is not valid.
 pub fn c_header(blob: &[u8]) -> Result<String> {
-    let actor = onboard::Actor::new(blob)
-        .map_err(|e| Error::Checkpoint(format!("invalid actor blob: {e}")))?;
+    Ok(header_text(&read(blob)?))
+}
+
+fn read(blob: &[u8]) -> Result<onboard::Actor<'_>> {
+    onboard::Actor::new(blob).map_err(|e| Error::Checkpoint(format!("invalid actor blob: {e}")))
+}
+
+fn header_text(actor: &onboard::Actor<'_>) -> String {
     let mut text = String::new();
-    onboard::write_c_header(&actor, &mut text).expect("writing to a String cannot fail");
-    Ok(text)
+    onboard::write_c_header(actor, &mut text).expect("writing to a String cannot fail");
+    text
 }
 
 /// What [`export`] wrote.
@@ -160,9 +166,8 @@ pub fn export(source: &Path, out: &Path) -> Result<Exported> {
     };
     let ck: Checkpoint = checkpoint::load(&path)?;
     let blob = checkpoint_blob(&ck)?;
-    let header = c_header(&blob)?;
-    let actor = onboard::Actor::new(&blob)
-        .map_err(|e| Error::Checkpoint(format!("invalid actor blob: {e}")))?;
+    let actor = read(&blob)?;
+    let header = header_text(&actor);
     let (values, checksum) = (actor.header().data_len, actor.header().checksum);
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     let (blob_path, header_path) = (out.join(BLOB_FILE), out.join(HEADER_FILE));
