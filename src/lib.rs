@@ -7,7 +7,7 @@
 //! | layer | modules | what |
 //! |---|---|---|
 //! | front end | `main.rs` (the `sbppo` binary) | the command line |
-//! | studies | [`experiment`], [`report`], [`bench`](mod@bench) | the paper's sweep over seeds, shards and ablations; its summary and figures; throughput |
+//! | studies | [`experiment`], [`report`], [`bench`](mod@bench), [`export`] | the paper's sweep over seeds, shards and ablations; its summary and figures; throughput; a trained actor as a blob for the on-board runtime `sbppo-actor` |
 //! | runs | [`runs`] | a run directory: `metrics.csv`, `timing.csv`, checkpoints, curves, exact resume |
 //! | training | [`ppo`] | rollout buffer -> GAE -> clipped surrogate and value losses -> two gradient branches -> routing -> Adam (§3.2.3, Algorithm 1) |
 //! | models, policies, formats | [`nn`], [`policy`], [`trace`], [`render`], [`checkpoint`] | layers with manual backprop and the six architectures of §3.2.2; the baselines; CSV traces and replay; SVG scenes and charts; checkpoint files |
@@ -65,6 +65,7 @@ pub mod checkpoint;
 pub mod env;
 pub mod error;
 pub mod experiment;
+pub mod export;
 pub mod fsutil;
 pub mod names;
 pub mod nn;
