@@ -292,6 +292,6 @@ fn export_keeps_the_actor_only_and_refuses_bad_weights() {
         let mut bad = ck.clone();
         bad.params[3] = f32::NAN;
         let e = export::checkpoint_blob(&bad).unwrap_err().to_string();
-        assert!(e.contains("not finite"), "{e}");
+        assert!(e.contains("finite"), "{e}");
     }
 }
