@@ -19,11 +19,11 @@
 //! `idle_brake`.
 
 use sbppo::env::{EnvConfig, EpisodeMetrics, TerminalLayout};
-use sbppo::policy::{Heuristic, HeuristicParams, Hover, Policy, Random, evaluate, mean_metrics};
+use sbppo::policy::{Heuristic, HeuristicParams, Hover, Policy, Random, evaluate};
 
 fn run(cfg: &EnvConfig, seed: u64, episodes: usize, policy: &mut dyn Policy) -> EpisodeMetrics {
     let all = evaluate(cfg, seed, episodes, policy, |_, _| {}, |_| {}).expect("evaluation");
-    mean_metrics(&all)
+    EpisodeMetrics::mean(&all)
 }
 
 fn layouts() -> [(&'static str, EnvConfig); 2] {
@@ -77,9 +77,9 @@ fn table(seeds: &[u64], episodes: usize) {
             }
         }
         let (h, o, r) = (
-            mean_metrics(&sums[0]),
-            mean_metrics(&sums[1]),
-            mean_metrics(&sums[2]),
+            EpisodeMetrics::mean(&sums[0]),
+            EpisodeMetrics::mean(&sums[1]),
+            EpisodeMetrics::mean(&sums[2]),
         );
         println!("[{layout} mean over seeds]");
         println!("  {}", line("heuristic", &h));
@@ -112,7 +112,7 @@ fn sweep(grid: &[(String, Vec<f64>)], seeds: &[u64], episodes: usize) {
                 .iter()
                 .map(|&s| run(cfg, s, episodes, &mut Heuristic::new(p)))
                 .collect();
-            let m = mean_metrics(&ms);
+            let m = EpisodeMetrics::mean(&ms);
             let worst = ms
                 .iter()
                 .map(|m| m.connectivity)

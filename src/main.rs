@@ -381,7 +381,7 @@ fn rollout(args: RolloutArgs) -> Result<()> {
     if let (Some(path), Some(r)) = (&args.trace, recorder.into_inner()) {
         r.finish().write_csv(path)?;
     }
-    let m = policy::mean_metrics(&metrics);
+    let m = EpisodeMetrics::mean(&metrics);
     println!("policy: {name}");
     println!("episodes: {episodes}");
     print_metrics("", &m);
@@ -495,7 +495,7 @@ fn eval(args: EvalArgs) -> Result<()> {
                 }
             },
         )?;
-        Ok(policy::mean_metrics(&m))
+        Ok(EpisodeMetrics::mean(&m))
     };
     let mine = run(&mut learned)?;
     let baselines: Vec<(Baseline, EpisodeMetrics)> = Baseline::ALL

@@ -135,17 +135,3 @@ pub fn evaluate(
     }
     Ok(out)
 }
-
-/// The mean of each metric over episodes, except `interventions`, which is the total of the
-/// episodes' undone moves.
-pub fn mean_metrics(all: &[EpisodeMetrics]) -> EpisodeMetrics {
-    let k = all.len().max(1) as f64;
-    let sum = |f: fn(&EpisodeMetrics) -> f64| all.iter().map(f).sum::<f64>() / k;
-    EpisodeMetrics {
-        reward: sum(|m| m.reward),
-        coverage: sum(|m| m.coverage),
-        energy: sum(|m| m.energy),
-        connectivity: sum(|m| m.connectivity),
-        interventions: all.iter().map(|m| m.interventions).sum(),
-    }
-}

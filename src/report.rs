@@ -12,7 +12,7 @@ use crate::error::{Error, Result};
 use crate::experiment::{PLAN_HEADER, plan_path};
 use crate::fsutil;
 use crate::nn::Arch;
-use crate::policy::{Baseline, Policy, evaluate, mean_metrics};
+use crate::policy::{Baseline, Policy, evaluate};
 use crate::ppo::{Checkpoint, Learned, TrainConfig};
 use crate::render::{self, Chart, Series};
 use crate::runs::RunFiles;
@@ -223,7 +223,7 @@ fn eval_mean(
     p: &mut dyn Policy,
 ) -> Result<EpisodeMetrics> {
     let m = evaluate(cfg, EVAL_SEED + seed, episodes, p, |_, _| {}, |_| {})?;
-    Ok(mean_metrics(&m))
+    Ok(EpisodeMetrics::mean(&m))
 }
 
 /// `DIR/report/`, where the report of the sweep in `dir` goes.

@@ -3,7 +3,7 @@
 //! `cargo test --release --test heuristic`.
 
 use sbppo::env::{EnvConfig, EpisodeMetrics, Scenario, TerminalLayout};
-use sbppo::policy::{Heuristic, HeuristicParams, Hover, Policy, Random, evaluate, mean_metrics};
+use sbppo::policy::{Heuristic, HeuristicParams, Hover, Policy, Random, evaluate};
 use sbppo::rng::{self, Stream};
 
 const SEEDS: [u64; 2] = [7, 8];
@@ -15,9 +15,9 @@ fn run(cfg: &EnvConfig, seed: u64, policy: &mut dyn Policy) -> Vec<EpisodeMetric
 
 fn compare(cfg: &EnvConfig, seed: u64) -> [EpisodeMetrics; 3] {
     [
-        mean_metrics(&run(cfg, seed, &mut Heuristic::default())),
-        mean_metrics(&run(cfg, seed, &mut Hover)),
-        mean_metrics(&run(cfg, seed, &mut Random::new(seed))),
+        EpisodeMetrics::mean(&run(cfg, seed, &mut Heuristic::default())),
+        EpisodeMetrics::mean(&run(cfg, seed, &mut Hover)),
+        EpisodeMetrics::mean(&run(cfg, seed, &mut Random::new(seed))),
     ]
 }
 

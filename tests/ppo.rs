@@ -4,11 +4,11 @@
 mod common;
 
 use sbppo::checkpoint;
-use sbppo::env::{EnvConfig, VecEnv};
+use sbppo::env::{EnvConfig, EpisodeMetrics, VecEnv};
 use sbppo::nn::{
     Adam, AdamConfig, Arch, Model, ModelConfig, N_ACTIONS, Owner, SharedReach, sample,
 };
-use sbppo::policy::{Random, evaluate, mean_metrics};
+use sbppo::policy::{Random, evaluate};
 use sbppo::ppo::{
     Checkpoint, Learned, PpoConfig, Routing, TrainConfig, Trainer, apply_update, policy_loss,
     value_loss,
@@ -384,10 +384,10 @@ fn gcn_shared_learns_to_beat_random_and_its_entropy_falls() {
         }
         let eval_seed = 1_000 + seed;
         let mut learned = Learned::from_checkpoint(&t.checkpoint(), eval_seed).unwrap();
-        let l = mean_metrics(
+        let l = EpisodeMetrics::mean(
             &evaluate(&cfg.env, eval_seed, 10, &mut learned, |_, _| {}, |_| {}).unwrap(),
         );
-        let r = mean_metrics(
+        let r = EpisodeMetrics::mean(
             &evaluate(
                 &cfg.env,
                 eval_seed,

@@ -40,6 +40,22 @@ pub struct EpisodeMetrics {
     pub interventions: usize,
 }
 
+impl EpisodeMetrics {
+    /// The mean of each metric over episodes, except `interventions`, which is the total of
+    /// the episodes' undone moves.
+    pub fn mean(all: &[EpisodeMetrics]) -> EpisodeMetrics {
+        let k = all.len().max(1) as f64;
+        let sum = |f: fn(&EpisodeMetrics) -> f64| all.iter().map(f).sum::<f64>() / k;
+        EpisodeMetrics {
+            reward: sum(|m| m.reward),
+            coverage: sum(|m| m.coverage),
+            energy: sum(|m| m.energy),
+            connectivity: sum(|m| m.connectivity),
+            interventions: all.iter().map(|m| m.interventions).sum(),
+        }
+    }
+}
+
 /// Sums over the steps of the episode so far, for [`EpisodeMetrics`].
 #[derive(Debug, Clone, Default)]
 struct Accumulator {

@@ -7,7 +7,6 @@ use super::{TrainConfig, ValueNorm, gae};
 use crate::env::{EpisodeMetrics, VecEnv, VecStep};
 use crate::error::{Error, Result};
 use crate::nn::{Adam, Model, ModelConfig, Params, Workspace};
-use crate::policy::mean_metrics;
 use crate::rng::{self, Stream};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -310,7 +309,7 @@ impl Trainer {
         Ok(IterationLog {
             iteration: self.iteration,
             agent_steps: self.iteration * (c.episode_length * c.scenarios * c.n_uavs) as u64,
-            episode: mean_metrics(&per_scenario),
+            episode: EpisodeMetrics::mean(&per_scenario),
             policy_loss: stats.policy.policy_loss / k,
             value_loss: stats.value_loss / k,
             entropy: stats.policy.entropy / k,
