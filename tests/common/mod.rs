@@ -9,6 +9,7 @@
 
 #![allow(dead_code, clippy::field_reassign_with_default)]
 
+pub mod alloc;
 pub mod fd;
 
 use rand::RngExt;
