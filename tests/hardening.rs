@@ -517,3 +517,39 @@ fn replay_refuses_every_tampering_and_names_the_value() {
         }
     }
 }
+
+#[test]
+fn a_failed_sweep_run_is_a_run_failure_not_an_argument_error() {
+    // A run directory that cannot be created (a file is in its way), like a full disk: exit
+    // 1 with an honest label, and the other runs of the sweep still train.
+    let d = common::tmp_dir("hard", "sweep-fail");
+    std::fs::create_dir_all(d.join("gcn-shared")).unwrap();
+    std::fs::write(d.join("gcn-shared/seed-0"), b"in the way").unwrap();
+    let out = sbppo()
+        .args([
+            "experiment",
+            "--seeds",
+            "2",
+            "--iterations",
+            "1",
+            "--arch",
+            "gcn-shared",
+            "--workers",
+            "1",
+            "--out",
+            d.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("run: 1 run(s) failed") && !err.contains("invalid argument"),
+        "{err}"
+    );
+    assert!(
+        RunFiles::new(&d.join("gcn-shared/seed-1"))
+            .checkpoint()
+            .exists()
+    );
+}
