@@ -168,6 +168,10 @@ pub struct EnvConfig {
     pub min_separation: f64,
     /// Redraws allowed per UAV (or cluster centre) before placement fails (ours: 10,000).
     pub placement_redraws: usize,
+    /// Offer each UAV only the actions of the preemptive connectivity mask (ours, off by
+    /// default; see [`crate::env::write_action_mask`]): the swarm then stays connected by
+    /// construction.
+    pub action_mask: bool,
 }
 
 impl Default for EnvConfig {
@@ -194,6 +198,7 @@ impl Default for EnvConfig {
             uav_slots: None,
             min_separation: 1.0,
             placement_redraws: 10_000,
+            action_mask: false,
         }
     }
 }
@@ -279,6 +284,15 @@ impl EnvConfig {
             1,
             100_000_000,
         )?;
+        if self.action_mask && self.drag >= 1.0 {
+            return Err(Error::config(
+                "env.action_mask",
+                format!(
+                    "needs drag below 1 (a UAV must be able to brake to a stop), got {}",
+                    self.drag
+                ),
+            ));
+        }
         self.validate_implied_sizes()
     }
 

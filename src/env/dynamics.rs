@@ -16,7 +16,12 @@ pub(super) fn integrate(cfg: &EnvConfig, actions: &[usize], swarm: &mut Swarm) {
 }
 
 /// v' = drag v + a dt; if |v'| > v_max then v' = v' (v_max / |v'|); p' = p + v' dt; then walls.
-fn move_uav(cfg: &EnvConfig, action: usize, p: [f64; 2], v: [f64; 2]) -> ([f64; 2], [f64; 2]) {
+pub(super) fn move_uav(
+    cfg: &EnvConfig,
+    action: usize,
+    p: [f64; 2],
+    v: [f64; 2],
+) -> ([f64; 2], [f64; 2]) {
     let (dt, vmax) = (cfg.dt, cfg.v_max);
     let (thrust, dir) = ACTIONS[action];
     let mag = match thrust {

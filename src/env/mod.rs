@@ -32,6 +32,7 @@ mod grid;
 mod observation;
 mod placement;
 mod reward;
+mod safety;
 mod scenario;
 mod state;
 mod vec_env;
@@ -42,6 +43,7 @@ pub use config::{
 };
 pub use coverage::Coverage;
 use grid::Grid;
+pub use safety::{MaskScratch, write_action_mask};
 pub use scenario::{EpisodeMetrics, Scenario, StepInfo};
 pub use vec_env::{VecEnv, VecStep};
 

@@ -5,6 +5,7 @@ use super::comm_graph::CommGraph;
 use super::config::{Connectivity, EnvConfig};
 use super::coverage::Coverage;
 use super::observation::ObservationWriter;
+use super::safety::{self, MaskScratch};
 use super::state::{Swarm, Terminals};
 use super::{N_ACTIONS, connectivity, dynamics, placement, reward};
 use crate::error::{Error, Result};
@@ -110,6 +111,7 @@ pub struct Scenario {
     /// Per UAV, energy_i of the last step.
     energy: Vec<f64>,
     observer: ObservationWriter,
+    mask: MaskScratch,
     acc: Accumulator,
 }
 
@@ -128,6 +130,7 @@ impl Scenario {
             coverage: Coverage::new(&cfg),
             energy: vec![0.5; cfg.n_uavs],
             observer: ObservationWriter::new(&cfg),
+            mask: MaskScratch::default(),
             acc: Accumulator::default(),
             cfg,
         })
@@ -274,6 +277,21 @@ impl Scenario {
     pub fn write_observations(&mut self, out: &mut [f32]) {
         self.observer
             .write(&self.cfg, &self.swarm, &self.terminals, &self.graph, out);
+    }
+
+    /// Writes the preemptive connectivity mask of the current state: `out[i * 17 + a]` is 1 if
+    /// UAV `i` may take action `a` (see [`crate::env::write_action_mask`]).
+    ///
+    /// # Panics
+    /// If `out` does not hold `n_uavs * 17` entries or `drag >= 1`.
+    pub fn write_action_mask(&mut self, out: &mut [u8]) {
+        safety::write_action_mask(
+            &self.cfg,
+            &self.swarm.pos,
+            &self.swarm.vel,
+            &mut self.mask,
+            out,
+        );
     }
 
     /// The communication graph of the current positions (links, components, adjacency).

@@ -643,7 +643,7 @@ mod tests {
     #[test]
     fn keys_cover_every_variant_in_declaration_order() {
         let keys = keys::<EnvConfig>("env");
-        assert_eq!(keys.len(), 26);
+        assert_eq!(keys.len(), 27);
         assert_eq!(
             keys[..4],
             [

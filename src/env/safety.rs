@@ -1,0 +1,172 @@
+//! A preemptive connectivity mask (ours; the paper names connection preservation, §3.1, not
+//! the mechanism): the actions a UAV may take so that the swarm stays connected whatever the
+//! others do among their own allowed actions. A policy that only samples allowed actions never
+//! disconnects the swarm, so no move has to be undone after the fact.
+//!
+//! # The construction
+//! *Braking* is action 0 (no thrust): with drag `d < 1` the velocity decays geometrically, and
+//! a UAV that brakes from now on comes to rest at its stopping point
+//! `s = clamp(p + v dt d / (1 - d))` (per axis; a wall only stops it earlier on that axis). Its
+//! whole braking path, and its next position whatever it does, stay within the ball
+//! `B = ball(s, r)` with `r = |v| dt d / (1 - d)` that we keep track of.
+//!
+//! For a pair of UAVs take the smallest ball containing `B_i` and `B_j`: its centre `c_ij`
+//! lies on the line through `s_i` and `s_j`, and its radius `rho_ij` is half the *width*
+//! `w_ij = |s_i - s_j| + r_i + r_j` (the largest distance between a point of `B_i` and one of
+//! `B_j`), or the larger radius when one ball holds the other. A pair with `rho_ij <= R / 2`
+//! (`R` the comm range, less a small margin for rounding) is linked now and along both braking
+//! paths.
+//!
+//! Each step: take a minimum spanning tree (Prim, in id order, by `rho`) of the pairs with
+//! `rho_ij <= R / 2`. An action of UAV `i` is allowed iff its new ball (its stopping point and
+//! radius after the action, computed with the environment's own dynamics) lies within
+//! `ball(c_ij, R / 2)` for each of its tree edges.
+//!
+//! # The two properties
+//! * **Never empty.** Braking leaves the stopping point where it is and shrinks the radius by
+//!   the drag factor, so the new ball lies inside the old one, which lies inside every
+//!   `ball(c_ij, rho_ij)` and so inside `ball(c_ij, R / 2)`: braking is always allowed.
+//! * **Connected by construction.** If every UAV takes an allowed action, both ends of each
+//!   tree edge end inside one ball of radius `R / 2`, so the edge's new `rho` is at most
+//!   `R / 2`: the tree survives as a set of linked pairs, and since a UAV's position lies in
+//!   its ball, the two UAVs of every tree edge are within `R` of each other: the swarm is
+//!   connected at every step. By induction this holds for the
+//!   whole episode, given a start whose width graph is connected (a start at rest has width =
+//!   distance, so the initial placement, which links every UAV within the comm range, gives
+//!   one unless a link is within the rounding margin of the range).
+
+use super::config::EnvConfig;
+use super::dynamics::move_uav;
+use super::{N_ACTIONS, dist2};
+
+/// Rounding margin: the width graph uses `comm_range (1 - MARGIN)` so that the few ulps by
+/// which a recomputed stopping point can differ never push a link past the comm range.
+const MARGIN: f64 = 1e-9;
+
+/// Caller-kept scratch for [`write_action_mask`], so that a step allocates nothing.
+#[derive(Debug, Clone, Default)]
+pub struct MaskScratch {
+    stop: Vec<[f64; 2]>,
+    radius: Vec<f64>,
+    in_tree: Vec<bool>,
+    best: Vec<f64>,
+    parent: Vec<usize>,
+    /// Per UAV, its tree edges' containing balls: (centre, radius bound R / 2).
+    balls: Vec<Vec<[f64; 2]>>,
+}
+
+/// Distance travelled from velocity `v` when braking forever: `dt d / (1 - d)` times `v`.
+fn braking_factor(cfg: &EnvConfig) -> f64 {
+    cfg.dt * cfg.drag / (1.0 - cfg.drag)
+}
+
+/// The stopping point and ball radius of a UAV at `p` moving at `v`.
+fn stopping(cfg: &EnvConfig, p: [f64; 2], v: [f64; 2]) -> ([f64; 2], f64) {
+    let k = braking_factor(cfg);
+    let map = cfg.map_size;
+    let s = [
+        (p[0] + k * v[0]).clamp(0.0, map),
+        (p[1] + k * v[1]).clamp(0.0, map),
+    ];
+    (s, k * (v[0] * v[0] + v[1] * v[1]).sqrt())
+}
+
+/// Writes, for every UAV `i`, `out[i * 17 + a] = 1` if action `a` is allowed and 0 if not (see
+/// the module docs); action 0 is always allowed.
+///
+/// # Panics
+/// If the slices do not match `n_uavs` UAVs, or `cfg.drag >= 1` (checked by
+/// [`EnvConfig::validate`] when the mask is on).
+pub fn write_action_mask(
+    cfg: &EnvConfig,
+    pos: &[[f64; 2]],
+    vel: &[[f64; 2]],
+    scratch: &mut MaskScratch,
+    out: &mut [u8],
+) {
+    let n = pos.len();
+    assert!(
+        vel.len() == n && out.len() == n * N_ACTIONS,
+        "env: mask buffers"
+    );
+    assert!(cfg.drag < 1.0, "env: the action mask needs drag < 1");
+    let r_max = cfg.comm_range * (1.0 - MARGIN);
+    let MaskScratch {
+        stop,
+        radius,
+        in_tree,
+        best,
+        parent,
+        balls,
+    } = scratch;
+    stop.clear();
+    radius.clear();
+    for (&p, &v) in pos.iter().zip(vel) {
+        let (s, r) = stopping(cfg, p, v);
+        stop.push(s);
+        radius.push(r);
+    }
+    let half = r_max / 2.0;
+    let ball = |i: usize, j: usize| containing_ball(stop[i], radius[i], stop[j], radius[j]);
+    // Prim's minimum spanning forest over the pairs with rho <= R / 2, from UAV 0, in id order.
+    in_tree.clear();
+    in_tree.resize(n, false);
+    best.clear();
+    best.resize(n, f64::INFINITY);
+    parent.clear();
+    parent.resize(n, usize::MAX);
+    balls.resize_with(n, Vec::new);
+    balls.iter_mut().for_each(Vec::clear);
+    for _ in 0..n {
+        // The next UAV: the closest to the tree, or a new root if none is within r_max.
+        let Some(u) = (0..n)
+            .filter(|&i| !in_tree[i])
+            .min_by(|&a, &b| best[a].total_cmp(&best[b]))
+        else {
+            break;
+        };
+        in_tree[u] = true;
+        if let Some(p) = (parent[u] != usize::MAX).then_some(parent[u]) {
+            let (c, _) = ball(u, p);
+            balls[u].push(c);
+            balls[p].push(c);
+        }
+        for j in 0..n {
+            if !in_tree[j] {
+                let (_, rho) = ball(u, j);
+                if rho <= half && rho < best[j] {
+                    best[j] = rho;
+                    parent[j] = u;
+                }
+            }
+        }
+    }
+    for i in 0..n {
+        let row = &mut out[i * N_ACTIONS..(i + 1) * N_ACTIONS];
+        row[0] = 1;
+        for (a, allowed) in row.iter_mut().enumerate().skip(1) {
+            let (p, v) = move_uav(cfg, a, pos[i], vel[i]);
+            let (s, r) = stopping(cfg, p, v);
+            let inside = balls[i].iter().all(|&c| dist2(s, c).sqrt() + r <= half);
+            *allowed = u8::from(inside);
+        }
+    }
+}
+
+/// The centre and radius of the smallest ball containing `ball(a, ra)` and `ball(b, rb)`.
+fn containing_ball(a: [f64; 2], ra: f64, b: [f64; 2], rb: f64) -> ([f64; 2], f64) {
+    let d = dist2(a, b).sqrt();
+    if ra >= d + rb {
+        return (a, ra);
+    }
+    if rb >= d + ra {
+        return (b, rb);
+    }
+    // The two balls span the segment from a - ra u to b + rb u (u = (b - a) / d); its
+    // midpoint lies at distance (d + rb - ra) / 2 from a along u.
+    let t = (d + rb - ra) / (2.0 * d);
+    (
+        [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])],
+        (d + ra + rb) / 2.0,
+    )
+}
