@@ -120,6 +120,9 @@ struct EnvArgs {
     /// Group reward form (SPEC 1.3): formula or component-average [default: formula].
     #[arg(long, value_parser = parse::<GroupReward>)]
     group_reward: Option<GroupReward>,
+    /// The preemptive connectivity mask on the actions: on or off [default: off].
+    #[arg(long, value_parser = on_off)]
+    action_mask: Option<bool>,
 }
 
 impl EnvArgs {
@@ -130,6 +133,7 @@ impl EnvArgs {
             && self.terminals.is_none()
             && self.individual_reward.is_none()
             && self.group_reward.is_none()
+            && self.action_mask.is_none()
     }
 
     /// `base` with these options applied.
@@ -157,6 +161,7 @@ impl EnvArgs {
             terminal_layout: self.terminals.unwrap_or(base.terminal_layout),
             individual_reward: self.individual_reward.unwrap_or(base.individual_reward),
             group_reward: self.group_reward.unwrap_or(base.group_reward),
+            action_mask: self.action_mask.unwrap_or(base.action_mask),
             ..base.clone()
         };
         cfg.validate()?;
@@ -236,6 +241,12 @@ struct EvalArgs {
     /// Evaluation seed: every policy meets the same maps.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Take the most probable action instead of sampling one.
+    #[arg(long)]
+    greedy: bool,
+    /// The raw network: no action mask and no shield (connectivity is still measured).
+    #[arg(long)]
+    no_safety: bool,
 }
 
 #[derive(Args)]
@@ -478,8 +489,18 @@ fn train(args: TrainArgs) -> Result<()> {
 
 fn eval(args: EvalArgs) -> Result<()> {
     let ck: Checkpoint = checkpoint::load(&args.checkpoint)?;
-    let mut learned = Learned::from_checkpoint(&ck, args.seed)?;
-    let cfg = &ck.config.env;
+    let mut learned = Learned::from_checkpoint(&ck, args.seed)?.with(ppo::Acting {
+        greedy: args.greedy,
+        no_mask: args.no_safety,
+    });
+    let mut safe_cfg = ck.config.env.clone();
+    if args.no_safety {
+        safe_cfg.action_mask = false;
+        if let Connectivity::Shield { .. } = safe_cfg.connectivity {
+            safe_cfg.connectivity = Connectivity::None;
+        }
+    }
+    let cfg = &safe_cfg;
     let episodes = args.episodes as usize;
     let bar = progress(4 * args.episodes, "eval");
     let run = |p: &mut dyn Policy| -> Result<EpisodeMetrics> {
@@ -506,6 +527,15 @@ fn eval(args: EvalArgs) -> Result<()> {
     println!("arch: {}", ck.config.arch);
     println!("iteration: {}", ck.iteration);
     println!("episodes: {episodes}");
+    println!(
+        "acting: {}, {}",
+        if args.greedy { "greedy" } else { "sampled" },
+        if args.no_safety {
+            "no safety layer"
+        } else {
+            "safety layer as trained"
+        }
+    );
     print_metrics("learned.", &mine);
     for (b, m) in &baselines {
         print_metrics(&format!("{b}."), m);

@@ -58,10 +58,17 @@ fn hot_path_allocates_nothing_after_warm_up() {
                         g: &mut sbppo::nn::Grads<f32>| {
             let b = steps * n;
             let out = m.forward(p, ws, &obs[..b * d], &adj[..steps * n * n], steps);
-            sample(out.logits, &mut rng, &mut actions[..b], &mut logp[..b]);
+            sample(
+                out.logits,
+                None,
+                &mut rng,
+                &mut actions[..b],
+                &mut logp[..b],
+            );
             let dlm = MatMut::from_column_major_slice_mut(&mut dl[..N_ACTIONS * b], N_ACTIONS, b);
             let st = policy_loss(
                 out.logits,
+                None,
                 &actions[..b],
                 &logp[..b],
                 &adv[..b],

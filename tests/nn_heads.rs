@@ -8,7 +8,7 @@ use common::fd;
 use faer::{Mat, MatRef};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use sbppo::nn::{N_ACTIONS, entropy, log_prob, log_softmax, logp_entropy_backward, sample};
+use sbppo::nn::{N_ACTIONS, entropy, greedy, log_prob, log_softmax, logp_entropy_backward, sample};
 use sbppo::ppo::{PpoConfig, policy_loss, value_loss};
 
 const K: usize = N_ACTIONS;
@@ -32,7 +32,7 @@ fn log_softmax_is_stable_and_normalised() {
     }
     let zm = MatRef::from_column_major_slice(&z, K, 3);
     let mut lp = Mat::<f64>::zeros(K, 3);
-    log_softmax(zm, lp.as_mut());
+    log_softmax(zm, None, lp.as_mut());
     for j in 0..3 {
         let s: f64 = (0..K).map(|k| lp[(k, j)].exp()).sum();
         assert!((s - 1.0).abs() <= 1e-12, "column {j}: sum {s}");
@@ -45,7 +45,7 @@ fn log_softmax_is_stable_and_normalised() {
         );
     }
     let mut h = vec![0.0; 3];
-    entropy(zm, &mut h);
+    entropy(zm, None, &mut h);
     assert!(
         h.iter()
             .all(|v| v.is_finite() && *v > 0.0 && *v <= (K as f64).ln() + 1e-12)
@@ -71,6 +71,7 @@ fn log_prob_and_entropy_fd() {
         let mut g = Mat::<f64>::zeros(K, b);
         logp_entropy_backward(
             MatRef::from_column_major_slice(&z, K, b),
+            None,
             &actions,
             wl,
             we,
@@ -80,8 +81,8 @@ fn log_prob_and_entropy_fd() {
         let mut f = |z: &[f64]| {
             let zm = MatRef::from_column_major_slice(z, K, b);
             let (mut lp, mut h) = (vec![0.0; b], vec![0.0; b]);
-            log_prob(zm, &actions, &mut lp);
-            entropy(zm, &mut h);
+            log_prob(zm, None, &actions, &mut lp);
+            entropy(zm, None, &mut h);
             fd::sum((0..b).map(|j| wl[j] * lp[j] + we[j] * h[j]))
         };
         fd::check(name, &mut f, &mut z, &g, 0..K * b, 1e-4, 1e-8, 1e-6);
@@ -94,7 +95,12 @@ fn surrogate_case(seed: u64, ratios: &[f64]) -> (Vec<f64>, Vec<usize>, Vec<f64>)
     let z = fd::uniform(seed, K * b, -2.0, 2.0);
     let actions: Vec<usize> = (0..b).map(|j| (j * 7 + seed as usize) % K).collect();
     let mut lp = vec![0.0; b];
-    log_prob(MatRef::from_column_major_slice(&z, K, b), &actions, &mut lp);
+    log_prob(
+        MatRef::from_column_major_slice(&z, K, b),
+        None,
+        &actions,
+        &mut lp,
+    );
     let old: Vec<f64> = lp.iter().zip(ratios).map(|(l, r)| l - r.ln()).collect();
     (z, actions, old)
 }
@@ -136,6 +142,7 @@ fn clipped_surrogate_fd_all_regions() {
         let mut g = Mat::<f64>::zeros(K, b);
         let st = policy_loss(
             MatRef::from_column_major_slice(&z, K, b),
+            None,
             &actions,
             &old,
             &adv,
@@ -148,7 +155,7 @@ fn clipped_surrogate_fd_all_regions() {
         let lo = 1.0 - cfg.clip_eps;
         let hi = 1.0 + cfg.clip_eps;
         let mut h = vec![0.0; b];
-        entropy(MatRef::from_column_major_slice(&z, K, b), &mut h);
+        entropy(MatRef::from_column_major_slice(&z, K, b), None, &mut h);
         let pl: f64 = (0..b)
             .map(|j| -(r * adv[j]).min(r.clamp(lo, hi) * adv[j]))
             .sum::<f64>()
@@ -178,6 +185,7 @@ fn clipped_surrogate_fd_all_regions() {
         let w_ent = vec![-cfg.entropy_coef / denom as f64; b];
         logp_entropy_backward(
             MatRef::from_column_major_slice(&z, K, b),
+            None,
             &actions,
             &vec![0.0; b],
             &w_ent,
@@ -200,6 +208,7 @@ fn clipped_surrogate_fd_all_regions() {
             let mut scratch = Mat::<f64>::zeros(K, b);
             policy_loss(
                 MatRef::from_column_major_slice(z, K, b),
+                None,
                 &actions,
                 &old,
                 &adv,
@@ -233,11 +242,12 @@ fn loss_chunks_add_up() {
     let adv = fd::uniform(32, b, -2.0, 2.0);
     let zm = MatRef::from_column_major_slice(&z, K, b);
     let mut g = Mat::<f64>::zeros(K, b);
-    let full = policy_loss(zm, &actions, &old, &adv, b, &cfg, g.as_mut());
+    let full = policy_loss(zm, None, &actions, &old, &adv, b, &cfg, g.as_mut());
     let mut g1 = Mat::<f64>::zeros(K, 15);
     let mut g2 = Mat::<f64>::zeros(K, 25);
     let s1 = policy_loss(
         zm.subcols(0, 15),
+        None,
         &actions[..15],
         &old[..15],
         &adv[..15],
@@ -247,6 +257,7 @@ fn loss_chunks_add_up() {
     );
     let s2 = policy_loss(
         zm.subcols(15, 25),
+        None,
         &actions[15..],
         &old[15..],
         &adv[15..],
@@ -306,7 +317,7 @@ fn sampler_matches_softmax_and_is_seeded() {
         .collect();
     let zm = MatRef::from_column_major_slice(&z32, K, 1);
     let mut lp = Mat::<f32>::zeros(K, 1);
-    log_softmax(zm, lp.as_mut());
+    log_softmax(zm, None, lp.as_mut());
     let p: Vec<f64> = (0..K).map(|k| f64::from(lp[(k, 0)]).exp()).collect();
     let draws = 100_000;
     let run = |seed: u64| {
@@ -314,7 +325,7 @@ fn sampler_matches_softmax_and_is_seeded() {
         let mut acts = Vec::with_capacity(draws);
         let (mut a, mut l) = ([0usize], [0f32]);
         for _ in 0..draws {
-            sample(zm, &mut rng, &mut a, &mut l);
+            sample(zm, None, &mut rng, &mut a, &mut l);
             assert_eq!(l[0], lp[(a[0], 0)]);
             acts.push(a[0]);
         }
@@ -347,14 +358,173 @@ fn sampler_matches_softmax_and_is_seeded() {
         .collect();
     let zbm = MatRef::from_column_major_slice(&zb, K, b);
     let (mut a1, mut l1) = (vec![0usize; b], vec![0f32; b]);
-    sample(zbm, &mut ChaCha8Rng::seed_from_u64(9), &mut a1, &mut l1);
+    sample(
+        zbm,
+        None,
+        &mut ChaCha8Rng::seed_from_u64(9),
+        &mut a1,
+        &mut l1,
+    );
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     for j in 0..b {
         let (mut a, mut l) = ([0usize], [0f32]);
-        sample(zbm.subcols(j, 1), &mut rng, &mut a, &mut l);
+        sample(zbm.subcols(j, 1), None, &mut rng, &mut a, &mut l);
         assert_eq!((a[0], l[0]), (a1[j], l1[j]));
     }
     let mut lpb = vec![0f32; b];
-    log_prob(zbm, &a1, &mut lpb);
+    log_prob(zbm, None, &a1, &mut lpb);
     assert_eq!(lpb, l1);
+}
+
+/// A seeded mask of `b` columns: about half the actions allowed, the taken action and at least
+/// one more always among them.
+fn mask_for(seed: u64, actions: &[usize]) -> Vec<u8> {
+    let u = fd::uniform(seed, K * actions.len(), 0.0, 1.0);
+    let mut m: Vec<u8> = u.iter().map(|&x| u8::from(x < 0.5)).collect();
+    for (j, &a) in actions.iter().enumerate() {
+        m[j * K + a] = 1;
+        m[j * K + (a + 1) % K] = 1;
+    }
+    m
+}
+
+#[test]
+fn masked_log_prob_entropy_and_surrogate_fd() {
+    // The masked distribution's log-prob and entropy, and the clipped surrogate on it, against
+    // central differences w.r.t. every logit (h = 1e-4, floor 1e-8, tolerance 1e-6); masked
+    // logits get exactly zero gradient, and moving them changes nothing.
+    let b = 24;
+    let mut z = fd::uniform(12, K * b, -3.0, 3.0);
+    let actions: Vec<usize> = fd::coords(13, 1000, b).iter().map(|c| c % K).collect();
+    let mask = mask_for(14, &actions);
+    let (w, v) = (fd::uniform(15, b, -1.0, 1.0), fd::uniform(16, b, -1.0, 1.0));
+    let mut g = Mat::<f64>::zeros(K, b);
+    logp_entropy_backward(
+        MatRef::from_column_major_slice(&z, K, b),
+        Some(&mask),
+        &actions,
+        &w,
+        &v,
+        g.as_mut(),
+    );
+    let g = flat(g.as_ref());
+    for (e, &m) in mask.iter().enumerate() {
+        if m == 0 {
+            assert_eq!(g[e], 0.0, "masked logit {e} has a gradient");
+        }
+    }
+    let mut f = |z: &[f64]| {
+        let zm = MatRef::from_column_major_slice(z, K, b);
+        let (mut lp, mut h) = (vec![0.0; b], vec![0.0; b]);
+        log_prob(zm, Some(&mask), &actions, &mut lp);
+        entropy(zm, Some(&mask), &mut h);
+        fd::sum((0..b).map(|j| w[j] * lp[j] + v[j] * h[j]))
+    };
+    fd::check(
+        "masked log-prob + entropy",
+        &mut f,
+        &mut z,
+        &g,
+        0..K * b,
+        1e-4,
+        1e-8,
+        1e-6,
+    );
+
+    // The surrogate at ratios in and out of the clip range, on the masked distribution.
+    let mut lp = vec![0.0; b];
+    log_prob(
+        MatRef::from_column_major_slice(&z, K, b),
+        Some(&mask),
+        &actions,
+        &mut lp,
+    );
+    let ratios: Vec<f64> = (0..b).map(|j| 0.6 + 0.05 * j as f64).collect();
+    let old: Vec<f64> = lp.iter().zip(&ratios).map(|(l, r)| l - r.ln()).collect();
+    let adv = fd::uniform(17, b, -2.0, 2.0);
+    let cfg = PpoConfig::default().loss();
+    let mut d = Mat::<f64>::zeros(K, b);
+    policy_loss(
+        MatRef::from_column_major_slice(&z, K, b),
+        Some(&mask),
+        &actions,
+        &old,
+        &adv,
+        b,
+        &cfg,
+        d.as_mut(),
+    );
+    let d = flat(d.as_ref());
+    assert!(mask.iter().zip(&d).all(|(&m, &g)| m == 1 || g == 0.0));
+    let mut f = |z: &[f64]| {
+        let mut scratch = Mat::<f64>::zeros(K, b);
+        policy_loss(
+            MatRef::from_column_major_slice(z, K, b),
+            Some(&mask),
+            &actions,
+            &old,
+            &adv,
+            b,
+            &cfg,
+            scratch.as_mut(),
+        )
+        .actor_loss
+    };
+    // Skip coordinates within 1e-3 of a ratio's clip boundary (the loss has a kink there).
+    let safe: Vec<usize> = (0..K * b)
+        .filter(|&e| {
+            let r = ratios[e / K];
+            (r - 0.8).abs() > 1e-3 && (r - 1.2).abs() > 1e-3
+        })
+        .collect();
+    fd::check(
+        "masked surrogate",
+        &mut f,
+        &mut z,
+        &d,
+        safe,
+        1e-4,
+        1e-8,
+        1e-6,
+    );
+}
+
+#[test]
+fn a_masked_action_is_never_sampled_and_its_log_prob_is_the_masked_one() {
+    let b = 2_000;
+    let z = fd::uniform(21, K * b, -2.0, 2.0);
+    let zm = MatRef::from_column_major_slice(&z, K, b);
+    let actions0: Vec<usize> = (0..b).map(|j| j % K).collect();
+    let mask = mask_for(22, &actions0);
+    let (mut actions, mut logp) = (vec![0usize; b], vec![0.0; b]);
+    sample(
+        zm,
+        Some(&mask),
+        &mut ChaCha8Rng::seed_from_u64(5),
+        &mut actions,
+        &mut logp,
+    );
+    let mut check = vec![0.0; b];
+    log_prob(zm, Some(&mask), &actions, &mut check);
+    for j in 0..b {
+        assert_eq!(
+            mask[j * K + actions[j]],
+            1,
+            "column {j}: a masked action was drawn"
+        );
+    }
+    assert_eq!(
+        logp, check,
+        "the stored log-prob is not the masked distribution's"
+    );
+    // Greedy picks the largest allowed logit.
+    let mut g = vec![0usize; b];
+    greedy(zm, Some(&mask), &mut g);
+    for j in 0..b {
+        let best = (0..K)
+            .filter(|&c| mask[j * K + c] == 1)
+            .max_by(|&a, &c| z[j * K + a].total_cmp(&z[j * K + c]))
+            .unwrap();
+        assert_eq!(g[j], best);
+    }
 }

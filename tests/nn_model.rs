@@ -48,6 +48,7 @@ fn batch(m: &Model, params: &[f64], seed: u64, steps: usize) -> Batch {
     let mut logp = vec![0.0; b];
     sample(
         out.logits,
+        None,
         &mut stream(seed, Stream::Actions),
         &mut actions,
         &mut logp,
@@ -82,6 +83,7 @@ fn forward_losses(
     let mut dl = Mat::<f64>::zeros(N_ACTIONS, b);
     let st = policy_loss(
         out.logits,
+        None,
         &bt.actions,
         &bt.logp_old,
         &bt.adv,
@@ -550,6 +552,7 @@ fn two_threads_on_two_halves_match_the_full_batch_and_are_bit_reproducible() {
         let mut dl = Mat::<f64>::zeros(N_ACTIONS, b);
         policy_loss(
             out.logits,
+            None,
             &h.actions,
             &h.logp_old,
             &h.adv,
@@ -616,6 +619,7 @@ fn two_threads_on_two_halves_match_the_full_batch_and_are_bit_reproducible() {
         let dlm = faer::MatMut::from_column_major_slice_mut(&mut dl, N_ACTIONS, b);
         policy_loss(
             out.logits,
+            None,
             &h.actions,
             &h.old,
             &h.adv,

@@ -41,6 +41,7 @@ fn branch_grads(arch: Arch) -> (Model, Vec<f32>, [Vec<f32>; 3]) {
     let out = model.forward(&params, &mut ws, &buf.obs, &buf.adj, 2);
     sample(
         out.logits,
+        None,
         &mut stream(5, Stream::Actions),
         &mut actions,
         &mut logp,
@@ -52,6 +53,7 @@ fn branch_grads(arch: Arch) -> (Model, Vec<f32>, [Vec<f32>; 3]) {
     let dl = faer::MatMut::from_column_major_slice_mut(&mut dlogits, N_ACTIONS, b);
     policy_loss(
         out.logits,
+        None,
         &actions,
         &logp,
         &adv,
@@ -245,6 +247,33 @@ fn the_thread_count_does_not_change_a_bit() {
             bytes(&two, "metrics.csv"),
             "{arch}"
         );
+    }
+}
+
+#[test]
+fn a_masked_run_resumes_bit_exactly_and_never_needs_the_shield() {
+    let masked = |iterations| {
+        let mut c = tiny(6, Arch::GcnShared, iterations);
+        c.env.action_mask = true;
+        c.env.connectivity = sbppo::env::Connectivity::SHIELD;
+        c
+    };
+    let (whole, split) = (tmp("mask-whole"), tmp("mask-split"));
+    train(&whole, Some(masked(4)), None, 2);
+    train(&split, Some(masked(2)), None, 1);
+    train(&split, None, Some(4), 2);
+    for f in ["checkpoint.bin", "metrics.csv", "curves.svg"] {
+        assert_eq!(
+            bytes(&whole, f),
+            bytes(&split, f),
+            "{f} differs after resume"
+        );
+    }
+    let metrics = String::from_utf8(bytes(&whole, "metrics.csv")).unwrap();
+    for row in metrics.lines().skip(1) {
+        let cells: Vec<&str> = row.split(',').collect();
+        assert_eq!(cells[5], "1", "a masked swarm disconnected: {row}");
+        assert_eq!(cells[12], "0", "the shield undid a masked move: {row}");
     }
 }
 

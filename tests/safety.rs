@@ -4,7 +4,7 @@
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use sbppo::env::{Connectivity, EnvConfig, N_ACTIONS, Scenario, TerminalLayout};
+use sbppo::env::{Connectivity, EnvConfig, MaskScratch, N_ACTIONS, Scenario, TerminalLayout};
 use sbppo::rng::{Stream, stream};
 
 /// Episodes of a uniformly random policy over each UAV's allowed actions; returns (steps,
@@ -13,6 +13,7 @@ fn run(cfg: &EnvConfig, seeds: std::ops::Range<u64>) -> (usize, usize, usize, f6
     let n = cfg.n_uavs;
     let (mut steps, mut broken, mut undone, mut masked) = (0, 0, 0, 0usize);
     let mut mask = vec![0u8; n * N_ACTIONS];
+    let mut scratch = MaskScratch::default();
     let (mut actions, mut rewards) = (vec![0usize; n], vec![0.0; n]);
     for seed in seeds {
         let mut sc = Scenario::new(cfg.clone(), stream(seed, Stream::Scenario(0))).unwrap();
@@ -21,7 +22,7 @@ fn run(cfg: &EnvConfig, seeds: std::ops::Range<u64>) -> (usize, usize, usize, f6
         assert!(sc.graph().is_connected(), "seed {seed}: start disconnected");
         loop {
             if cfg.action_mask {
-                sc.write_action_mask(&mut mask);
+                sc.write_action_mask(&mut scratch, &mut mask);
             } else {
                 mask.fill(1);
             }

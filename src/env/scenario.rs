@@ -111,7 +111,6 @@ pub struct Scenario {
     /// Per UAV, energy_i of the last step.
     energy: Vec<f64>,
     observer: ObservationWriter,
-    mask: MaskScratch,
     acc: Accumulator,
 }
 
@@ -130,7 +129,6 @@ impl Scenario {
             coverage: Coverage::new(&cfg),
             energy: vec![0.5; cfg.n_uavs],
             observer: ObservationWriter::new(&cfg),
-            mask: MaskScratch::default(),
             acc: Accumulator::default(),
             cfg,
         })
@@ -284,14 +282,8 @@ impl Scenario {
     ///
     /// # Panics
     /// If `out` does not hold `n_uavs * 17` entries or `drag >= 1`.
-    pub fn write_action_mask(&mut self, out: &mut [u8]) {
-        safety::write_action_mask(
-            &self.cfg,
-            &self.swarm.pos,
-            &self.swarm.vel,
-            &mut self.mask,
-            out,
-        );
+    pub fn write_action_mask(&self, scratch: &mut MaskScratch, out: &mut [u8]) {
+        safety::write_action_mask(&self.cfg, &self.swarm.pos, &self.swarm.vel, scratch, out);
     }
 
     /// The communication graph of the current positions (links, components, adjacency).

@@ -1,6 +1,6 @@
 //! The parallel scenarios of one PPO update (§4.3: five), stepped together.
 
-use super::{EnvConfig, Scenario, StepInfo};
+use super::{EnvConfig, MaskScratch, N_ACTIONS, Scenario, StepInfo};
 use crate::error::{Error, Result};
 use crate::rng::{self, Stream};
 use rand_chacha::ChaCha8Rng;
@@ -13,6 +13,9 @@ pub struct VecStep {
     pub obs: Vec<f32>,
     /// Adjacency, one n x n row-major matrix per scenario.
     pub adj: Vec<f32>,
+    /// With [`EnvConfig::action_mask`]: the allowed actions, 17 per sample (see
+    /// [`Scenario::write_action_mask`]); empty otherwise.
+    pub mask: Vec<u8>,
     /// Rewards, one per sample.
     pub rewards: Vec<f64>,
     /// Per-scenario step info.
@@ -26,6 +29,7 @@ pub struct VecStep {
 pub struct VecEnv {
     cfg: EnvConfig,
     scenarios: Vec<Scenario>,
+    mask: MaskScratch,
 }
 
 impl VecEnv {
@@ -35,7 +39,11 @@ impl VecEnv {
         let scenarios = (0..cfg.scenarios)
             .map(|k| Scenario::new(cfg.clone(), rng::stream(seed, Stream::Scenario(k as u32))))
             .collect::<Result<_>>()?;
-        Ok(VecEnv { cfg, scenarios })
+        Ok(VecEnv {
+            cfg,
+            scenarios,
+            mask: MaskScratch::default(),
+        })
     }
 
     /// The configuration.
@@ -49,6 +57,11 @@ impl VecEnv {
         VecStep {
             obs: vec![0.0; s * n * self.cfg.obs_dim()],
             adj: vec![0.0; s * n * n],
+            mask: if self.cfg.action_mask {
+                vec![1; s * n * N_ACTIONS]
+            } else {
+                Vec::new()
+            },
             rewards: vec![0.0; s * n],
             infos: vec![StepInfo::default(); s],
             truncated: false,
@@ -121,6 +134,10 @@ impl VecEnv {
             s.write_observations(&mut out.obs[k * n * dim..(k + 1) * n * dim]);
             s.graph()
                 .write_adjacency(&mut out.adj[k * n * n..(k + 1) * n * n]);
+            if self.cfg.action_mask {
+                let w = n * N_ACTIONS;
+                s.write_action_mask(&mut self.mask, &mut out.mask[k * w..(k + 1) * w]);
+            }
         }
     }
 }

@@ -27,64 +27,106 @@ fn col_mut<'a, T: Scalar>(m: MatMut<'a, T>, j: usize) -> &'a mut [T] {
         .as_slice_mut()
 }
 
-/// Stable log-softmax of one column: `out_k = z_k - max - ln sum exp(z - max)`.
-pub fn log_softmax_col<T: Scalar>(z: &[T], out: &mut [T]) {
-    let m = z.iter().copied().fold(z[0], T::max);
+/// An action mask: for column `j`, entry `j * k + a` is 1 if action `a` may be taken and 0 if
+/// not (`k` actions); `None` allows every action. A masked action has probability 0: it is
+/// never sampled, its log-probability is `-inf`, it adds nothing to the entropy, and its logit
+/// gets a zero gradient, so every quantity is that of the masked (renormalised) distribution.
+pub type Mask<'a> = Option<&'a [u8]>;
+
+/// Column `j`'s slice of a mask of `k` actions per column.
+#[inline]
+fn mask_col(mask: Mask<'_>, j: usize, k: usize) -> Option<&[u8]> {
+    mask.map(|m| &m[j * k..(j + 1) * k])
+}
+
+#[inline]
+fn allowed(mask: Option<&[u8]>, c: usize) -> bool {
+    mask.is_none_or(|m| m[c] != 0)
+}
+
+/// Stable log-softmax of one column over its allowed entries:
+/// `out_k = z_k - max - ln sum exp(z - max)`, `-inf` where masked. At least one entry must be
+/// allowed.
+pub fn log_softmax_col<T: Scalar>(z: &[T], mask: Option<&[u8]>, out: &mut [T]) {
+    let mut m: Option<T> = None;
+    for (c, v) in z.iter().enumerate() {
+        if allowed(mask, c) {
+            m = Some(m.map_or(*v, |m| m.max(*v)));
+        }
+    }
+    let m = m.expect("nn: a mask allows no action");
     let mut s = T::ZERO;
-    for v in z {
-        s += (*v - m).exp();
+    for (c, v) in z.iter().enumerate() {
+        if allowed(mask, c) {
+            s += (*v - m).exp();
+        }
     }
     let lse = m + s.ln();
-    for (o, v) in out.iter_mut().zip(z) {
-        *o = *v - lse;
+    let neg_inf = T::from_f64(f64::NEG_INFINITY);
+    for (c, (o, v)) in out.iter_mut().zip(z).enumerate() {
+        *o = if allowed(mask, c) { *v - lse } else { neg_inf };
     }
 }
 
 /// Log-softmax of every column.
-pub fn log_softmax<T: Scalar>(logits: MatRef<'_, T>, mut out: MatMut<'_, T>) {
+pub fn log_softmax<T: Scalar>(logits: MatRef<'_, T>, mask: Mask<'_>, mut out: MatMut<'_, T>) {
     assert_eq!(logits.shape(), out.shape(), "nn: shapes differ");
+    let k = logits.nrows();
     for j in 0..logits.ncols() {
-        log_softmax_col(col(logits, j), col_mut(out.rb_mut(), j));
+        log_softmax_col(
+            col(logits, j),
+            mask_col(mask, j, k),
+            col_mut(out.rb_mut(), j),
+        );
     }
 }
 
-/// Log-probability and entropy of one column: `(log p_a, H = -sum p ln p)`, with the
-/// log-probabilities left in `lp`.
+/// Log-probability and entropy of one column: `(log p_a, H = -sum p ln p)` over the allowed
+/// entries, with the log-probabilities left in `lp`.
 #[inline]
-pub fn logp_entropy_col<T: Scalar>(z: &[T], a: usize, lp: &mut [T]) -> (T, T) {
-    log_softmax_col(z, lp);
+pub fn logp_entropy_col<T: Scalar>(z: &[T], a: usize, mask: Option<&[u8]>, lp: &mut [T]) -> (T, T) {
+    log_softmax_col(z, mask, lp);
     let mut h = T::ZERO;
-    for l in lp.iter() {
-        h -= l.exp() * *l;
+    for (c, l) in lp.iter().enumerate() {
+        if allowed(mask, c) {
+            h -= l.exp() * *l;
+        }
     }
     (lp[a], h)
 }
 
 /// `log p(a_j)` of every column.
-pub fn log_prob<T: Scalar>(logits: MatRef<'_, T>, actions: &[usize], out: &mut [T]) {
+pub fn log_prob<T: Scalar>(
+    logits: MatRef<'_, T>,
+    mask: Mask<'_>,
+    actions: &[usize],
+    out: &mut [T],
+) {
     let mut lp = [T::ZERO; 256];
     let k = logits.nrows();
     assert!(k <= 256, "nn: at most 256 actions");
     for (j, (o, a)) in out.iter_mut().zip(actions).take(logits.ncols()).enumerate() {
-        log_softmax_col(col(logits, j), &mut lp[..k]);
+        log_softmax_col(col(logits, j), mask_col(mask, j, k), &mut lp[..k]);
         *o = lp[*a];
     }
 }
 
 /// The entropy `-sum_k p_k ln p_k` of every column.
-pub fn entropy<T: Scalar>(logits: MatRef<'_, T>, out: &mut [T]) {
+pub fn entropy<T: Scalar>(logits: MatRef<'_, T>, mask: Mask<'_>, out: &mut [T]) {
     let mut lp = [T::ZERO; 256];
     let k = logits.nrows();
     assert!(k <= 256, "nn: at most 256 actions");
     for (j, o) in out.iter_mut().take(logits.ncols()).enumerate() {
-        *o = logp_entropy_col(col(logits, j), 0, &mut lp[..k]).1;
+        *o = logp_entropy_col(col(logits, j), 0, mask_col(mask, j, k), &mut lp[..k]).1;
     }
 }
 
 /// Gradient w.r.t. the logits of `sum_j (w_logp_j log p_j(a_j) + w_ent_j H_j)`:
-/// `d log p_a / dz_k = [k = a] - p_k`, `dH / dz_k = -p_k (ln p_k + H)`. Overwrites `dlogits`.
+/// `d log p_a / dz_k = [k = a] - p_k`, `dH / dz_k = -p_k (ln p_k + H)`, and 0 for a masked
+/// logit. Overwrites `dlogits`.
 pub fn logp_entropy_backward<T: Scalar>(
     logits: MatRef<'_, T>,
+    mask: Mask<'_>,
     actions: &[usize],
     w_logp: &[T],
     w_ent: &[T],
@@ -95,12 +137,17 @@ pub fn logp_entropy_backward<T: Scalar>(
     assert!(k <= 256, "nn: at most 256 actions");
     for j in 0..logits.ncols() {
         let lp = &mut lp[..k];
-        let (_, h) = logp_entropy_col(col(logits, j), actions[j], lp);
+        let m = mask_col(mask, j, k);
+        let (_, h) = logp_entropy_col(col(logits, j), actions[j], m, lp);
         let d = col_mut(dlogits.rb_mut(), j);
         for (c, (o, l)) in d.iter_mut().zip(lp.iter()).enumerate() {
-            let p = l.exp();
-            let onehot = if c == actions[j] { T::ONE } else { T::ZERO };
-            *o = w_logp[j] * (onehot - p) - w_ent[j] * p * (*l + h);
+            *o = if allowed(m, c) {
+                let p = l.exp();
+                let onehot = if c == actions[j] { T::ONE } else { T::ZERO };
+                w_logp[j] * (onehot - p) - w_ent[j] * p * (*l + h)
+            } else {
+                T::ZERO
+            };
         }
     }
 }
@@ -120,12 +167,17 @@ pub fn logp_entropy_backward<T: Scalar>(
 ///
 /// let logits = Mat::<f32>::from_fn(17, 5, |k, j| (k * j) as f32 / 20.0);
 /// let (mut actions, mut logp, mut check) = ([0usize; 5], [0f32; 5], [0f32; 5]);
-/// sample(logits.as_ref(), &mut stream(1, Stream::Actions), &mut actions, &mut logp);
-/// log_prob(logits.as_ref(), &actions, &mut check);
+/// sample(logits.as_ref(), None, &mut stream(1, Stream::Actions), &mut actions, &mut logp);
+/// log_prob(logits.as_ref(), None, &actions, &mut check);
 /// assert!(actions.iter().all(|&a| a < 17) && logp == check);
+/// // Under a mask allowing actions 0 and 5 only, nothing else is drawn.
+/// let mask: Vec<u8> = (0..17 * 5).map(|e| u8::from(e % 17 == 0 || e % 17 == 5)).collect();
+/// sample(logits.as_ref(), Some(&mask), &mut stream(2, Stream::Actions), &mut actions, &mut logp);
+/// assert!(actions.iter().all(|&a| a == 0 || a == 5));
 /// ```
 pub fn sample<T: Scalar, R: Rng + ?Sized>(
     logits: MatRef<'_, T>,
+    mask: Mask<'_>,
     rng: &mut R,
     actions: &mut [usize],
     logp: &mut [T],
@@ -141,7 +193,7 @@ pub fn sample<T: Scalar, R: Rng + ?Sized>(
     let mut p = [0.0f64; 256];
     for j in 0..b {
         let lp = &mut lp[..k];
-        log_softmax_col(col(logits, j), lp);
+        log_softmax_col(col(logits, j), mask_col(mask, j, k), lp);
         let mut total = 0.0;
         for (q, l) in p[..k].iter_mut().zip(lp.iter()) {
             *q = l.to_f64().exp();
@@ -165,5 +217,21 @@ pub fn sample<T: Scalar, R: Rng + ?Sized>(
         let a = choice.unwrap_or(last_nonzero);
         actions[j] = a;
         logp[j] = lp[a];
+    }
+}
+
+/// The most probable allowed action of every column (the first on ties): greedy acting.
+pub fn greedy<T: Scalar>(logits: MatRef<'_, T>, mask: Mask<'_>, actions: &mut [usize]) {
+    let k = logits.nrows();
+    for (j, a) in actions.iter_mut().take(logits.ncols()).enumerate() {
+        let m = mask_col(mask, j, k);
+        let z = col(logits, j);
+        let mut best: Option<usize> = None;
+        for c in (0..k).filter(|&c| allowed(m, c)) {
+            if best.is_none_or(|b| z[c] > z[b]) {
+                best = Some(c);
+            }
+        }
+        *a = best.expect("nn: a mask allows no action");
     }
 }

@@ -87,7 +87,8 @@ pub use adam::{Adam, AdamConfig};
 pub use global::{GlobalEncoder, GlobalLinear, GlobalWs};
 pub use graph::{AggWs, GraphAggregator, mix_backward, mix_forward, mixing_matrices};
 pub use heads::{
-    N_ACTIONS, entropy, log_prob, log_softmax, logp_entropy_backward, logp_entropy_col, sample,
+    Mask, N_ACTIONS, entropy, greedy, log_prob, log_softmax, logp_entropy_backward,
+    logp_entropy_col, sample,
 };
 pub use init::orthogonal;
 pub use kernels::Act;

@@ -2,15 +2,26 @@
 
 use super::trainer::model_for;
 use super::{Checkpoint, TrainConfig};
-use crate::env::Scenario;
+use crate::env::{MaskScratch, N_ACTIONS, Scenario};
 use crate::error::Result;
-use crate::nn::{Model, Workspace, sample};
+use crate::nn::{Model, Workspace, greedy, sample};
 use crate::policy::Policy;
 use crate::rng::{self, Stream};
 use rand_chacha::ChaCha8Rng;
 
+/// How a [`Learned`] policy acts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Acting {
+    /// The most probable action instead of a sample.
+    pub greedy: bool,
+    /// The raw network: no action mask even if the scenario has one (see
+    /// [`crate::env::EnvConfig::action_mask`]).
+    pub no_mask: bool,
+}
+
 /// A trained (or freshly initialised) network acting through its actor branch, sampling from
-/// the `Actions` stream of the evaluation seed.
+/// the `Actions` stream of the evaluation seed (or greedily), under the scenario's action mask
+/// when it has one.
 pub struct Learned {
     model: Model,
     params: Vec<f32>,
@@ -18,6 +29,9 @@ pub struct Learned {
     rng: ChaCha8Rng,
     adj: Vec<f32>,
     logp: Vec<f32>,
+    acting: Acting,
+    mask: Vec<u8>,
+    scratch: MaskScratch,
 }
 
 impl Learned {
@@ -33,6 +47,12 @@ impl Learned {
         Ok(Self::new(model, params.values, seed))
     }
 
+    /// Acts as `acting` says.
+    pub fn with(mut self, acting: Acting) -> Self {
+        self.acting = acting;
+        self
+    }
+
     fn new(model: Model, params: Vec<f32>, seed: u64) -> Self {
         let n = model.config().n_agents;
         Learned {
@@ -42,6 +62,9 @@ impl Learned {
             rng: rng::stream(seed, Stream::Actions),
             adj: vec![0.0; n * n],
             logp: vec![0.0; n],
+            acting: Acting::default(),
+            mask: vec![1; n * N_ACTIONS],
+            scratch: MaskScratch::default(),
         }
     }
 }
@@ -49,9 +72,18 @@ impl Learned {
 impl Policy for Learned {
     fn act(&mut self, scenario: &Scenario, obs: &[f32], actions: &mut [usize]) {
         scenario.graph().write_adjacency(&mut self.adj);
+        let masked = scenario.config().action_mask && !self.acting.no_mask;
+        if masked {
+            scenario.write_action_mask(&mut self.scratch, &mut self.mask);
+        }
+        let mask = masked.then_some(&self.mask[..]);
         let out = self
             .model
             .forward(&self.params, &mut self.ws, obs, &self.adj, 1);
-        sample(out.logits, &mut self.rng, actions, &mut self.logp);
+        if self.acting.greedy {
+            greedy(out.logits, mask, actions);
+        } else {
+            sample(out.logits, mask, &mut self.rng, actions, &mut self.logp);
+        }
     }
 }

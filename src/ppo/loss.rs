@@ -12,7 +12,7 @@ use faer::prelude::ReborrowMut;
 use faer::{MatMut, MatRef};
 use serde::{Deserialize, Serialize};
 
-use crate::nn::{Scalar, logp_entropy_col};
+use crate::nn::{Mask, Scalar, logp_entropy_col};
 
 /// The loss hyper-parameters, as [`super::PpoConfig`] sets them ([`super::PpoConfig::loss`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -62,7 +62,9 @@ impl AddAssign for PolicyStats {
 /// `r = exp(logp_new - logp_old)`, and its gradient w.r.t. the logits, written into `dlogits`
 /// (overwritten). Per sample, `d(-min)/d logp_new` is `-r A` when the unclipped term is the
 /// minimum (`r A <= clip(r) A`, which includes every `r` inside the clip range) and 0
-/// otherwise.
+/// otherwise. Under an action `mask` (see [`crate::nn::Mask`]) every term is that of the
+/// masked distribution: the log-probabilities in the ratio, the entropy, and a zero gradient
+/// for masked logits.
 ///
 /// ```
 /// use faer::Mat;
@@ -73,16 +75,18 @@ impl AddAssign for PolicyStats {
 /// let logits = Mat::<f64>::from_fn(17, 2, |k, j| (k + j) as f64 / 10.0);
 /// let (actions, adv) = ([3, 9], [1.0, 3.0]);
 /// let mut old = [0.0; 2];
-/// log_prob(logits.as_ref(), &actions, &mut old);
+/// log_prob(logits.as_ref(), None, &actions, &mut old);
 /// let mut d = Mat::<f64>::zeros(17, 2);
-/// let st = policy_loss(logits.as_ref(), &actions, &old, &adv, 2, &PpoConfig::default().loss(), d.as_mut());
+/// let st = policy_loss(logits.as_ref(), None, &actions, &old, &adv, 2, &PpoConfig::default().loss(), d.as_mut());
 /// assert!((st.policy_loss + 2.0).abs() < 1e-12 && st.clip_frac == 0.0);
 /// ```
 ///
 /// # Panics
 /// If the slices are shorter than the number of columns, or `denom` is 0.
+#[allow(clippy::too_many_arguments)]
 pub fn policy_loss<T: Scalar>(
     logits: MatRef<'_, T>,
+    mask: Mask<'_>,
     actions: &[usize],
     logp_old: &[T],
     advantages: &[T],
@@ -113,7 +117,8 @@ pub fn policy_loss<T: Scalar>(
             .as_slice();
         let lp = &mut lp[..k];
         let a = actions[j];
-        let (logp, h) = logp_entropy_col(z, a, lp);
+        let m = mask.map(|m| &m[j * k..(j + 1) * k]);
+        let (logp, h) = logp_entropy_col(z, a, m, lp);
         let log_ratio = logp - logp_old[j];
         let r = log_ratio.exp();
         let adv = advantages[j];
@@ -137,9 +142,13 @@ pub fn policy_loss<T: Scalar>(
             .expect("ppo: unit row stride")
             .as_slice_mut();
         for (c, (o, l)) in d.iter_mut().zip(lp.iter()).enumerate() {
-            let p = l.exp();
-            let onehot = if c == a { T::ONE } else { T::ZERO };
-            *o = g_logp * (onehot - p) - g_ent * p * (*l + h);
+            *o = if m.is_none_or(|m| m[c] != 0) {
+                let p = l.exp();
+                let onehot = if c == a { T::ONE } else { T::ZERO };
+                g_logp * (onehot - p) - g_ent * p * (*l + h)
+            } else {
+                T::ZERO
+            };
         }
     }
     let inv = 1.0 / denom as f64;

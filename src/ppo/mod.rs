@@ -45,7 +45,7 @@ pub mod update;
 mod value_norm;
 
 pub use gae::gae;
-pub use learned::Learned;
+pub use learned::{Acting, Learned};
 pub use loss::{LossConfig, PolicyStats, policy_loss, value_loss};
 pub use rollout::RolloutBuffer;
 pub use routing::{GradNorms, Routing, clip_and_combine, combine};

@@ -4,7 +4,7 @@
 use super::ValueNorm;
 use crate::env::{EpisodeMetrics, VecEnv, VecStep};
 use crate::error::Result;
-use crate::nn::{Model, Params, Workspace, sample};
+use crate::nn::{Model, N_ACTIONS, Params, Workspace, sample};
 use rand_chacha::ChaCha8Rng;
 
 /// The rollout buffer of one iteration. The time steps of all scenarios are "units" of `n`
@@ -16,6 +16,8 @@ pub struct RolloutBuffer {
     pub obs: Vec<f32>,
     /// Adjacency, `n * n` per unit.
     pub adj: Vec<f32>,
+    /// With the action mask on: the allowed actions, 17 per sample; empty otherwise.
+    pub mask: Vec<u8>,
     /// Sampled actions.
     pub actions: Vec<usize>,
     /// Their log-probabilities under the rollout policy.
@@ -44,7 +46,7 @@ pub struct Envs<'a> {
 
 /// The policy of a rollout: network, parameters, a workspace, the action stream and the
 /// value normalisation its critic's outputs are mapped back through (`None`: off).
-pub struct Acting<'a> {
+pub struct RolloutPolicy<'a> {
     /// The network.
     pub model: &'a Model,
     /// Its parameters.
@@ -62,10 +64,10 @@ pub struct Acting<'a> {
 pub fn collect(
     buf: &mut RolloutBuffer,
     envs: Envs<'_>,
-    policy: Acting<'_>,
+    policy: RolloutPolicy<'_>,
 ) -> Result<Vec<EpisodeMetrics>> {
     let Envs { env, step } = envs;
-    let Acting {
+    let RolloutPolicy {
         model,
         params,
         ws,
@@ -79,6 +81,9 @@ pub fn collect(
     let width = s * n;
     buf.obs.resize(steps * width * dim, 0.0);
     buf.adj.resize(steps * s * n * n, 0.0);
+    let (k, masked) = (N_ACTIONS, c.action_mask);
+    buf.mask
+        .resize(if masked { steps * width * k } else { 0 }, 1);
     buf.actions.resize(steps * width, 0);
     buf.logp.resize(steps * width, 0.0);
     buf.values.resize(steps * width, 0.0);
@@ -89,9 +94,14 @@ pub fn collect(
         let at = t * width;
         buf.obs[at * dim..(at + width) * dim].copy_from_slice(&step.obs);
         buf.adj[t * s * n * n..(t + 1) * s * n * n].copy_from_slice(&step.adj);
+        let mask = masked.then(|| {
+            buf.mask[at * k..(at + width) * k].copy_from_slice(&step.mask);
+            &step.mask[..]
+        });
         let out = model.forward(params, ws, &step.obs, &step.adj, s);
         sample(
             out.logits,
+            mask,
             rng,
             &mut buf.actions[at..at + width],
             &mut buf.logp[at..at + width],

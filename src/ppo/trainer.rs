@@ -1,7 +1,7 @@
 //! One training run's state and its iteration, top to bottom like Algorithm 1 of the paper:
 //! rollout -> GAE -> value targets -> epochs of minibatch updates -> log.
 
-use super::rollout::{Acting, Envs, RolloutBuffer, collect};
+use super::rollout::{Envs, RolloutBuffer, RolloutPolicy, collect};
 use super::update::Updater;
 use super::{TrainConfig, ValueNorm, gae};
 use crate::env::{EpisodeMetrics, VecEnv, VecStep};
@@ -271,7 +271,7 @@ impl Trainer {
                 env: &mut self.env,
                 step: &mut self.step,
             },
-            Acting {
+            RolloutPolicy {
                 model: &self.model,
                 params: &self.params,
                 ws: &mut self.rollout_ws,

@@ -40,6 +40,7 @@ struct Minibatch {
     units: usize,
     obs: Vec<f32>,
     adj: Vec<f32>,
+    mask: Vec<u8>,
     actions: Vec<usize>,
     logp: Vec<f32>,
     raw_advantages: Vec<f64>,
@@ -53,6 +54,7 @@ impl Minibatch {
         self.units = units.len();
         self.obs.clear();
         self.adj.clear();
+        self.mask.clear();
         self.actions.clear();
         self.logp.clear();
         self.raw_advantages.clear();
@@ -63,6 +65,11 @@ impl Minibatch {
                 .extend_from_slice(&r.obs[u * n * dim..(u + 1) * n * dim]);
             self.adj
                 .extend_from_slice(&r.adj[u * n * n..(u + 1) * n * n]);
+            if !r.mask.is_empty() {
+                let k = N_ACTIONS;
+                self.mask
+                    .extend_from_slice(&r.mask[u * n * k..(u + 1) * n * k]);
+            }
             self.actions.extend_from_slice(&r.actions[agents.clone()]);
             self.logp.extend_from_slice(&r.logp[agents.clone()]);
             self.raw_advantages
@@ -266,8 +273,10 @@ fn chunk_gradients(
 
     let out = model.forward(params, &mut c.ws, obs, adj, steps);
     let dl = MatMut::from_column_major_slice_mut(&mut c.dlogits, N_ACTIONS, cols);
+    let mask = (!mb.mask.is_empty()).then(|| &mb.mask[s.start * N_ACTIONS..s.end * N_ACTIONS]);
     let stats = policy_loss(
         out.logits,
+        mask,
         &mb.actions[s.clone()],
         &mb.logp[s.clone()],
         &mb.advantages[s.clone()],
