@@ -632,6 +632,26 @@ fn step_before_reset_is_an_error() {
 }
 
 #[test]
+fn can_step_gives_the_error_step_would_give() {
+    let cfg = EnvConfig {
+        episode_length: 2,
+        ..EnvConfig::default()
+    };
+    let mut s = Scenario::new(cfg, stream(0, Stream::Scenario(0))).unwrap();
+    let (actions, mut rewards) = ([0; 10], [0.0; 10]);
+    let before_reset = s.can_step().unwrap_err();
+    assert_eq!(s.step(&actions, &mut rewards).unwrap_err(), before_reset);
+    s.reset().unwrap();
+    for _ in 0..2 {
+        s.can_step().unwrap();
+        s.step(&actions, &mut rewards).unwrap();
+    }
+    let ended = s.can_step().unwrap_err();
+    assert!(ended.to_string().contains("ended after 2 steps"), "{ended}");
+    assert_eq!(s.step(&actions, &mut rewards).unwrap_err(), ended);
+}
+
+#[test]
 fn episode_metrics_average_as_spec_1_3_says() {
     let cfg = EnvConfig::default();
     let mut sums = (0.0, 0.0, 0.0, 0usize);

@@ -207,8 +207,11 @@ impl Scenario {
         Ok(self.record(rewards, covered, interventions))
     }
 
-    fn check_step(&self, actions: &[usize], rewards: &[f64]) -> Result<()> {
-        let n = self.cfg.n_uavs;
+    /// `Ok` if [`Scenario::step`] may be called now, else the [`Error::Episode`] it would
+    /// return: a step before the first reset, or after the episode's last step. For callers
+    /// that check their own inputs before stepping (the Python bindings convert and check
+    /// actions first): they can report an episode out of order with the library's message.
+    pub fn can_step(&self) -> Result<()> {
         if !self.ready {
             return Err(Error::Episode("step before reset".into()));
         }
@@ -218,6 +221,12 @@ impl Scenario {
                 self.cfg.episode_length
             )));
         }
+        Ok(())
+    }
+
+    fn check_step(&self, actions: &[usize], rewards: &[f64]) -> Result<()> {
+        let n = self.cfg.n_uavs;
+        self.can_step()?;
         if actions.len() != n || rewards.len() != n {
             return Err(Error::Episode(format!(
                 "{} actions and {} reward slots for {n} UAVs",

@@ -3,7 +3,7 @@
 use super::trainer::model_for;
 use super::{Checkpoint, TrainConfig};
 use crate::env::Scenario;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::nn::{Model, Workspace, sample};
 use crate::policy::Policy;
 use crate::rng::{self, Stream};
@@ -33,6 +33,62 @@ impl Learned {
         Ok(Self::new(model, params.values, seed))
     }
 
+    /// Actions for `steps` time steps of observations and adjacency given directly, laid out
+    /// as in [`crate::env::VecStep`] (sample-major `obs`, one row-major `n x n` matrix per
+    /// step in `adj`), for callers that hold observations rather than a [`Scenario`], such as
+    /// the Python bindings (where `steps` may count parallel scenarios instead). It samples
+    /// from the policy's stream exactly as [`Policy::act`] does; with `greedy` it takes each
+    /// agent's most likely action (ties to the lowest index) and draws nothing. Slices of the
+    /// wrong length are an [`Error::Usage`] naming the sizes expected, and nothing is drawn.
+    pub fn act_on(
+        &mut self,
+        obs: &[f32],
+        adj: &[f32],
+        steps: usize,
+        greedy: bool,
+        actions: &mut [usize],
+    ) -> Result<()> {
+        let c = self.model.config();
+        let (n, d) = (c.n_agents, c.obs_dim);
+        let b = steps.saturating_mul(n);
+        if obs.len() != b.saturating_mul(d)
+            || adj.len() != b.saturating_mul(n)
+            || actions.len() != b
+        {
+            return Err(Error::Usage(format!(
+                "{steps} steps of {n} agents need {} observation values, {} adjacency values \
+                 and {b} action slots, got {}, {} and {}",
+                b.saturating_mul(d),
+                b.saturating_mul(n),
+                obs.len(),
+                adj.len(),
+                actions.len()
+            )));
+        }
+        if steps == 0 {
+            return Ok(());
+        }
+        let out = self
+            .model
+            .forward(&self.params, &mut self.ws, obs, adj, steps);
+        if greedy {
+            for (j, a) in actions.iter_mut().enumerate() {
+                let logit = |k: usize| out.logits[(k, j)];
+                // `>` keeps the lowest index among equal logits (and never picks a NaN).
+                *a = (1..out.logits.nrows()).fold(
+                    0,
+                    |best, k| {
+                        if logit(k) > logit(best) { k } else { best }
+                    },
+                );
+            }
+        } else {
+            self.logp.resize(b, 0.0);
+            sample(out.logits, &mut self.rng, actions, &mut self.logp);
+        }
+        Ok(())
+    }
+
     fn new(model: Model, params: Vec<f32>, seed: u64) -> Self {
         let n = model.config().n_agents;
         Learned {
@@ -53,5 +109,56 @@ impl Policy for Learned {
             .model
             .forward(&self.params, &mut self.ws, obs, &self.adj, 1);
         sample(out.logits, &mut self.rng, actions, &mut self.logp);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::{EnvConfig, N_ACTIONS};
+
+    #[test]
+    fn act_on_samples_as_act_does_and_greedy_takes_the_first_largest_logit() {
+        let cfg = TrainConfig::default();
+        let (n, d) = (cfg.env.n_uavs, cfg.env.obs_dim());
+        let mut by_scenario = Learned::initial(&cfg, 3).unwrap();
+        let mut by_slices = Learned::initial(&cfg, 3).unwrap();
+        let env = EnvConfig {
+            episode_length: 6,
+            ..cfg.env.clone()
+        };
+        let mut sc = Scenario::new(env, rng::stream(3, Stream::Scenario(0))).unwrap();
+        sc.reset().unwrap();
+        let (mut obs, mut adj) = (vec![0.0; n * d], vec![0.0; n * n]);
+        let (mut want, mut got, mut rewards) = (vec![0; n], vec![0; n], vec![0.0; n]);
+        for _ in 0..6 {
+            sc.write_observations(&mut obs);
+            sc.graph().write_adjacency(&mut adj);
+            by_scenario.act(&sc, &obs, &mut want);
+            by_slices.act_on(&obs, &adj, 1, false, &mut got).unwrap();
+            assert_eq!(want, got);
+            // Greedy draws nothing, so the two streams stay in step.
+            by_slices.act_on(&obs, &adj, 1, true, &mut got).unwrap();
+            let Learned {
+                model, params, ws, ..
+            } = &mut by_scenario;
+            let logits = model.forward(params, ws, &obs, &adj, 1).logits;
+            for (j, &a) in got.iter().enumerate() {
+                let first_max = (0..N_ACTIONS)
+                    .find(|&k| (0..N_ACTIONS).all(|l| logits[(l, j)] <= logits[(k, j)]))
+                    .unwrap();
+                assert_eq!(a, first_max);
+            }
+            sc.step(&want, &mut rewards).unwrap();
+        }
+        // Wrong lengths are errors that draw nothing.
+        let e = by_slices
+            .act_on(&obs[1..], &adj, 1, false, &mut got)
+            .unwrap_err();
+        assert!(matches!(e, Error::Usage(_)), "{e}");
+        assert!(by_slices.act_on(&obs, &adj, 2, false, &mut got).is_err());
+        by_scenario.act(&sc, &obs, &mut want);
+        by_slices.act_on(&obs, &adj, 1, false, &mut got).unwrap();
+        assert_eq!(want, got);
     }
 }
