@@ -1,0 +1,139 @@
+"""The scenario as a PettingZoo ``ParallelEnv`` (dict API), over the native ``Env``."""
+
+from __future__ import annotations
+
+import os
+
+import gymnasium
+import numpy as np
+from gymnasium.spaces import Box, Discrete
+from pettingzoo import ParallelEnv
+
+from . import _sbppo
+from . import global_state
+
+
+class CoverageEnv(ParallelEnv):
+    """Multi-UAV communication coverage (paper section 3.1, SPEC section 1), one map.
+
+    Agents ``uav_0`` ... ``uav_{n-1}`` observe ``obs_dim`` values in [-1, 1] (95 at paper size)
+    and choose one of 17 actions. Episodes end by time limit only (``truncations``, never
+    ``terminations``) after ``episode_length`` steps, when ``agents`` empties.
+
+    Seeding follows ``sbppo rollout``: ``reset(seed=S)`` places terminals and swarm from the
+    seed's scenario stream, each further ``reset()`` continues it (the command's episodes 1,
+    2, ...); an unseeded first reset uses seed 0.
+
+    Each agent's ``infos`` entry holds ``adjacency`` (the ``(n, n)`` float32 matrix of the
+    communication graph, the same array for every agent), the agent's ``energy``, the step's
+    ``coverage``, ``covered``, ``connected`` and shield ``interventions``, and ``episode``, the
+    metrics so far (``reward``, ``coverage``, ``energy``, ``connectivity``, ``interventions``).
+    ``state()`` is the agent-specific global state of SPEC's global critic, one row per agent.
+    Observations and infos are copies: they stay valid after the next step.
+    """
+
+    metadata = {"name": "sbppo_coverage_v0", "render_modes": ["svg"], "is_parallelizable": True}
+
+    def __init__(self, render_mode: str | None = None, **config):
+        if render_mode not in (None, "svg"):
+            raise ValueError(f"render_mode must be None or 'svg', got {render_mode!r}")
+        self.render_mode = render_mode
+        self._core = _sbppo.Env(config, render_mode == "svg")
+        self.possible_agents = list(self._core.agents)
+        self.agents = []
+        n, d = len(self.possible_agents), self._core.obs_dim
+        self.observation_spaces = {
+            a: Box(-1.0, 1.0, (d,), np.float32) for a in self.possible_agents
+        }
+        self.action_spaces = {a: Discrete(_sbppo.N_ACTIONS) for a in self.possible_agents}
+        self.state_space = Box(-1.0, 1.0, (n, (n + 1) * d), np.float32)
+        self._obs, self._adj, self._rewards = self._core.obs, self._core.adj, self._core.rewards
+
+    def observation_space(self, agent):
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent):
+        return self.action_spaces[agent]
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        """Starts an episode (``options`` are accepted and unused); returns
+        ``(observations, infos)``."""
+        self._core.reset(seed)
+        self.agents = self.possible_agents[:]
+        return dict(zip(self.agents, self._obs.copy())), self._infos()
+
+    def step(self, actions: dict):
+        """One step with an action for every live agent; returns ``(observations, rewards,
+        terminations, truncations, infos)``. Stepping after the episode ended raises
+        ``RuntimeError``; an invalid action raises ``ValueError`` before anything moves."""
+        truncated = self._core.step(actions)
+        agents = self.agents
+        observations = dict(zip(agents, self._obs.copy()))
+        rewards = dict(zip(agents, self._rewards.tolist()))
+        terminations = dict.fromkeys(agents, False)
+        truncations = dict.fromkeys(agents, truncated)
+        infos = self._infos()
+        if truncated:
+            self.agents = []
+        return observations, rewards, terminations, truncations, infos
+
+    def _infos(self) -> dict:
+        adjacency = self._adj.copy()
+        shared = self._core.info()
+        shared["episode"] = self._core.metrics()
+        energy = self._core.energy().tolist()
+        return {
+            a: {"adjacency": adjacency, "energy": e, **shared}
+            for a, e in zip(self.possible_agents, energy)
+        }
+
+    def state(self) -> np.ndarray:
+        """The agent-specific global state, ``(n, (n + 1) obs_dim)``: per agent its own
+        observation, then all agents' in id order."""
+        return global_state(self._obs)
+
+    def render(self):
+        """The scene as SVG text (``render_mode="svg"``), as ``sbppo render`` draws it."""
+        if self.render_mode is None:
+            gymnasium.logger.warn(
+                "render() called without a render mode; make the env with render_mode='svg'"
+            )
+            return None
+        return self._core.render_svg()
+
+    def record(self, path, policy: str = "python") -> None:
+        """Writes the episode in progress (if it has taken no step yet, or with
+        ``render_mode="svg"``), else the next one, to ``path`` as a CSV trace when it ends:
+        the format of ``sbppo rollout --trace``, which ``sbppo replay`` and :func:`replay`
+        check bit for bit. ``policy`` names the policy in the header."""
+        self._core.record(os.fspath(path), policy)
+
+    def heuristic_actions(self) -> dict:
+        """The heuristic baseline's action for every live agent."""
+        if not self.agents:
+            return {}
+        return dict(zip(self.agents, self._core.heuristic_actions().tolist()))
+
+    def metrics(self) -> dict:
+        """The episode's metrics so far (SPEC 1.3)."""
+        return self._core.metrics()
+
+    def positions(self) -> np.ndarray:
+        """UAV positions ``(n, 2)`` float64."""
+        return self._core.positions()
+
+    def velocities(self) -> np.ndarray:
+        """UAV velocities ``(n, 2)`` float64."""
+        return self._core.velocities()
+
+    def terminals(self) -> np.ndarray:
+        """Terminal positions ``(n_terminals, 2)`` float64."""
+        return self._core.terminals()
+
+    @property
+    def config(self) -> dict:
+        """The configuration as keywords."""
+        return self._core.config
+
+    def close(self):
+        pass

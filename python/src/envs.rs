@@ -1,0 +1,618 @@
+//! The scenario from Python: [`Env`], one map (the core of the PettingZoo environment, seeded
+//! like `sbppo rollout`), and [`VecEnv`], the library's parallel scenarios with their step
+//! buffers shown to Python as numpy arrays without copies.
+//!
+//! Both write observations, adjacency and rewards into buffers sized at construction and never
+//! reallocated; `obs`, `adj` and `rewards` are numpy views of them, whose base object is the
+//! env, so that a view keeps its env alive and every step's values appear in place.
+
+use crate::actions;
+use crate::config;
+use crate::{OrPyErr, usage};
+use numpy::ndarray::{ArrayViewMut, Dimension, ShapeBuilder};
+use numpy::{Element, PyArray, PyArray1, PyArrayMethods};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyString};
+use sbppo::env::{EpisodeMetrics, Scenario, StepInfo, VecStep};
+use sbppo::policy::{Heuristic, Policy, StepView};
+use sbppo::render::scene_svg;
+use sbppo::rng::{self, Stream};
+use sbppo::trace::{Recorder, TraceMeta};
+use std::path::PathBuf;
+
+/// A numpy view of `data` with shape `shape`, whose base object is `owner`.
+///
+/// # Safety
+/// `data` must belong to `owner` and never be reallocated while `owner` lives: the view reads
+/// and writes it for as long as it exists, and it keeps `owner` alive.
+unsafe fn view<'py, T: Element, D: Dimension>(
+    owner: &Bound<'py, PyAny>,
+    data: &mut [T],
+    shape: impl ShapeBuilder<Dim = D>,
+) -> PyResult<Bound<'py, PyArray<T, D>>> {
+    let v = ArrayViewMut::from_shape(shape, data)
+        .map_err(|e| usage(format!("buffer does not match its shape: {e}")))?;
+    // SAFETY: the caller guarantees that `data` outlives the view and stays in place.
+    Ok(unsafe { PyArray::borrow_from_array(&v, owner.clone()) })
+}
+
+/// `points` as an `(len, 2)` float64 array.
+fn points<'py>(
+    py: Python<'py>,
+    points: &[[f64; 2]],
+) -> PyResult<Bound<'py, PyArray<f64, numpy::Ix2>>> {
+    let flat: Vec<f64> = points.iter().flatten().copied().collect();
+    PyArray1::from_vec(py, flat).reshape([points.len(), 2])
+}
+
+/// The episode metrics (SPEC 1.3) as a dict.
+pub fn metrics_dict<'py>(py: Python<'py>, m: &EpisodeMetrics) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("reward", m.reward)?;
+    d.set_item("coverage", m.coverage)?;
+    d.set_item("energy", m.energy)?;
+    d.set_item("connectivity", m.connectivity)?;
+    d.set_item("interventions", m.interventions)?;
+    Ok(d)
+}
+
+/// The state of the swarm right after a reset, as a step would report it.
+fn start_info(sc: &Scenario) -> StepInfo {
+    let covered = sc.coverage().covered();
+    StepInfo {
+        covered,
+        coverage: covered as f64 / sc.terminals().len() as f64,
+        connected: sc.graph().is_connected(),
+        interventions: 0,
+        truncated: false,
+    }
+}
+
+/// Which episode of which seed a scenario is in, as `sbppo rollout --seed S` counts them:
+/// episode k is the k-th reset after seeding with S.
+#[derive(Debug, Clone, Copy, Default)]
+struct Seeding {
+    seed: u64,
+    episode: usize,
+    started: bool,
+}
+
+impl Seeding {
+    fn reset(&mut self, seed: Option<u64>) {
+        match seed {
+            Some(s) => (self.seed, self.episode) = (s, 0),
+            None if self.started => self.episode += 1,
+            None => self.episode = 0,
+        }
+        self.started = true;
+    }
+}
+
+/// One map with its UAVs and terminals: `sbppo.parallel_env`'s engine.
+///
+/// Seeding follows `sbppo rollout`: `reset(seed=S)` places the swarm from stream `Scenario(0)`
+/// of seed S, and each further `reset()` continues that stream (episodes 1, 2, ... of the same
+/// command); the first reset without a seed uses seed 0.
+#[pyclass(module = "sbppo._sbppo")]
+pub struct Env {
+    sc: Scenario,
+    names: Vec<Py<PyString>>,
+    obs: Vec<f32>,
+    adj: Vec<f32>,
+    rewards: Vec<f64>,
+    actions: Vec<usize>,
+    /// What the last step (or the reset) reported.
+    last: StepInfo,
+    seeding: Seeding,
+    heuristic: Heuristic,
+    /// Whether every episode is recorded from its reset, for `render_svg`.
+    history: bool,
+    /// The episode recorded from its start, if any.
+    recorder: Option<Recorder>,
+    /// Where to write the recorded episode when it ends, and the policy name for its header.
+    pending: Option<(PathBuf, String)>,
+}
+
+impl Env {
+    fn observe(&mut self) {
+        self.sc.write_observations(&mut self.obs);
+        self.sc.graph().write_adjacency(&mut self.adj);
+    }
+
+    fn meta(&self, policy: &str) -> TraceMeta {
+        TraceMeta {
+            policy: policy.to_string(),
+            seed: self.seeding.seed,
+            episode: self.seeding.episode,
+        }
+    }
+
+    /// Writes the recorded episode to the pending path, once it is complete.
+    fn write_pending(&mut self) -> PyResult<()> {
+        let complete = self.recorder.as_ref().map(Recorder::steps) == Some(self.sc.steps());
+        if !complete {
+            return Ok(());
+        }
+        let Some((path, policy)) = self.pending.take() else {
+            return Ok(());
+        };
+        let recorder = if self.history {
+            self.recorder.clone()
+        } else {
+            self.recorder.take()
+        };
+        if let Some(r) = recorder {
+            let mut trace = r.finish();
+            trace.meta = self.meta(&policy);
+            trace.write_csv(&path).py()?;
+        }
+        Ok(())
+    }
+
+    fn ensure_started(&self) -> PyResult<()> {
+        if self.seeding.started {
+            Ok(())
+        } else {
+            Err(usage("the environment has not been reset yet"))
+        }
+    }
+}
+
+#[pymethods]
+impl Env {
+    /// An environment of the configuration given by keywords (see `sbppo.default_config()`);
+    /// with `history`, every episode is kept from its reset so that `render_svg` can draw it.
+    #[new]
+    #[pyo3(signature = (config=None, history=false))]
+    fn new(py: Python<'_>, config: Option<&Bound<'_, PyDict>>, history: bool) -> PyResult<Self> {
+        let cfg = config::from_dict(config)?;
+        let (n, d) = (cfg.n_uavs, cfg.obs_dim());
+        let names = (0..n)
+            .map(|i| PyString::intern(py, &format!("uav_{i}")).unbind())
+            .collect();
+        Ok(Env {
+            sc: Scenario::new(cfg, rng::stream(0, Stream::Scenario(0))).py()?,
+            names,
+            obs: vec![0.0; n * d],
+            adj: vec![0.0; n * n],
+            rewards: vec![0.0; n],
+            actions: vec![0; n],
+            last: StepInfo::default(),
+            seeding: Seeding::default(),
+            heuristic: Heuristic::default(),
+            history,
+            recorder: None,
+            pending: None,
+        })
+    }
+
+    /// Starts an episode: new terminals and a connected swarm at rest. With `seed`, the
+    /// placements restart from that seed first.
+    #[pyo3(signature = (seed=None))]
+    fn reset(&mut self, seed: Option<u64>) -> PyResult<()> {
+        if let Some(s) = seed {
+            self.sc.set_rng(rng::stream(s, Stream::Scenario(0)));
+        }
+        self.sc.reset().py()?;
+        self.seeding.reset(seed);
+        self.last = start_info(&self.sc);
+        self.rewards.iter_mut().for_each(|r| *r = 0.0);
+        self.observe();
+        self.recorder = (self.history || self.pending.is_some())
+            .then(|| Recorder::new(&self.sc, self.meta("")));
+        Ok(())
+    }
+
+    /// One step with one action per agent: a dict `{agent name: action}` or an integer array
+    /// of shape `(n_agents,)`, every action in `0..17`. Returns whether the episode reached
+    /// its time limit. Nothing steps if an action is invalid.
+    fn step(&mut self, actions: &Bound<'_, PyAny>) -> PyResult<bool> {
+        self.sc.can_step().py()?;
+        match actions.cast::<PyDict>() {
+            Ok(d) => actions::from_dict(d, &self.names, &mut self.actions)?,
+            Err(_) => {
+                let n = self.names.len();
+                let names = &self.names;
+                let py = actions.py();
+                actions::from_array(actions, &[n], &mut self.actions, |i| {
+                    names[i].bind(py).to_string()
+                })?
+            }
+        }
+        self.last = self.sc.step(&self.actions, &mut self.rewards).py()?;
+        self.observe();
+        if let Some(r) = &mut self.recorder {
+            r.record(&StepView {
+                episode: self.seeding.episode,
+                scenario: &self.sc,
+                actions: &self.actions,
+                rewards: &self.rewards,
+                info: &self.last,
+            });
+        }
+        if self.last.truncated {
+            self.write_pending()?;
+        }
+        Ok(self.last.truncated)
+    }
+
+    /// Writes the episode in progress to `path` (a CSV trace, as `sbppo rollout --trace`
+    /// writes) when it ends, if it is recorded from its start (it has taken no step yet, or
+    /// the env keeps its history); otherwise the next episode. `policy` goes into the header.
+    #[pyo3(signature = (path, policy="python"))]
+    fn record(&mut self, path: PathBuf, policy: &str) -> PyResult<()> {
+        let dir = match path.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        if !dir.is_dir() {
+            return Err(usage(format!(
+                "cannot record to {}: {} is not a directory",
+                path.display(),
+                dir.display()
+            )));
+        }
+        self.pending = Some((path, policy.to_string()));
+        let at_start = self.seeding.started && self.sc.steps() == 0;
+        if self.recorder.is_none() && at_start {
+            self.recorder = Some(Recorder::new(&self.sc, self.meta("")));
+        }
+        Ok(())
+    }
+
+    /// The scene as SVG: terminals (filled when covered), coverage discs, links, the paths
+    /// since the reset and a caption, like `sbppo render`. Needs `history`.
+    fn render_svg(&self) -> PyResult<String> {
+        let r = self
+            .recorder
+            .as_ref()
+            .filter(|_| self.history)
+            .ok_or_else(|| {
+                usage("rendering needs render_mode='svg' when the env is made, and a reset")
+            })?;
+        let mut trace = r.clone().finish();
+        trace.meta = self.meta("python");
+        scene_svg(&trace, None).py()
+    }
+
+    /// The heuristic baseline's action for every agent in the current state (SPEC 5), as an
+    /// int64 array of shape `(n_agents,)`.
+    fn heuristic_actions<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<i64>>> {
+        self.ensure_started()?;
+        self.heuristic.act(&self.sc, &self.obs, &mut self.actions);
+        Ok(PyArray1::from_iter(
+            py,
+            self.actions.iter().map(|&a| a as i64),
+        ))
+    }
+
+    /// Observations, `(n_agents, obs_dim)` float32, rewritten in place by every reset and step.
+    #[getter]
+    fn obs<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyArray<f32, numpy::Ix2>>> {
+        let mut this = slf.borrow_mut();
+        let (n, d) = (this.names.len(), this.sc.config().obs_dim());
+        // SAFETY: `obs` is sized at construction and only ever written through slices.
+        unsafe { view(slf.as_any(), &mut this.obs, (n, d)) }
+    }
+
+    /// Adjacency, `(n_agents, n_agents)` float32 (1 within comm range, and on the diagonal),
+    /// rewritten in place.
+    #[getter]
+    fn adj<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyArray<f32, numpy::Ix2>>> {
+        let mut this = slf.borrow_mut();
+        let n = this.names.len();
+        // SAFETY: as for `obs`.
+        unsafe { view(slf.as_any(), &mut this.adj, (n, n)) }
+    }
+
+    /// Rewards of the last step, `(n_agents,)` float64 (0 after a reset), rewritten in place.
+    #[getter]
+    fn rewards<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyArray<f64, numpy::Ix1>>> {
+        let mut this = slf.borrow_mut();
+        let n = this.names.len();
+        // SAFETY: as for `obs`.
+        unsafe { view(slf.as_any(), &mut this.rewards, n) }
+    }
+
+    /// The agent names, `uav_0` ... `uav_{n-1}`.
+    #[getter]
+    fn agents(&self, py: Python<'_>) -> Vec<Py<PyString>> {
+        self.names.iter().map(|n| n.clone_ref(py)).collect()
+    }
+
+    /// Length of one observation.
+    #[getter]
+    fn obs_dim(&self) -> usize {
+        self.sc.config().obs_dim()
+    }
+
+    /// Steps per episode.
+    #[getter]
+    fn episode_length(&self) -> usize {
+        self.sc.config().episode_length
+    }
+
+    /// Steps taken in this episode.
+    #[getter]
+    fn steps(&self) -> usize {
+        self.sc.steps()
+    }
+
+    /// Whether the last step reached the time limit.
+    #[getter]
+    fn truncated(&self) -> bool {
+        self.last.truncated
+    }
+
+    /// The configuration as keywords.
+    #[getter]
+    fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        config::to_dict(py, self.sc.config())
+    }
+
+    /// What the last step reported (after a reset: the initial state): `coverage`,
+    /// `covered`, `connected`, `interventions`.
+    fn info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        d.set_item("coverage", self.last.coverage)?;
+        d.set_item("covered", self.last.covered)?;
+        d.set_item("connected", self.last.connected)?;
+        d.set_item("interventions", self.last.interventions)?;
+        Ok(d)
+    }
+
+    /// The metrics of the episode so far (SPEC 1.3).
+    fn metrics<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        metrics_dict(py, &self.sc.episode_metrics())
+    }
+
+    /// UAV positions, `(n_agents, 2)` float64 (a copy).
+    fn positions<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray<f64, numpy::Ix2>>> {
+        points(py, self.sc.positions())
+    }
+
+    /// UAV velocities, `(n_agents, 2)` float64 (a copy).
+    fn velocities<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray<f64, numpy::Ix2>>> {
+        points(py, self.sc.velocities())
+    }
+
+    /// Terminal positions of the episode, `(n_terminals, 2)` float64 (a copy).
+    fn terminals<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray<f64, numpy::Ix2>>> {
+        points(py, self.sc.terminals())
+    }
+
+    /// energy_i of the last step per agent (SPEC 1.3; 0.5 after a reset), a copy.
+    fn energy<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_slice(py, self.sc.energy())
+    }
+}
+
+/// The parallel scenarios of one PPO update (`scenarios` of them), stepped together with the
+/// library's `VecEnv`: the same seeding (scenario k from stream `Scenario(k)` of the seed) and
+/// the same bits.
+#[pyclass(module = "sbppo._sbppo")]
+pub struct VecEnv {
+    env: sbppo::env::VecEnv,
+    buf: VecStep,
+    actions: Vec<usize>,
+    heuristic: Heuristic,
+    started: bool,
+}
+
+impl VecEnv {
+    fn dims(&self) -> (usize, usize, usize) {
+        let c = self.env.config();
+        (c.scenarios, c.n_uavs, c.obs_dim())
+    }
+
+    /// One value per scenario as a numpy array.
+    fn per_scenario<'py, T: Element>(
+        &self,
+        py: Python<'py>,
+        f: impl Fn(&Scenario, &StepInfo) -> T,
+    ) -> Bound<'py, PyArray1<T>> {
+        let values = self.env.scenarios().iter().zip(&self.buf.infos);
+        PyArray1::from_iter(py, values.map(|(s, i)| f(s, i)))
+    }
+
+    /// Per scenario, `(n_agents, 2)` points: an `(scenarios, len, 2)` array.
+    fn stacked<'py>(
+        &self,
+        py: Python<'py>,
+        f: impl Fn(&Scenario) -> &[[f64; 2]],
+    ) -> PyResult<Bound<'py, PyArray<f64, numpy::Ix3>>> {
+        let s = self.env.scenarios();
+        let len = s.first().map_or(0, |s| f(s).len());
+        let flat: Vec<f64> = s.iter().flat_map(f).flatten().copied().collect();
+        PyArray1::from_vec(py, flat).reshape([s.len(), len, 2])
+    }
+}
+
+#[pymethods]
+impl VecEnv {
+    /// `scenarios` scenarios of the configuration given by keywords; scenario k draws its
+    /// placements from stream `Scenario(k)` of `seed`.
+    #[new]
+    #[pyo3(signature = (seed=0, config=None))]
+    fn new(seed: u64, config: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
+        let env = sbppo::env::VecEnv::new(config::from_dict(config)?, seed).py()?;
+        let buf = env.buffers();
+        let agents = env.config().scenarios * env.config().n_uavs;
+        Ok(VecEnv {
+            env,
+            buf,
+            actions: vec![0; agents],
+            heuristic: Heuristic::default(),
+            started: false,
+        })
+    }
+
+    /// Starts new episodes everywhere; with `seed`, the placement streams restart from it.
+    #[pyo3(signature = (seed=None))]
+    fn reset(&mut self, seed: Option<u64>) -> PyResult<()> {
+        self.env.reset(seed, &mut self.buf).py()?;
+        self.started = true;
+        Ok(())
+    }
+
+    /// One step of every scenario with an integer array of actions of shape
+    /// `(scenarios, n_agents)`, every action in `0..17`. Returns whether the episodes reached
+    /// their time limit. Nothing steps if an action is invalid or an episode is over.
+    fn step(&mut self, actions: &Bound<'_, PyAny>) -> PyResult<bool> {
+        for s in self.env.scenarios() {
+            s.can_step().py()?;
+        }
+        let (s, n, _) = self.dims();
+        actions::from_array(actions, &[s, n], &mut self.actions, |k| {
+            format!("uav {} of scenario {}", k % n, k / n)
+        })?;
+        self.env.step(&self.actions, &mut self.buf).py()?;
+        Ok(self.buf.truncated)
+    }
+
+    /// The heuristic baseline's actions in the current states (SPEC 5), an int64 array of
+    /// shape `(scenarios, n_agents)`.
+    fn heuristic_actions<'py>(
+        &mut self,
+        py: Python<'py>,
+    ) -> PyResult<Bound<'py, PyArray<i64, numpy::Ix2>>> {
+        if !self.started {
+            return Err(usage("the environment has not been reset yet"));
+        }
+        let (s, n, d) = self.dims();
+        for (k, sc) in self.env.scenarios().iter().enumerate() {
+            let obs = &self.buf.obs[k * n * d..(k + 1) * n * d];
+            self.heuristic
+                .act(sc, obs, &mut self.actions[k * n..(k + 1) * n]);
+        }
+        PyArray1::from_iter(py, self.actions.iter().map(|&a| a as i64)).reshape([s, n])
+    }
+
+    /// Observations, `(scenarios, n_agents, obs_dim)` float32, rewritten in place.
+    #[getter]
+    fn obs<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyArray<f32, numpy::Ix3>>> {
+        let mut this = slf.borrow_mut();
+        let dims = this.dims();
+        // SAFETY: `VecStep` buffers are sized once by `VecEnv::buffers` and only written
+        // through slices; `this.buf` is never replaced.
+        unsafe { view(slf.as_any(), &mut this.buf.obs, dims) }
+    }
+
+    /// Adjacency, `(scenarios, n_agents, n_agents)` float32, rewritten in place.
+    #[getter]
+    fn adj<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyArray<f32, numpy::Ix3>>> {
+        let mut this = slf.borrow_mut();
+        let (s, n, _) = this.dims();
+        // SAFETY: as for `obs`.
+        unsafe { view(slf.as_any(), &mut this.buf.adj, (s, n, n)) }
+    }
+
+    /// Rewards of the last step, `(scenarios, n_agents)` float64, rewritten in place.
+    #[getter]
+    fn rewards<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyArray<f64, numpy::Ix2>>> {
+        let mut this = slf.borrow_mut();
+        let (s, n, _) = this.dims();
+        // SAFETY: as for `obs`.
+        unsafe { view(slf.as_any(), &mut this.buf.rewards, (s, n)) }
+    }
+
+    /// Whether the last step reached the time limit (all episodes have the same length).
+    #[getter]
+    fn truncated(&self) -> bool {
+        self.buf.truncated
+    }
+
+    /// Number of parallel scenarios.
+    #[getter]
+    fn num_scenarios(&self) -> usize {
+        self.dims().0
+    }
+
+    /// Agents per scenario.
+    #[getter]
+    fn n_agents(&self) -> usize {
+        self.dims().1
+    }
+
+    /// Length of one observation.
+    #[getter]
+    fn obs_dim(&self) -> usize {
+        self.dims().2
+    }
+
+    /// Steps per episode.
+    #[getter]
+    fn episode_length(&self) -> usize {
+        self.env.config().episode_length
+    }
+
+    /// Steps taken in the current episodes.
+    #[getter]
+    fn steps(&self) -> usize {
+        self.env.scenarios().first().map_or(0, Scenario::steps)
+    }
+
+    /// The configuration as keywords.
+    #[getter]
+    fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        config::to_dict(py, self.env.config())
+    }
+
+    /// What the last step reported, one value per scenario: `coverage`, `covered`,
+    /// `connected`, `interventions` (zeros before the first step).
+    fn info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        d.set_item("coverage", self.per_scenario(py, |_, i| i.coverage))?;
+        d.set_item("covered", self.per_scenario(py, |_, i| i.covered as i64))?;
+        d.set_item("connected", self.per_scenario(py, |_, i| i.connected))?;
+        d.set_item(
+            "interventions",
+            self.per_scenario(py, |_, i| i.interventions as i64),
+        )?;
+        Ok(d)
+    }
+
+    /// The metrics of the episodes so far (SPEC 1.3), one value per scenario.
+    fn metrics<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let m = |s: &Scenario| s.episode_metrics();
+        let d = PyDict::new(py);
+        d.set_item("reward", self.per_scenario(py, |s, _| m(s).reward))?;
+        d.set_item("coverage", self.per_scenario(py, |s, _| m(s).coverage))?;
+        d.set_item("energy", self.per_scenario(py, |s, _| m(s).energy))?;
+        d.set_item(
+            "connectivity",
+            self.per_scenario(py, |s, _| m(s).connectivity),
+        )?;
+        d.set_item(
+            "interventions",
+            self.per_scenario(py, |s, _| m(s).interventions as i64),
+        )?;
+        Ok(d)
+    }
+
+    /// UAV positions, `(scenarios, n_agents, 2)` float64 (a copy).
+    fn positions<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray<f64, numpy::Ix3>>> {
+        self.stacked(py, Scenario::positions)
+    }
+
+    /// UAV velocities, `(scenarios, n_agents, 2)` float64 (a copy).
+    fn velocities<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray<f64, numpy::Ix3>>> {
+        self.stacked(py, Scenario::velocities)
+    }
+
+    /// Terminal positions, `(scenarios, n_terminals, 2)` float64 (a copy).
+    fn terminals<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray<f64, numpy::Ix3>>> {
+        self.stacked(py, Scenario::terminals)
+    }
+
+    /// energy_i of the last step, `(scenarios, n_agents)` float64 (a copy).
+    fn energy<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray<f64, numpy::Ix2>>> {
+        let (s, n, _) = self.dims();
+        let e = self
+            .env
+            .scenarios()
+            .iter()
+            .flat_map(|s| s.energy().iter().copied());
+        PyArray1::from_iter(py, e).reshape([s, n])
+    }
+}
