@@ -73,14 +73,14 @@ impl Learned {
             .forward(&self.params, &mut self.ws, obs, adj, steps);
         if greedy {
             for (j, a) in actions.iter_mut().enumerate() {
-                let logit = |k: usize| out.logits[(k, j)];
                 // `>` keeps the lowest index among equal logits (and never picks a NaN).
-                *a = (1..out.logits.nrows()).fold(
-                    0,
-                    |best, k| {
-                        if logit(k) > logit(best) { k } else { best }
-                    },
-                );
+                let mut best = 0;
+                for k in 1..out.logits.nrows() {
+                    if out.logits[(k, j)] > out.logits[(best, j)] {
+                        best = k;
+                    }
+                }
+                *a = best;
             }
         } else {
             self.logp.resize(b, 0.0);
