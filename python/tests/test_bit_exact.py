@@ -94,7 +94,7 @@ def test_a_trace_recorded_from_python_replays_in_the_cli(cli, tmp_path):
     while env.agents:
         env.step({a: int(rng.integers(17)) for a in env.agents})
     assert "replay matches: 30 steps" in run(cli, "replay", "--trace", path)
-    assert "# meta.policy=my-policy\n# meta.seed=123\n# meta.episode=1\n" in path.read_text()
+    assert "# meta.policy=my-policy\n# meta.seed=123\n# meta.scenario=0\n# meta.episode=1\n" in path.read_text()
     assert sbppo.replay(path)["metrics"] == env.metrics()
 
 
