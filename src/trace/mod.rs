@@ -116,6 +116,7 @@
 
 use crate::env::{EnvConfig, EpisodeMetrics, N_ACTIONS, Scenario, StepInfo};
 use crate::error::{Error, Result};
+use crate::flat::{self, show};
 use crate::fsutil;
 use crate::policy::{Policy, StepView, evaluate};
 use crate::rng::{self, Stream};
@@ -139,7 +140,6 @@ const META: &str = "meta";
 /// Prefix of the header keys of [`EnvConfig`].
 const ENV: &str = "env";
 
-mod header;
 mod read;
 
 /// Where a trace comes from: written into the header, not used by the replay.
@@ -314,16 +314,6 @@ fn trace_err(msg: impl Into<String>) -> Error {
     Error::Trace(msg.into())
 }
 
-/// A short, one-line, quoted rendering of untrusted text for error messages.
-fn show(s: &str) -> String {
-    const MAX: usize = 40;
-    let mut t: String = s.chars().take(MAX).collect();
-    if s.chars().nth(MAX).is_some() {
-        t.push_str("...");
-    }
-    format!("{t:?}")
-}
-
 /// `None` if `p` lies on the `map` square, else `(x, y) is off the map [0, map]`.
 fn off_map(map: f64, p: [f64; 2]) -> Option<String> {
     let on = p.iter().all(|&c| (0.0..=map).contains(&c));
@@ -413,8 +403,8 @@ impl Trace {
              # and the state, reward and energy after it; step rows hold the swarm's values.\n",
         );
         for lines in [
-            header::lines(META, &self.meta),
-            header::lines(ENV, &self.config),
+            flat::lines(META, &self.meta),
+            flat::lines(ENV, &self.config),
         ] {
             for (k, v) in lines.map_err(|e| trace_err(e.0))? {
                 let _ = writeln!(s, "# {k}={v}");

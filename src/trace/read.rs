@@ -1,10 +1,10 @@
 //! Reading version-1 trace CSV (see the module docs of [`crate::trace`]): the header (through
-//! [`Header`]), the rows, and the checks that name every problem with its line.
+//! [`Pairs`]), the rows, and the checks that name every problem with its line.
 
-use super::header::{Header, keys};
 use super::{COLUMNS, ENV, MAGIC, META, Trace, TraceMeta, TraceStep, check_swarm, off_map, show};
 use crate::env::{EnvConfig, N_ACTIONS};
 use crate::error::Error;
+use crate::flat::{Pairs, keys};
 
 type Parse<T> = std::result::Result<T, String>;
 
@@ -64,7 +64,7 @@ pub(super) fn parse(bytes: &[u8]) -> Parse<Trace> {
     config.validate().map_err(|e| {
         // Config errors name the field as `env.<field>`, which is also its header key.
         let line = match &e {
-            Error::Config { field, .. } => header.entry(field).map(|h| h.line),
+            Error::Config { field, .. } => header.entry(field).and_then(|h| h.line),
             _ => None,
         };
         format!("line {}: {e}", line.unwrap_or(columns_line))
@@ -110,9 +110,9 @@ fn decode(bytes: &[u8]) -> Parse<&str> {
 /// the file ends before it).
 fn read_header<'a>(
     lines: &mut impl Iterator<Item = (usize, &'a str)>,
-) -> Parse<(Header, Option<usize>)> {
+) -> Parse<(Pairs, Option<usize>)> {
     let known = [keys::<TraceMeta>(META), keys::<EnvConfig>(ENV)].concat();
-    let mut header = Header::default();
+    let mut header = Pairs::default();
     for (no, line) in lines {
         if line.trim().is_empty() {
             continue;
@@ -137,7 +137,7 @@ fn read_header<'a>(
         if !known.iter().any(|k| k == key) {
             return Err(format!("line {no}: unknown header key {}", show(key)));
         }
-        header.push(key, value, no).map_err(|e| e.0)?;
+        header.push(key, value, Some(no)).map_err(|e| e.0)?;
     }
     Ok((header, None))
 }

@@ -1,50 +1,73 @@
-//! The header's `# key=value` lines, derived from the config structs by serde, so that the
-//! structs are the one schema: a new field of [`EnvConfig`](crate::env::EnvConfig) is written,
-//! read and checked without an edit here.
+//! Config structs as flat `key=value` pairs, derived by serde, so that the structs are the one
+//! schema: a new field of [`EnvConfig`](crate::env::EnvConfig) or
+//! [`TrainConfig`](crate::ppo::TrainConfig) is written, read and checked without an edit here.
+//! Trace headers (`# env.n_uavs=10`) and the command line's `--set key=value` overrides both
+//! speak this form.
 //!
-//! A struct under `prefix` becomes one line per field, `prefix.field=value`, in declaration
-//! order. An enum writes its variant's name (serde's, which the config enums keep equal to
-//! their [`named!`](crate::named) names), then its parameters as sub-keys
-//! (`env.connectivity=penalty`, `env.connectivity.weight=5`). `None` is `none`, `Some(v)` is
-//! `v`; numbers use Rust's shortest round-trip formatting; text is escaped (`\\`, `\n`, `\r`,
-//! `\u{..}`) so that each value stays on its line.
+//! A struct under `prefix` becomes one pair per field, `prefix.field=value` (`field` alone under
+//! the empty prefix), in declaration order. An enum writes its variant's name (serde's, which
+//! the config enums keep equal to their [`named!`](crate::named) names), then its parameters as
+//! sub-keys (`env.connectivity=penalty`, `env.connectivity.weight=5`). `None` is `none`,
+//! `Some(v)` is `v`; numbers use Rust's shortest round-trip formatting; text is escaped (`\\`,
+//! `\n`, `\r`, `\u{..}`) so that each value stays on its line.
 
-use super::show;
 use serde::de::{self, DeserializeOwned, IntoDeserializer, Visitor};
 use serde::ser::{self, Impossible, Serialize};
 use std::fmt::{self, Write as _};
 
-/// A header error: the message, naming the line and key where there is one.
+/// An error of flat pairs: the message, naming the line and key where there is one.
 #[derive(Debug)]
-pub(super) struct HeaderError(pub String);
+pub(crate) struct FlatError(pub String);
 
-impl fmt::Display for HeaderError {
+impl fmt::Display for FlatError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(&self.0)
     }
 }
 
-impl std::error::Error for HeaderError {}
+impl std::error::Error for FlatError {}
 
-impl ser::Error for HeaderError {
+impl ser::Error for FlatError {
     fn custom<T: fmt::Display>(msg: T) -> Self {
-        HeaderError(msg.to_string())
+        FlatError(msg.to_string())
     }
 }
 
-impl de::Error for HeaderError {
+impl de::Error for FlatError {
     fn custom<T: fmt::Display>(msg: T) -> Self {
-        HeaderError(msg.to_string())
+        FlatError(msg.to_string())
     }
 }
 
-type Res<T> = std::result::Result<T, HeaderError>;
+type Res<T> = std::result::Result<T, FlatError>;
 
 fn unsupported<T>(what: &str) -> Res<T> {
-    Err(HeaderError(format!("a trace header cannot hold {what}")))
+    Err(FlatError(format!(
+        "a flat key=value form cannot hold {what}"
+    )))
 }
 
-pub(super) fn escape(s: &str) -> String {
+/// A short, one-line, quoted rendering of untrusted text for error messages (cut after 40
+/// characters).
+pub(crate) fn show(s: &str) -> String {
+    const MAX: usize = 40;
+    let mut t: String = s.chars().take(MAX).collect();
+    if s.chars().nth(MAX).is_some() {
+        t.push_str("...");
+    }
+    format!("{t:?}")
+}
+
+/// `name` under `prefix`: `prefix.name`, or `name` under the empty prefix.
+fn join(prefix: &str, name: &str) -> String {
+    if prefix.is_empty() {
+        name.to_string()
+    } else {
+        format!("{prefix}.{name}")
+    }
+}
+
+pub(crate) fn escape(s: &str) -> String {
     let mut out = String::with_capacity(s.len());
     for c in s.chars() {
         match c {
@@ -93,8 +116,8 @@ fn unescape(s: &str) -> std::result::Result<String, String> {
 
 // ---- Writing: a serde Serializer that flattens a value into (key, value) lines.
 
-/// `value` as header lines `(key, value)` under `prefix`.
-pub(super) fn lines(prefix: &str, value: &impl Serialize) -> Res<Vec<(String, String)>> {
+/// `value` as `(key, value)` pairs under `prefix`.
+pub(crate) fn lines(prefix: &str, value: &impl Serialize) -> Res<Vec<(String, String)>> {
     let mut out = Vec::new();
     value.serialize(Writer {
         key: prefix.to_string(),
@@ -117,7 +140,7 @@ impl Writer<'_> {
 
     fn field(&mut self, name: &str) -> Writer<'_> {
         Writer {
-            key: format!("{}.{name}", self.key),
+            key: join(&self.key, name),
             out: self.out,
         }
     }
@@ -132,7 +155,7 @@ macro_rules! put_display {
     };
 }
 
-/// Serializer methods for what a header cannot hold: each refuses, naming it.
+/// Serializer methods for what the flat form cannot hold: each refuses, naming it.
 macro_rules! refuse {
     ($($method:ident($($arg:ty),*) -> $ret:ty = $what:literal;)+) => {
         $(fn $method(self, $(_: $arg),*) -> Res<$ret> {
@@ -143,12 +166,12 @@ macro_rules! refuse {
 
 impl ser::Serializer for Writer<'_> {
     type Ok = ();
-    type Error = HeaderError;
-    type SerializeSeq = Impossible<(), HeaderError>;
-    type SerializeTuple = Impossible<(), HeaderError>;
-    type SerializeTupleStruct = Impossible<(), HeaderError>;
-    type SerializeTupleVariant = Impossible<(), HeaderError>;
-    type SerializeMap = Impossible<(), HeaderError>;
+    type Error = FlatError;
+    type SerializeSeq = Impossible<(), FlatError>;
+    type SerializeTuple = Impossible<(), FlatError>;
+    type SerializeTupleStruct = Impossible<(), FlatError>;
+    type SerializeTupleVariant = Impossible<(), FlatError>;
+    type SerializeMap = Impossible<(), FlatError>;
     type SerializeStruct = Self;
     type SerializeStructVariant = Self;
 
@@ -213,7 +236,7 @@ impl ser::Serializer for Writer<'_> {
 
 impl ser::SerializeStruct for Writer<'_> {
     type Ok = ();
-    type Error = HeaderError;
+    type Error = FlatError;
     fn serialize_field<T: ?Sized + Serialize>(&mut self, name: &'static str, v: &T) -> Res<()> {
         v.serialize(self.field(name))
     }
@@ -224,7 +247,7 @@ impl ser::SerializeStruct for Writer<'_> {
 
 impl ser::SerializeStructVariant for Writer<'_> {
     type Ok = ();
-    type Error = HeaderError;
+    type Error = FlatError;
     fn serialize_field<T: ?Sized + Serialize>(&mut self, name: &'static str, v: &T) -> Res<()> {
         v.serialize(self.field(name))
     }
@@ -233,46 +256,57 @@ impl ser::SerializeStructVariant for Writer<'_> {
     }
 }
 
-// ---- Reading: a serde Deserializer that walks the struct and takes each key's line.
+// ---- Reading: a serde Deserializer that walks the struct and takes each key's pair.
 
-/// Where a [`Reader`] takes the value of each key from: the lines of a file ([`Header`]), or a
-/// [`Probe`] that answers every key with a neutral value and notes the key.
+/// Where a [`Reader`] takes the value of each key from: [`Pairs`] (a file's lines, or
+/// overrides), or a [`Probe`] that answers every key with a neutral value and notes the key.
 trait Source {
-    /// The raw value at `key` and its line; `neutral` is the probe's answer (a valid value
-    /// of the type asked for).
-    fn take(&mut self, key: &str, neutral: &'static str) -> Res<(String, usize)>;
+    /// The raw value at `key` and where it came from (see [`at`]); `neutral` is the probe's
+    /// answer (a valid value of the type asked for).
+    fn take(&mut self, key: &str, neutral: &'static str) -> Res<(String, Option<usize>)>;
     /// Whether the optional value at `key` is `none` (then taken).
     fn is_none(&mut self, key: &str) -> Res<bool>;
     /// The variant named at `key`.
     fn variant(&mut self, key: &str, variants: &'static [&'static str]) -> Res<&'static str>;
 }
 
-/// One `# key=value` line of a trace file.
+/// The start of a message about a pair from file line `line` (`line 12: `), or nothing for a
+/// pair from no file (an override).
+fn at(line: Option<usize>) -> String {
+    line.map_or_else(String::new, |l| format!("line {l}: "))
+}
+
+/// One `key=value` pair: a `# key=value` line of a trace file, or an override.
 #[derive(Debug, Clone)]
-pub(super) struct Entry {
+pub(crate) struct Entry {
     key: String,
     value: String,
-    pub line: usize,
+    /// The file line it came from, if any.
+    pub line: Option<usize>,
     used: bool,
 }
 
-/// The header lines of a trace file, each read at most once.
+/// `key=value` pairs to read a struct from, each read at most once.
 #[derive(Debug, Default)]
-pub(super) struct Header {
+pub(crate) struct Pairs {
     entries: Vec<Entry>,
 }
 
-fn lacks(key: &str) -> HeaderError {
-    HeaderError(format!("the header lacks the key `{key}`"))
+fn lacks(key: &str) -> FlatError {
+    FlatError(format!("the header lacks the key `{key}`"))
 }
 
-impl Header {
-    /// Adds a line; a key given twice is an error naming both lines.
-    pub fn push(&mut self, key: &str, value: &str, line: usize) -> Res<()> {
+impl Pairs {
+    /// Adds a pair from file line `line`, if any; a key given twice is an error naming both
+    /// lines.
+    pub fn push(&mut self, key: &str, value: &str, line: Option<usize>) -> Res<()> {
         if let Some(e) = self.entry(key) {
-            return Err(HeaderError(format!(
-                "line {line}: duplicate header key `{key}` (first on line {})",
-                e.line
+            let first = e
+                .line
+                .map_or_else(String::new, |l| format!(" (first on line {l})"));
+            return Err(FlatError(format!(
+                "{}duplicate header key `{key}`{first}",
+                at(line)
             )));
         }
         self.entries.push(Entry {
@@ -284,7 +318,7 @@ impl Header {
         Ok(())
     }
 
-    /// The line holding `key`.
+    /// The pair of `key`.
     pub fn entry(&self, key: &str) -> Option<&Entry> {
         self.entries.iter().find(|e| e.key == key)
     }
@@ -294,20 +328,21 @@ impl Header {
         T::deserialize(Reader::new(self, prefix.to_string()))
     }
 
-    /// Fails on the first line no [`Header::read`] took: a key of another variant's parameters.
+    /// Fails on the first pair no [`Pairs::read`] took: a key of another variant's parameters.
     pub fn all_used(&self) -> Res<()> {
         match self.entries.iter().find(|e| !e.used) {
-            Some(e) => Err(HeaderError(format!(
-                "line {}: header key `{}` does not apply to this configuration",
-                e.line, e.key
+            Some(e) => Err(FlatError(format!(
+                "{}header key `{}` does not apply to this configuration",
+                at(e.line),
+                e.key
             ))),
             None => Ok(()),
         }
     }
 }
 
-impl Source for Header {
-    fn take(&mut self, key: &str, _: &'static str) -> Res<(String, usize)> {
+impl Source for Pairs {
+    fn take(&mut self, key: &str, _: &'static str) -> Res<(String, Option<usize>)> {
         let e = self.entries.iter_mut().find(|e| e.key == key);
         let e = e.ok_or_else(|| lacks(key))?;
         e.used = true;
@@ -330,8 +365,9 @@ impl Source for Header {
             .find(|&&name| name == v)
             .copied()
             .ok_or_else(|| {
-                HeaderError(format!(
-                    "line {line}: {key}: unknown value {} (valid: {})",
+                FlatError(format!(
+                    "{}{key}: unknown value {} (valid: {})",
+                    at(line),
                     show(v),
                     variants.join(", ")
                 ))
@@ -340,7 +376,7 @@ impl Source for Header {
 }
 
 /// Every key a `T` under `prefix` can hold, over every combination of its enums' variants.
-pub(super) fn keys<T: DeserializeOwned>(prefix: &str) -> Vec<String> {
+pub(crate) fn keys<T: DeserializeOwned>(prefix: &str) -> Vec<String> {
     let mut probe = Probe::default();
     loop {
         probe.met.clear();
@@ -383,9 +419,9 @@ impl Probe {
 }
 
 impl Source for Probe {
-    fn take(&mut self, key: &str, neutral: &'static str) -> Res<(String, usize)> {
+    fn take(&mut self, key: &str, neutral: &'static str) -> Res<(String, Option<usize>)> {
         self.note(key);
-        Ok((neutral.to_string(), 0))
+        Ok((neutral.to_string(), None))
     }
 
     fn is_none(&mut self, key: &str) -> Res<bool> {
@@ -434,8 +470,9 @@ impl<'s, S: Source> Reader<'s, S> {
                     "not"
                 };
                 let (key, v) = (&self.key, show(&v));
-                Err(HeaderError(format!(
-                    "line {line}: {key}: {v} is {none} {what}"
+                Err(FlatError(format!(
+                    "{}{key}: {v} is {none} {what}",
+                    at(line)
                 )))
             }
         }
@@ -461,7 +498,7 @@ macro_rules! parse_as {
 }
 
 impl<'de, S: Source> de::Deserializer<'de> for Reader<'_, S> {
-    type Error = HeaderError;
+    type Error = FlatError;
 
     parse_as! {
         deserialize_bool => visit_bool: bool, "`true` or `false`", |_| true;
@@ -480,7 +517,7 @@ impl<'de, S: Source> de::Deserializer<'de> for Reader<'_, S> {
     fn deserialize_string<V: Visitor<'de>>(self, visitor: V) -> Res<V::Value> {
         // Unlike other values, text keeps its surrounding spaces.
         let (v, line) = self.src.take(&self.key, "")?;
-        let text = unescape(&v).map_err(|m| HeaderError(format!("line {line}: {}: {m}", self.key)));
+        let text = unescape(&v).map_err(|m| FlatError(format!("{}{}: {m}", at(line), self.key)));
         visitor.visit_string(text?)
     }
 
@@ -539,7 +576,7 @@ struct Fields<'s, S> {
 }
 
 impl<'de, S: Source> de::MapAccess<'de> for Fields<'_, S> {
-    type Error = HeaderError;
+    type Error = FlatError;
 
     fn next_key_seed<K: de::DeserializeSeed<'de>>(&mut self, seed: K) -> Res<Option<K::Value>> {
         match self.fields.get(self.next) {
@@ -549,7 +586,7 @@ impl<'de, S: Source> de::MapAccess<'de> for Fields<'_, S> {
     }
 
     fn next_value_seed<V: de::DeserializeSeed<'de>>(&mut self, seed: V) -> Res<V::Value> {
-        let key = format!("{}.{}", self.key, self.fields[self.next]);
+        let key = join(&self.key, self.fields[self.next]);
         self.next += 1;
         seed.deserialize(Reader::new(&mut *self.src, key))
     }
@@ -562,7 +599,7 @@ struct Variant<'s, S> {
 }
 
 impl<'de, 's, S: Source> de::EnumAccess<'de> for Variant<'s, S> {
-    type Error = HeaderError;
+    type Error = FlatError;
     type Variant = Reader<'s, S>;
 
     fn variant_seed<T: de::DeserializeSeed<'de>>(self, seed: T) -> Res<(T::Value, Self::Variant)> {
@@ -574,7 +611,7 @@ impl<'de, 's, S: Source> de::EnumAccess<'de> for Variant<'s, S> {
 }
 
 impl<'de, S: Source> de::VariantAccess<'de> for Reader<'_, S> {
-    type Error = HeaderError;
+    type Error = FlatError;
 
     fn unit_variant(self) -> Res<()> {
         Ok(())
