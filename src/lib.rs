@@ -12,7 +12,7 @@
 //! | training | [`ppo`] | rollout buffer -> GAE -> clipped surrogate and value losses -> two gradient branches -> routing -> Adam (§3.2.3, Algorithm 1) |
 //! | models, policies, formats | [`nn`], [`policy`], [`trace`], [`render`], [`checkpoint`] | layers with manual backprop and the six architectures of §3.2.2; the baselines; CSV traces and replay; SVG scenes and charts; checkpoint files |
 //! | scenario | [`env`](mod@env) | the coverage scenario of §3.1 and §4.2 (placement, dynamics, reward, connectivity, observations, adjacency) |
-//! | base | [`rng`], [`error`], [`names`], [`fsutil`], `flat` | random streams, the error type, named enums, atomic writes, config structs as `key=value` pairs |
+//! | base | [`rng`], [`error`], [`names`], [`fsutil`], [`json`], `flat` | random streams, the error type, named enums, atomic writes, JSON text, config structs as `key=value` pairs |
 //!
 //! Where the paper's equations live: dynamics, reward and the connectivity shield in
 //! [`env`](mod@env); the graph aggregator `h = alpha x + (1 - alpha) D^-1/2 A D^-1/2 x` (§3.2.1) in
@@ -67,6 +67,7 @@ pub mod error;
 pub mod experiment;
 mod flat;
 pub mod fsutil;
+pub mod json;
 pub mod names;
 pub mod nn;
 pub mod policy;
