@@ -12,11 +12,11 @@ use crate::error::{Error, Result};
 use crate::fsutil;
 use crate::nn::Arch;
 use crate::ppo::{Checkpoint, IterationLog, Routing, TrainConfig};
-use crate::runs::{RunFiles, RunLock, RunStatus, run_status, train_locked};
+use crate::runs::{RunFiles, RunLock, RunStatus, config, run_status, train_locked};
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 use std::sync::Mutex;
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 /// A family of ablation variants of the paper's method (`gcn-shared`), each compared with the
 /// base setting of the sweep.
@@ -222,11 +222,53 @@ pub fn write_plan(dir: &Path, runs: &[RunSpec]) -> Result<()> {
         && old != s
     {
         return Err(Error::Run(format!(
-            "{} was planned with other settings; use another sweep directory",
-            path.display()
+            "{} was planned with other settings ({}); repeat the planned settings or use \
+             another sweep directory",
+            path.display(),
+            plan_difference(&old, &s)
         )));
     }
     fsutil::write_atomic(&path, s.as_bytes())
+}
+
+/// What differs between two plans' texts, named by the `experiment` option that makes it.
+fn plan_difference(old: &str, new: &str) -> String {
+    let rows = |text: &str| -> Vec<Vec<String>> {
+        text.lines()
+            .skip(1)
+            .map(|l| l.split(',').map(String::from).collect())
+            .collect()
+    };
+    let (old, new) = (rows(old), rows(new));
+    // Column values in first-seen order, joined.
+    let values = |rows: &[Vec<String>], c: usize| {
+        let mut seen: Vec<&str> = Vec::new();
+        for r in rows {
+            if let Some(v) = r.get(c)
+                && !seen.contains(&v.as_str())
+            {
+                seen.push(v);
+            }
+        }
+        seen.join(",")
+    };
+    let seeds = |rows: &[Vec<String>]| {
+        let max = rows
+            .iter()
+            .filter_map(|r| r.get(2)?.parse::<u64>().ok())
+            .max();
+        max.map_or_else(|| "0".to_string(), |m| (m + 1).to_string())
+    };
+    let named = [
+        ("--iterations", values(&old, 3), values(&new, 3)),
+        ("--seeds", seeds(&old), seeds(&new)),
+        ("--arch", values(&old, 1), values(&new, 1)),
+        ("--ablations (variants)", values(&old, 0), values(&new, 0)),
+    ];
+    match named.iter().find(|(_, a, b)| a != b) {
+        Some((option, a, b)) => format!("{option}: planned {a}, asked {b}"),
+        None => "the runs' order or directories".into(),
+    }
 }
 
 /// What happened to one run.
@@ -236,9 +278,14 @@ pub enum Outcome {
     Skipped,
     /// Another process is training it: skipped.
     Busy,
-    /// Trained (from scratch or resumed) to its end.
+    /// Trained from scratch to its end.
     Trained,
-    /// Stopped on request before its end.
+    /// Resumed from the checkpoint at iteration `from` and trained to its end.
+    Resumed {
+        /// The iteration it resumed at.
+        from: u64,
+    },
+    /// Stopped on request before its end, or not started after a stop.
     Stopped,
     /// Failed with this error.
     Failed(String),
@@ -246,7 +293,8 @@ pub enum Outcome {
 
 /// Runs `runs` inside `dir` on `workers` threads (one run per worker, each single-threaded,
 /// so results equal a sequential sweep's bits), skipping finished runs and resuming stopped
-/// ones. `observe(run index, log)` sees every iteration and returns whether to go on.
+/// ones. `observe(run index, log)` sees every iteration and returns whether to go on: once it
+/// says stop, each running run checkpoints and stops, and no other run starts.
 pub fn run_sweep(
     dir: &Path,
     runs: &[RunSpec],
@@ -255,13 +303,18 @@ pub fn run_sweep(
     observe: &(dyn Fn(usize, &IterationLog) -> bool + Sync),
 ) -> Vec<Outcome> {
     let next = AtomicUsize::new(0);
-    let outcomes = Mutex::new(vec![Outcome::Skipped; runs.len()]);
+    let stop = AtomicBool::new(false);
+    let outcomes = Mutex::new(vec![Outcome::Stopped; runs.len()]);
     let work = || {
-        loop {
+        while !stop.load(Ordering::SeqCst) {
             let k = next.fetch_add(1, Ordering::SeqCst);
             let Some(run) = runs.get(k) else { break };
             let out = match one_run(&dir.join(&run.dir), run, checkpoint_every, &|log| {
-                observe(k, log)
+                let go = !stop.load(Ordering::SeqCst) && observe(k, log);
+                if !go {
+                    stop.store(true, Ordering::SeqCst);
+                }
+                go
             }) {
                 Ok(o) => o,
                 Err(e) => Outcome::Failed(format!("{}: {e}", run.dir.display())),
@@ -291,8 +344,8 @@ fn one_run(
         Err(Error::Busy(_)) => return Ok(Outcome::Busy),
         Err(e) => return Err(e),
     };
-    let start = match run_status(dir)? {
-        RunStatus::Empty => Some(run.config.clone()),
+    let (start, from) = match run_status(dir)? {
+        RunStatus::Empty => (Some(run.config.clone()), None),
         RunStatus::Finished { iteration } if iteration >= target as u64 => {
             return Ok(Outcome::Skipped);
         }
@@ -300,13 +353,14 @@ fn one_run(
             let ck: Checkpoint = crate::checkpoint::load(&RunFiles::new(dir).checkpoint())?;
             let mut theirs = ck.config.clone();
             theirs.ppo.iterations = target;
-            if theirs != run.config {
+            if let Some((key, was, asked)) = config::diff(&theirs, &run.config).first() {
                 return Err(Error::Run(format!(
-                    "{} holds a run with other settings than this sweep's",
+                    "{} holds a run with other settings than this sweep's ({key}: the run has \
+                     {was}, the sweep asks {asked})",
                     dir.display()
                 )));
             }
-            None
+            (None, Some(ck.iteration))
         }
     };
     let mut stopped = false;
@@ -315,9 +369,9 @@ fn one_run(
         stopped = !go;
         go
     })?;
-    Ok(if stopped && !t.finished() {
-        Outcome::Stopped
-    } else {
-        Outcome::Trained
+    Ok(match from {
+        _ if stopped && !t.finished() => Outcome::Stopped,
+        Some(from) => Outcome::Resumed { from },
+        None => Outcome::Trained,
     })
 }

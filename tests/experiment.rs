@@ -85,8 +85,10 @@ fn an_interrupted_and_restarted_sweep_ends_with_the_files_of_an_uninterrupted_on
     assert!(first.contains(&Outcome::Stopped), "{first:?}");
     let second = sweep(&broken, 2, usize::MAX);
     assert_eq!(second[0], Outcome::Skipped);
+    // The run stopped mid-way resumes; the runs a stop kept from starting train from scratch.
+    assert_eq!(second[1], Outcome::Resumed { from: 3 }, "{second:?}");
     assert!(
-        second[1..].iter().all(|o| *o == Outcome::Trained),
+        second[2..].iter().all(|o| *o == Outcome::Trained),
         "{second:?}"
     );
     assert_eq!(files(&whole), files(&broken));

@@ -1,16 +1,20 @@
-//! A training run in an output directory ([`RunFiles`]): `metrics.csv` (one deterministic row
-//! per iteration), `timing.csv` (wall seconds), `checkpoint.bin` (atomic), `curves.svg`. This
-//! module sits above [`crate::ppo`]: training knows nothing of files.
+//! A training run in an output directory ([`RunFiles`]): `config.json` (the configuration,
+//! readable), `metrics.csv` (one deterministic row per iteration), `timing.csv` (wall seconds),
+//! `checkpoint.bin` (atomic), `curves.svg`. This module sits above [`crate::ppo`]: training
+//! knows nothing of files.
 //!
 //! The checkpoint is the authority. A run starts by writing the checkpoint of iteration 0,
 //! then the log headers, so a directory killed at any instant either holds no checkpoint (and
 //! so no run: a fresh start overwrites whatever a start left there) or a checkpoint whose logs
 //! are cut back to its iteration on resume, ending with the same bytes as an uninterrupted
-//! run. The checkpoint carries a digest of the metrics rows it accounts for, so a checkpoint
+//! run. `config.json` is written from the checkpoint's configuration right after it (and again
+//! when a resume extends the run), so it always tells what the checkpoint holds. The
+//! checkpoint carries a digest of the metrics rows it accounts for, so a checkpoint
 //! and a log of different runs are never stitched together. One process at a time trains in a
 //! directory: it holds an advisory lock on `.lock`, which the system releases when the process
 //! ends, however it ends.
 
+pub mod config;
 pub mod metrics;
 
 use crate::checkpoint;
@@ -37,7 +41,11 @@ impl RunFiles {
     }
     /// `checkpoint.bin`.
     pub fn checkpoint(&self) -> PathBuf {
-        self.dir.join("checkpoint.bin")
+        self.dir.join(CHECKPOINT)
+    }
+    /// `config.json`.
+    pub fn config(&self) -> PathBuf {
+        self.dir.join("config.json")
     }
     /// `metrics.csv`.
     pub fn metrics(&self) -> PathBuf {
@@ -54,6 +62,53 @@ impl RunFiles {
     /// `.lock`, the advisory lock of the process training here.
     pub fn lock(&self) -> PathBuf {
         self.dir.join(".lock")
+    }
+}
+
+/// The checkpoint's file name in a run directory.
+const CHECKPOINT: &str = "checkpoint.bin";
+
+/// The checkpoint `path` names: `path` itself, or the `checkpoint.bin` of the run directory
+/// `path` (so that a run folder can be given wherever a checkpoint is asked for).
+pub fn checkpoint_path(path: &Path) -> Result<PathBuf> {
+    if !path.is_dir() {
+        return Ok(path.to_path_buf());
+    }
+    let ck = RunFiles::new(path).checkpoint();
+    if ck.exists() {
+        Ok(ck)
+    } else {
+        Err(Error::Run(format!(
+            "{} is a directory without {CHECKPOINT}: not a run directory, or its run has not \
+             written its first checkpoint",
+            path.display()
+        )))
+    }
+}
+
+/// The run directory `path` names: `path` itself, or the directory of the run's checkpoint
+/// file `path` (`DIR/checkpoint.bin`).
+pub fn run_dir(path: &Path) -> Result<PathBuf> {
+    if path.is_dir() {
+        return Ok(path.to_path_buf());
+    }
+    if !path.exists() {
+        return Err(Error::Run(format!(
+            "{} is not a run directory: it does not exist (train --out starts a run there)",
+            path.display()
+        )));
+    }
+    match path.parent() {
+        Some(dir) if path.file_name() == Some(CHECKPOINT.as_ref()) => Ok(if dir == Path::new("") {
+            PathBuf::from(".")
+        } else {
+            dir.to_path_buf()
+        }),
+        _ => Err(Error::Run(format!(
+            "{} is a file, not a run directory (a run directory holds {CHECKPOINT}, \
+             config.json and metrics.csv)",
+            path.display()
+        ))),
     }
 }
 
@@ -109,10 +164,14 @@ fn remove_stale_temp_files(dir: &Path) -> Result<()> {
 fn nothing_to_resume(dir: &Path) -> Option<Error> {
     let files = RunFiles::new(dir);
     if !dir.is_dir() {
-        Some(Error::Run(format!(
-            "{} is not a run directory",
-            dir.display()
-        )))
+        Some(match run_dir(dir) {
+            Err(e) => e,
+            Ok(d) => Error::Run(format!(
+                "{} is a checkpoint file: resume its run directory {}",
+                dir.display(),
+                d.display()
+            )),
+        })
     } else if !files.checkpoint().exists() {
         let hint = if files.metrics().exists() {
             " (it stopped before its first checkpoint: start it again)"
@@ -208,10 +267,10 @@ pub fn write_curves(files: &RunFiles, title: &str) -> Result<()> {
 }
 
 /// Trains in `dir`: a fresh run from `start`, or (`None`) the run the directory holds, to
-/// `iterations` if given. Refuses to start over a run already in `dir`. Checkpoints every
-/// `checkpoint_every` iterations and at the end. `observe` sees each iteration and returns
-/// whether to go on: stopping early is like a kill, the next resume redoes what the last
-/// checkpoint does not hold.
+/// `iterations` if given. Refuses to start over a run already in `dir`; resuming a finished run
+/// that `iterations` does not extend changes nothing. Checkpoints every `checkpoint_every`
+/// iterations, at the end, and when `observe` (which sees each iteration) returns false to
+/// stop: the next resume continues from there.
 pub fn train_in(
     dir: &Path,
     start: Option<TrainConfig>,
@@ -222,7 +281,10 @@ pub fn train_in(
 ) -> Result<Trainer> {
     if start.is_some() {
         if dir.exists() && !dir.is_dir() {
-            return Err(Error::Run(format!("{} is not a directory", dir.display())));
+            return Err(Error::Run(format!(
+                "{} is a file, not a directory for a run",
+                dir.display()
+            )));
         }
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     } else if let Some(e) = nothing_to_resume(dir) {
@@ -251,6 +313,7 @@ pub fn train_locked(
             let t = Trainer::new(cfg)?;
             // The checkpoint first: once it exists, the run resumes from any later instant.
             checkpoint::save(&files.checkpoint(), &t.checkpoint())?;
+            write_config(&files, t.config())?;
             metrics::create::<Metric>(&files.metrics())?;
             metrics::create::<Timing>(&files.timing())?;
             t
@@ -273,8 +336,17 @@ pub fn train_locked(
                 dir.display()
             )));
         }
-        (None, _) => {
-            let t = Trainer::from_checkpoint(checkpoint::load(&files.checkpoint())?)?;
+        (None, status) => {
+            let mut t = Trainer::from_checkpoint(checkpoint::load(&files.checkpoint())?)?;
+            if let RunStatus::Finished { iteration } = status
+                && iterations.is_none_or(|k| k as u64 <= iteration)
+            {
+                // Nothing to train: leave every file as it is (a lower target still errs).
+                if let Some(k) = iterations {
+                    t.set_iterations(k)?;
+                }
+                return Ok(t);
+            }
             let digest = metrics::truncate::<Metric>(&files.metrics(), t.iteration())?;
             if digest != t.log_digest() {
                 return Err(Error::Run(format!(
@@ -289,6 +361,8 @@ pub fn train_locked(
     if let Some(k) = iterations {
         trainer.set_iterations(k)?;
     }
+    // Rewritten on a resume too: a new end of the run changes `ppo.iterations`.
+    write_config(&files, trainer.config())?;
     trainer.set_threads(threads);
     let every = checkpoint_every.max(1) as u64;
     let title = trainer.config().arch.to_string();
@@ -297,16 +371,27 @@ pub fn train_locked(
         let digest = metrics::append::<Metric>(&files.metrics(), &log, trainer.log_digest())?;
         trainer.set_log_digest(digest);
         metrics::append::<Timing>(&files.timing(), &log, 0)?;
-        if log.iteration % every == 0 || trainer.finished() {
+        let saved = log.iteration % every == 0 || trainer.finished();
+        if saved {
             checkpoint::save(&files.checkpoint(), &trainer.checkpoint())?;
             write_curves(&files, &title)?;
         }
         if !observe(&trainer, &log) {
+            if !saved {
+                checkpoint::save(&files.checkpoint(), &trainer.checkpoint())?;
+                write_curves(&files, &title)?;
+            }
             return Ok(trainer);
         }
     }
-    // Resuming a finished run rewrites the same bytes: its files are whole either way.
-    checkpoint::save(&files.checkpoint(), &trainer.checkpoint())?;
-    write_curves(&files, &title)?;
     Ok(trainer)
+}
+
+/// Writes `config.json` of `cfg` unless it already holds that text.
+fn write_config(files: &RunFiles, cfg: &TrainConfig) -> Result<()> {
+    let text = config::to_json(cfg);
+    if std::fs::read(files.config()).is_ok_and(|old| old == text.as_bytes()) {
+        return Ok(());
+    }
+    fsutil::write_atomic(&files.config(), text.as_bytes())
 }
