@@ -28,12 +28,11 @@
 //! use sbppo::env::{EnvConfig, Scenario};
 //! use sbppo::policy::{Heuristic, Policy};
 //! use sbppo::ppo::{PpoConfig, TrainConfig, Trainer};
-//! use sbppo::rng::{Stream, stream};
 //!
 //! # fn main() -> sbppo::Result<()> {
 //! // One episode of the paper's scenario (10 UAVs, 120 terminals) under the heuristic.
 //! let cfg = EnvConfig::default();
-//! let mut scenario = Scenario::new(cfg.clone(), stream(7, Stream::Scenario(0)))?;
+//! let mut scenario = Scenario::seeded(cfg.clone(), 7)?;
 //! scenario.reset()?;
 //! let (n, mut heuristic) = (cfg.n_uavs, Heuristic::default());
 //! let (mut obs, mut actions, mut rewards) = (vec![0.0; n * cfg.obs_dim()], vec![0; n], vec![0.0; n]);

@@ -105,7 +105,7 @@ pub fn evaluate(
     mut on_start: impl FnMut(usize, &Scenario),
     mut on_step: impl FnMut(StepView<'_>),
 ) -> Result<Vec<EpisodeMetrics>> {
-    let mut sc = Scenario::new(cfg.clone(), rng::stream(seed, Stream::Scenario(0)))?;
+    let mut sc = Scenario::seeded(cfg.clone(), seed)?;
     let n = cfg.n_uavs;
     let mut obs = vec![0.0f32; n * cfg.obs_dim()];
     let (mut actions, mut rewards) = (vec![0usize; n], vec![0.0f64; n]);

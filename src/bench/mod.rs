@@ -7,7 +7,6 @@ use crate::env::{EnvConfig, N_ACTIONS, Scenario, VecEnv};
 use crate::error::Result;
 use crate::nn::Arch;
 use crate::ppo::{TrainConfig, Trainer};
-use crate::rng::{self, Stream};
 use std::time::Instant;
 
 /// The paper-size scenario, and scaled ones that keep its terminal and UAV density.
@@ -98,7 +97,7 @@ pub fn env_lattice_agent_steps_per_second(cfg: &EnvConfig, seconds: f64) -> Resu
             ]
         })
         .collect();
-    let mut sc = Scenario::new(cfg.clone(), rng::stream(0, Stream::Scenario(0)))?;
+    let mut sc = Scenario::seeded(cfg.clone(), 0)?;
     sc.reset()?;
     let terminals = sc.terminals().to_vec();
     let rest = vec![[0.0; 2]; n];
@@ -120,7 +119,7 @@ pub fn env_lattice_agent_steps_per_second(cfg: &EnvConfig, seconds: f64) -> Resu
 
 /// Mean number of linked UAVs per UAV at the start of an episode of `cfg` (SPEC 1.1 placement).
 pub fn mean_start_degree(cfg: &EnvConfig) -> Result<f64> {
-    let mut sc = Scenario::new(cfg.clone(), rng::stream(0, Stream::Scenario(0)))?;
+    let mut sc = Scenario::seeded(cfg.clone(), 0)?;
     sc.reset()?;
     let links: usize = (0..cfg.n_uavs).map(|i| sc.graph().neighbors(i).len()).sum();
     Ok(links as f64 / cfg.n_uavs as f64)

@@ -8,6 +8,7 @@ use super::observation::ObservationWriter;
 use super::state::{Swarm, Terminals};
 use super::{N_ACTIONS, connectivity, dynamics, placement, reward};
 use crate::error::{Error, Result};
+use crate::rng::{self, Stream};
 use rand_chacha::ChaCha8Rng;
 
 /// What one step reports besides the rewards.
@@ -52,7 +53,7 @@ struct Accumulator {
 
 /// One map with its UAVs and terminals (paper §3.1, §4.2).
 ///
-/// Build it with [`Scenario::new`], start an episode with [`Scenario::reset`] (or
+/// Build it with [`Scenario::seeded`] (or [`Scenario::new`] from a placement stream), start an episode with [`Scenario::reset`] (or
 /// [`Scenario::reset_to`] a given state), then alternate [`Scenario::write_observations`] (and
 /// the adjacency, [`CommGraph::write_adjacency`] of [`Scenario::graph`]) with
 /// [`Scenario::step`] until [`StepInfo::truncated`]. Every buffer is sized at construction:
@@ -61,10 +62,9 @@ struct Accumulator {
 /// ```
 /// use sbppo::env::{EnvConfig, Scenario};
 /// use sbppo::policy::{Policy, Random};
-/// use sbppo::rng::{Stream, stream};
 ///
 /// let cfg = EnvConfig::default();
-/// let mut sc = Scenario::new(cfg.clone(), stream(7, Stream::Scenario(0)))?;
+/// let mut sc = Scenario::seeded(cfg.clone(), 7)?;
 /// sc.reset()?;
 /// let (n, mut policy) = (cfg.n_uavs, Random::new(7));
 /// let (mut obs, mut actions, mut rewards) = (vec![0.0; n * cfg.obs_dim()], vec![0; n], vec![0.0; n]);
@@ -115,6 +115,13 @@ impl Scenario {
             acc: Accumulator::default(),
             cfg,
         })
+    }
+
+    /// A scenario whose placements come from master seed `seed` (its placement stream of
+    /// scenario 0, [`Stream::Scenario`]`(0)`): the maps that `sbppo rollout --seed` and
+    /// [`crate::policy::evaluate`] use. Validates `cfg`.
+    pub fn seeded(cfg: EnvConfig, seed: u64) -> Result<Self> {
+        Scenario::new(cfg, rng::stream(seed, Stream::Scenario(0)))
     }
 
     /// The configuration.
