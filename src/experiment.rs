@@ -346,10 +346,8 @@ fn one_run(
     };
     let (start, from) = match run_status(dir)? {
         RunStatus::Empty => (Some(run.config.clone()), None),
-        RunStatus::Finished { iteration } if iteration >= target as u64 => {
-            return Ok(Outcome::Skipped);
-        }
-        _ => {
+        status => {
+            // A run of other settings is never skipped nor continued as this sweep's.
             let ck: Checkpoint = crate::checkpoint::load(&RunFiles::new(dir).checkpoint())?;
             let mut theirs = ck.config.clone();
             theirs.ppo.iterations = target;
@@ -359,6 +357,9 @@ fn one_run(
                      {was}, the sweep asks {asked})",
                     dir.display()
                 )));
+            }
+            if matches!(status, RunStatus::Finished { iteration } if iteration >= target as u64) {
+                return Ok(Outcome::Skipped);
             }
             (None, Some(ck.iteration))
         }

@@ -1,19 +1,30 @@
-//! The `sbppo` command line. Every failure prints one line naming the problem and exits
-//! non-zero (2 for invalid arguments, 1 for everything else).
+//! The `sbppo` command line. Results are `name: value` lines on stdout; progress goes to stderr;
+//! every failure prints one line naming the problem and exits non-zero (2 for invalid
+//! arguments, 1 for everything else, 130 after Ctrl-C). A bare command prints its help.
+//!
+//! Each command has its arguments struct and its function here; `cli/` holds the helpers
+//! (value parsers, configuration settings, progress).
+
+mod cli;
 
 use clap::{Args, Parser, Subcommand};
-use indicatif::{ProgressBar, ProgressStyle};
+use cli::parse::{self, List, named, named_list};
+use cli::progress::{self, Progress, Shown};
+use cli::settings::{self, Given};
 use sbppo::checkpoint;
 use sbppo::env::{
     Connectivity, EnvConfig, EpisodeMetrics, GroupReward, IndividualReward, TerminalLayout,
 };
-use sbppo::experiment::{self, Ablation, Shard};
+use sbppo::experiment::{self, Ablation, Outcome, Shard};
 use sbppo::nn::Arch;
 use sbppo::policy::{self, Baseline, Policy};
-use sbppo::ppo::{self, Checkpoint, Learned, Routing, TrainConfig};
-use sbppo::runs::{self, RunFiles};
+use sbppo::ppo::{Checkpoint, Learned, Routing, TrainConfig};
+use sbppo::report::{self, XAxis};
+use sbppo::runs::config::Setting;
+use sbppo::runs::metrics::{Metric, Table};
+use sbppo::runs::{self, RunFiles, RunStatus};
 use sbppo::trace::{Recorder, Trace, TraceMeta};
-use sbppo::{Error, Result, render, report};
+use sbppo::{Error, Result, render};
 use std::cell::RefCell;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -22,7 +33,11 @@ use std::process::ExitCode;
 #[command(
     name = "sbppo",
     version,
-    about = "Shared Backbone PPO for multi-UAV coverage"
+    about = "Shared Backbone PPO for multi-UAV coverage with connection preservation",
+    long_about = "Shared Backbone PPO for multi-UAV communication coverage with connection \
+                  preservation (Jiang). Every modelling choice and default is in \
+                  docs/scenario.md.",
+    arg_required_else_help = true
 )]
 struct Cli {
     #[command(subcommand)]
@@ -31,52 +46,36 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Run a baseline or learned policy on seeded episodes and print its mean metrics.
-    Rollout(RolloutArgs),
-    /// Train an architecture with PPO, writing metrics, curves and checkpoints.
+    /// Train an architecture with PPO into a run folder (config.json, metrics.csv, timing.csv,
+    /// checkpoint.bin, curves.svg), or continue one.
+    #[command(arg_required_else_help = true)]
     Train(TrainArgs),
-    /// Evaluate a checkpoint beside the heuristic, hover and random baselines.
+    /// Evaluate a checkpoint beside the heuristic, hover and random baselines on the same maps:
+    /// in the checkpoint's scenario, actions sampled from the learned policy; mean and
+    /// standard deviation over episodes.
+    #[command(arg_required_else_help = true)]
     Eval(EvalArgs),
+    /// Run a baseline or learned policy on seeded episodes and print its mean metrics.
+    #[command(arg_required_else_help = true)]
+    Rollout(RolloutArgs),
+    /// Print a run's (or a checkpoint's) configuration, progress and last metrics.
+    #[command(arg_required_else_help = true)]
+    Show(ShowArgs),
+    /// Re-simulate a trace and confirm it bit for bit.
+    #[command(arg_required_else_help = true)]
+    Replay(ReplayArgs),
+    /// Draw a trace's scene at a step as SVG (like the paper's Figs 10-11), or every step.
+    #[command(arg_required_else_help = true)]
+    Render(RenderArgs),
     /// Train every listed architecture for every seed (and ablations), restartable, shardable.
+    #[command(arg_required_else_help = true)]
     Experiment(ExperimentArgs),
     /// Summarise a sweep directory: figures like the paper's and summary.md.
-    Report {
-        /// The sweep directory (`experiment --out`).
-        dir: PathBuf,
-        /// Evaluation episodes per policy and seed.
-        #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=100_000))]
-        episodes: u64,
-    },
-    /// Re-simulate a trace and confirm it bit for bit.
-    Replay {
-        /// The trace to check.
-        #[arg(long, value_name = "FILE.csv")]
-        trace: PathBuf,
-    },
-    /// Draw the scene of a trace at a step as SVG (like the paper's Figs 10-11).
-    Render {
-        /// The trace to draw.
-        #[arg(long, value_name = "FILE.csv")]
-        trace: PathBuf,
-        /// Where to write the picture.
-        #[arg(long, value_name = "FILE.svg")]
-        out: PathBuf,
-        /// The step to draw (default: the last).
-        #[arg(long, value_name = "T")]
-        step: Option<usize>,
-    },
+    #[command(arg_required_else_help = true)]
+    Report(ReportArgs),
     /// Measure throughput.
-    Bench {
-        /// What to measure.
-        #[arg(value_enum)]
-        what: BenchTarget,
-        /// Seconds per measurement (for `train`: per architecture).
-        #[arg(long, default_value_t = 2.0, value_parser = positive_f64)]
-        seconds: f64,
-        /// Update threads for `train`.
-        #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(1..=2))]
-        threads: u64,
-    },
+    #[command(arg_required_else_help = true)]
+    Bench(BenchArgs),
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -89,91 +88,110 @@ enum BenchTarget {
     Train,
 }
 
-/// Scenario options shared by the commands that run episodes (SPEC section 1); unset ones
-/// keep the paper's defaults (or, when resuming, the run's own values).
+/// Scenario options shared by the commands that run episodes (docs/scenario.md §1); unset
+/// ones keep the paper's defaults (or the config file's, or a resumed run's).
 #[derive(Args, Clone, Default)]
 struct EnvArgs {
-    /// Connectivity preservation mode (SPEC 1.4) [default: penalty].
-    #[arg(long, value_parser = parse::<Connectivity>)]
+    /// Connectivity preservation (§1.5): agents outside the largest component are penalised,
+    /// the shield undoes disconnecting moves, or none [default: penalty].
+    #[arg(long, value_parser = named::<Connectivity>())]
     connectivity: Option<Connectivity>,
-    /// Penalty weight for `--connectivity penalty` [default: 5].
-    #[arg(long, value_name = "W", value_parser = non_negative_f64)]
+    /// Penalty per agent and step outside the largest component, for `--connectivity penalty`
+    /// [default: 5].
+    #[arg(long, value_name = "W", value_parser = parse::non_negative_f64)]
     penalty_weight: Option<f64>,
-    /// Penalty per undone move for `--connectivity shield` [default: 0].
-    #[arg(long, value_name = "P", value_parser = non_negative_f64)]
+    /// Penalty per undone move, for `--connectivity shield` [default: 0].
+    #[arg(long, value_name = "P", value_parser = parse::non_negative_f64)]
     undo_penalty: Option<f64>,
-    /// Terminal layout: uniform or clustered [default: uniform].
-    #[arg(long, value_parser = parse::<TerminalLayout>)]
+    /// Terminal layout (§1.1) [default: uniform].
+    #[arg(long, value_parser = named::<TerminalLayout>())]
     terminals: Option<TerminalLayout>,
-    /// Individual reward form (SPEC 1.3): paper or exclusive [default: paper].
-    #[arg(long, value_parser = parse::<IndividualReward>)]
+    /// Individual reward (§1.4): the paper's, or `exclusive` (only terminals no other UAV
+    /// covers) [default: paper].
+    #[arg(long, value_parser = named::<IndividualReward>())]
     individual_reward: Option<IndividualReward>,
-    /// Group reward form (SPEC 1.3): formula or component-average [default: formula].
-    #[arg(long, value_parser = parse::<GroupReward>)]
+    /// Group reward (§1.4): the paper's formula, or the average over the UAV's connected
+    /// component [default: formula].
+    #[arg(long, value_parser = named::<GroupReward>())]
     group_reward: Option<GroupReward>,
 }
 
 impl EnvArgs {
-    fn is_empty(&self) -> bool {
-        self.connectivity.is_none()
-            && self.penalty_weight.is_none()
-            && self.undo_penalty.is_none()
-            && self.terminals.is_none()
-            && self.individual_reward.is_none()
-            && self.group_reward.is_none()
+    /// The options as the settings they stand for.
+    fn settings(&self) -> Vec<Given> {
+        let mut out = Vec::new();
+        if let Some(c) = self.connectivity {
+            out.push(Given::new("--connectivity", "env.connectivity", c.name()));
+        }
+        if let Some(w) = self.penalty_weight {
+            out.push(Given::new("--penalty-weight", "env.connectivity.weight", w));
+        }
+        if let Some(p) = self.undo_penalty {
+            out.push(Given::new(
+                "--undo-penalty",
+                "env.connectivity.undo_penalty",
+                p,
+            ));
+        }
+        if let Some(t) = self.terminals {
+            out.push(Given::new("--terminals", "env.terminal_layout", t.name()));
+        }
+        if let Some(r) = self.individual_reward {
+            out.push(Given::new(
+                "--individual-reward",
+                "env.individual_reward",
+                r,
+            ));
+        }
+        if let Some(r) = self.group_reward {
+            out.push(Given::new("--group-reward", "env.group_reward", r));
+        }
+        out
     }
 
-    /// `base` with these options applied.
-    fn apply(&self, base: &EnvConfig) -> Result<EnvConfig> {
-        let mode = self.connectivity.unwrap_or(base.connectivity);
-        let connectivity = match (mode, self.penalty_weight, self.undo_penalty) {
-            (Connectivity::Penalty { .. }, Some(weight), None) => Connectivity::Penalty { weight },
-            (Connectivity::Shield { .. }, None, Some(undo_penalty)) => {
-                Connectivity::Shield { undo_penalty }
-            }
-            (c, None, None) => c,
-            (_, Some(_), _) => {
-                return Err(Error::Usage(
-                    "--penalty-weight needs --connectivity penalty".into(),
-                ));
-            }
-            (_, _, Some(_)) => {
-                return Err(Error::Usage(
-                    "--undo-penalty needs --connectivity shield".into(),
-                ));
-            }
-        };
-        let cfg = EnvConfig {
-            connectivity,
-            terminal_layout: self.terminals.unwrap_or(base.terminal_layout),
-            individual_reward: self.individual_reward.unwrap_or(base.individual_reward),
-            group_reward: self.group_reward.unwrap_or(base.group_reward),
-            ..base.clone()
-        };
-        cfg.validate()?;
-        Ok(cfg)
-    }
-
+    /// The scenario these options make of the paper's.
     fn config(&self) -> Result<EnvConfig> {
-        self.apply(&EnvConfig::default())
+        Ok(settings::resolve(&TrainConfig::default(), &[], &self.settings())?.env)
+    }
+}
+
+/// Where a run's configuration comes from, beyond the options of its command.
+#[derive(Args, Clone, Default)]
+struct ConfigArgs {
+    /// Start from this JSON configuration (a run folder's config.json, whole or in part);
+    /// options and --set override it.
+    #[arg(long, value_name = "FILE.json")]
+    config: Option<PathBuf>,
+    /// Set any configuration field, e.g. `--set ppo.adam.lr=0.001 --set env.n_uavs=6` (keys:
+    /// `sbppo show RUN`; docs/scenario.md says what each does). Repeatable; applied last.
+    #[arg(long = "set", value_name = "KEY=VALUE", value_parser = parse::parse::<Setting>)]
+    sets: Vec<Setting>,
+}
+
+impl ConfigArgs {
+    fn file(&self) -> Result<Vec<Given>> {
+        self.config
+            .as_deref()
+            .map_or_else(|| Ok(Vec::new()), settings::from_file)
     }
 }
 
 #[derive(Args)]
 struct RolloutArgs {
     /// The baseline to run (or give --checkpoint for a learned policy).
-    #[arg(long, value_parser = parse::<Baseline>, required_unless_present = "checkpoint")]
+    #[arg(long, value_parser = named::<Baseline>(), required_unless_present = "checkpoint")]
     policy: Option<Baseline>,
-    /// Run the learned policy of this checkpoint instead (its scenario settings apply).
-    #[arg(long, value_name = "FILE", conflicts_with = "policy")]
+    /// Run the learned policy of this checkpoint or run folder instead (its scenario applies;
+    /// actions are sampled from its categorical head).
+    #[arg(long, value_name = "FILE|DIR", conflicts_with = "policy")]
     checkpoint: Option<PathBuf>,
-    /// Master seed: placements from its scenario stream, actions from its action stream.
+    /// Master seed: maps from its scenario stream, sampled actions from its action stream.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Episodes to run.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     episodes: u64,
-    /// Record the first episode as a CSV trace.
+    /// Record the first episode as a CSV trace (for replay and render).
     #[arg(long, value_name = "FILE.csv")]
     trace: Option<PathBuf>,
     #[command(flatten)]
@@ -182,51 +200,111 @@ struct RolloutArgs {
 
 #[derive(Args)]
 struct TrainArgs {
-    /// Architecture: mlp-individual, mlp-global, mlp-shared, gcn-individual, gcn-global or
-    /// gcn-shared (the paper's method) [default: gcn-shared].
-    #[arg(long, value_parser = parse::<Arch>)]
+    /// Architecture (docs/scenario.md §2.2) [default: gcn-shared, the paper's method].
+    #[arg(long, value_parser = named::<Arch>())]
     arch: Option<Arch>,
-    /// Master seed [default: 0].
+    /// Master seed of every random stream [default: 0].
     #[arg(long)]
     seed: Option<u64>,
-    /// Iterations; each is one episode in each of the 5 scenarios, then an update
+    /// Iterations; each is one episode in each of the 5 parallel scenarios, then an update
     /// [default: 2000]. With --resume: the new end of the run.
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
     iterations: Option<u64>,
-    /// Output directory for metrics.csv, timing.csv, checkpoint.bin and curves.svg.
+    /// The run folder to create (refused if it holds a run).
     #[arg(long, value_name = "DIR", required_unless_present = "resume")]
     out: Option<PathBuf>,
-    /// Continue the stopped run in DIR.
-    #[arg(long, value_name = "DIR", conflicts_with = "out")]
+    /// Continue the run in DIR (or of DIR/checkpoint.bin) from its last checkpoint.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["out", "config"])]
     resume: Option<PathBuf>,
-    /// Which branch's gradient updates the shared backbone: critic, both or actor
-    /// [default: critic].
-    #[arg(long, value_parser = parse::<Routing>)]
+    /// Which branch's gradient updates the shared backbone (§2.3) [default: critic].
+    #[arg(long, value_parser = named::<Routing>())]
     routing: Option<Routing>,
-    /// Value normalisation: on or off [default: on].
-    #[arg(long, value_parser = on_off)]
+    /// Value normalisation (§3) [default: on].
+    #[arg(long, value_name = "on|off", value_parser = parse::on_off)]
     value_norm: Option<bool>,
-    /// Write a checkpoint every K iterations (and at the end).
-    #[arg(long, value_name = "K", default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
+    /// Write a checkpoint every K iterations (and at the end, and on Ctrl-C).
+    #[arg(long, value_name = "K", default_value_t = 10, value_parser = parse::checkpoint_every)]
     checkpoint_every: u64,
-    /// Threads for the update (results are identical for 1 and 2).
-    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(1..=2))]
+    /// Threads for the update: 1 or 2. The update splits each minibatch into 2 chunks of
+    /// whole time steps, one per thread; results are identical for 1 and 2.
+    #[arg(long, default_value_t = 2, value_parser = parse::threads)]
     threads: u64,
+    /// Without a terminal (nohup, a batch log), print a progress line every N iterations.
+    #[arg(long, value_name = "N", default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
+    log_every: u64,
     #[command(flatten)]
     env: EnvArgs,
+    #[command(flatten)]
+    config: ConfigArgs,
+}
+
+impl TrainArgs {
+    /// The run options as the settings they stand for, then --set.
+    fn settings(&self) -> Vec<Given> {
+        let mut out = Vec::new();
+        if let Some(a) = self.arch {
+            out.push(Given::new("--arch", "arch", a));
+        }
+        if let Some(s) = self.seed {
+            out.push(Given::new("--seed", "seed", s));
+        }
+        if let Some(k) = self.iterations {
+            out.push(Given::new("--iterations", "ppo.iterations", k));
+        }
+        if let Some(r) = self.routing {
+            out.push(Given::new("--routing", "routing", r));
+        }
+        if let Some(v) = self.value_norm {
+            out.push(Given::new("--value-norm", "ppo.value_norm", v));
+        }
+        out.extend(self.env.settings());
+        out.extend(settings::from_sets(&self.config.sets));
+        out
+    }
 }
 
 #[derive(Args)]
 struct EvalArgs {
-    /// The checkpoint to evaluate.
-    #[arg(long, value_name = "FILE")]
+    /// The checkpoint to evaluate, or its run folder.
+    #[arg(long, value_name = "FILE|DIR")]
     checkpoint: PathBuf,
     /// Episodes per policy.
     #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     episodes: u64,
-    /// Evaluation seed: every policy meets the same maps.
+    /// Evaluation seed: every policy meets the same maps, drawn from this seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+}
+
+#[derive(Args)]
+struct ShowArgs {
+    /// A run folder, or a checkpoint file.
+    #[arg(value_name = "DIR|FILE")]
+    path: PathBuf,
+}
+
+#[derive(Args)]
+struct ReplayArgs {
+    /// The trace to check.
+    #[arg(long, value_name = "FILE.csv")]
+    trace: PathBuf,
+}
+
+#[derive(Args)]
+struct RenderArgs {
+    /// The trace to draw.
+    #[arg(long, value_name = "FILE.csv")]
+    trace: PathBuf,
+    /// Where to write the picture of one step.
+    #[arg(long, value_name = "FILE.svg", required_unless_present = "frames")]
+    out: Option<PathBuf>,
+    /// The step to draw, 0 being the initial state [default: the last].
+    #[arg(long, value_name = "T", conflicts_with = "frames")]
+    step: Option<usize>,
+    /// Draw every step instead, as DIR/frame-000.svg, frame-001.svg, ... (to watch the
+    /// episode, or to turn into a video).
+    #[arg(long, value_name = "DIR", conflicts_with = "out")]
+    frames: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -234,101 +312,108 @@ struct ExperimentArgs {
     /// Seeds per architecture (seeds 0..S).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..=1_000))]
     seeds: u64,
-    /// Iterations per run.
+    /// Iterations per run [default: the config's, 2000].
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
-    iterations: u64,
+    iterations: Option<u64>,
     /// The sweep directory.
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
     /// Comma-separated architectures [default: all six].
-    #[arg(long, value_name = "LIST", value_parser = parse_list::<Arch>)]
+    #[arg(long, value_name = "LIST", value_parser = named_list::<Arch>())]
     arch: Option<List<Arch>>,
-    /// Comma-separated ablations of gcn-shared: routing, connectivity, value-norm, reward,
-    /// terminals [default: none].
-    #[arg(long, value_name = "LIST", value_parser = parse_list::<Ablation>)]
+    /// Comma-separated ablations of gcn-shared [default: none].
+    #[arg(long, value_name = "LIST", value_parser = named_list::<Ablation>())]
     ablations: Option<List<Ablation>>,
     /// Run only the I-th of K equal slices of the run list (1 <= I <= K).
-    #[arg(long, value_name = "I/K", value_parser = parse::<Shard>)]
+    #[arg(long, value_name = "I/K", value_parser = parse::parse::<Shard>)]
     shard: Option<Shard>,
-    /// Runs in parallel, one per core [default: the machine's cores].
+    /// Runs in parallel, one per core, each on one thread [default: the machine's cores].
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..=256))]
     workers: Option<u64>,
-    /// Write a checkpoint every K iterations (and at the end).
-    #[arg(long, value_name = "K", default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
+    /// Write a checkpoint every K iterations (and at the end, and on Ctrl-C).
+    #[arg(long, value_name = "K", default_value_t = 10, value_parser = parse::checkpoint_every)]
     checkpoint_every: u64,
+    /// Without a terminal, print a progress line every N iterations (over all runs).
+    #[arg(long, value_name = "N", default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..))]
+    log_every: u64,
     #[command(flatten)]
     env: EnvArgs,
+    #[command(flatten)]
+    config: ConfigArgs,
 }
 
-/// A comma-separated list (a newtype, so that clap takes it as one value).
-#[derive(Clone)]
-struct List<T>(Vec<T>);
-
-fn parse_list<T: std::str::FromStr<Err = Error>>(s: &str) -> std::result::Result<List<T>, String> {
-    s.split(',')
-        .map(|x| parse::<T>(x.trim()))
-        .collect::<std::result::Result<_, _>>()
-        .map(List)
+#[derive(Args)]
+struct ReportArgs {
+    /// The sweep directory (`experiment --out`).
+    dir: PathBuf,
+    /// Evaluation episodes per policy and seed.
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=100_000))]
+    episodes: u64,
+    /// The figures' x axis: iterations, or episodes (the paper's; one iteration is one episode
+    /// in each parallel scenario).
+    #[arg(long, value_name = "AXIS", default_value = "iterations", value_parser = named::<XAxis>())]
+    x_axis: XAxis,
+    /// Also write the sweep's results in marl-eval's JSON layout (for rliable / BenchMARL
+    /// tools) to this file.
+    #[arg(long, value_name = "FILE.json")]
+    marl_eval: Option<PathBuf>,
 }
 
-fn parse<T: std::str::FromStr<Err = Error>>(s: &str) -> std::result::Result<T, String> {
-    s.parse().map_err(|e: Error| match e {
-        Error::Usage(m) | Error::Config { reason: m, .. } => m,
-        other => other.to_string(),
-    })
+#[derive(Args)]
+struct BenchArgs {
+    /// What to measure.
+    #[arg(value_enum)]
+    what: BenchTarget,
+    /// Seconds per measurement (for `train`: per architecture).
+    #[arg(long, default_value_t = 2.0, value_parser = parse::positive_f64)]
+    seconds: f64,
+    /// Update threads for `train`: 1 or 2 (see `train --help`).
+    #[arg(long, default_value_t = 2, value_parser = parse::threads)]
+    threads: u64,
 }
 
-fn on_off(s: &str) -> std::result::Result<bool, String> {
-    match s {
-        "on" => Ok(true),
-        "off" => Ok(false),
-        _ => Err(format!("`{s}` is not on or off")),
+/// Mean and sample standard deviation over episodes of each metric, as `prefix.name: mean` and
+/// `prefix.name.sd: sd` lines.
+fn print_metrics(prefix: &str, all: &[EpisodeMetrics]) {
+    let fields: [(&str, fn(&EpisodeMetrics) -> f64, usize); 4] = [
+        ("reward", |m| m.reward, 4),
+        ("coverage", |m| m.coverage, 4),
+        ("energy", |m| m.energy, 4),
+        ("connectivity", |m| m.connectivity, 4),
+    ];
+    for (name, of, digits) in fields {
+        let xs: Vec<f64> = all.iter().map(of).collect();
+        let k = xs.len() as f64;
+        let mean = xs.iter().sum::<f64>() / k;
+        let sd = if xs.len() > 1 {
+            (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (k - 1.0)).sqrt()
+        } else {
+            0.0
+        };
+        println!("{prefix}{name}: {mean:.digits$}");
+        println!("{prefix}{name}.sd: {sd:.digits$}");
     }
 }
 
-fn positive_f64(s: &str) -> std::result::Result<f64, String> {
-    match s.parse::<f64>() {
-        Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
-        _ => Err(format!("`{s}` is not a positive number")),
-    }
-}
-
-fn non_negative_f64(s: &str) -> std::result::Result<f64, String> {
-    match s.parse::<f64>() {
-        Ok(x) if x.is_finite() && x >= 0.0 => Ok(x),
-        _ => Err(format!("`{s}` is not a number >= 0")),
-    }
-}
-
-fn progress(len: u64, what: &str) -> ProgressBar {
-    let bar = ProgressBar::new(len);
-    bar.set_style(
-        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} (eta {eta})")
-            .expect("static template")
-            .progress_chars("=> "),
-    );
-    bar.set_prefix(what.to_string());
-    bar
-}
-
-fn print_metrics(prefix: &str, m: &EpisodeMetrics) {
-    println!("{prefix}reward: {:.4}", m.reward);
-    println!("{prefix}coverage: {:.4}", m.coverage);
-    println!("{prefix}energy: {:.4}", m.energy);
-    println!("{prefix}connectivity: {:.4}", m.connectivity);
+/// The scenario's settings that differ between the reward regimes, in one line.
+fn scenario_line(env: &EnvConfig) -> String {
+    format!(
+        "connectivity {}, terminals {}, reward {} + {}",
+        env.connectivity, env.terminal_layout, env.individual_reward, env.group_reward
+    )
 }
 
 fn rollout(args: RolloutArgs) -> Result<()> {
     let (cfg, mut policy, name): (EnvConfig, Box<dyn Policy>, String) =
         match (&args.checkpoint, args.policy) {
             (Some(path), _) => {
-                if !args.env.is_empty() {
+                if !args.env.settings().is_empty() {
                     return Err(Error::Usage(
                         "scenario options come from the checkpoint; drop them or use --policy"
                             .into(),
                     ));
                 }
-                let ck: Checkpoint = checkpoint::load(path)?;
+                let ck: Checkpoint = checkpoint::load(&runs::checkpoint_path(path)?)?;
                 let learned = Learned::from_checkpoint(&ck, args.seed)?;
                 let name = format!("{}@{}", ck.config.arch, ck.iteration);
                 (ck.config.env, Box::new(learned), name)
@@ -337,7 +422,8 @@ fn rollout(args: RolloutArgs) -> Result<()> {
             (None, None) => return Err(Error::Usage("give --policy or --checkpoint".into())),
         };
     let episodes = args.episodes as usize;
-    let bar = progress(args.episodes, &format!("rollout {name}"));
+    let samples = (cfg.episode_length * cfg.n_uavs) as u64;
+    let bar = Progress::new(0, args.episodes, samples, None);
     let meta = TraceMeta {
         policy: name.clone(),
         seed: args.seed,
@@ -363,117 +449,193 @@ fn rollout(args: RolloutArgs) -> Result<()> {
                 r.record(&view);
             }
             if view.info.truncated {
-                bar.inc(1);
+                let m = view.scenario.episode_metrics();
+                bar.advance(
+                    1,
+                    Shown {
+                        reward: m.reward,
+                        coverage: m.coverage,
+                        connectivity: m.connectivity,
+                    },
+                );
             }
         },
     )?;
-    bar.finish_and_clear();
+    bar.finish();
     if let (Some(path), Some(r)) = (&args.trace, recorder.into_inner()) {
         r.finish().write_csv(path)?;
     }
-    let m = policy::mean_metrics(&metrics);
     println!("policy: {name}");
     println!("episodes: {episodes}");
-    print_metrics("", &m);
+    print_metrics("", &metrics);
     if let Connectivity::Shield { .. } = cfg.connectivity {
         // The total over all episodes, and the share of moves it is.
+        let undone = policy::mean_metrics(&metrics).interventions;
         let moves = (episodes * cfg.episode_length * cfg.n_uavs) as f64;
-        println!("shield_interventions: {}", m.interventions);
-        println!("undone_fraction: {:.4}", m.interventions as f64 / moves);
+        println!("shield_interventions: {undone}");
+        println!("undone_fraction: {:.4}", undone as f64 / moves);
+    }
+    if let Some(path) = &args.trace {
+        println!("trace: {}", path.display());
     }
     Ok(())
 }
 
-/// The options of `train` that describe the run, checked against a resumed run's own.
-fn resumed_mismatch(args: &TrainArgs, cfg: &TrainConfig) -> Result<()> {
-    let differ = |what: &str, asked: String, run: String| {
-        Err(Error::Usage(format!(
-            "--{what} {asked} differs from the resumed run's {run}"
-        )))
+/// What `train` trains: a fresh run (`start`) or the resumed one, in `dir`, from iteration
+/// `from`, with configuration `cfg` (a resumed run's with its new end).
+struct Start {
+    dir: PathBuf,
+    start: Option<TrainConfig>,
+    from: u64,
+    cfg: TrainConfig,
+}
+
+/// What `train` trains; `None` when there is nothing to train (a finished run, not extended).
+fn train_start(args: &TrainArgs) -> Result<Option<Start>> {
+    let line = args.settings();
+    let (Some(resume), None) = (&args.resume, &args.out) else {
+        let out = args.out.clone().expect("clap requires --out or --resume");
+        if out.is_file() {
+            return Err(Error::Usage(format!(
+                "--out {} is a file; give a directory for the run (it is created)",
+                out.display()
+            )));
+        }
+        runs::check_fresh(&out)?;
+        let cfg = settings::resolve(&TrainConfig::default(), &args.config.file()?, &line)?;
+        return Ok(Some(Start {
+            dir: out,
+            start: Some(cfg.clone()),
+            from: 0,
+            cfg,
+        }));
     };
-    if let Some(a) = args.arch.filter(|a| *a != cfg.arch) {
-        return differ("arch", a.to_string(), cfg.arch.to_string());
+    let dir = runs::run_dir(resume)?;
+    let ck = runs::load_run(&dir)?;
+    settings::check_resumed(&ck.config, &line)?;
+    let planned = ck.config.ppo.iterations as u64;
+    let wanted = args.iterations.unwrap_or(planned);
+    if wanted < ck.iteration {
+        return Err(Error::Usage(format!(
+            "--iterations {wanted} is below the {} iterations the run has done",
+            ck.iteration
+        )));
     }
-    if let Some(s) = args.seed.filter(|s| *s != cfg.seed) {
-        return differ("seed", s.to_string(), cfg.seed.to_string());
+    if ck.iteration >= planned && wanted == ck.iteration {
+        let d = dir.display();
+        println!("run: {d}");
+        println!(
+            "status: finished ({} of {planned} iterations)",
+            ck.iteration
+        );
+        println!(
+            "extend: sbppo train --resume {d} --iterations {}",
+            2 * ck.iteration
+        );
+        return Ok(None);
     }
-    if let Some(r) = args.routing.filter(|r| *r != cfg.routing) {
-        return differ("routing", r.to_string(), cfg.routing.to_string());
-    }
-    if let Some(v) = args.value_norm.filter(|v| *v != cfg.ppo.value_norm) {
-        return differ("value-norm", v.to_string(), cfg.ppo.value_norm.to_string());
-    }
-    if args.env.apply(&cfg.env)? != cfg.env {
-        return Err(Error::Usage(
-            "scenario options differ from the resumed run's".into(),
-        ));
-    }
-    Ok(())
+    let mut cfg = ck.config;
+    cfg.ppo.iterations = wanted as usize;
+    Ok(Some(Start {
+        dir,
+        start: None,
+        from: ck.iteration,
+        cfg,
+    }))
 }
 
 fn train(args: TrainArgs) -> Result<()> {
-    let (dir, start) = match (&args.resume, &args.out) {
-        (Some(dir), _) => {
-            resumed_mismatch(&args, &runs::load_run(dir)?.config)?;
-            (dir.clone(), None)
-        }
-        (None, Some(out)) => {
-            let mut cfg = TrainConfig {
-                seed: args.seed.unwrap_or(0),
-                env: args.env.config()?,
-                arch: args.arch.unwrap_or_default(),
-                routing: args.routing.unwrap_or_default(),
-                ..TrainConfig::default()
-            };
-            if let Some(k) = args.iterations {
-                cfg.ppo.iterations = k as usize;
-            }
-            if let Some(v) = args.value_norm {
-                cfg.ppo.value_norm = v;
-            }
-            cfg.validate()?;
-            (out.clone(), Some(cfg))
-        }
-        (None, None) => return Err(Error::Usage("give --out DIR or --resume DIR".into())),
+    let Some(Start {
+        dir,
+        start,
+        from,
+        cfg,
+    }) = train_start(&args)?
+    else {
+        return Ok(());
     };
-    let bar = progress(0, "train");
+    let total = cfg.ppo.iterations as u64;
+    let e = &cfg.env;
+    let samples = (e.scenarios * e.episode_length * e.n_uavs) as u64;
+    let bar = Progress::new(from, total, samples, Some(args.log_every));
+    bar.println(&if start.is_some() {
+        format!(
+            "training {} (seed {}) in {}: {total} iterations; {}",
+            cfg.arch,
+            cfg.seed,
+            dir.display(),
+            scenario_line(e)
+        )
+    } else {
+        format!("resumed {} at iteration {from} of {total}", dir.display())
+    });
+    progress::catch_interrupts();
     let t = runs::train_in(
         &dir,
         start,
         args.iterations.map(|k| k as usize),
         args.checkpoint_every as usize,
         args.threads as usize,
-        |trainer, log| {
-            if bar.length() == Some(0) {
-                bar.set_length(trainer.config().ppo.iterations as u64);
-                bar.set_prefix(format!("train {}", trainer.config().arch));
-            }
-            bar.set_position(log.iteration);
-            bar.set_message(format!(
-                "reward {:.1} coverage {:.3} energy {:.3}",
-                log.episode.reward, log.episode.coverage, log.episode.energy
-            ));
-            true
+        |_, log| {
+            let e = &log.episode;
+            bar.advance(
+                1,
+                Shown {
+                    reward: e.reward,
+                    coverage: e.coverage,
+                    connectivity: e.connectivity,
+                },
+            );
+            !progress::interrupted()
         },
     )?;
-    bar.finish_and_clear();
+    bar.finish();
     let files = RunFiles::new(&dir);
+    if !t.finished() {
+        eprintln!(
+            "interrupted at iteration {} of {total}: checkpoint written; continue with: sbppo \
+             train --resume {}",
+            t.iteration(),
+            dir.display()
+        );
+        std::process::exit(130);
+    }
     println!("arch: {}", t.config().arch);
     println!("iterations: {}", t.iteration());
+    println!("wall_seconds: {:.1}", bar.elapsed().as_secs_f64());
+    let table = Table::<Metric>::read(&files.metrics())?;
+    let last = (table.rows() as u64).min(10) as usize;
+    for (name, m) in [
+        ("reward", Metric::EpisodeReward),
+        ("coverage", Metric::Coverage),
+        ("energy", Metric::Energy),
+        ("connectivity", Metric::Connectivity),
+    ] {
+        let col = table.column(m);
+        let tail = &col[col.len() - last..];
+        println!(
+            "last{last}.{name}: {:.4}",
+            tail.iter().sum::<f64>() / last.max(1) as f64
+        );
+    }
+    println!("config: {}", files.config().display());
     println!("metrics: {}", files.metrics().display());
     println!("curves: {}", files.curves().display());
     println!("checkpoint: {}", files.checkpoint().display());
+    println!("next: sbppo eval --checkpoint {}", dir.display());
     Ok(())
 }
 
 fn eval(args: EvalArgs) -> Result<()> {
-    let ck: Checkpoint = checkpoint::load(&args.checkpoint)?;
+    let path = runs::checkpoint_path(&args.checkpoint)?;
+    let ck: Checkpoint = checkpoint::load(&path)?;
     let mut learned = Learned::from_checkpoint(&ck, args.seed)?;
     let cfg = &ck.config.env;
     let episodes = args.episodes as usize;
-    let bar = progress(4 * args.episodes, "eval");
-    let run = |p: &mut dyn Policy| -> Result<EpisodeMetrics> {
-        let m = policy::evaluate(
+    let samples = (cfg.episode_length * cfg.n_uavs) as u64;
+    let bar = Progress::new(0, 4 * args.episodes, samples, None);
+    let run = |p: &mut dyn Policy| -> Result<Vec<EpisodeMetrics>> {
+        policy::evaluate(
             cfg,
             args.seed,
             episodes,
@@ -481,21 +643,34 @@ fn eval(args: EvalArgs) -> Result<()> {
             |_, _| {},
             |v| {
                 if v.info.truncated {
-                    bar.inc(1);
+                    let m = v.scenario.episode_metrics();
+                    bar.advance(
+                        1,
+                        Shown {
+                            reward: m.reward,
+                            coverage: m.coverage,
+                            connectivity: m.connectivity,
+                        },
+                    );
                 }
             },
-        )?;
-        Ok(policy::mean_metrics(&m))
+        )
     };
     let mine = run(&mut learned)?;
-    let baselines: Vec<(Baseline, EpisodeMetrics)> = Baseline::ALL
+    let baselines: Vec<(Baseline, Vec<EpisodeMetrics>)> = Baseline::ALL
         .iter()
         .map(|&b| Ok((b, run(b.policy(args.seed).as_mut())?)))
         .collect::<Result<_>>()?;
-    bar.finish_and_clear();
+    bar.finish();
+    println!("checkpoint: {}", path.display());
     println!("arch: {}", ck.config.arch);
     println!("iteration: {}", ck.iteration);
-    println!("episodes: {episodes}");
+    println!("scenario: the checkpoint's ({})", scenario_line(cfg));
+    println!("actions: sampled from the learned categorical head (action stream of --seed)");
+    println!(
+        "episodes: {episodes} per policy, the same maps for every policy (seed {})",
+        args.seed
+    );
     print_metrics("learned.", &mine);
     for (b, m) in &baselines {
         print_metrics(&format!("{b}."), m);
@@ -503,16 +678,74 @@ fn eval(args: EvalArgs) -> Result<()> {
     Ok(())
 }
 
-fn experiment(args: ExperimentArgs) -> Result<()> {
-    let base = TrainConfig {
-        env: args.env.config()?,
-        ppo: ppo::PpoConfig {
-            iterations: args.iterations as usize,
-            ..ppo::PpoConfig::default()
-        },
-        ..TrainConfig::default()
+fn show(args: ShowArgs) -> Result<()> {
+    let (dir, ck_path) = if args.path.is_dir() {
+        (Some(args.path.clone()), runs::checkpoint_path(&args.path)?)
+    } else {
+        let dir = runs::run_dir(&args.path).ok();
+        (dir, args.path.clone())
     };
-    base.validate()?;
+    let ck: Checkpoint = checkpoint::load(&ck_path)?;
+    ck.model()?;
+    let planned = ck.config.ppo.iterations as u64;
+    if let Some(d) = &dir {
+        println!("run: {}", d.display());
+    }
+    println!("checkpoint: {}", ck_path.display());
+    println!("arch: {}", ck.config.arch);
+    let status = if ck.iteration >= planned {
+        "finished"
+    } else {
+        "stopped"
+    };
+    println!("iteration: {} of {planned} ({status})", ck.iteration);
+    for (k, v) in runs::config::pairs(&ck.config) {
+        println!("config.{k}: {v}");
+    }
+    let Some(dir) = dir else { return Ok(()) };
+    let table = match Table::<Metric>::read(&RunFiles::new(&dir).metrics()) {
+        Ok(mut t) => {
+            t.truncate(ck.iteration as usize);
+            t
+        }
+        Err(_) => return Ok(()),
+    };
+    if table.rows() > 0 {
+        for m in Metric::ALL {
+            let v = table.column(m)[table.rows() - 1];
+            println!("last.{}: {v}", m.name());
+        }
+    }
+    if ck.iteration < planned {
+        println!("continue: sbppo train --resume {}", dir.display());
+    }
+    Ok(())
+}
+
+fn experiment(args: ExperimentArgs) -> Result<()> {
+    let mut line = args.env.settings();
+    if let Some(k) = args.iterations {
+        line.push(Given::new("--iterations", "ppo.iterations", k));
+    }
+    let sets = settings::from_sets(&args.config.sets);
+    if let Some(g) = sets
+        .iter()
+        .find(|g| matches!(g.setting.key.as_str(), "arch" | "seed"))
+    {
+        return Err(Error::Usage(format!(
+            "{}: a sweep plans the architecture and the seed of each run (use --arch and --seeds)",
+            g.shown()
+        )));
+    }
+    line.extend(sets);
+    // A config file's architecture and seed give way to the sweep's plan.
+    let file: Vec<Given> = args
+        .config
+        .file()?
+        .into_iter()
+        .filter(|g| !matches!(g.setting.key.as_str(), "arch" | "seed"))
+        .collect();
+    let base = settings::resolve(&TrainConfig::default(), &file, &line)?;
     let archs = args.arch.map_or_else(|| Arch::ALL.to_vec(), |l| l.0);
     let all = experiment::plan(
         &base,
@@ -522,61 +755,158 @@ fn experiment(args: ExperimentArgs) -> Result<()> {
     );
     experiment::write_plan(&args.out, &all)?;
     let range = args.shard.map_or(0..all.len(), |s| s.range(all.len()));
-    let runs = &all[range.clone()];
+    let shard = &all[range.clone()];
     let workers = args.workers.map_or_else(
         || std::thread::available_parallelism().map_or(1, |n| n.get()),
         |w| w as usize,
     );
-    let total: u64 = runs.iter().map(|r| r.config.ppo.iterations as u64).sum();
-    let bar = progress(total, &format!("experiment: {} runs", runs.len()));
+    // Iterations already done count as done from the start, so the bar and the time left are
+    // right after a restart.
+    let done: u64 = shard
+        .iter()
+        .map(|r| match runs::run_status(&args.out.join(&r.dir)) {
+            Ok(RunStatus::Stopped { iteration, .. } | RunStatus::Finished { iteration }) => {
+                iteration.min(r.config.ppo.iterations as u64)
+            }
+            _ => 0,
+        })
+        .sum();
+    let total: u64 = shard.iter().map(|r| r.config.ppo.iterations as u64).sum();
+    let e = &base.env;
+    let samples = (e.scenarios * e.episode_length * e.n_uavs) as u64;
+    let bar = Progress::new(done, total, samples, Some(args.log_every));
+    bar.println(&format!(
+        "experiment in {}: {} runs (of {} planned), {done} of {total} iterations done, {workers} \
+         workers; {}",
+        args.out.display(),
+        shard.len(),
+        all.len(),
+        scenario_line(e)
+    ));
+    progress::catch_interrupts();
     let outcomes = experiment::run_sweep(
         &args.out,
-        runs,
+        shard,
         workers,
         args.checkpoint_every as usize,
-        &|_, _| {
-            bar.inc(1);
-            true
+        &|_, log| {
+            let e = &log.episode;
+            bar.advance(
+                1,
+                Shown {
+                    reward: e.reward,
+                    coverage: e.coverage,
+                    connectivity: e.connectivity,
+                },
+            );
+            !progress::interrupted()
         },
     );
-    bar.finish_and_clear();
-    let count = |f: fn(&experiment::Outcome) -> bool| outcomes.iter().filter(|o| f(o)).count();
+    bar.finish();
+    let count = |f: fn(&Outcome) -> bool| outcomes.iter().filter(|o| f(o)).count();
     println!(
         "runs: {} (of {} planned, slice {}..{})",
-        runs.len(),
+        shard.len(),
         all.len(),
         range.start + 1,
         range.end
     );
+    println!("trained: {}", count(|o| matches!(o, Outcome::Trained)));
     println!(
-        "trained: {}",
-        count(|o| matches!(o, experiment::Outcome::Trained))
+        "resumed: {}",
+        count(|o| matches!(o, Outcome::Resumed { .. }))
     );
-    println!(
-        "skipped: {}",
-        count(|o| matches!(o, experiment::Outcome::Skipped))
-    );
-    println!(
-        "busy: {}",
-        count(|o| matches!(o, experiment::Outcome::Busy))
-    );
+    println!("skipped: {}", count(|o| matches!(o, Outcome::Skipped)));
+    println!("busy: {}", count(|o| matches!(o, Outcome::Busy)));
+    println!("stopped: {}", count(|o| matches!(o, Outcome::Stopped)));
     let failed: Vec<&String> = outcomes
         .iter()
-        .filter_map(|o| {
-            if let experiment::Outcome::Failed(e) = o {
-                Some(e)
-            } else {
-                None
-            }
+        .filter_map(|o| match o {
+            Outcome::Failed(e) => Some(e),
+            _ => None,
         })
         .collect();
     println!("failed: {}", failed.len());
-    match failed.first() {
-        Some(first) => Err(Error::Run(format!(
+    println!("wall_seconds: {:.1}", bar.elapsed().as_secs_f64());
+    if let Some(first) = failed.first() {
+        return Err(Error::Run(format!(
             "{} run(s) failed; first: {first}",
             failed.len()
-        ))),
-        None => Ok(()),
+        )));
+    }
+    if progress::interrupted() {
+        eprintln!(
+            "interrupted: {} of {total} iterations done, checkpoints written; continue with the \
+             same command",
+            bar.position()
+        );
+        std::process::exit(130);
+    }
+    println!("next: sbppo report {}", args.out.display());
+    Ok(())
+}
+
+fn report(args: ReportArgs) -> Result<()> {
+    let options = report::Options {
+        episodes: args.episodes as usize,
+        x_axis: args.x_axis,
+        marl_eval: args.marl_eval.clone(),
+    };
+    let written =
+        report::write_report(&args.dir, &options, &mut |what| eprintln!("report: {what}"))?;
+    let s = &written.runs;
+    println!("planned: {}", s.planned);
+    println!("finished: {}", s.finished);
+    println!("partial: {}", s.partial);
+    println!("missing: {}", s.missing);
+    println!("damaged: {}", s.damaged);
+    if s.finished < s.planned {
+        eprintln!(
+            "{} of {} planned runs are not finished (see the Gaps section of summary.md)",
+            s.planned - s.finished,
+            s.planned
+        );
+    }
+    println!("figures: {}", written.figures);
+    if let Some(p) = &args.marl_eval {
+        println!("marl_eval: {}", p.display());
+    }
+    println!("summary: {}", written.summary.display());
+    Ok(())
+}
+
+fn render(args: RenderArgs) -> Result<()> {
+    let trace = Trace::read_csv(&args.trace)?;
+    match (&args.frames, &args.out) {
+        (Some(dir), _) => {
+            let n = render::write_frames(&trace, dir)?;
+            println!("frames: {n}");
+            println!("dir: {}", dir.display());
+        }
+        (None, Some(out)) => {
+            let svg = render::scene_svg(&trace, args.step)?;
+            render::write_svg(out, &svg)?;
+            println!("wrote: {}", out.display());
+        }
+        (None, None) => return Err(Error::Usage("give --out FILE.svg or --frames DIR".into())),
+    }
+    Ok(())
+}
+
+fn bench(args: BenchArgs) -> Result<()> {
+    let mut line = |l: String| println!("{l}");
+    match args.what {
+        BenchTarget::Env => sbppo::bench::env_report(args.seconds, &mut line),
+        BenchTarget::Nn => {
+            println!(
+                "{}",
+                sbppo::bench::nn::measure(&sbppo::bench::nn::NnBenchConfig::default())
+            );
+            Ok(())
+        }
+        BenchTarget::Train => {
+            sbppo::bench::train_report(args.seconds, args.threads as usize, &mut line)
+        }
     }
 }
 
@@ -585,48 +915,16 @@ fn run(cli: Cli) -> Result<()> {
         Command::Rollout(args) => rollout(args),
         Command::Train(args) => train(args),
         Command::Eval(args) => eval(args),
+        Command::Show(args) => show(args),
         Command::Experiment(args) => experiment(args),
-        Command::Report { dir, episodes } => {
-            let spinner = ProgressBar::new_spinner();
-            spinner.enable_steady_tick(std::time::Duration::from_millis(200));
-            let summary = report::write_report(&dir, episodes as usize, &mut |what| {
-                spinner.set_message(format!("report: {what}"))
-            })?;
-            spinner.finish_and_clear();
-            println!("wrote {}", summary.display());
-            Ok(())
-        }
-        Command::Replay { trace } => {
-            let report = Trace::read_csv(&trace)?.replay()?;
+        Command::Report(args) => report(args),
+        Command::Replay(args) => {
+            let report = Trace::read_csv(&args.trace)?.replay()?;
             println!("replay matches: {report}");
             Ok(())
         }
-        Command::Render { trace, out, step } => {
-            let svg = render::scene_svg(&Trace::read_csv(&trace)?, step)?;
-            render::write_svg(&out, &svg)?;
-            println!("wrote {}", out.display());
-            Ok(())
-        }
-        Command::Bench {
-            what,
-            seconds,
-            threads,
-        } => {
-            let mut line = |l: String| println!("{l}");
-            match what {
-                BenchTarget::Env => sbppo::bench::env_report(seconds, &mut line)?,
-                BenchTarget::Nn => {
-                    println!(
-                        "{}",
-                        sbppo::bench::nn::measure(&sbppo::bench::nn::NnBenchConfig::default())
-                    )
-                }
-                BenchTarget::Train => {
-                    sbppo::bench::train_report(seconds, threads as usize, &mut line)?
-                }
-            }
-            Ok(())
-        }
+        Command::Render(args) => render(args),
+        Command::Bench(args) => bench(args),
     }
 }
 
@@ -638,15 +936,13 @@ fn main() -> ExitCode {
             let _ = e.print();
             return ExitCode::SUCCESS;
         }
+        Err(e) if e.kind() == clap::error::ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand => {
+            // A bare command: its help.
+            let _ = e.print();
+            return ExitCode::from(2);
+        }
         Err(e) => {
-            // One line: clap's message up to its usage block, e.g. the missing argument names.
-            let text = e.render().to_string();
-            let head: Vec<&str> = text
-                .lines()
-                .take_while(|l| !l.trim().is_empty())
-                .map(str::trim)
-                .collect();
-            eprintln!("{}", head.join(" "));
+            eprintln!("{}", parse::one_line(&e.render().to_string()));
             return ExitCode::from(2);
         }
     };
@@ -656,5 +952,27 @@ fn main() -> ExitCode {
             eprintln!("error: {e}");
             ExitCode::from(if matches!(e, Error::Usage(_)) { 2 } else { 1 })
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_command_line_is_consistent() {
+        use clap::CommandFactory;
+        Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn a_path_is_never_a_run_folder_and_its_checkpoint_at_once() {
+        // The two resolvers agree on a run folder and its checkpoint file.
+        let d = std::env::temp_dir().join(format!("sbppo-main-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        std::fs::write(d.join("checkpoint.bin"), b"x").unwrap();
+        assert_eq!(runs::checkpoint_path(&d).unwrap(), d.join("checkpoint.bin"));
+        assert_eq!(runs::run_dir(&d.join("checkpoint.bin")).unwrap(), d);
+        let _ = std::fs::remove_dir_all(&d);
     }
 }

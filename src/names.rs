@@ -1,6 +1,6 @@
 //! Enums chosen by name (on the command line, in configs, in trace headers and plans): each
 //! enum's names live in one table, from which [`named!`](crate::named) derives `ALL`, `name()`,
-//! `FromStr` and, for enums without parameters, `Display`.
+//! [`Named`], `FromStr` and, for enums without parameters, `Display`.
 
 use crate::error::{Error, Result};
 
@@ -26,8 +26,15 @@ pub fn parse<T: Copy>(
         })
 }
 
-/// Derives `ALL` (every value, in table order; parameters at their defaults), `name()` and
-/// `FromStr` from one table of `pattern => "name" = default value` rows, and `Display` (the
+/// An enum chosen by name (implemented by [`named!`](crate::named)), for what lists the
+/// names, e.g. a command line's help.
+pub trait Named {
+    /// The names, in table order.
+    fn names() -> Vec<&'static str>;
+}
+
+/// Derives `ALL` (every value, in table order; parameters at their defaults), `name()`,
+/// [`Named`] and `FromStr` from one table of `pattern => "name" = default value` rows, and `Display` (the
 /// name) for enums whose rows are bare variants.
 ///
 /// `field` is the config field the enum sets (named in parse errors), `kind` what a value is
@@ -58,6 +65,11 @@ macro_rules! named {
                 match self {
                     $($pat => $name),+
                 }
+            }
+        }
+        impl $crate::names::Named for $ty {
+            fn names() -> Vec<&'static str> {
+                $ty::ALL.iter().map(|v| v.name()).collect()
             }
         }
         impl std::str::FromStr for $ty {

@@ -4,13 +4,16 @@
 //! * [`scene_svg`] draws the map square, the terminals (filled when covered at that step,
 //!   hollow otherwise), each UAV's translucent coverage disc, the communication links between
 //!   UAVs within comm range, each UAV's path from the start up to that step, the UAV markers
-//!   with their ids, and a caption (step, coverage, connectivity). The y axis points up, as in
-//!   the paper's plots. The physics comes from the environment: links from
+//!   with their ids, a title (policy, seed, episode, step), a caption (coverage,
+//!   connectivity), a legend of these marks and a scale bar. The y axis points up, as in the
+//!   paper's plots. The physics comes from the environment: links from
 //!   [`CommGraph::of`](crate::env::CommGraph::of), covered terminals from
 //!   [`Coverage::of`](crate::env::Coverage::of) of the positions at that step.
-//! * [`Chart`] is a generic line chart (title, axis labels, round-number ticks, a legend,
-//!   distinct colours, optional shaded bands); [`grid_svg`] lays several charts out in one SVG,
-//!   e.g. reward, coverage and energy against iteration for `curves.svg`.
+//!   [`write_frames`] draws every step of a trace, to watch the whole episode.
+//! * [`Chart`] is a generic line chart (title, a note under it, axis labels, round-number
+//!   ticks, a legend, distinct colours, optional shaded bands, dashed horizontal
+//!   [`Reference`] lines); [`grid_svg`] lays several charts out in one SVG, e.g. reward,
+//!   coverage and energy against iteration for `curves.svg`.
 //! * [`moving_average`] smooths a curve with a trailing window, as the paper averages every 10
 //!   episodes (§4.3).
 //!
@@ -36,8 +39,10 @@ pub const PALETTE: [&str; 10] = [
 const MAP_PX: f64 = 640.0;
 /// Margin around the map.
 const MARGIN: f64 = 24.0;
-/// Height of the caption band above the map.
-const CAPTION: f64 = 28.0;
+/// Height of the title and caption band above the map.
+const CAPTION: f64 = 44.0;
+/// Height of the legend band below the map.
+const LEGEND: f64 = 52.0;
 
 /// Text escaped for XML content and attribute values; control characters, which XML 1.0
 /// forbids, become U+FFFD.
@@ -94,8 +99,32 @@ pub fn scene_svg(trace: &Trace, step: Option<usize>) -> Result<String> {
     scene_terminals(&mut out, &view, &trace.terminals, coverage.counts());
     scene_uavs(&mut out, &view, pos);
     scene_caption(&mut out, trace, s, &graph, &coverage);
+    scene_scale_bar(&mut out, &view);
+    scene_legend(&mut out, &view, trace);
     out.push_str("</svg>\n");
     Ok(out)
+}
+
+/// Writes the scene of every step of `trace` (0 to its last) into `dir` (created if needed)
+/// as `frame-000.svg`, `frame-001.svg`, ... (as many digits as the last step needs), each
+/// atomically; returns how many. A video tool makes a film of them, e.g. `ffmpeg -i
+/// frame-%03d.svg` after converting them to PNG.
+pub fn write_frames(trace: &Trace, dir: &Path) -> Result<usize> {
+    if dir.is_file() {
+        return Err(Error::Io(format!(
+            "{}: a file, not a directory for frames",
+            dir.display()
+        )));
+    }
+    trace.check(false)?;
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let last = trace.steps.len();
+    let digits = last.to_string().len().max(3);
+    for s in 0..=last {
+        let svg = scene_svg(trace, Some(s))?;
+        write_svg(&dir.join(format!("frame-{s:0digits$}.svg")), &svg)?;
+    }
+    Ok(last + 1)
 }
 
 /// Map coordinates to pixels: the map square inside the margin, below the caption band, with
@@ -121,7 +150,10 @@ fn uav_colour(i: usize) -> &'static str {
 
 /// The document, its title, the background and the map square.
 fn scene_frame(out: &mut String, trace: &Trace, s: usize, view: &MapView) {
-    let (w, h) = (MAP_PX + 2.0 * MARGIN, MAP_PX + 2.0 * MARGIN + CAPTION);
+    let (w, h) = (
+        MAP_PX + 2.0 * MARGIN,
+        MAP_PX + 2.0 * MARGIN + CAPTION + LEGEND,
+    );
     svg_open(out, w, h);
     let meta = &trace.meta;
     let _ = writeln!(
@@ -248,6 +280,17 @@ fn scene_caption(out: &mut String, trace: &Trace, s: usize, graph: &CommGraph, c
             (c, k, st.connected, Some(st.interventions))
         }
     };
+    let meta = &trace.meta;
+    let _ = writeln!(
+        out,
+        "<text class=\"title\" x=\"{MARGIN:.0}\" y=\"{:.0}\" font-size=\"15\" \
+         font-weight=\"bold\">{}</text>",
+        MARGIN + 4.0,
+        xml(&format!(
+            "{} | seed {} | episode {} | step {s} of {}",
+            meta.policy, meta.seed, meta.episode, trace.config.episode_length
+        ))
+    );
     let mut caption = format!(
         "step {s} of {} | coverage {coverage:.3} ({covered}/{m}) | {} | {} links",
         trace.config.episode_length,
@@ -263,10 +306,92 @@ fn scene_caption(out: &mut String, trace: &Trace, s: usize, graph: &CommGraph, c
     }
     let _ = writeln!(
         out,
-        "<text class=\"caption\" x=\"{MARGIN:.0}\" y=\"{:.0}\" font-size=\"14\">{}</text>",
-        MARGIN + 16.0,
+        "<text class=\"caption\" x=\"{MARGIN:.0}\" y=\"{:.0}\" font-size=\"13\">{}</text>",
+        MARGIN + 26.0,
         xml(&caption)
     );
+}
+
+/// A bar of a round length (the largest 1, 2 or 5 x 10^k map units within a quarter of the
+/// map) in the map's lower left corner.
+fn scene_scale_bar(out: &mut String, view: &MapView) {
+    let quarter = view.map / 4.0;
+    let mag = 10f64.powf(quarter.log10().floor());
+    let len = [5.0, 2.0, 1.0]
+        .iter()
+        .map(|k| k * mag)
+        .find(|&l| l <= quarter)
+        .unwrap_or(mag);
+    let (x0, y) = (view.px(0.0) + 12.0, view.py(0.0) - 14.0);
+    let x1 = x0 + len * view.scale;
+    let _ = writeln!(
+        out,
+        "<g class=\"scale-bar\" stroke=\"#222\" stroke-width=\"2\">\n\
+         <line x1=\"{x0:.2}\" y1=\"{y:.2}\" x2=\"{x1:.2}\" y2=\"{y:.2}\"/>\n\
+         <line x1=\"{x0:.2}\" y1=\"{:.2}\" x2=\"{x0:.2}\" y2=\"{:.2}\"/>\n\
+         <line x1=\"{x1:.2}\" y1=\"{:.2}\" x2=\"{x1:.2}\" y2=\"{:.2}\"/>\n\
+         <text x=\"{:.2}\" y=\"{:.2}\" text-anchor=\"middle\" stroke=\"none\" \
+         fill=\"#222\" font-size=\"11\">{} units</text>\n</g>",
+        y - 4.0,
+        y + 4.0,
+        y - 4.0,
+        y + 4.0,
+        (x0 + x1) / 2.0,
+        y - 6.0,
+        tick_label(len, len)
+    );
+}
+
+/// What each mark of the scene is, in two rows below the map.
+fn scene_legend(out: &mut String, view: &MapView, trace: &Trace) {
+    let cfg = &trace.config;
+    let (x0, y0) = (view.px(0.0), view.py(0.0) + 20.0);
+    let colour = uav_colour(0);
+    let items: [(String, String); 6] = [
+        (
+            "<circle cx=\"8\" cy=\"0\" r=\"2.5\" fill=\"#222\" stroke=\"#222\"/>".into(),
+            "covered terminal".into(),
+        ),
+        (
+            "<circle cx=\"8\" cy=\"0\" r=\"2.5\" fill=\"white\" stroke=\"#222\"/>".into(),
+            "uncovered terminal".into(),
+        ),
+        (
+            format!("<circle cx=\"8\" cy=\"0\" r=\"5\" fill=\"{colour}\" stroke=\"black\"/>"),
+            "UAV (its id beside it)".into(),
+        ),
+        (
+            format!(
+                "<circle cx=\"8\" cy=\"0\" r=\"7\" fill=\"{colour}\" fill-opacity=\"0.15\" \
+                 stroke=\"{colour}\" stroke-opacity=\"0.5\"/>"
+            ),
+            format!("coverage disc (radius {})", cfg.coverage_radius),
+        ),
+        (
+            "<line x1=\"0\" y1=\"0\" x2=\"16\" y2=\"0\" stroke=\"#555\" \
+             stroke-opacity=\"0.6\"/>"
+                .into(),
+            format!("link (distance <= {})", cfg.comm_range),
+        ),
+        (
+            format!(
+                "<line x1=\"0\" y1=\"0\" x2=\"16\" y2=\"0\" stroke=\"{colour}\" \
+                 stroke-width=\"1.5\"/>"
+            ),
+            "path so far".into(),
+        ),
+    ];
+    out.push_str("<g class=\"scene-legend\" font-size=\"11\">\n");
+    for (k, (mark, label)) in items.iter().enumerate() {
+        let (x, y) = (x0 + (k % 3) as f64 * 215.0, y0 + (k / 3) as f64 * 20.0);
+        let _ = writeln!(
+            out,
+            "<g class=\"legend-item\" transform=\"translate({x:.1} {y:.1})\">{mark}\
+             <text x=\"24\" y=\"4\">{}</text></g>",
+            xml(label)
+        );
+    }
+    out.push_str("</g>\n");
 }
 
 /// Writes an SVG document to `path` atomically.
@@ -395,17 +520,43 @@ impl Series {
     }
 }
 
+/// A dashed horizontal line across a chart at `y`, e.g. a baseline's score.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Reference {
+    /// Legend entry.
+    pub name: String,
+    /// Where it is drawn (left out if not finite).
+    pub y: f64,
+}
+
+impl Reference {
+    /// A reference line `name` at `y`.
+    pub fn new(name: impl Into<String>, y: f64) -> Reference {
+        Reference {
+            name: name.into(),
+            y,
+        }
+    }
+}
+
+/// Grey shades and dash patterns of reference lines, cycled.
+const REFERENCE_STYLE: [(&str, &str); 3] = [("#444", "7 4"), ("#000", "2 3"), ("#888", "10 3 2 3")];
+
 /// A line chart with a title, axis labels and any number of series.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Chart {
     /// Title above the plot.
     pub title: String,
+    /// A note under the title (e.g. what the bands are); none if empty.
+    pub subtitle: String,
     /// Label of the x axis.
     pub x_label: String,
     /// Label of the y axis.
     pub y_label: String,
     /// The lines, drawn in order with [`PALETTE`] colours.
     pub series: Vec<Series>,
+    /// Dashed horizontal lines, in the legend after the series.
+    pub references: Vec<Reference>,
 }
 
 /// Size of one chart in pixels.
@@ -457,7 +608,7 @@ impl Chart {
             title: title.into(),
             x_label: x_label.into(),
             y_label: y_label.into(),
-            series: vec![],
+            ..Chart::default()
         }
     }
 
@@ -470,7 +621,8 @@ impl Chart {
         out
     }
 
-    /// The data ranges over all finite points of lines and bands.
+    /// The data ranges over all finite points of lines and bands (and the reference lines'
+    /// heights, when there are points).
     fn ranges(&self) -> Option<([f64; 2], [f64; 2])> {
         let mut xr = [f64::INFINITY, f64::NEG_INFINITY];
         let mut yr = xr;
@@ -489,13 +641,19 @@ impl Chart {
                 s.x.iter().zip(hi).for_each(|(&x, &y)| add((x, y)));
             }
         }
+        for r in &self.references {
+            if finite((0.0, r.y)) {
+                yr = [yr[0].min(r.y), yr[1].max(r.y)];
+            }
+        }
         any.then_some((xr, yr))
     }
 
     /// Draws the chart into a 640 x 400 area at the origin; `id` tells clip paths apart.
     fn draw(&self, out: &mut String, id: usize) {
         let range = self.ranges();
-        let plot = Plot::new(range.unwrap_or(([0.0, 1.0], [0.0, 1.0])));
+        let top = if self.subtitle.is_empty() { 0.0 } else { 14.0 };
+        let plot = Plot::new(range.unwrap_or(([0.0, 1.0], [0.0, 1.0])), top);
         self.draw_frame(out, &plot, id);
         plot.draw_grid(out);
         self.draw_axes(out, &plot, range.is_none());
@@ -506,6 +664,11 @@ impl Chart {
         }
         for (k, s) in self.series.iter().enumerate() {
             draw_line(out, &plot, s, k);
+        }
+        if range.is_some() {
+            for (k, r) in self.references.iter().enumerate() {
+                draw_reference(out, &plot, r, k);
+            }
         }
         out.push_str("</g>\n");
         self.draw_legend(out, &plot);
@@ -524,6 +687,15 @@ impl Chart {
             CHART_W / 2.0,
             xml(&self.title)
         );
+        if !self.subtitle.is_empty() {
+            let _ = writeln!(
+                out,
+                "<text class=\"subtitle\" x=\"{:.1}\" y=\"38\" text-anchor=\"middle\" \
+                 font-size=\"10\" fill=\"#555\">{}</text>",
+                CHART_W / 2.0,
+                xml(&self.subtitle)
+            );
+        }
         let (x0, y0) = (plot.x0, plot.y0);
         let _ = writeln!(
             out,
@@ -569,18 +741,33 @@ impl Chart {
         }
     }
 
-    /// The legend of the named series, in the plot corner where it hides the fewest points.
+    /// The legend of the named series and the reference lines, in the plot corner where it
+    /// hides the fewest points.
     fn draw_legend(&self, out: &mut String, plot: &Plot) {
-        let named: Vec<(usize, &Series)> = self
+        // (name, colour, dash) of each entry.
+        let mut named: Vec<(&str, &str, String)> = self
             .series
             .iter()
             .enumerate()
             .filter(|(_, s)| !s.name.is_empty())
+            .map(|(k, s)| {
+                (
+                    s.name.as_str(),
+                    series_colour(k),
+                    series_dash(k).to_string(),
+                )
+            })
             .collect();
+        if self.ranges().is_some() {
+            for (k, r) in self.references.iter().enumerate() {
+                let (colour, dash) = REFERENCE_STYLE[k % REFERENCE_STYLE.len()];
+                named.push((&r.name, colour, format!(" stroke-dasharray=\"{dash}\"")));
+            }
+        }
         if named.is_empty() {
             return;
         }
-        let longest = named.iter().map(|(_, s)| s.name.chars().count()).max();
+        let longest = named.iter().map(|(n, _, _)| n.chars().count()).max();
         let lw = 40.0 + 6.5 * longest.unwrap_or(0).min(60) as f64;
         let lh = 8.0 + 16.0 * named.len() as f64;
         let (x0, x1, y0, y1) = (plot.x0, plot.x1, plot.y0, plot.y1);
@@ -600,21 +787,19 @@ impl Chart {
             "<g class=\"legend\">\n<rect x=\"{lx:.1}\" y=\"{ly:.1}\" width=\"{lw:.1}\" \
              height=\"{lh:.1}\" fill=\"white\" fill-opacity=\"0.85\" stroke=\"#ccc\"/>"
         );
-        for (row, (k, s)) in named.iter().enumerate() {
+        for (row, (name, colour, dash)) in named.iter().enumerate() {
             let y = ly + 14.0 + 16.0 * row as f64;
             let _ = writeln!(
                 out,
-                "<line x1=\"{:.1}\" y1=\"{:.1}\" x2=\"{:.1}\" y2=\"{:.1}\" stroke=\"{}\" \
-                 stroke-width=\"2\"{}/>\n<text x=\"{:.1}\" y=\"{:.1}\" font-size=\"11\">{}</text>",
+                "<line x1=\"{:.1}\" y1=\"{:.1}\" x2=\"{:.1}\" y2=\"{:.1}\" stroke=\"{colour}\" \
+                 stroke-width=\"2\"{dash}/>\n<text x=\"{:.1}\" y=\"{:.1}\" font-size=\"11\">{}</text>",
                 lx + 6.0,
                 y - 4.0,
                 lx + 28.0,
                 y - 4.0,
-                series_colour(*k),
-                series_dash(*k),
                 lx + 34.0,
                 y,
-                xml(&s.name)
+                xml(name)
             );
         }
         out.push_str("</g>\n");
@@ -664,11 +849,12 @@ struct Plot {
 }
 
 impl Plot {
-    fn new((xr, yr): ([f64; 2], [f64; 2])) -> Plot {
+    /// The plot area for data ranges `xr` x `yr`, `top` pixels lower than usual.
+    fn new((xr, yr): ([f64; 2], [f64; 2]), top: f64) -> Plot {
         Plot {
             x0: PAD[0],
             x1: CHART_W - PAD[1],
-            y0: PAD[2],
+            y0: PAD[2] + top,
             y1: CHART_H - PAD[3],
             xt: nice_ticks(xr[0], xr[1], 7),
             yt: nice_ticks(yr[0], yr[1], 6),
@@ -755,6 +941,21 @@ fn draw_band(out: &mut String, plot: &Plot, s: &Series, k: usize) {
         }
         out.push_str("\"/>\n");
     }
+}
+
+/// Reference line `k` across the plot.
+fn draw_reference(out: &mut String, plot: &Plot, r: &Reference, k: usize) {
+    if !finite((0.0, r.y)) {
+        return;
+    }
+    let (colour, dash) = REFERENCE_STYLE[k % REFERENCE_STYLE.len()];
+    let y = plot.sy(r.y);
+    let _ = writeln!(
+        out,
+        "<line class=\"reference\" x1=\"{:.1}\" y1=\"{y:.2}\" x2=\"{:.1}\" y2=\"{y:.2}\" \
+         stroke=\"{colour}\" stroke-width=\"1.5\" stroke-dasharray=\"{dash}\"/>",
+        plot.x0, plot.x1
+    );
 }
 
 /// Series `k`'s line, broken at non-finite points; isolated points are dots.

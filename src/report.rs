@@ -1,10 +1,20 @@
 //! `sbppo report DIR`: whatever runs of a sweep exist, summarised the way the paper reads
 //! them (§4.3, Figs 4-11), with intervals over seeds and the baselines on the same seeds.
 //!
-//! Writes into `DIR/report/`: `summary.md`; `reward-`, `coverage-` and `energy-` figures
-//! `without-aggregator.svg` / `with-aggregator.svg` (Figs 4-9: the three critic designs as
-//! lines, mean over seeds with a min-max band, averaged over 10 iterations); and
-//! `scene-before-training.svg` / `scene-after-training.svg` (Figs 10-11).
+//! Writes into `DIR/report/`:
+//! - `summary.md`: per variant the training and held-out evaluation tables (mean ± 95% t
+//!   interval over seeds), the robust aggregates rliable recommends for few seeds (interquartile
+//!   mean with a 95% stratified bootstrap interval, [`iqm`], [`bootstrap_ci`]), the ablation
+//!   comparison, the gaps (missing, partial, damaged runs) and the wall times;
+//! - `<metric>-without-aggregator.svg` / `<metric>-with-aggregator.svg` for reward, coverage,
+//!   energy and connectivity (Figs 4-9: the three critic designs as lines, mean over seeds with
+//!   a min-max band over seeds, moving averages as the paper's, against iterations or episodes),
+//!   with `hover` and `heuristic` as reference lines (their held-out evaluation);
+//! - `ablations-<metric>.svg` when the sweep has ablations: gcn-shared of each variant;
+//! - `scene-before-training.svg` / `scene-after-training.svg` (Figs 10-11).
+//!
+//! A figure without data is not written. [`Options::marl_eval`] also writes the results in
+//! marl-eval's JSON layout (see [`write_marl_eval`]).
 
 use crate::checkpoint;
 use crate::env::{Connectivity, EnvConfig, EpisodeMetrics};
@@ -14,10 +24,13 @@ use crate::fsutil;
 use crate::nn::Arch;
 use crate::policy::{Baseline, Policy, evaluate, mean_metrics};
 use crate::ppo::{Checkpoint, Learned, TrainConfig};
-use crate::render::{self, Chart, Series};
+use crate::render::{self, Chart, Reference, Series};
+use crate::rng::{self, Stream};
 use crate::runs::RunFiles;
 use crate::runs::metrics::{Metric, Table, Timing};
 use crate::trace::record_episode;
+use rand::RngExt;
+use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write;
 use std::path::{Path, PathBuf};
@@ -45,12 +58,110 @@ pub fn mean_ci(xs: &[f64]) -> (f64, f64) {
     (mean, t * (var / k as f64).sqrt())
 }
 
+/// The interquartile mean: the mean of what is left after cutting `floor(n / 4)` values from
+/// each end, as rliable computes it (`scipy.stats.trim_mean(x, 0.25)`). With fewer than four
+/// values nothing is cut and it is the mean. NaN for no values.
+pub fn iqm(xs: &[f64]) -> f64 {
+    let mut v = xs.to_vec();
+    v.sort_by(f64::total_cmp);
+    let cut = v.len() / 4;
+    let kept = &v[cut..v.len() - cut];
+    if kept.is_empty() {
+        return f64::NAN;
+    }
+    kept.iter().sum::<f64>() / kept.len() as f64
+}
+
+/// Bootstrap resamples, as rliable's default.
+pub const BOOTSTRAP_REPS: usize = 50_000;
+
+/// The 95% percentile bootstrap interval of `stat` over `xs`: [`BOOTSTRAP_REPS`] resamples of
+/// `xs` with replacement from stream [`Stream::Bootstrap`], and their 2.5% and 97.5%
+/// percentiles (linear interpolation, as numpy's). This is rliable's stratified bootstrap for a
+/// single task (the runs are resampled within it). NaNs for fewer than two values.
+pub fn bootstrap_ci(xs: &[f64], stat: fn(&[f64]) -> f64) -> (f64, f64) {
+    if xs.len() < 2 {
+        return (f64::NAN, f64::NAN);
+    }
+    let mut rng = rng::stream(0, Stream::Bootstrap);
+    let mut sample = vec![0.0; xs.len()];
+    let mut stats: Vec<f64> = (0..BOOTSTRAP_REPS)
+        .map(|_| {
+            for s in sample.iter_mut() {
+                *s = xs[rng.random_range(0..xs.len())];
+            }
+            stat(&sample)
+        })
+        .collect();
+    stats.sort_by(f64::total_cmp);
+    let at = |q: f64| {
+        let pos = q * (stats.len() - 1) as f64;
+        let (lo, frac) = (pos.floor() as usize, pos.fract());
+        let hi = (lo + 1).min(stats.len() - 1);
+        stats[lo] + frac * (stats[hi] - stats[lo])
+    };
+    (at(0.025), at(0.975))
+}
+
 fn fmt_ci((m, h): (f64, f64), digits: usize) -> String {
     if h.is_nan() {
         format!("{m:.digits$}")
     } else {
         format!("{m:.digits$} ± {h:.digits$}")
     }
+}
+
+/// The x axis of the report's figures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum XAxis {
+    /// Training iterations.
+    #[default]
+    Iterations,
+    /// Training episodes, as the paper counts them: an iteration is one episode in each
+    /// parallel scenario.
+    Episodes,
+}
+
+crate::named!(XAxis, "x_axis", "x axis", [
+    Iterations => "iterations",
+    Episodes => "episodes",
+]);
+
+/// What `report` writes besides `summary.md`.
+#[derive(Debug, Clone, Default)]
+pub struct Options {
+    /// Evaluation episodes per policy and seed.
+    pub episodes: usize,
+    /// The figures' x axis.
+    pub x_axis: XAxis,
+    /// Where to write the marl-eval JSON, if anywhere.
+    pub marl_eval: Option<PathBuf>,
+}
+
+/// How many planned runs are in which state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct RunCounts {
+    /// Runs in `plan.csv`.
+    pub planned: usize,
+    /// Runs whose checkpoint holds all their iterations.
+    pub finished: usize,
+    /// Runs with a checkpoint short of their end (shown as they are).
+    pub partial: usize,
+    /// Runs without a checkpoint.
+    pub missing: usize,
+    /// Runs whose checkpoint or metrics cannot be read (left out).
+    pub damaged: usize,
+}
+
+/// What [`write_report`] wrote.
+#[derive(Debug, Clone)]
+pub struct Written {
+    /// `DIR/report/summary.md`.
+    pub summary: PathBuf,
+    /// Figures written (SVG files, scenes included).
+    pub figures: usize,
+    /// The sweep's runs by state.
+    pub runs: RunCounts,
 }
 
 /// One planned run and what its directory holds.
@@ -176,8 +287,8 @@ fn final_mean(col: &[f64]) -> f64 {
     col[col.len() - k..].iter().sum::<f64>() / k as f64
 }
 
-/// A metric the tables show: its training column, its short name (table headers, figure
-/// files), its digits, and its value in evaluated episodes.
+/// A metric the tables and figures show: its training column, its short name (table headers,
+/// figure files, marl-eval), its digits, and its value in evaluated episodes.
 struct Shown {
     column: Metric,
     name: &'static str,
@@ -216,14 +327,13 @@ const SHOWN: [Shown; 4] = [
 /// whose maps come from seed `s`, and the same for every policy.
 pub const EVAL_SEED: u64 = 1_000_000;
 
-fn eval_mean(
+fn eval_episodes(
     cfg: &EnvConfig,
     seed: u64,
     episodes: usize,
     p: &mut dyn Policy,
-) -> Result<EpisodeMetrics> {
-    let m = evaluate(cfg, EVAL_SEED + seed, episodes, p, |_, _| {}, |_| {})?;
-    Ok(mean_metrics(&m))
+) -> Result<Vec<EpisodeMetrics>> {
+    evaluate(cfg, EVAL_SEED + seed, episodes, p, |_, _| {}, |_| {})
 }
 
 /// `DIR/report/`, where the report of the sweep in `dir` goes.
@@ -231,35 +341,80 @@ pub fn report_dir(dir: &Path) -> PathBuf {
     dir.join("report")
 }
 
-/// Writes `DIR/report/` and returns the path of its `summary.md`; `episodes` evaluation
-/// episodes per policy and seed. `progress` hears what is being evaluated (the evaluations are
-/// the slow part).
+/// One policy's held-out evaluation: per run seed, every episode's metrics.
+#[derive(Debug, Clone, Default)]
+struct Evaluated {
+    name: String,
+    per_seed: Vec<(u64, Vec<EpisodeMetrics>)>,
+}
+
+/// One variant's runs and evaluations.
+struct Variant<'a> {
+    name: String,
+    runs: Vec<&'a Run>,
+    /// The configuration its runs share (of the first usable run).
+    config: Option<TrainConfig>,
+    /// The learned architectures, then the baselines.
+    evaluated: Vec<Evaluated>,
+}
+
+impl Variant<'_> {
+    fn usable(&self) -> impl Iterator<Item = &&Run> {
+        self.runs.iter().filter(|r| r.checkpoint().is_some())
+    }
+
+    fn archs(&self) -> Vec<Arch> {
+        let mut archs: Vec<Arch> = Vec::new();
+        for r in self.usable() {
+            if !archs.contains(&r.arch) {
+                archs.push(r.arch);
+            }
+        }
+        archs
+    }
+
+    fn of_arch(&self, arch: Arch) -> Vec<&Run> {
+        self.usable().copied().filter(|r| r.arch == arch).collect()
+    }
+
+    fn evaluated(&self, name: &str) -> Option<&Evaluated> {
+        self.evaluated.iter().find(|e| e.name == name)
+    }
+}
+
+/// Writes `DIR/report/` (see the module docs). `progress` hears what is being evaluated (the
+/// evaluations are the slow part).
 pub fn write_report(
     dir: &Path,
-    episodes: usize,
+    options: &Options,
     progress: &mut dyn FnMut(&str),
-) -> Result<PathBuf> {
+) -> Result<Written> {
     let runs = read_plan(dir)?;
     let out = report_dir(dir);
     std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
+    let counts = count(&runs);
     let mut md = String::new();
     let _ = writeln!(md, "# sbppo sweep report\n");
-    let finished = runs
-        .iter()
-        .filter(|r| matches!(r.state, RunState::Finished { .. }))
-        .count();
-    let _ = writeln!(md, "{finished} of {} planned runs finished.\n", runs.len());
+    let _ = writeln!(
+        md,
+        "{} of {} planned runs finished.\n",
+        counts.finished, counts.planned
+    );
     gaps(&runs, &mut md);
-    let mut variants: Vec<&str> = Vec::new();
+    let mut names: Vec<&str> = Vec::new();
     for r in &runs {
-        if !variants.contains(&r.variant.as_str()) {
-            variants.push(&r.variant);
+        if !names.contains(&r.variant.as_str()) {
+            names.push(&r.variant);
         }
+    }
+    let mut variants = Vec::new();
+    for name in names {
+        let v = evaluate_variant(name, &runs, options.episodes, progress)?;
+        variants.push(v);
     }
     let mut ablation_rows = Vec::new();
     for v in &variants {
-        let group: Vec<&Run> = runs.iter().filter(|r| r.variant == *v).collect();
-        ablation_rows.extend(variant_tables(v, &group, episodes, &mut md, progress)?);
+        ablation_rows.extend(variant_tables(v, options.episodes, &mut md));
     }
     if ablation_rows.len() > 1 {
         let _ = writeln!(
@@ -274,14 +429,50 @@ eval coverage - hover | covers more than hover? |\n|---|---|---|---|---|---|---|
         }
         let _ = writeln!(md);
     }
-    let base: Vec<&Run> = runs.iter().filter(|r| r.variant == "base").collect();
     progress("figures and scenes");
-    figures(&base, &out, &mut md)?;
-    scenes(&base, &out, &mut md)?;
+    let _ = writeln!(md, "## Figures\n");
+    let mut figures = 0;
+    if let Some(base) = variants.iter().find(|v| v.name == "base") {
+        figures += architecture_figures(base, options.x_axis, &out, &mut md)?;
+    }
+    if variants.len() > 1 {
+        figures += ablation_figures(&variants, options.x_axis, &out, &mut md)?;
+    }
+    if figures == 0 {
+        let _ = writeln!(md, "No run has training rows yet: no figures.");
+    }
+    let _ = writeln!(md);
+    if let Some(base) = variants.iter().find(|v| v.name == "base") {
+        figures += scenes(base, &out, &mut md)?;
+    }
+    if let Some(path) = &options.marl_eval {
+        write_marl_eval(&variants, path)?;
+        let _ = writeln!(md, "marl-eval JSON: `{}`.\n", path.display());
+    }
     wall_times(&runs, &mut md);
     let summary = out.join("summary.md");
     fsutil::write_atomic(&summary, md.as_bytes())?;
-    Ok(summary)
+    Ok(Written {
+        summary,
+        figures,
+        runs: counts,
+    })
+}
+
+fn count(runs: &[Run]) -> RunCounts {
+    let mut c = RunCounts {
+        planned: runs.len(),
+        ..RunCounts::default()
+    };
+    for r in runs {
+        match r.state {
+            RunState::Missing => c.missing += 1,
+            RunState::Damaged(_) => c.damaged += 1,
+            RunState::Partial { .. } => c.partial += 1,
+            RunState::Finished { .. } => c.finished += 1,
+        }
+    }
+    c
 }
 
 fn gaps(runs: &[Run], md: &mut String) {
@@ -312,69 +503,43 @@ fn gaps(runs: &[Run], md: &mut String) {
     }
 }
 
-/// The tables of one variant: its scenario, training, shield share and evaluation. Returns the
-/// paper's method's row of the table that compares the variants.
-fn variant_tables(
-    variant: &str,
-    group: &[&Run],
+/// The runs of variant `name` with every policy's held-out evaluation: each usable run of the
+/// learned architectures, and the baselines on the same seeds.
+fn evaluate_variant<'a>(
+    name: &str,
+    runs: &'a [Run],
     episodes: usize,
-    md: &mut String,
     progress: &mut dyn FnMut(&str),
-) -> Result<Option<String>> {
-    let usable: Vec<&Run> = group
-        .iter()
-        .copied()
-        .filter(|r| r.checkpoint().is_some())
-        .collect();
-    let Some(first) = usable.first() else {
-        let _ = writeln!(md, "## Variant `{variant}`\n\nNo usable run.\n");
-        return Ok(None);
+) -> Result<Variant<'a>> {
+    let mut v = Variant {
+        name: name.to_string(),
+        runs: runs.iter().filter(|r| r.variant == name).collect(),
+        config: None,
+        evaluated: Vec::new(),
     };
-    let cfg: TrainConfig = first.checkpoint().expect("usable").config.clone();
-    let _ = writeln!(
-        md,
-        "## Variant `{variant}`\n\n{}; {} iterations planned.\n",
-        scenario_line(&cfg),
-        first.iterations
-    );
-    let mut archs: Vec<Arch> = Vec::new();
-    for r in &usable {
-        if !archs.contains(&r.arch) {
-            archs.push(r.arch);
-        }
-    }
-    let by_arch =
-        |arch: Arch| -> Vec<&Run> { usable.iter().copied().filter(|r| r.arch == arch).collect() };
-    let train_cells = training_table(&archs, &by_arch, md);
-    if let Connectivity::Shield { .. } = cfg.env.connectivity {
-        shield_share(&cfg.env, &archs, &by_arch, md);
-    }
-    let mut seeds: Vec<u64> = usable.iter().map(|r| r.seed).collect();
-    seeds.sort();
-    seeds.dedup();
-    let _ = writeln!(
-        md,
-        "\n### Evaluation ({episodes} held-out episodes per run seed s, maps of seed {EVAL_SEED} + s; mean ± 95% CI over seeds)\n\n\
-| policy | seeds | reward | coverage | energy | connectivity | coverage - hover (paired) | covers more than hover? |\n\
-|---|---|---|---|---|---|---|---|"
-    );
-    let mut rows = Vec::new();
-    for &arch in &archs {
+    let Some(first) = v.usable().next() else {
+        return Ok(v);
+    };
+    let cfg = first.checkpoint().expect("usable").config.clone();
+    for arch in v.archs() {
         let mut row = Evaluated {
             name: arch.to_string(),
             ..Evaluated::default()
         };
-        for r in by_arch(arch) {
-            progress(&format!("{variant}: evaluating {arch} seed {}", r.seed));
+        for r in v.of_arch(arch) {
+            progress(&format!("{name}: evaluating {arch} seed {}", r.seed));
             let ck = r.checkpoint().expect("usable");
             let mut p = Learned::from_checkpoint(ck, EVAL_SEED + r.seed)?;
             row.per_seed
-                .push((r.seed, eval_mean(&cfg.env, r.seed, episodes, &mut p)?));
+                .push((r.seed, eval_episodes(&cfg.env, r.seed, episodes, &mut p)?));
         }
-        rows.push(row);
+        v.evaluated.push(row);
     }
+    let mut seeds: Vec<u64> = v.usable().map(|r| r.seed).collect();
+    seeds.sort();
+    seeds.dedup();
     for b in Baseline::ALL {
-        progress(&format!("{variant}: evaluating {b}"));
+        progress(&format!("{name}: evaluating {b}"));
         let mut row = Evaluated {
             name: b.to_string(),
             ..Evaluated::default()
@@ -382,32 +547,94 @@ fn variant_tables(
         for &s in &seeds {
             let mut p = b.policy(EVAL_SEED + s);
             row.per_seed
-                .push((s, eval_mean(&cfg.env, s, episodes, p.as_mut())?));
+                .push((s, eval_episodes(&cfg.env, s, episodes, p.as_mut())?));
         }
-        rows.push(row);
+        v.evaluated.push(row);
     }
-    let hover: BTreeMap<u64, f64> = rows
-        .iter()
-        .find(|r| r.name == Baseline::Hover.name())
-        .map(|r| r.per_seed.iter().map(|(s, m)| (*s, m.coverage)).collect())
+    v.config = Some(cfg);
+    Ok(v)
+}
+
+/// The tables of one variant: its scenario, training, shield share, evaluation and robust
+/// aggregates. Returns the paper's method's row of the table that compares the variants.
+fn variant_tables(v: &Variant, episodes: usize, md: &mut String) -> Option<String> {
+    let name = &v.name;
+    let Some(cfg) = &v.config else {
+        let _ = writeln!(md, "## Variant `{name}`\n\nNo usable run.\n");
+        return None;
+    };
+    let planned = v.runs.first().map_or(0, |r| r.iterations);
+    let _ = writeln!(
+        md,
+        "## Variant `{name}`\n\n{}; {planned} iterations planned.\n",
+        scenario_line(cfg),
+    );
+    let archs = v.archs();
+    let train_cells = training_table(v, &archs, md);
+    if let Connectivity::Shield { .. } = cfg.env.connectivity {
+        shield_share(&cfg.env, v, &archs, md);
+    }
+    let _ = writeln!(
+        md,
+        "\n### Evaluation ({episodes} held-out episodes per run seed s, maps of seed {EVAL_SEED} + s; mean ± 95% CI over seeds)\n\n\
+| policy | seeds | reward | coverage | energy | connectivity | coverage - hover (paired) | covers more than hover? |\n\
+|---|---|---|---|---|---|---|---|"
+    );
+    let hover: BTreeMap<u64, f64> = v
+        .evaluated(Baseline::Hover.name())
+        .map(|r| {
+            r.per_seed
+                .iter()
+                .map(|(s, m)| (*s, mean_metrics(m).coverage))
+                .collect()
+        })
         .unwrap_or_default();
     let mut variant_row = None;
-    for row in &rows {
+    for row in &v.evaluated {
         let _ = writeln!(md, "{}", row.table_row(&hover));
         if row.name == Arch::GcnShared.name() && !train_cells.is_empty() {
             let (diff, verdict) = row.against_hover(&hover);
-            let cov: Vec<f64> = row.per_seed.iter().map(|(_, m)| m.coverage).collect();
             variant_row = Some(format!(
-                "| {variant} | {} | {} | {} | {} | {verdict} |",
+                "| {name} | {} | {} | {} | {} | {verdict} |",
                 row.per_seed.len(),
                 train_cells.join(" | "),
-                fmt_ci(mean_ci(&cov), 4),
+                fmt_ci(mean_ci(&row.seed_means(|m| m.coverage)), 4),
                 fmt_ci(diff, 4)
             ));
         }
     }
+    let _ = writeln!(
+        md,
+        "\n### Robust aggregates (rliable): interquartile mean over seeds [95% stratified \
+         bootstrap interval, {BOOTSTRAP_REPS} resamples]\n\n\
+         Beside the t intervals above, as Agarwal et al. (2021) recommend for few seeds; with \
+         fewer than 4 seeds nothing is trimmed and the IQM is the mean.\n\n\
+         | policy | seeds | reward | coverage | energy | connectivity |\n|---|---|---|---|---|---|"
+    );
+    for row in &v.evaluated {
+        let cells: Vec<String> = SHOWN
+            .iter()
+            .map(|m| {
+                let xs = row.seed_means(m.of);
+                let (lo, hi) = bootstrap_ci(&xs, iqm);
+                let d = m.digits;
+                if lo.is_nan() {
+                    format!("{:.d$}", iqm(&xs))
+                } else {
+                    format!("{:.d$} [{lo:.d$}, {hi:.d$}]", iqm(&xs))
+                }
+            })
+            .collect();
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} |",
+            row.name,
+            row.per_seed.len(),
+            cells.join(" | ")
+        );
+    }
     let _ = writeln!(md);
-    Ok(variant_row)
+    variant_row
 }
 
 /// The settings a variant's runs share.
@@ -426,11 +653,7 @@ fn scenario_line(cfg: &TrainConfig) -> String {
 
 /// Training curves: per seed the mean of the final 10% of iterations, then mean and CI over
 /// seeds. Returns the paper's method's cells, for the table that compares the variants.
-fn training_table<'a>(
-    archs: &[Arch],
-    by_arch: &dyn Fn(Arch) -> Vec<&'a Run>,
-    md: &mut String,
-) -> Vec<String> {
+fn training_table(v: &Variant, archs: &[Arch], md: &mut String) -> Vec<String> {
     let _ = writeln!(
         md,
         "### Training (mean ± 95% CI over seeds of the last 10% of iterations)\n\n\
@@ -438,7 +661,7 @@ fn training_table<'a>(
     );
     let mut train_cells = Vec::new();
     for &arch in archs {
-        let rs = by_arch(arch);
+        let rs = v.of_arch(arch);
         let cells: Vec<String> = SHOWN
             .iter()
             .map(|m| {
@@ -456,17 +679,13 @@ fn training_table<'a>(
 }
 
 /// The shield keeps every step connected; how much of that is undone moves matters.
-fn shield_share<'a>(
-    env: &EnvConfig,
-    archs: &[Arch],
-    by_arch: &dyn Fn(Arch) -> Vec<&'a Run>,
-    md: &mut String,
-) {
+fn shield_share(env: &EnvConfig, v: &Variant, archs: &[Arch], md: &mut String) {
     let moves = (env.scenarios * env.episode_length * env.n_uavs) as f64;
     let parts: Vec<String> = archs
         .iter()
         .map(|&arch| {
-            let per_seed: Vec<f64> = by_arch(arch)
+            let per_seed: Vec<f64> = v
+                .of_arch(arch)
                 .iter()
                 .map(|r| final_mean(r.column(Metric::ShieldInterventions)) / moves)
                 .collect();
@@ -480,20 +699,26 @@ fn shield_share<'a>(
     );
 }
 
-/// One policy's held-out evaluation, per run seed.
-#[derive(Debug, Clone, Default)]
-struct Evaluated {
-    name: String,
-    per_seed: Vec<(u64, EpisodeMetrics)>,
-}
-
 impl Evaluated {
+    /// Per seed, the mean over its episodes of `of`.
+    fn seed_means(&self, of: fn(&EpisodeMetrics) -> f64) -> Vec<f64> {
+        self.per_seed
+            .iter()
+            .map(|(_, e)| e.iter().map(of).sum::<f64>() / e.len().max(1) as f64)
+            .collect()
+    }
+
+    /// The mean over seeds of `of`.
+    fn mean(&self, of: fn(&EpisodeMetrics) -> f64) -> f64 {
+        mean_ci(&self.seed_means(of)).0
+    }
+
     /// The paired coverage difference to hover on the same seeds, and its verdict.
     fn against_hover(&self, hover: &BTreeMap<u64, f64>) -> ((f64, f64), &'static str) {
         let d: Vec<f64> = self
             .per_seed
             .iter()
-            .map(|(s, e)| e.coverage - hover[s])
+            .map(|(s, e)| mean_metrics(e).coverage - hover[s])
             .collect();
         let (m, h) = mean_ci(&d);
         let verdict = if h.is_nan() {
@@ -511,8 +736,11 @@ impl Evaluated {
     fn table_row(&self, hover: &BTreeMap<u64, f64>) -> String {
         let mut row = format!("| {} | {} |", self.name, self.per_seed.len());
         for m in &SHOWN {
-            let xs: Vec<f64> = self.per_seed.iter().map(|(_, e)| (m.of)(e)).collect();
-            let _ = write!(row, " {} |", fmt_ci(mean_ci(&xs), m.digits));
+            let _ = write!(
+                row,
+                " {} |",
+                fmt_ci(mean_ci(&self.seed_means(m.of)), m.digits)
+            );
         }
         if self.name == Baseline::Hover.name() {
             row.push_str(" - | - |");
@@ -524,9 +752,92 @@ impl Evaluated {
     }
 }
 
+/// The moving-average window (in iterations) and the words for the x axis: 10 iterations, as
+/// 10 episodes are the paper's (§4.3) when its x axis counts episodes.
+fn axis(x: XAxis, cfg: &TrainConfig) -> (usize, String, String, f64) {
+    let per = cfg.env.scenarios.max(1);
+    match x {
+        XAxis::Iterations => (10, "iteration".into(), "10-iteration mean".into(), 1.0),
+        XAxis::Episodes => (
+            10usize.div_ceil(per),
+            format!("episode ({per} per iteration)"),
+            format!("{}-episode mean", 10usize.div_ceil(per) * per),
+            per as f64,
+        ),
+    }
+}
+
+/// A line of `label`: the mean over `runs` of their smoothed `column`, with a min-max band over
+/// the runs; `None` if they have no rows.
+fn seed_band(
+    runs: &[&Run],
+    column: Metric,
+    window: usize,
+    x_per_iteration: f64,
+    label: &str,
+) -> Option<Series> {
+    let curves: Vec<&[f64]> = runs.iter().map(|r| r.column(column)).collect();
+    let len = curves.iter().map(|c| c.len()).min().unwrap_or(0);
+    if len == 0 {
+        return None;
+    }
+    let smooth: Vec<Vec<f64>> = curves
+        .iter()
+        .map(|c| render::moving_average(&c[..len], window))
+        .collect();
+    let at = |f: fn(f64, f64) -> f64, init: f64| -> Vec<f64> {
+        (0..len)
+            .map(|i| smooth.iter().map(|c| c[i]).fold(init, f))
+            .collect()
+    };
+    let mean: Vec<f64> = (0..len)
+        .map(|i| smooth.iter().map(|c| c[i]).sum::<f64>() / smooth.len() as f64)
+        .collect();
+    let x: Vec<f64> = (1..=len).map(|i| i as f64 * x_per_iteration).collect();
+    let seeds = if curves.len() == 1 { "seed" } else { "seeds" };
+    Some(
+        Series::new(format!("{label} ({} {seeds})", curves.len()), x, mean)
+            .with_band(at(f64::min, f64::INFINITY), at(f64::max, f64::NEG_INFINITY)),
+    )
+}
+
+/// The held-out evaluation of `hover` and `heuristic` as reference lines.
+fn references(v: &Variant, of: fn(&EpisodeMetrics) -> f64, what: &str) -> Vec<Reference> {
+    [Baseline::Hover, Baseline::Heuristic]
+        .iter()
+        .filter_map(|b| {
+            let e = v.evaluated(b.name())?;
+            Some(Reference::new(format!("{b} ({what})"), e.mean(of)))
+        })
+        .collect()
+}
+
+/// Writes `chart` as `file` if it has a line (a chart of reference lines alone says nothing);
+/// returns whether it did. A stale file of that name from an earlier report is removed.
+fn write_figure(chart: &Chart, out: &Path, file: &str, md: &mut String) -> Result<bool> {
+    let path = out.join(file);
+    if chart.series.is_empty() {
+        if path.exists() {
+            std::fs::remove_file(&path).map_err(|e| Error::io(&path, e))?;
+        }
+        return Ok(false);
+    }
+    render::write_svg(&path, &chart.to_svg())?;
+    let _ = writeln!(md, "- [{file}]({file})");
+    Ok(true)
+}
+
+/// The note under a figure's title: what its lines and bands are.
+const BANDS: &str =
+    "lines: mean over seeds; bands: min-max over seeds; dashed: held-out evaluation";
+
 /// Figs 4-9: per metric, one figure without and one with the graph aggregator; the three
-/// critic designs as lines, mean over seeds with a min-max band, 10-iteration moving average.
-fn figures(base: &[&Run], out: &Path, md: &mut String) -> Result<()> {
+/// critic designs as lines, `hover` and `heuristic` as reference lines.
+fn architecture_figures(base: &Variant, x: XAxis, out: &Path, md: &mut String) -> Result<usize> {
+    let Some(cfg) = &base.config else {
+        return Ok(0);
+    };
+    let (window, x_label, smoothing, per) = axis(x, cfg);
     let groups: [(&str, [Arch; 3]); 2] = [
         (
             "without-aggregator",
@@ -537,62 +848,80 @@ fn figures(base: &[&Run], out: &Path, md: &mut String) -> Result<()> {
             [Arch::GcnIndividual, Arch::GcnGlobal, Arch::GcnShared],
         ),
     ];
-    let _ = writeln!(md, "## Figures\n");
-    for shown in &SHOWN[..3] {
+    let mut written = 0;
+    for shown in &SHOWN {
         let label = shown.name;
         for (name, archs) in &groups {
             let mut chart = Chart::new(
                 format!("{label} {}", name.replace('-', " ")),
-                "iteration",
-                format!("{label} (10-iteration mean)"),
+                x_label.clone(),
+                format!("{label} ({smoothing})"),
             );
-            for arch in archs {
-                let curves: Vec<Vec<f64>> = base
-                    .iter()
-                    .filter(|r| r.arch == *arch && r.checkpoint().is_some())
-                    .map(|r| r.column(shown.column).to_vec())
-                    .collect();
-                let len = curves.iter().map(Vec::len).min().unwrap_or(0);
-                if len == 0 {
-                    continue;
-                }
-                let smooth: Vec<Vec<f64>> = curves
-                    .iter()
-                    .map(|c| render::moving_average(&c[..len], 10))
-                    .collect();
-                let at = |f: fn(f64, f64) -> f64, init: f64| -> Vec<f64> {
-                    (0..len)
-                        .map(|i| smooth.iter().map(|c| c[i]).fold(init, f))
-                        .collect()
-                };
-                let mean: Vec<f64> = (0..len)
-                    .map(|i| smooth.iter().map(|c| c[i]).sum::<f64>() / smooth.len() as f64)
-                    .collect();
-                let x: Vec<f64> = (1..=len).map(|i| i as f64).collect();
-                chart.series.push(
-                    Series::new(format!("{arch} ({} seeds)", curves.len()), x, mean)
-                        .with_band(at(f64::min, f64::INFINITY), at(f64::max, f64::NEG_INFINITY)),
-                );
-            }
-            let file = format!("{label}-{name}.svg");
-            render::write_svg(&out.join(&file), &chart.to_svg())?;
-            let _ = writeln!(md, "- [{file}]({file})");
+            chart.subtitle = BANDS.into();
+            chart.series = archs
+                .iter()
+                .filter_map(|&a| seed_band(&base.of_arch(a), shown.column, window, per, a.name()))
+                .collect();
+            chart.references = references(base, shown.of, "evaluation");
+            written += usize::from(write_figure(
+                &chart,
+                out,
+                &format!("{label}-{name}.svg"),
+                md,
+            )?);
         }
     }
-    let _ = writeln!(md);
-    Ok(())
+    Ok(written)
+}
+
+/// Per metric, gcn-shared in each variant of the sweep: the ablations side by side, with the
+/// base scenario's `hover` and `heuristic` as reference lines.
+fn ablation_figures(variants: &[Variant], x: XAxis, out: &Path, md: &mut String) -> Result<usize> {
+    let Some(cfg) = variants.iter().find_map(|v| v.config.as_ref()) else {
+        return Ok(0);
+    };
+    let (window, x_label, smoothing, per) = axis(x, cfg);
+    let base = variants.iter().find(|v| v.name == "base");
+    let mut written = 0;
+    for shown in &SHOWN {
+        let label = shown.name;
+        let mut chart = Chart::new(
+            format!("{label}: gcn-shared ablations"),
+            x_label.clone(),
+            format!("{label} ({smoothing})"),
+        );
+        chart.subtitle = BANDS.into();
+        chart.series = variants
+            .iter()
+            .filter_map(|v| {
+                seed_band(
+                    &v.of_arch(Arch::GcnShared),
+                    shown.column,
+                    window,
+                    per,
+                    &v.name,
+                )
+            })
+            .collect();
+        chart.references = base.map_or_else(Vec::new, |b| references(b, shown.of, "base"));
+        written += usize::from(write_figure(
+            &chart,
+            out,
+            &format!("ablations-{label}.svg"),
+            md,
+        )?);
+    }
+    Ok(written)
 }
 
 /// Figs 10-11: one evaluation episode of the paper's method before and after training.
-fn scenes(base: &[&Run], out: &Path, md: &mut String) -> Result<()> {
-    let Some(run) = base
-        .iter()
-        .find(|r| r.arch == Arch::GcnShared && r.checkpoint().is_some())
-    else {
+/// Returns the scenes written.
+fn scenes(base: &Variant, out: &Path, md: &mut String) -> Result<usize> {
+    let Some(run) = base.of_arch(Arch::GcnShared).into_iter().next() else {
         let _ = writeln!(md, "No gcn-shared run: no scenes.\n");
-        return Ok(());
+        return Ok(0);
     };
-    let ck = run.checkpoint().expect("checked");
+    let ck = run.checkpoint().expect("usable");
     let cfg = &ck.config;
     let mut before = Learned::initial(cfg, run.seed)?;
     let mut after = Learned::from_checkpoint(ck, run.seed)?;
@@ -613,7 +942,161 @@ fn scenes(base: &[&Run], out: &Path, md: &mut String) -> Result<()> {
         );
     }
     let _ = writeln!(md);
-    Ok(())
+    Ok(2)
+}
+
+/// A JSON object whose members keep the order given: marl-eval reads a run's steps in file
+/// order and takes its last member for the absolute metrics.
+struct Ordered<V>(Vec<(String, V)>);
+
+impl<V: Serialize> Serialize for Ordered<V> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let mut m = s.serialize_map(Some(self.0.len()))?;
+        for (k, v) in &self.0 {
+            m.serialize_entry(k, v)?;
+        }
+        m.end()
+    }
+}
+
+/// A member of a marl-eval step: the step count, or a metric's values.
+#[derive(Serialize)]
+#[serde(untagged)]
+enum MarlCell {
+    Count(u64),
+    Values(Vec<f64>),
+}
+
+/// One run (seed) in marl-eval's layout: `step_0`.. then `absolute_metrics`.
+type MarlRun = Ordered<Ordered<MarlCell>>;
+
+/// The name of each metric in the marl-eval file (`episode_return`, as marl-eval's examples
+/// call the reward).
+fn marl_name(m: &Shown) -> &'static str {
+    match m.column {
+        Metric::EpisodeReward => "episode_return",
+        _ => m.name,
+    }
+}
+
+/// The interval of a marl-eval step, in iterations (the paper's curves average 10).
+const MARL_EVERY: usize = 10;
+
+/// One variant as a marl-eval task, with the algorithms `names` (learned architectures and
+/// baselines): the seeds every learned one of them finished, cut to the shortest run's steps.
+fn marl_task(v: &Variant, names: &[&str]) -> Option<Ordered<Ordered<MarlRun>>> {
+    let cfg = v.config.as_ref()?;
+    let per = (cfg.env.scenarios * cfg.env.episode_length) as u64;
+    let finished = |arch: &str| -> Vec<&Run> {
+        v.usable()
+            .copied()
+            .filter(|r| r.arch.name() == arch && matches!(r.state, RunState::Finished { .. }))
+            .collect()
+    };
+    let learned: Vec<&str> = names
+        .iter()
+        .copied()
+        .filter(|n| !Baseline::ALL.iter().any(|b| b.name() == *n))
+        .collect();
+    // marl-eval needs the same runs for every algorithm of a task.
+    let mut seeds: Vec<u64> = v.usable().map(|r| r.seed).collect();
+    seeds.sort();
+    seeds.dedup();
+    seeds.retain(|s| {
+        learned
+            .iter()
+            .all(|a| finished(a).iter().any(|r| r.seed == *s))
+    });
+    let steps = learned
+        .iter()
+        .flat_map(|a| finished(a))
+        .map(|r| r.column(Metric::Iteration).len() / MARL_EVERY)
+        .min()
+        .unwrap_or(0);
+    if seeds.is_empty() || (!learned.is_empty() && steps == 0) {
+        return None;
+    }
+    let mut algorithms = Vec::new();
+    for &name in names {
+        let e = v.evaluated(name)?;
+        let mut runs = Vec::new();
+        for &seed in &seeds {
+            let episodes = &e.per_seed.iter().find(|(s, _)| *s == seed)?.1;
+            let run = finished(name).into_iter().find(|r| r.seed == seed);
+            let evaluation = mean_metrics(episodes);
+            let mut members = Vec::new();
+            for k in 0..steps {
+                let mut step = vec![(
+                    "step_count".to_string(),
+                    MarlCell::Count((MARL_EVERY * (k + 1)) as u64 * per),
+                )];
+                for m in &SHOWN {
+                    let value = match run {
+                        Some(r) => {
+                            let col = &r.column(m.column)[MARL_EVERY * k..MARL_EVERY * (k + 1)];
+                            col.iter().sum::<f64>() / MARL_EVERY as f64
+                        }
+                        None => (m.of)(&evaluation),
+                    };
+                    step.push((marl_name(m).into(), MarlCell::Values(vec![value])));
+                }
+                members.push((format!("step_{k}"), Ordered(step)));
+            }
+            let absolute = SHOWN
+                .iter()
+                .map(|m| {
+                    let values = episodes.iter().map(m.of).collect();
+                    (marl_name(m).to_string(), MarlCell::Values(values))
+                })
+                .collect();
+            members.push(("absolute_metrics".into(), Ordered(absolute)));
+            runs.push((format!("seed_{seed}"), Ordered(members)));
+        }
+        algorithms.push((name.to_string(), Ordered(runs)));
+    }
+    Some(Ordered(algorithms))
+}
+
+/// Writes the sweep's results in marl-eval's raw-data JSON layout (`environment -> task ->
+/// algorithm -> run -> step_k ... absolute_metrics`), which marl-eval's `data_process_pipeline`
+/// and `create_matrices_for_rliable` read:
+///
+/// - environment `sbppo`, task `base`: every architecture and baseline of the base setting;
+/// - with ablations, environment `sbppo-ablations`: one task per variant (`base` included),
+///   each with `gcn-shared` and the baselines (marl-eval needs the same algorithms in every
+///   task of an environment).
+///
+/// A run is a seed (`seed_<s>`), with the same seeds for every algorithm of a task (those
+/// every learned algorithm finished). `step_k` is the training curve every 10 iterations:
+/// `step_count` counts environment steps (iterations x scenarios x episode length; a step moves
+/// every UAV) and each metric is a one-element list, the mean of those 10 iterations. The
+/// last member, `absolute_metrics`, is the held-out evaluation of the final policy, one value
+/// per episode. Baselines do not learn: their steps hold their held-out evaluation mean.
+/// Metrics: `episode_return` (the reward), `coverage`, `energy`, `connectivity`.
+fn write_marl_eval(variants: &[Variant], path: &Path) -> Result<()> {
+    let mut envs = Vec::new();
+    if let Some(base) = variants.iter().find(|v| v.name == "base") {
+        let names: Vec<&str> = base.evaluated.iter().map(|e| e.name.as_str()).collect();
+        if let Some(task) = marl_task(base, &names) {
+            envs.push((
+                "sbppo".to_string(),
+                Ordered(vec![("base".to_string(), task)]),
+            ));
+        }
+    }
+    if variants.len() > 1 {
+        let mut names = vec![Arch::GcnShared.name()];
+        names.extend(Baseline::ALL.iter().map(|b| b.name()));
+        let tasks: Vec<_> = variants
+            .iter()
+            .filter_map(|v| Some((v.name.clone(), marl_task(v, &names)?)))
+            .collect();
+        if !tasks.is_empty() {
+            envs.push(("sbppo-ablations".to_string(), Ordered(tasks)));
+        }
+    }
+    fsutil::write_atomic(path, crate::json::to_string(&Ordered(envs))?.as_bytes())
 }
 
 /// Wall time of each run from its `timing.csv` (kept last: it is the one part that differs

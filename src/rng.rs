@@ -16,6 +16,8 @@ pub enum Stream {
     Minibatch,
     /// Placements (terminals and UAVs) of parallel scenario `k`.
     Scenario(u32),
+    /// Bootstrap resampling of a report's statistics (never training).
+    Bootstrap,
 }
 
 impl Stream {
@@ -24,6 +26,7 @@ impl Stream {
             Stream::Init => 1,
             Stream::Actions => 2,
             Stream::Minibatch => 3,
+            Stream::Bootstrap => 4,
             Stream::Scenario(k) => 1_000 + u64::from(k),
         }
     }

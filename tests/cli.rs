@@ -128,13 +128,12 @@ fn bad_arguments_are_one_line_with_exit_2() {
         ),
         (
             vec!["rollout", "--policy", "random", "--undo-penalty", "1"],
-            "needs --connectivity shield",
+            "--undo-penalty 1: env.connectivity.undo_penalty needs env.connectivity=shield",
         ),
         (
             vec!["rollout", "--policy", "random", "--penalty-weight=-3"],
             "--penalty-weight",
         ),
-        (vec!["rollout"], "--policy"),
         (vec!["frobnicate"], "frobnicate"),
         (
             vec!["train", "--arch", "gcn", "--out", "x"],
@@ -156,7 +155,6 @@ fn bad_arguments_are_one_line_with_exit_2() {
             vec!["train", "--value-norm", "maybe", "--out", "x"],
             "not on or off",
         ),
-        (vec!["train"], "--out"),
         (
             vec!["eval", "--checkpoint", "x", "--episodes", "0"],
             "--episodes",
@@ -308,7 +306,7 @@ fn train_eval_resume_and_checkpoint_faults() {
             "3",
         ]),
         2,
-        "scenario options differ",
+        "--terminals clustered differs from the resumed run's uniform",
     );
     assert_eq!(std::fs::read(&ck).unwrap(), before);
     let out = stdout(&sbppo(&[
@@ -396,4 +394,527 @@ fn report_of_an_empty_or_foreign_directory_is_one_line() {
     );
     std::fs::write(d.join("plan.csv"), "something else\n").unwrap();
     fails(&sbppo(&["report", d.to_str().unwrap()]), 1, "not a plan");
+}
+
+/// The options that make a run tiny: 2 scenarios of 10 steps, one epoch of 2 minibatches.
+const TINY: [&str; 8] = [
+    "--set",
+    "env.episode_length=10",
+    "--set",
+    "env.scenarios=2",
+    "--set",
+    "ppo.epochs=1",
+    "--set",
+    "ppo.minibatches=2",
+];
+
+/// `sbppo train` of a tiny run in `dir` with `extra` options.
+fn train_tiny(dir: &Path, extra: &[&str]) -> Output {
+    let mut args = vec!["train", "--out", dir.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    args.extend_from_slice(&TINY);
+    sbppo(&args)
+}
+
+fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+#[test]
+fn a_bare_command_prints_its_help_and_typos_keep_clap_tip() {
+    let out = sbppo(&[]);
+    assert_eq!(out.status.code(), Some(2));
+    let help = stderr(&out);
+    for word in [
+        "Usage: sbppo <COMMAND>",
+        "train",
+        "eval",
+        "show",
+        "experiment",
+        "report",
+    ] {
+        assert!(help.contains(word), "{word} not in {help}");
+    }
+    for cmd in [
+        "train",
+        "eval",
+        "rollout",
+        "render",
+        "show",
+        "experiment",
+        "report",
+    ] {
+        let out = sbppo(&[cmd]);
+        assert_eq!(out.status.code(), Some(2), "{cmd}");
+        assert!(
+            stderr(&out).contains(&format!("Usage: sbppo {cmd}")),
+            "{cmd}: {}",
+            stderr(&out)
+        );
+    }
+    fails(
+        &sbppo(&["trian"]),
+        2,
+        "tip: a similar subcommand exists: 'train'",
+    );
+    fails(
+        &sbppo(&["train", "--iteration", "3", "--out", "x"]),
+        2,
+        "tip: a similar argument exists: '--iterations' (see `sbppo train --help`)",
+    );
+    assert!(!Path::new("x").exists());
+}
+
+#[test]
+fn help_lists_the_values_and_says_why() {
+    let help = |cmd: &str| stdout(&sbppo(&[cmd, "--help"]));
+    let train = help("train");
+    for text in [
+        "[possible values: penalty, shield, none]",
+        "[possible values: mlp-individual, mlp-global, mlp-shared, gcn-individual, gcn-global, gcn-shared]",
+        "[possible values: critic, both, actor]",
+        "[possible values: uniform, clustered]",
+        "[possible values: paper, exclusive]",
+        "[possible values: formula, component-average]",
+        "2 chunks of whole time steps, one per thread",
+        "--set <KEY=VALUE>",
+        "--config <FILE.json>",
+        "docs/scenario.md",
+    ] {
+        assert!(train.contains(text), "`{text}` not in train --help");
+    }
+    assert!(help("rollout").contains("[possible values: heuristic, hover, random]"));
+    let eval = help("eval");
+    assert!(
+        eval.contains("actions sampled") && eval.contains("checkpoint's scenario"),
+        "{eval}"
+    );
+    assert!(help("experiment").contains("[possible values: routing, connectivity, value-norm"));
+    assert!(help("report").contains("[possible values: iterations, episodes]"));
+}
+
+#[test]
+fn option_errors_say_what_is_wanted() {
+    fails(
+        &sbppo(&["train", "--checkpoint-every", "0", "--out", "x"]),
+        2,
+        "a checkpoint every K iterations",
+    );
+    fails(
+        &sbppo(&["train", "--threads", "64", "--out", "x"]),
+        2,
+        "splits each minibatch into 2 chunks",
+    );
+    fails(
+        &sbppo(&["train", "--set", "ppo.adam.lrr=1", "--out", "x"]),
+        2,
+        "did you mean ppo.adam.lr?",
+    );
+    fails(
+        &sbppo(&["train", "--set", "nonsense", "--out", "x"]),
+        2,
+        "is not key=value",
+    );
+    fails(
+        &sbppo(&[
+            "train",
+            "--arch",
+            "mlp-global",
+            "--set",
+            "arch=gcn-shared",
+            "--out",
+            "x",
+        ]),
+        2,
+        "arch is set twice: --arch mlp-global and --set arch=gcn-shared",
+    );
+    fails(
+        &sbppo(&["train", "--set", "env.n_uavs=0", "--out", "x"]),
+        1,
+        "env.n_uavs",
+    );
+    assert!(!Path::new("x").exists());
+}
+
+#[test]
+fn paths_are_read_as_meant_and_wrong_ones_get_a_hint() {
+    let d = tmp("paths");
+    let run = d.join("run");
+    let r = run.to_str().unwrap();
+    stdout(&train_tiny(&run, &["--iterations", "2"]));
+    // A run folder where a checkpoint is asked for, and the checkpoint where a run is.
+    let out = stdout(&sbppo(&["eval", "--checkpoint", r, "--episodes", "1"]));
+    assert!(out.contains("iteration: 2"), "{out}");
+    let ck = run.join("checkpoint.bin");
+    let out = stdout(&sbppo(&[
+        "train",
+        "--resume",
+        ck.to_str().unwrap(),
+        "--iterations",
+        "3",
+    ]));
+    assert!(out.contains("iterations: 3"), "{out}");
+    stdout(&sbppo(&["rollout", "--checkpoint", r, "--episodes", "1"]));
+    fails(
+        &sbppo(&["train", "--resume", d.join("nowhere").to_str().unwrap()]),
+        1,
+        "is not a run directory: it does not exist (train --out starts a run there)",
+    );
+    let file = d.join("file.txt");
+    std::fs::write(&file, "x").unwrap();
+    fails(
+        &sbppo(&["train", "--out", file.to_str().unwrap()]),
+        2,
+        "is a file; give a directory for the run",
+    );
+    fails(
+        &sbppo(&["train", "--resume", file.to_str().unwrap()]),
+        1,
+        "is a file, not a run directory",
+    );
+    let empty = d.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    fails(
+        &sbppo(&["eval", "--checkpoint", empty.to_str().unwrap()]),
+        1,
+        "is a directory without checkpoint.bin",
+    );
+    fails(
+        &sbppo(&["train", "--resume", r, "--iterations", "1"]),
+        2,
+        "--iterations 1 is below the 3 iterations the run has done",
+    );
+}
+
+#[test]
+fn resuming_a_finished_run_says_so_and_changes_nothing() {
+    let d = tmp("finished");
+    let run = d.join("run");
+    stdout(&train_tiny(&run, &["--iterations", "2"]));
+    let files = [
+        "checkpoint.bin",
+        "config.json",
+        "metrics.csv",
+        "timing.csv",
+        "curves.svg",
+    ];
+    let read = || -> Vec<(Vec<u8>, std::time::SystemTime)> {
+        files
+            .iter()
+            .map(|f| {
+                let p = run.join(f);
+                (
+                    std::fs::read(&p).unwrap(),
+                    p.metadata().unwrap().modified().unwrap(),
+                )
+            })
+            .collect()
+    };
+    let before = read();
+    let r = run.to_str().unwrap();
+    let out = stdout(&sbppo(&["train", "--resume", r]));
+    assert!(
+        out.contains("status: finished (2 of 2 iterations)"),
+        "{out}"
+    );
+    assert!(
+        out.contains(&format!("extend: sbppo train --resume {r} --iterations 4")),
+        "{out}"
+    );
+    assert_eq!(read(), before, "a finished run's files were rewritten");
+}
+
+#[test]
+fn without_a_terminal_progress_is_a_line_every_n_iterations() {
+    let d = tmp("progress");
+    let run = d.join("run");
+    let out = train_tiny(&run, &["--iterations", "4", "--log-every", "2"]);
+    let err = stderr(&out);
+    stdout(&out);
+    let lines: Vec<&str> = err.lines().collect();
+    assert!(
+        lines[0].starts_with("training gcn-shared (seed 0) in "),
+        "{err}"
+    );
+    let progress: Vec<&&str> = lines
+        .iter()
+        .filter(|l| l.starts_with(|c: char| c.is_ascii_digit()))
+        .collect();
+    assert_eq!(progress.len(), 2, "{err}");
+    for (l, at) in progress.iter().zip(["2/4", "4/4"]) {
+        assert!(l.starts_with(at), "{l}");
+        for word in ["reward", "cov", "conn", "/s", "eta"] {
+            assert!(l.contains(word), "{word} not in {l}");
+        }
+        assert!(l.len() <= 80 - 13, "{l}");
+    }
+    // A resume says where it starts; the closing summary names the next command.
+    let out = sbppo(&[
+        "train",
+        "--resume",
+        run.to_str().unwrap(),
+        "--iterations",
+        "6",
+        "--log-every",
+        "1",
+    ]);
+    let (err, text) = (stderr(&out), stdout(&out));
+    assert!(
+        err.starts_with(&format!(
+            "resumed {} at iteration 4 of 6\n5/6 reward",
+            run.display()
+        )),
+        "{err}"
+    );
+    for name in [
+        "wall_seconds",
+        "last6.reward",
+        "last6.coverage",
+        "last6.connectivity",
+    ] {
+        value(&text, name);
+    }
+    assert!(text.contains(&format!("next: sbppo eval --checkpoint {}", run.display())));
+}
+
+#[test]
+fn ctrl_c_checkpoints_and_says_how_to_continue() {
+    let d = tmp("ctrl-c");
+    let run = d.join("run");
+    let mut args: Vec<&str> = vec!["train", "--out", run.to_str().unwrap(), "--log-every", "1"];
+    args.extend_from_slice(&["--iterations", "100000"]);
+    args.extend_from_slice(&TINY);
+    let child = Command::new(env!("CARGO_BIN_EXE_sbppo"))
+        .args(&args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait for a few iterations, then interrupt.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while std::fs::read_to_string(run.join("metrics.csv")).map_or(0, |t| t.lines().count()) < 4 {
+        assert!(std::time::Instant::now() < deadline, "no iteration in 60 s");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let killed = Command::new("kill")
+        .args(["-s", "INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(130), "{}", stderr(&out));
+    let err = stderr(&out);
+    let last = err.lines().last().unwrap();
+    assert!(
+        last.starts_with("interrupted at iteration ")
+            && last.ends_with(&format!(
+                "of 100000: checkpoint written; continue with: sbppo train --resume {}",
+                run.display()
+            )),
+        "{err}"
+    );
+    // The checkpoint holds the iteration it stopped at.
+    let at: u64 = last["interrupted at iteration ".len()..]
+        .split(' ')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    let shown = stdout(&sbppo(&["show", run.to_str().unwrap()]));
+    assert!(
+        shown.contains(&format!("iteration: {at} of 100000 (stopped)")),
+        "{shown}"
+    );
+}
+
+#[test]
+fn a_config_file_or_settings_train_the_bytes_of_the_flags() {
+    let d = tmp("config");
+    let (flags, file, sets) = (d.join("flags"), d.join("file"), d.join("sets"));
+    let cli_flags = [
+        "--arch",
+        "mlp-shared",
+        "--seed",
+        "3",
+        "--connectivity",
+        "shield",
+        "--undo-penalty",
+        "0.5",
+        "--iterations",
+        "2",
+    ];
+    stdout(&train_tiny(&flags, &cli_flags));
+    // The run folder's config.json, read back.
+    let config = flags.join("config.json");
+    let text = std::fs::read_to_string(&config).unwrap();
+    let json: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(json["arch"], "mlp-shared");
+    assert_eq!(json["env"]["connectivity"]["shield"]["undo_penalty"], 0.5);
+    assert_eq!(json["ppo"]["adam"]["lr"], 0.0005);
+    stdout(&sbppo(&[
+        "train",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        file.to_str().unwrap(),
+    ]));
+    // A partial file plus settings and flags.
+    let part = d.join("part.json");
+    std::fs::write(
+        &part,
+        r#"{"arch": "mlp-shared", "env": {"episode_length": 10, "connectivity": "shield"}}"#,
+    )
+    .unwrap();
+    stdout(&sbppo(&[
+        "train",
+        "--config",
+        part.to_str().unwrap(),
+        "--out",
+        sets.to_str().unwrap(),
+        "--seed",
+        "3",
+        "--iterations",
+        "2",
+        "--set",
+        "env.scenarios=2",
+        "--set",
+        "ppo.epochs=1",
+        "--set",
+        "ppo.minibatches=2",
+        "--set",
+        "env.connectivity.undo_penalty=0.5",
+    ]));
+    for f in ["config.json", "metrics.csv", "checkpoint.bin"] {
+        let want = std::fs::read(flags.join(f)).unwrap();
+        assert_eq!(
+            std::fs::read(file.join(f)).unwrap(),
+            want,
+            "{f} from the file"
+        );
+        assert_eq!(
+            std::fs::read(sets.join(f)).unwrap(),
+            want,
+            "{f} from settings"
+        );
+    }
+    // Resuming keeps the run's settings; naming them again is fine, changing them is not.
+    let f = flags.to_str().unwrap();
+    stdout(&sbppo(&["train", "--resume", f, "--arch", "mlp-shared"]));
+    fails(
+        &sbppo(&[
+            "train",
+            "--resume",
+            f,
+            "--set",
+            "ppo.adam.lr=0.1",
+            "--iterations",
+            "3",
+        ]),
+        2,
+        "--set ppo.adam.lr=0.1 differs from the resumed run's 0.0005 (ppo.adam.lr)",
+    );
+    // Bad files are one line naming the problem.
+    let bad = d.join("bad.json");
+    std::fs::write(&bad, "{not json").unwrap();
+    fails(
+        &sbppo(&["train", "--config", bad.to_str().unwrap(), "--out", "x"]),
+        2,
+        "not JSON",
+    );
+    std::fs::write(&bad, r#"{"env": {"n_uav": 3}}"#).unwrap();
+    fails(
+        &sbppo(&["train", "--config", bad.to_str().unwrap(), "--out", "x"]),
+        2,
+        "did you mean env.n_uavs?",
+    );
+    assert!(!Path::new("x").exists());
+}
+
+#[test]
+fn show_prints_a_runs_config_progress_and_last_metrics() {
+    let d = tmp("show");
+    let run = d.join("run");
+    stdout(&train_tiny(&run, &["--iterations", "2"]));
+    for path in [run.clone(), run.join("checkpoint.bin")] {
+        let out = stdout(&sbppo(&["show", path.to_str().unwrap()]));
+        assert!(out.contains("iteration: 2 of 2 (finished)"), "{out}");
+        assert!(out.contains("config.env.episode_length: 10"), "{out}");
+        assert!(out.contains("config.ppo.adam.lr: 0.0005"), "{out}");
+        value(&out, "last.coverage");
+    }
+}
+
+#[test]
+fn eval_says_how_it_evaluates_and_prints_a_spread() {
+    let d = tmp("eval");
+    let run = d.join("run");
+    stdout(&train_tiny(
+        &run,
+        &["--iterations", "1", "--connectivity", "shield"],
+    ));
+    let out = stdout(&sbppo(&[
+        "eval",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--episodes",
+        "3",
+    ]));
+    assert!(
+        out.contains("scenario: the checkpoint's (connectivity shield(0)"),
+        "{out}"
+    );
+    assert!(out.contains("actions: sampled"), "{out}");
+    assert!(value(&out, "random.coverage.sd") > 0.0);
+    value(&out, "learned.reward.sd");
+}
+
+#[test]
+fn experiment_counts_resumed_runs_and_names_a_changed_setting() {
+    let d = tmp("sweep");
+    let s = d.to_str().unwrap();
+    let sweep = |extra: &[&str]| {
+        let mut args = vec![
+            "experiment",
+            "--seeds",
+            "1",
+            "--arch",
+            "gcn-shared,mlp-shared",
+        ];
+        args.extend_from_slice(&["--out", s]);
+        args.extend_from_slice(extra);
+        args.extend_from_slice(&TINY);
+        sbppo(&args)
+    };
+    // One run started by hand with the sweep's settings and fewer iterations: the sweep
+    // resumes it.
+    stdout(&train_tiny(
+        &d.join("gcn-shared/seed-0"),
+        &["--iterations", "1"],
+    ));
+    let out = stdout(&sweep(&["--iterations", "2"]));
+    assert_eq!(value(&out, "trained"), 1.0, "{out}");
+    assert_eq!(value(&out, "resumed"), 1.0, "{out}");
+    let out = stdout(&sweep(&["--iterations", "2"]));
+    assert_eq!(value(&out, "skipped"), 2.0, "{out}");
+    fails(
+        &sweep(&["--iterations", "3"]),
+        1,
+        "was planned with other settings (--iterations: planned 2, asked 3)",
+    );
+    let out = sweep(&["--iterations", "2", "--set", "ppo.clip_eps=0.3"]);
+    let err = stderr(&out);
+    assert!(
+        err.contains("ppo.clip_eps: the run has 0.2, the sweep asks 0.3"),
+        "{err}"
+    );
+    fails(
+        &sweep(&["--iterations", "2", "--set", "seed=4"]),
+        2,
+        "a sweep plans the architecture and the seed",
+    );
+    // The report says what is there.
+    let out = stdout(&sbppo(&["report", s, "--episodes", "1"]));
+    assert_eq!(value(&out, "planned"), 2.0);
+    assert_eq!(value(&out, "finished"), 2.0);
+    assert_eq!(value(&out, "missing"), 0.0);
 }

@@ -7,7 +7,7 @@ use sbppo::env::EnvConfig;
 use sbppo::experiment::{Ablation, Outcome, Shard, plan, run_sweep, write_plan};
 use sbppo::nn::Arch;
 use sbppo::ppo::{PpoConfig, TrainConfig};
-use sbppo::report::{mean_ci, write_report};
+use sbppo::report::{Options, Written, mean_ci, write_report};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -66,9 +66,17 @@ fn sweep(dir: &Path, workers: usize, stop_after: usize) -> Vec<Outcome> {
     })
 }
 
+fn report(dir: &Path, episodes: usize) -> Written {
+    let options = Options {
+        episodes,
+        ..Options::default()
+    };
+    write_report(dir, &options, &mut |_| {}).unwrap()
+}
+
 /// The summary without its last section, the wall times, which differ between any two sweeps.
 fn summary(dir: &Path) -> String {
-    let text = std::fs::read_to_string(write_report(dir, 2, &mut |_| {}).unwrap()).unwrap();
+    let text = std::fs::read_to_string(report(dir, 2).summary).unwrap();
     text[..text.find("## Wall time").unwrap()].to_string()
 }
 
@@ -162,7 +170,7 @@ fn a_partial_or_damaged_sweep_is_reported_with_its_gaps() {
     let second = d.join(&runs[1].dir);
     std::fs::create_dir_all(&second).unwrap();
     std::fs::write(second.join("checkpoint.bin"), b"not a checkpoint").unwrap();
-    let text = std::fs::read_to_string(write_report(&d, 1, &mut |_| {}).unwrap()).unwrap();
+    let text = std::fs::read_to_string(report(&d, 1).summary).unwrap();
     assert!(text.contains("2 of 8 planned runs finished"), "{text}");
     assert!(text.contains("## Ablations of gcn-shared"), "{text}");
     assert!(text.contains("| routing-both | 1 |"), "{text}");

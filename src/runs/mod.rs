@@ -235,6 +235,37 @@ pub fn run_status(dir: &Path) -> Result<RunStatus> {
     })
 }
 
+/// Why a run cannot start in `dir`, which holds `status`.
+fn occupied(dir: &Path, status: &RunStatus) -> Error {
+    let d = dir.display();
+    Error::Run(match status {
+        RunStatus::Finished { iteration } => format!(
+            "{d} already holds a finished run ({iteration} iterations); choose another \
+             directory, or extend it with --resume {d} --iterations N"
+        ),
+        RunStatus::Stopped { iteration, of } => format!(
+            "{d} holds a run stopped at iteration {iteration} of {of}; continue it with \
+             --resume {d}"
+        ),
+        RunStatus::Empty => format!("{d} holds no run"),
+    })
+}
+
+/// Checks that a fresh run may start in `dir` (which [`train_in`] checks again under the run's
+/// lock): it holds no run, or does not exist.
+pub fn check_fresh(dir: &Path) -> Result<()> {
+    if dir.is_file() {
+        return Err(Error::Run(format!(
+            "{} is a file, not a directory for a run",
+            dir.display()
+        )));
+    }
+    match run_status(dir)? {
+        RunStatus::Empty => Ok(()),
+        status => Err(occupied(dir, &status)),
+    }
+}
+
 /// The columns `curves.svg` draws, as the paper's curves (§4.3).
 const CURVES: [Metric; 4] = [
     Metric::EpisodeReward,
@@ -260,6 +291,7 @@ pub fn write_curves(files: &RunFiles, title: &str) -> Result<()> {
                     Series::new("per iteration", x.clone(), y.clone()),
                     Series::new("10-iteration mean", x.clone(), moving_average(&y, 10)),
                 ],
+                ..Chart::default()
             }
         })
         .collect();
@@ -280,12 +312,7 @@ pub fn train_in(
     observe: impl FnMut(&Trainer, &IterationLog) -> bool,
 ) -> Result<Trainer> {
     if start.is_some() {
-        if dir.exists() && !dir.is_dir() {
-            return Err(Error::Run(format!(
-                "{} is a file, not a directory for a run",
-                dir.display()
-            )));
-        }
+        check_fresh(dir)?;
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     } else if let Some(e) = nothing_to_resume(dir) {
         return Err(e);
@@ -318,18 +345,7 @@ pub fn train_locked(
             metrics::create::<Timing>(&files.timing())?;
             t
         }
-        (Some(_), RunStatus::Finished { iteration }) => {
-            return Err(Error::Run(format!(
-                "{} already holds a finished run ({iteration} iterations); choose another directory or resume it",
-                dir.display()
-            )));
-        }
-        (Some(_), RunStatus::Stopped { iteration, of }) => {
-            return Err(Error::Run(format!(
-                "{} holds a run stopped at iteration {iteration} of {of}; resume it to continue",
-                dir.display()
-            )));
-        }
+        (Some(_), status) => return Err(occupied(dir, &status)),
         (None, RunStatus::Empty) => {
             return Err(Error::Run(format!(
                 "{} holds no run to resume",
