@@ -264,8 +264,8 @@ fn scene_uavs(out: &mut String, view: &MapView, pos: &[[f64; 2]]) {
     out.push_str("</g>\n");
 }
 
-/// Step, coverage, connectivity and links: the recorded values where the trace has them, the
-/// computed ones at step 0.
+/// The title (policy, seed, episode, step) and the caption (coverage, connectivity, links): the
+/// recorded values where the trace has them, the computed ones at step 0.
 fn scene_caption(out: &mut String, trace: &Trace, s: usize, graph: &CommGraph, cov: &Coverage) {
     let m = trace.terminals.len();
     let (coverage, covered, connected, interventions) = match s {
@@ -292,8 +292,7 @@ fn scene_caption(out: &mut String, trace: &Trace, s: usize, graph: &CommGraph, c
         ))
     );
     let mut caption = format!(
-        "step {s} of {} | coverage {coverage:.3} ({covered}/{m}) | {} | {} links",
-        trace.config.episode_length,
+        "coverage {coverage:.3} ({covered}/{m}) | {} | {} links",
         if connected {
             "connected"
         } else {

@@ -8,63 +8,8 @@ use sbppo::render::{self, Chart, Series, grid_svg, moving_average, nice_ticks, s
 use sbppo::trace::{self, Trace};
 use std::path::Path;
 
-/// Checks that every tag is closed in order, that entities are escaped, and returns the
-/// number of elements.
-fn well_formed(svg: &str) -> usize {
-    assert_eq!(svg.matches("<svg").count(), 1, "one <svg>");
-    assert_eq!(svg.matches("</svg>").count(), 1, "one </svg>");
-    assert!(svg.trim_start().starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
-    let mut stack: Vec<&str> = Vec::new();
-    let mut elements = 0;
-    let mut rest = svg;
-    while let Some(open) = rest.find('<') {
-        let text = &rest[..open];
-        assert!(!text.contains('>'), "stray '>' in text {text:?}");
-        check_entities(text);
-        let close = rest[open..].find('>').expect("unterminated tag") + open;
-        let tag = &rest[open + 1..close];
-        assert!(!tag.contains('<'), "'<' inside tag {tag:?}");
-        if let Some(name) = tag.strip_prefix('/') {
-            assert_eq!(stack.pop(), Some(name.trim()), "mismatched </{name}>");
-        } else {
-            elements += 1;
-            let name = tag
-                .split_whitespace()
-                .next()
-                .unwrap_or("")
-                .trim_end_matches('/');
-            assert!(
-                !name.is_empty() && name.chars().all(|c| c.is_ascii_alphanumeric()),
-                "{tag:?}"
-            );
-            // Attribute values are quoted: an even number of quotes.
-            assert_eq!(
-                tag.matches('"').count() % 2,
-                0,
-                "unbalanced quotes in {tag:?}"
-            );
-            check_entities(tag);
-            if !tag.ends_with('/') {
-                stack.push(name);
-            }
-        }
-        rest = &rest[close + 1..];
-    }
-    assert!(stack.is_empty(), "unclosed tags {stack:?}");
-    elements
-}
-
-fn check_entities(s: &str) {
-    for (k, _) in s.match_indices('&') {
-        let tail = &s[k..];
-        assert!(
-            ["&amp;", "&lt;", "&gt;", "&quot;", "&apos;"]
-                .iter()
-                .any(|e| tail.starts_with(e)),
-            "unescaped & in {s:?}"
-        );
-    }
-}
+mod common;
+use common::svg::well_formed;
 
 fn random_trace(cfg: &EnvConfig) -> Trace {
     trace::record_episode(cfg, 21, 0, &mut Random::new(21), "random <&> \"x\"").unwrap()
@@ -86,9 +31,10 @@ fn scene_has_one_mark_per_terminal_and_uav() {
         assert!(svg.contains("class=\"caption\""));
         let s = step.unwrap_or(100);
         assert!(
-            svg.contains(&format!(">step {s} of 100 |")),
-            "caption of step {s}"
+            svg.contains(&format!("| episode 0 | step {s} of 100</text>")),
+            "title of step {s}"
         );
+        assert!(svg.contains("class=\"caption\""));
         if s > 0 {
             // Filled terminals are the recorded covered count; paths have s + 1 points.
             let st = &t.steps[s - 1];
@@ -106,9 +52,9 @@ fn scene_has_one_mark_per_terminal_and_uav() {
                 .unwrap();
             assert_eq!(points.split(' ').count(), s + 1);
             assert!(svg.contains(if st.connected {
-                "| connected |"
+                ") | connected |"
             } else {
-                "| not connected |"
+                ") | not connected |"
             }));
         }
         // Links: one per pair of UAVs within comm range.

@@ -40,9 +40,10 @@ impl Given {
 /// The largest config file read.
 const MAX_CONFIG_BYTES: u64 = 1 << 20;
 
-/// The settings of a JSON config file: its values in document order, as keys of
-/// [`config::keys`]. An enum is a variant name (`"shield"`) or an object naming the variant
-/// with its parameters (`{"shield": {"undo_penalty": 1.0}}`), as `config.json` writes it.
+/// The settings of a JSON config file, as keys of [`config::keys`]. An enum is a variant name
+/// (`"shield"`) or an object naming the variant with its parameters (`{"shield":
+/// {"undo_penalty": 1.0}}`), as `config.json` writes it, so that a variant is always set before
+/// its parameters (the order of other keys does not matter: each sets its own field).
 pub fn from_file(path: &Path) -> Result<Vec<Given>> {
     let bytes = sbppo::fsutil::read_bounded(path, MAX_CONFIG_BYTES)?;
     let value: serde_json::Value = serde_json::from_slice(&bytes)
@@ -191,7 +192,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_config_file_is_read_as_settings_in_document_order() {
+    fn a_config_file_is_read_as_settings() {
         let cfg = TrainConfig::default();
         let dir = std::env::temp_dir().join(format!("sbppo-cli-settings-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();

@@ -10,6 +10,7 @@
 #![allow(dead_code, clippy::field_reassign_with_default)]
 
 pub mod fd;
+pub mod svg;
 
 use rand::RngExt;
 use sbppo::rng::{Stream, stream};
