@@ -1,5 +1,5 @@
 //! Evaluates the `heuristic` baseline beside `hover` and `random` at paper size, and sweeps its
-//! weights (SPEC 5 says to tune and publish them).
+//! weights (docs/scenario.md §5 publishes them).
 //!
 //! ```text
 //! CARGO_TARGET_DIR=/work/target-heur cargo run --release --example heuristic_tune

@@ -13,7 +13,7 @@ pub enum Error {
         /// What is wrong with it.
         reason: String,
     },
-    /// The connected initial placement of SPEC 1.1 failed within its redraw bound.
+    /// The connected initial placement of docs/scenario.md §1.1 failed within its redraw bound.
     Placement(String),
     /// An environment call out of order (e.g. `step` after the episode ended).
     Episode(String),

@@ -1,5 +1,6 @@
-//! Policies behind one trait (SPEC 5): the baselines `random`, `hover` and `heuristic`; the
-//! learned policy implements the same trait. [`evaluate`] runs any of them on seeded episodes.
+//! Policies behind one trait (docs/scenario.md §5): the baselines `random`, `hover` and
+//! `heuristic`; the learned policy implements the same trait. [`evaluate`] runs any of them on
+//! seeded episodes.
 
 mod heuristic;
 
@@ -41,7 +42,7 @@ impl Policy for Random {
     }
 }
 
-/// Always action 0: with the paper's reward a strong local optimum (SPEC 1.3).
+/// Always action 0: with the paper's reward a strong local optimum (docs/scenario.md §1.4).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Hover;
 

@@ -13,8 +13,26 @@
 //! - `ablations-<metric>.svg` when the sweep has ablations: gcn-shared of each variant;
 //! - `scene-before-training.svg` / `scene-after-training.svg` (Figs 10-11).
 //!
-//! A figure without data is not written. [`Options::marl_eval`] also writes the results in
-//! marl-eval's JSON layout (see [`write_marl_eval`]).
+//! A figure without data is not written.
+//!
+//! # The marl-eval export
+//!
+//! [`Options::marl_eval`] also writes the results in marl-eval's raw-data JSON layout
+//! (`environment -> task -> algorithm -> run -> step_k ... absolute_metrics`), which
+//! marl-eval's `data_process_pipeline` and `create_matrices_for_rliable` read:
+//!
+//! - environment `sbppo`, task `base`: every architecture and baseline of the base setting;
+//! - with ablations, environment `sbppo-ablations`: one task per variant (`base` included),
+//!   each with `gcn-shared` and the baselines (marl-eval needs the same algorithms in every
+//!   task of an environment).
+//!
+//! A run is a seed (`seed_<s>`), with the same seeds for every algorithm of a task (those
+//! every learned algorithm finished). `step_k` is the training curve every 10 iterations:
+//! `step_count` counts environment steps (iterations x scenarios x episode length; a step
+//! moves every UAV) and each metric is a one-element list, the mean of those 10 iterations.
+//! The last member, `absolute_metrics`, is the held-out evaluation of the final policy, one
+//! value per episode. Baselines do not learn: their steps hold their held-out evaluation mean.
+//! Metrics: `episode_return` (the reward), `coverage`, `energy`, `connectivity`.
 
 use crate::checkpoint;
 use crate::env::{Connectivity, EnvConfig, EpisodeMetrics};
@@ -1058,22 +1076,7 @@ fn marl_task(v: &Variant, names: &[&str]) -> Option<Ordered<Ordered<MarlRun>>> {
     Some(Ordered(algorithms))
 }
 
-/// Writes the sweep's results in marl-eval's raw-data JSON layout (`environment -> task ->
-/// algorithm -> run -> step_k ... absolute_metrics`), which marl-eval's `data_process_pipeline`
-/// and `create_matrices_for_rliable` read:
-///
-/// - environment `sbppo`, task `base`: every architecture and baseline of the base setting;
-/// - with ablations, environment `sbppo-ablations`: one task per variant (`base` included),
-///   each with `gcn-shared` and the baselines (marl-eval needs the same algorithms in every
-///   task of an environment).
-///
-/// A run is a seed (`seed_<s>`), with the same seeds for every algorithm of a task (those
-/// every learned algorithm finished). `step_k` is the training curve every 10 iterations:
-/// `step_count` counts environment steps (iterations x scenarios x episode length; a step moves
-/// every UAV) and each metric is a one-element list, the mean of those 10 iterations. The
-/// last member, `absolute_metrics`, is the held-out evaluation of the final policy, one value
-/// per episode. Baselines do not learn: their steps hold their held-out evaluation mean.
-/// Metrics: `episode_return` (the reward), `coverage`, `energy`, `connectivity`.
+/// Writes the sweep's results in marl-eval's layout (see the module docs).
 fn write_marl_eval(variants: &[Variant], path: &Path) -> Result<()> {
     let mut envs = Vec::new();
     if let Some(base) = variants.iter().find(|v| v.name == "base") {

@@ -1,6 +1,6 @@
-//! Random streams (SPEC 4): every stream is an independent ChaCha8 stream of the one master seed,
-//! told apart by its stream number, so that no stream's draws depend on how many draws another
-//! stream made. Nothing is ever seeded from time or thread scheduling.
+//! Random streams (docs/scenario.md §4): every stream is an independent ChaCha8 stream of the one
+//! master seed, told apart by its stream number, so that no stream's draws depend on how many draws
+//! another stream made. Nothing is ever seeded from time or thread scheduling.
 
 use rand::{Rng, RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 /// The purpose of a random stream; its discriminant is the ChaCha stream number.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Stream {
-    /// Network initialisation (SPEC 2).
+    /// Network initialisation (docs/scenario.md §2.1).
     Init,
     /// Action sampling of every policy that samples.
     Actions,

@@ -1,4 +1,4 @@
-//! The scenario against SPEC section 1: placement, dynamics, reward, connectivity modes,
+//! The scenario against docs/scenario.md §1: placement, dynamics, reward, connectivity modes,
 //! observations, adjacency, determinism and input validation.
 
 use sbppo::Error;

@@ -1,4 +1,4 @@
-//! The `heuristic` baseline (SPEC 5) against `hover` and `random` at paper size, its
+//! The `heuristic` baseline (docs/scenario.md §5) against `hover` and `random` at paper size, its
 //! determinism, and its action for a UAV that feels no force. Run in release:
 //! `cargo test --release --test heuristic`.
 

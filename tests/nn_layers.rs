@@ -219,11 +219,11 @@ fn relu_fd_away_from_kinks() {
 
 #[test]
 fn mlp_two_layer_fd() {
-    // The SPEC encoder Linear(95,128)-tanh-Linear(128,128)-tanh, and a relu stack
-    // Linear(95,8)-relu-Linear(8,4): 200 coordinates per tensor and 300 input coordinates.
-    // h = 1e-4 (five-point), floor 1e-8, tolerance 1e-6. For the relu stack the parameter seed
-    // is searched (deterministically) until every pre-activation is at least 2e-3 away from the
-    // kink; a step of 2h moves a pre-activation by at most about 2e-4 here.
+    // The encoder of docs/scenario.md §2.1, Linear(95,128)-tanh-Linear(128,128)-tanh, and a relu
+    // stack Linear(95,8)-relu-Linear(8,4): 200 coordinates per tensor and 300 input coordinates. h
+    // = 1e-4 (five-point), floor 1e-8, tolerance 1e-6. For the relu stack the parameter seed is
+    // searched (deterministically) until every pre-activation is at least 2e-3 away from the kink;
+    // a step of 2h moves a pre-activation by at most about 2e-4 here.
     let (n, d) = common::env_dims();
     let (obs, _) = common::env_batch(14, 2);
     let b = 2 * n;

@@ -1,4 +1,4 @@
-//! Gradient buffers: norms, clipping and the routing table of SPEC 3.
+//! Gradient buffers: norms, clipping and the routing table of docs/scenario.md §3.
 
 use sbppo::nn::{
     Arch, Grads, Model, ModelConfig, Owner, ParamLayout, TensorInit, clip_grad_norm, grad_norm,

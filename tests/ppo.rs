@@ -1,5 +1,5 @@
-//! Shared Backbone PPO against SPEC sections 2.1, 3 and 4: routing, determinism, exact resume,
-//! and learning. Small configurations test the logic; run in release mode.
+//! Shared Backbone PPO against docs/scenario.md §2.2, §2.3, §3 and §4: routing, determinism, exact
+//! resume, and learning. Small configurations test the logic; run in release mode.
 
 mod common;
 
@@ -365,10 +365,10 @@ fn invalid_training_configs_name_the_field() {
     assert_eq!(field(|c| c.env.n_uavs = 0), "env.n_uavs");
 }
 
-/// Learning (about 20 s in release): the paper's method, briefly trained with the paper's
-/// defaults, beats the random policy on episode reward by at least 100 (random scores about
-/// 320 per episode, SPEC 1.3) on held-out evaluation seeds, and its entropy falls by at least
-/// 0.3 nats from the uniform policy's 2.83, for two training seeds.
+/// Learning (about 20 s in release): the paper's method, briefly trained with the paper's defaults,
+/// beats the random policy on episode reward by at least 100 (random scores about 320 per episode,
+/// docs/scenario.md §1.4) on held-out evaluation seeds, and its entropy falls by at least 0.3 nats
+/// from the uniform policy's 2.83, for two training seeds.
 #[test]
 fn gcn_shared_learns_to_beat_random_and_its_entropy_falls() {
     for seed in [11u64, 12] {

@@ -81,9 +81,9 @@ pub fn env_agent_steps_per_second(cfg: &EnvConfig, seconds: f64) -> Result<f64> 
 }
 
 /// Agent-steps per second of `cfg` when every episode starts from a deployed swarm: UAVs on a
-/// square lattice of spacing 24 (each linked to its 4 lattice neighbours, about the paper's
-/// degree) in the middle of the map, instead of SPEC 1.1's placement, which packs a large swarm
-/// into a blob where every UAV has hundreds of neighbours. It isolates how the per-agent cost
+/// square lattice of spacing 24 (each linked to its 4 lattice neighbours, about the paper's degree)
+/// in the middle of the map, instead of docs/scenario.md §1.1's placement, which packs a large
+/// swarm into a blob where every UAV has hundreds of neighbours. It isolates how the per-agent cost
 /// scales with the swarm size at a fixed neighbourhood size.
 pub fn env_lattice_agent_steps_per_second(cfg: &EnvConfig, seconds: f64) -> Result<f64> {
     let n = cfg.n_uavs;
@@ -117,7 +117,8 @@ pub fn env_lattice_agent_steps_per_second(cfg: &EnvConfig, seconds: f64) -> Resu
     })
 }
 
-/// Mean number of linked UAVs per UAV at the start of an episode of `cfg` (SPEC 1.1 placement).
+/// Mean number of linked UAVs per UAV at the start of an episode of `cfg` (docs/scenario.md §1.1
+/// placement).
 pub fn mean_start_degree(cfg: &EnvConfig) -> Result<f64> {
     let mut sc = Scenario::seeded(cfg.clone(), 0)?;
     sc.reset()?;

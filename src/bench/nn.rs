@@ -133,8 +133,8 @@ pub struct BenchData {
 }
 
 /// Observation-like values (an id one-hot, 0/1 bits, values in [-1, 1]) and the adjacency of a
-/// drifting swarm (SPEC 1.1-style connected placement, comm range 30 on a 200 map, random
-/// velocity updates), all from a fixed seed.
+/// drifting swarm (docs/scenario.md §1.1-style connected placement, comm range 30 on a 200 map,
+/// random velocity updates), all from a fixed seed.
 pub fn bench_data(arch: Arch, steps: usize, n: usize, obs_dim: usize) -> BenchData {
     let model = Model::new(ModelConfig {
         arch,

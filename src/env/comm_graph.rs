@@ -1,6 +1,6 @@
 //! The communication graph (paper §3.2.1, §4.2): UAVs i and j are linked iff their distance is at
-//! most the comm range. Its connected components drive connectivity preservation (SPEC 1.4) and
-//! the component-average group reward; its adjacency A and D^-1/2 A D^-1/2 feed the graph
+//! most the comm range. Its connected components drive connectivity preservation (docs/scenario.md
+//! §1.5) and the component-average group reward; its adjacency A and D^-1/2 A D^-1/2 feed the graph
 //! aggregator.
 
 use super::config::EnvConfig;

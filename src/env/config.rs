@@ -1,4 +1,4 @@
-//! The scenario's configuration (SPEC section 1): one struct whose `Default` is the paper's
+//! The scenario's configuration (docs/scenario.md §1): one struct whose `Default` is the paper's
 //! setting, with this project's choices marked where the paper is silent.
 
 use crate::error::check::{count, implied, non_negative, positive, unit_interval};
@@ -6,7 +6,7 @@ use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
-/// How terminals are laid out at each reset (SPEC 1).
+/// How terminals are laid out at each reset (docs/scenario.md §1.1).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum TerminalLayout {
@@ -33,7 +33,7 @@ impl Connectivity {
 }
 
 impl TerminalLayout {
-    /// The `clustered` layout with SPEC's defaults.
+    /// The `clustered` layout with the defaults of docs/scenario.md §1.1.
     pub const CLUSTERED: TerminalLayout = TerminalLayout::Clustered {
         clusters: 3,
         sigma: 0.1,
@@ -41,7 +41,7 @@ impl TerminalLayout {
     };
 }
 
-/// The individual reward term (SPEC 1.3).
+/// The individual reward term (docs/scenario.md §1.4).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum IndividualReward {
@@ -51,7 +51,7 @@ pub enum IndividualReward {
     Exclusive,
 }
 
-/// The group reward term (SPEC 1.3).
+/// The group reward term (docs/scenario.md §1.4).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum GroupReward {
@@ -61,7 +61,7 @@ pub enum GroupReward {
     ComponentAverage,
 }
 
-/// Connectivity preservation (SPEC 1.4; the paper names the goal, not the mechanism).
+/// Connectivity preservation (docs/scenario.md §1.5; the paper names the goal, not the mechanism).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Connectivity {
@@ -122,7 +122,7 @@ impl fmt::Display for TerminalLayout {
     }
 }
 
-/// Every field of SPEC section 1. `Default` is the paper's scenario (§4.2) plus our choices.
+/// Every field of docs/scenario.md §1. `Default` is the paper's scenario (§4.2) plus our choices.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EnvConfig {
     /// Side of the square map, origin at a corner (paper: 200).
@@ -311,12 +311,14 @@ impl EnvConfig {
         self.uav_slots.unwrap_or(self.n_uavs - 1)
     }
 
-    /// Length of one agent's observation (SPEC 1.5): n + 20 + 2 + 3 k_t + 3 k_u; 95 by default.
+    /// Length of one agent's observation (docs/scenario.md §1.6): n + 20 + 2 + 3 k_t + 3 k_u; 95 by
+    /// default.
     pub fn obs_dim(&self) -> usize {
         self.n_uavs + 2 * POSITION_BITS + 2 + 3 * self.sensed_terminals + 3 * self.uav_slot_count()
     }
 
-    /// Length of one agent's global state (SPEC 1.5): its own observation, then all agents'.
+    /// Length of one agent's global state (docs/scenario.md §1.6): its own observation, then all
+    /// agents'.
     pub fn global_state_dim(&self) -> usize {
         self.obs_dim() * (self.n_uavs + 1)
     }

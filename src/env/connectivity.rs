@@ -1,6 +1,6 @@
-//! Connectivity preservation (SPEC 1.4; the paper names the goal, §3.1, not the mechanism): the
-//! shield undoes moves until the swarm is connected; the penalty and the shield's undo penalty
-//! are the connectivity term of the reward.
+//! Connectivity preservation (docs/scenario.md §1.5; the paper names the goal, §3.1, not the
+//! mechanism): the shield undoes moves until the swarm is connected; the penalty and the shield's
+//! undo penalty are the connectivity term of the reward.
 
 use super::comm_graph::CommGraph;
 use super::config::Connectivity;

@@ -1,5 +1,5 @@
-//! The UAV dynamics of one step (paper §3.1.2, SPEC 1.1b): the action's acceleration, drag, the
-//! speed limit, the move, and the walls.
+//! The UAV dynamics of one step (paper §3.1.2, docs/scenario.md §1.3): the action's acceleration,
+//! drag, the speed limit, the move, and the walls.
 
 use super::config::EnvConfig;
 use super::state::Swarm;

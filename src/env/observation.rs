@@ -1,5 +1,5 @@
-//! The observation of agent i (paper §3.1.2, SPEC 1.5), fixed length, every value in [-1, 1]:
-//! id one-hot (n), binary position (2 x 10 bits), velocity / v_max (2), the nearest sensed
+//! The observation of agent i (paper §3.1.2, docs/scenario.md §1.6), fixed length, every value in
+//! [-1, 1]: id one-hot (n), binary position (2 x 10 bits), velocity / v_max (2), the nearest sensed
 //! terminals (3 per slot) and the nearest linked UAVs (3 per slot).
 
 use super::comm_graph::CommGraph;

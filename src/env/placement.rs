@@ -1,5 +1,6 @@
-//! Initial placement (SPEC 1.1; paper §3.1, §4.2): terminals by layout, then a connected swarm.
-//! Every loop of redraws is bounded, so a config that cannot be placed is an error, never a hang.
+//! Initial placement (docs/scenario.md §1.1; paper §3.1, §4.2): terminals by layout, then a
+//! connected swarm. Every loop of redraws is bounded, so a config that cannot be placed is an
+//! error, never a hang.
 
 use super::config::{EnvConfig, TerminalLayout};
 use super::dist2;

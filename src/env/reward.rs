@@ -1,5 +1,5 @@
-//! The reward (paper §3.1.3, SPEC 1.3): reward_i = (individual_i + group_i) / energy_i, plus the
-//! connectivity term of SPEC 1.4 after the division.
+//! The reward (paper §3.1.3, docs/scenario.md §1.4): reward_i = (individual_i + group_i) /
+//! energy_i, plus the connectivity term of docs/scenario.md §1.5 after the division.
 
 use super::GROUP_WEIGHT;
 use super::comm_graph::CommGraph;

@@ -1,5 +1,5 @@
-//! One scenario: its state, the step that advances it (SPEC 1.1b: integrate, shield, cover,
-//! reward) and the per-episode metrics (SPEC 1.3).
+//! One scenario: its state, the step that advances it (docs/scenario.md §1.3: integrate, shield,
+//! cover, reward) and the per-episode metrics (docs/scenario.md §1.4).
 
 use super::comm_graph::CommGraph;
 use super::config::{Connectivity, EnvConfig};
@@ -20,13 +20,13 @@ pub struct StepInfo {
     pub coverage: f64,
     /// Whether the communication graph after the step is connected.
     pub connected: bool,
-    /// Moves undone by the shield this step (SPEC 1.4; 0 in other modes).
+    /// Moves undone by the shield this step (docs/scenario.md §1.5; 0 in other modes).
     pub interventions: usize,
     /// The episode reached its time limit with this step (a truncation, not a terminal state).
     pub truncated: bool,
 }
 
-/// Per-episode metrics (SPEC 1.3).
+/// Per-episode metrics (docs/scenario.md §1.4).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct EpisodeMetrics {
     /// Sum over steps of the reward, averaged over agents.
@@ -139,7 +139,7 @@ impl Scenario {
         self.rng = rng;
     }
 
-    /// Starts a new episode: new terminals, a connected swarm at rest (SPEC 1.1).
+    /// Starts a new episode: new terminals, a connected swarm at rest (docs/scenario.md §1.1).
     pub fn reset(&mut self) -> Result<()> {
         self.ready = false;
         placement::place_terminals(&self.cfg, &mut self.rng, &mut self.terminals.pos)?;
@@ -190,8 +190,8 @@ impl Scenario {
         self.ready = true;
     }
 
-    /// Advances one step (SPEC 1.1b) with one action per UAV, writing each UAV's reward:
-    /// integrate the dynamics, preserve connectivity, count coverage, then the rewards.
+    /// Advances one step (docs/scenario.md §1.3) with one action per UAV, writing each UAV's
+    /// reward: integrate the dynamics, preserve connectivity, count coverage, then the rewards.
     pub fn step(&mut self, actions: &[usize], rewards: &mut [f64]) -> Result<StepInfo> {
         self.check_step(actions, rewards)?;
         dynamics::integrate(&self.cfg, actions, &mut self.swarm);
@@ -260,8 +260,8 @@ impl Scenario {
         }
     }
 
-    /// Writes the observations of all UAVs (SPEC 1.5), agent-major: agent i's `obs_dim` values
-    /// at `[i * obs_dim ..]`, every value in [-1, 1].
+    /// Writes the observations of all UAVs (docs/scenario.md §1.6), agent-major: agent i's
+    /// `obs_dim` values at `[i * obs_dim ..]`, every value in [-1, 1].
     pub fn write_observations(&mut self, out: &mut [f32]) {
         self.observer
             .write(&self.cfg, &self.swarm, &self.terminals, &self.graph, out);
@@ -307,7 +307,7 @@ impl Scenario {
         self.t
     }
 
-    /// Metrics of the episode so far (SPEC 1.3); all zero before the first step.
+    /// Metrics of the episode so far (docs/scenario.md §1.4); all zero before the first step.
     pub fn episode_metrics(&self) -> EpisodeMetrics {
         let steps = self.t.max(1) as f64;
         EpisodeMetrics {

@@ -24,7 +24,7 @@ impl Swarm {
         }
     }
 
-    /// Puts UAV `i` back where it was before this step's move, at rest (SPEC 1.4).
+    /// Puts UAV `i` back where it was before this step's move, at rest (docs/scenario.md §1.5).
     pub fn undo(&mut self, i: usize) {
         self.pos[i] = self.prev_pos[i];
         self.vel[i] = [0.0; 2];

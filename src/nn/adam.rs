@@ -1,10 +1,10 @@
-//! Adam with bias correction (SPEC 3), over the flat parameter buffer.
+//! Adam with bias correction (docs/scenario.md §3), over the flat parameter buffer.
 
 use serde::{Deserialize, Serialize};
 
 use super::scalar::Scalar;
 
-/// Adam hyper-parameters (SPEC 3 defaults: lr 5e-4, betas 0.9 / 0.999, eps 1e-5).
+/// Adam hyper-parameters (docs/scenario.md §3 defaults: lr 5e-4, betas 0.9 / 0.999, eps 1e-5).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct AdamConfig {
     /// Learning rate.

@@ -1,4 +1,4 @@
-//! The graph aggregator of SPEC 2 (§3.2.1): `x = Enc(obs)`, then for every time step
+//! The graph aggregator of docs/scenario.md §2 (§3.2.1): `x = Enc(obs)`, then for every time step
 //! `y = D^-1/2 A D^-1/2 x` with that step's adjacency and `h = alpha x + (1 - alpha) y`.
 //!
 //! Per step `t` this is `h_i = sum_j P_ij x_j` with the mixing matrix
@@ -18,8 +18,8 @@ use super::params::{Owner, ParamLayout};
 use super::scalar::Scalar;
 
 /// Writes `P^T` of every step into `out` (`steps * n * n` entries, step `t` at `t n n`, entry
-/// `P_ij` at `t n n + i n + j`). `adj` is laid out the same way (SPEC 1.5: symmetric 0/1, unit
-/// diagonal). A row with zero degree (no self loop) gets zero normalised weights. The
+/// `P_ij` at `t n n + i n + j`). `adj` is laid out the same way (docs/scenario.md §1.6: symmetric
+/// 0/1, unit diagonal). A row with zero degree (no self loop) gets zero normalised weights. The
 /// normalisation is computed in f64, then rounded to `T`.
 ///
 /// ```

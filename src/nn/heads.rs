@@ -8,7 +8,7 @@ use rand::{Rng, RngExt};
 
 use super::scalar::Scalar;
 
-/// Number of actions (SPEC 1.2).
+/// Number of actions (docs/scenario.md §1.2).
 pub const N_ACTIONS: usize = 17;
 
 #[inline]

@@ -1,4 +1,5 @@
-//! Seeded initialisation (SPEC 2): orthogonal weights like PyTorch's `orthogonal_`, zero biases.
+//! Seeded initialisation (docs/scenario.md §2.1): orthogonal weights like PyTorch's `orthogonal_`,
+//! zero biases.
 
 use rand::Rng;
 
@@ -84,8 +85,8 @@ pub fn init_layout<R: Rng + ?Sized>(layout: &ParamLayout, rng: &mut R) -> Vec<f6
 }
 
 impl<T: Scalar> Params<T> {
-    /// Fresh parameters of `layout` from `rng` (SPEC 2): orthogonal weights, zero biases, drawn
-    /// in f64 in layout order ([`init_layout`]), then rounded to `T`.
+    /// Fresh parameters of `layout` from `rng` (docs/scenario.md §2.1): orthogonal weights, zero
+    /// biases, drawn in f64 in layout order ([`init_layout`]), then rounded to `T`.
     pub fn init<R: Rng + ?Sized>(layout: &ParamLayout, rng: &mut R) -> Self {
         Params::from_vec(
             init_layout(layout, rng)

@@ -1,4 +1,5 @@
-//! Hand-written neural networks for Shared Backbone PPO (SPEC 2 and 3), on faer matrices.
+//! Hand-written neural networks for Shared Backbone PPO (docs/scenario.md §2 and §3), on faer
+//! matrices.
 //!
 //! # Scalar type
 //! Everything is generic over [`Scalar`], a small trait on top of faer 0.24's

@@ -1,4 +1,4 @@
-//! The six architectures of SPEC 2.1 on one flat parameter buffer, with the per-thread
+//! The six architectures of docs/scenario.md §2.2 on one flat parameter buffer, with the per-thread
 //! [`Workspace`] kept apart from the weights.
 
 use faer::MatRef;
@@ -14,10 +14,10 @@ use super::params::{Owner, ParamLayout, Params};
 use super::scalar::Scalar;
 use crate::{Error, Result};
 
-/// Hidden width of every layer (SPEC 2).
+/// Hidden width of every layer (docs/scenario.md §2.1).
 pub const HIDDEN: usize = 128;
 
-/// The six architectures of SPEC 2.1 (§3.2.2).
+/// The six architectures of docs/scenario.md §2.2 (§3.2.2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Arch {
@@ -70,7 +70,7 @@ crate::named!(Arch, "arch", "architecture", [
 pub struct ModelConfig {
     /// The architecture (default `gcn-shared`).
     pub arch: Arch,
-    /// Observation length of one agent (95 with the SPEC defaults).
+    /// Observation length of one agent (95 with the defaults of docs/scenario.md).
     pub obs_dim: usize,
     /// Agents per time step (10).
     pub n_agents: usize,
@@ -436,8 +436,9 @@ impl Model {
         self.layout.len()
     }
 
-    /// Fresh parameters from `rng` (SPEC 2): orthogonal weights (gain sqrt 2 hidden, 0.01 actor
-    /// output, 1 critic output), zero biases, drawn in f64 in layout order, then rounded to `T`.
+    /// Fresh parameters from `rng` (docs/scenario.md §2.1): orthogonal weights (gain sqrt 2 hidden,
+    /// 0.01 actor output, 1 critic output), zero biases, drawn in f64 in layout order, then rounded
+    /// to `T`.
     pub fn init_params<T: Scalar, R: Rng + ?Sized>(&self, rng: &mut R) -> Params<T> {
         Params::init(&self.layout, rng)
     }

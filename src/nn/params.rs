@@ -1,5 +1,5 @@
 //! Flat parameter and gradient buffers, the named tensor table that describes them, and the
-//! global-norm clipping over a set of owners (SPEC 3).
+//! global-norm clipping over a set of owners (docs/scenario.md §3).
 
 use std::fmt;
 use std::ops::{Deref, DerefMut};
@@ -30,7 +30,7 @@ impl fmt::Display for Owner {
     }
 }
 
-/// How a tensor is initialised (SPEC 2, "Init").
+/// How a tensor is initialised (docs/scenario.md §2.1).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum TensorInit {
     /// Orthogonal (PyTorch's `orthogonal_`), times `gain`.

@@ -1,9 +1,9 @@
-//! The virtual-force deployment with a connectivity tether (SPEC 5): the classical, non-learning
-//! baseline for connected coverage. It answers "is learning worth it here?".
+//! The virtual-force deployment with a connectivity tether (docs/scenario.md §5): the classical,
+//! non-learning baseline for connected coverage. It answers "is learning worth it here?".
 //!
 //! Every step, each UAV `i` evaluates three forces at its look-ahead position
 //! `q_i = p_i + lookahead * v_i * dt` (with `lookahead` = 0, the tuned default, that is its
-//! position; SPEC 5's 0.8, the coasting position, lowered coverage here, see
+//! position; 0.8, the coasting position, lowered coverage here, see
 //! [`HeuristicParams`]):
 //!
 //! 1. **Attraction** toward the terminals it senses (within the sensing radius of its position
@@ -38,7 +38,7 @@
 use super::Policy;
 use crate::env::{ACTIONS, Scenario, Thrust};
 
-/// Weights of the heuristic. All of them are ours (SPEC 5 says to tune and publish them); the
+/// Weights of the heuristic. All of them are ours (docs/scenario.md §5 publishes them); the
 /// defaults were tuned with `examples/heuristic_tune.rs` at paper size (default `EnvConfig`,
 /// 50 episodes for each of seeds 0-5, uniform and clustered terminals). Lengths are given
 /// relative to the configuration's radii, so that the same weights carry over to scaled maps.
@@ -61,9 +61,10 @@ use crate::env::{ACTIONS, Scenario, Thrust};
 /// That is: attraction `2 sum (t - q)/19` capped at 2, repulsion `5 (1 - d/30)`, spring
 /// `3 (d - 24)/6`. What the tuning found (coverage index, connectivity rate; paper size, seeds
 /// 0-5, 50 episodes each):
-/// - SPEC 5's reference weights (look-ahead 0.8, attraction gain and cap 1, repulsion 10,
-///   spring 10) keep the swarm connected (1.000) but cover only 0.163 (uniform) and 0.166
-///   (clustered): the attraction is too weak to hold a UAV on its terminals against the lattice.
+/// - The weights an independent implementation used (look-ahead 0.8, attraction gain and cap
+///   1, repulsion 10, spring 10) keep the swarm connected (1.000) but cover only 0.163
+///   (uniform) and 0.166 (clustered): the attraction is too weak to hold a UAV on its terminals
+///   against the lattice.
 /// - Stronger attraction (gain and cap 2-4) is the largest gain (about 0.19 / 0.22); very strong
 ///   attraction (gain and cap 8) starts to break links (connectivity 0.985).
 /// - Look-ahead 0.4 or 0.8 costs 0.002-0.01 coverage and raises the energy index by about 0.03
@@ -74,11 +75,11 @@ use crate::env::{ACTIONS, Scenario, Thrust};
 ///   loses links (connectivity 0.995 with seeds at 0.979), gain 3 keeps 0.997 or better.
 /// - `idle_brake` with `force_min` 0.6 lowers the energy index from 0.63 to 0.58 (reward +45)
 ///   for about 0.006 less coverage; off by default, because coverage is the metric that says
-///   whether coverage was achieved (SPEC 1.3).
+///   whether coverage was achieved (docs/scenario.md §1.4).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HeuristicParams {
-    /// Forces are evaluated at `p + lookahead * v * dt` (in steps; 0.0; SPEC 5's coasting
-    /// position is 0.8).
+    /// Forces are evaluated at `p + lookahead * v * dt` (in steps; 0.0; 0.8 would be the
+    /// coasting position).
     pub lookahead: f64,
     /// Weight of the attraction `sum (t - q) / r_s` over unclaimed sensed terminals (2.0).
     pub attract_gain: f64,

@@ -1,9 +1,10 @@
-//! Generalised advantage estimation (SPEC 3) for fixed-length episodes that end by a time limit.
+//! Generalised advantage estimation (docs/scenario.md §3) for fixed-length episodes that end by a
+//! time limit.
 
 /// Writes advantages and returns for `steps` time steps of `width` parallel agents, laid out
 /// time-major (`t * width + k`). `values` holds V(s_t) for every step and `bootstrap` holds
 /// V(s_T) of the state after the last step: the episode ends by its time limit, not in a
-/// terminal state, so the last step is bootstrapped rather than cut (SPEC 3).
+/// terminal state, so the last step is bootstrapped rather than cut (docs/scenario.md §3).
 ///
 /// delta_t = r_t + gamma V(s_{t+1}) - V(s_t); A_t = delta_t + gamma lambda A_{t+1};
 /// return_t = A_t + V(s_t).

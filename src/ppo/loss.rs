@@ -1,6 +1,6 @@
-//! The PPO losses (§3.2.3, SPEC 3) with their gradients w.r.t. the logits and the values: the
-//! clipped surrogate with its entropy bonus (actor branch) and the 0.5 MSE value loss (critic
-//! branch).
+//! The PPO losses (§3.2.3, docs/scenario.md §3) with their gradients w.r.t. the logits and the
+//! values: the clipped surrogate with its entropy bonus (actor branch) and the 0.5 MSE value loss
+//! (critic branch).
 //!
 //! A minibatch may be split across threads; every mean therefore divides by an explicit
 //! `denom` (the full minibatch size), so that the chunks' losses, statistics and gradients
@@ -151,8 +151,8 @@ pub fn policy_loss<T: Scalar>(
     st
 }
 
-/// The critic-branch loss `0.5 * mean((v - target)^2)` (SPEC 3: "0.5 MSE", no value clipping)
-/// over `denom`, with `dvalues = (v - target) / denom` (overwritten). Returns the loss.
+/// The critic-branch loss `0.5 * mean((v - target)^2)` (docs/scenario.md §3: "0.5 MSE", no value
+/// clipping) over `denom`, with `dvalues = (v - target) / denom` (overwritten). Returns the loss.
 pub fn value_loss<T: Scalar>(values: &[T], targets: &[T], denom: usize, dvalues: &mut [T]) -> f64 {
     assert!(denom > 0, "ppo: zero denominator");
     assert!(

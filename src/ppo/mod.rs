@@ -1,4 +1,4 @@
-//! Shared Backbone PPO (paper §3.2.3, Algorithm 1; SPEC sections 3 and 4), in the order data
+//! Shared Backbone PPO (paper §3.2.3, Algorithm 1; docs/scenario.md §3 and §4), in the order data
 //! flows:
 //!
 //! - [`rollout`]: one episode in every parallel scenario into a [`RolloutBuffer`];
@@ -62,7 +62,7 @@ use serde::{Deserialize, Serialize};
 /// The largest rollout buffer a configuration may imply (4 GiB; the paper's needs 5 MB).
 const MAX_ROLLOUT_BYTES: u128 = 4 << 30;
 
-/// PPO hyper-parameters (SPEC 3).
+/// PPO hyper-parameters (docs/scenario.md §3).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PpoConfig {
     /// Iterations; one is a full episode in each parallel scenario, then an update (2000).
@@ -117,17 +117,18 @@ impl Default for PpoConfig {
 /// The whole experiment of one training run in one place: the scenario, the network and PPO.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
-    /// The master seed of every random stream (SPEC 4).
+    /// The master seed of every random stream (docs/scenario.md §4).
     pub seed: u64,
-    /// The scenario (SPEC 1).
+    /// The scenario (docs/scenario.md §1).
     pub env: EnvConfig,
-    /// The architecture (SPEC 2.1; the paper's method `gcn-shared` by default).
+    /// The architecture (docs/scenario.md §2.2; the paper's method `gcn-shared` by default).
     pub arch: Arch,
-    /// Which branch's gradient updates the shared backbone (SPEC 2.1; `critic`, the paper's).
+    /// Which branch's gradient updates the shared backbone (docs/scenario.md §2.3; `critic`, the
+    /// paper's).
     pub routing: Routing,
     /// The aggregator's self weight alpha (0.5, §3.2.1).
     pub alpha: f64,
-    /// PPO (SPEC 3).
+    /// PPO (docs/scenario.md §3).
     pub ppo: PpoConfig,
 }
 

@@ -102,7 +102,7 @@ pub fn collect(
         env.step(&buf.actions[at..at + width], step)?;
         buf.rewards[at..at + width].copy_from_slice(&step.rewards);
     }
-    // The episode ends by its time limit: bootstrap the last state with V (SPEC 3).
+    // The episode ends by its time limit: bootstrap the last state with V (docs/scenario.md §3).
     let out = model.forward(params, ws, &step.obs, &step.adj, s);
     for (v, &o) in buf.bootstrap.iter_mut().zip(out.values) {
         *v = denormalize(o);

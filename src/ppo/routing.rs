@@ -1,13 +1,14 @@
-//! Gradient routing of the shared backbone (§3.2.3; SPEC 2.1 and the "gradients" row of
-//! SPEC 3): each loss branch's gradient is clipped to its global norm over the parameters it
-//! updates, and the routing decides which branch (or both) updates the shared backbone.
+//! Gradient routing of the shared backbone (§3.2.3; docs/scenario.md §2.3 and the "gradient
+//! clipping" row of docs/scenario.md §3): each loss branch's gradient is clipped to its global norm
+//! over the parameters it updates, and the routing decides which branch (or both) updates the
+//! shared backbone.
 
 use serde::{Deserialize, Serialize};
 
 use crate::nn::{Owner, ParamLayout, Scalar, SharedReach, clip_grad_norm};
 
-/// Which loss updates the shared backbone (SPEC 2.1): `critic` (default, the paper's §3.2.2),
-/// `both` (sum of the two clipped branch gradients) or `actor`.
+/// Which loss updates the shared backbone (docs/scenario.md §2.3): `critic` (default, the paper's
+/// §3.2.2), `both` (sum of the two clipped branch gradients) or `actor`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Routing {
@@ -53,9 +54,9 @@ crate::named!(Routing, "routing", "gradient routing", [
     Actor => "actor",
 ]);
 
-/// Writes into `out` the one gradient the optimiser applies (SPEC 3): actor-owned tensors take
-/// `actor`, critic-owned take `critic`, shared take `critic` (`Routing::Critic`), `actor`
-/// (`Routing::Actor`) or `actor + critic` (`Routing::Both`). No clipping; see
+/// Writes into `out` the one gradient the optimiser applies (docs/scenario.md §3): actor-owned
+/// tensors take `actor`, critic-owned take `critic`, shared take `critic` (`Routing::Critic`),
+/// `actor` (`Routing::Actor`) or `actor + critic` (`Routing::Both`). No clipping; see
 /// [`clip_and_combine`].
 pub fn combine<T: Scalar>(
     layout: &ParamLayout,
@@ -100,10 +101,10 @@ pub struct GradNorms {
     pub critic: f64,
 }
 
-/// SPEC 3 in one call: clips the actor buffer to `max_norm` (0.5 in SPEC 3) over the parameters
-/// it updates under `routing` ([`Routing::actor_owners`]), the critic buffer likewise
-/// ([`Routing::critic_owners`]), both in place, then [`combine`]s them into `out`. Returns both
-/// pre-clip norms.
+/// docs/scenario.md §3's gradient clipping in one call: clips the actor buffer to `max_norm` (0.5
+/// by default) over the parameters it updates under `routing` ([`Routing::actor_owners`]), the
+/// critic buffer likewise ([`Routing::critic_owners`]), both in place, then [`combine`]s them into
+/// `out`. Returns both pre-clip norms.
 pub fn clip_and_combine<T: Scalar>(
     layout: &ParamLayout,
     routing: Routing,

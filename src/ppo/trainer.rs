@@ -13,8 +13,9 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
-/// Everything that determines the rest of a run (SPEC 4): resuming from it continues the run
-/// bit for bit. Wall times are deliberately absent, so that checkpoint bytes are reproducible.
+/// Everything that determines the rest of a run (docs/scenario.md §4): resuming from it continues
+/// the run bit for bit. Wall times are deliberately absent, so that checkpoint bytes are
+/// reproducible.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Checkpoint {
     /// The run's configuration.
@@ -86,15 +87,15 @@ impl Checkpoint {
     }
 }
 
-/// What one iteration reports (the columns of `metrics.csv`, SPEC 3, plus wall times).
+/// What one iteration reports (the columns of `metrics.csv`, docs/scenario.md §3, plus wall times).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct IterationLog {
     /// Iterations completed, from 1.
     pub iteration: u64,
     /// Agent steps collected so far.
     pub agent_steps: u64,
-    /// Mean over the parallel scenarios of the episode metrics (SPEC 1.3); `interventions`
-    /// is their total.
+    /// Mean over the parallel scenarios of the episode metrics (docs/scenario.md §1.4);
+    /// `interventions` is their total.
     pub episode: EpisodeMetrics,
     /// Mean clipped-surrogate loss over all minibatch updates.
     pub policy_loss: f64,
@@ -143,9 +144,9 @@ impl std::fmt::Debug for Trainer {
 }
 
 impl Trainer {
-    /// A fresh run: parameters from stream `Init` of the seed (SPEC 2), zero Adam moments, and
-    /// every other stream at its start. It is built as the checkpoint of iteration 0, so that a
-    /// fresh run and a resumed one are assembled by the same code.
+    /// A fresh run: parameters from stream `Init` of the seed (docs/scenario.md §2.1), zero Adam
+    /// moments, and every other stream at its start. It is built as the checkpoint of iteration 0,
+    /// so that a fresh run and a resumed one are assembled by the same code.
     pub fn new(cfg: TrainConfig) -> Result<Self> {
         cfg.validate()?;
         let model = model_for(&cfg)?;

@@ -1,6 +1,6 @@
-//! The PPO update (Algorithm 1, "update"; SPEC 3), in the order CleanRL's `ppo.py` reads: for
-//! every epoch, shuffle the rollout's time steps; for every minibatch of whole time steps,
-//! normalise its advantages, run the network forward, take the clipped-surrogate and value
+//! The PPO update (Algorithm 1, "update"; docs/scenario.md §3), in the order CleanRL's `ppo.py`
+//! reads: for every epoch, shuffle the rollout's time steps; for every minibatch of whole time
+//! steps, normalise its advantages, run the network forward, take the clipped-surrogate and value
 //! losses, back-propagate each into its own branch buffer, clip each branch, route the shared
 //! backbone's gradient, and step Adam.
 //!
@@ -72,8 +72,8 @@ impl Minibatch {
     }
 }
 
-/// Per-minibatch advantage normalisation (SPEC 3): `(A - mean) / (std + 1e-8)` with the
-/// unbiased standard deviation, computed in f64 in sample order, then rounded to f32.
+/// Per-minibatch advantage normalisation (docs/scenario.md §3): `(A - mean) / (std + 1e-8)` with
+/// the unbiased standard deviation, computed in f64 in sample order, then rounded to f32.
 pub fn normalize_advantages(raw: &[f64], out: &mut Vec<f32>) {
     let k = raw.len();
     let mean = raw.iter().sum::<f64>() / k as f64;
@@ -289,11 +289,11 @@ fn chunk_gradients(
     (stats, value_loss)
 }
 
-/// The optimiser step of SPEC 3 from the two branch buffers of a minibatch: each is clipped
-/// to `max_norm` over the parameters it updates under `routing`, the routing picks which
-/// buffer (or the sum) updates the shared parameters, and Adam applies the result. The actor
-/// buffer never reaches the shared parameters under `Routing::Critic`. A non-finite gradient
-/// (seen as a non-finite norm) is an error naming its first tensor, and nothing is applied.
+/// The optimiser step of docs/scenario.md §3 from the two branch buffers of a minibatch: each is
+/// clipped to `max_norm` over the parameters it updates under `routing`, the routing picks which
+/// buffer (or the sum) updates the shared parameters, and Adam applies the result. The actor buffer
+/// never reaches the shared parameters under `Routing::Critic`. A non-finite gradient (seen as a
+/// non-finite norm) is an error naming its first tensor, and nothing is applied.
 #[allow(clippy::too_many_arguments)]
 pub fn apply_update(
     model: &Model,

@@ -1,5 +1,5 @@
-//! Value normalisation (SPEC 3; MAPPO's `ValueNorm`, ours: the paper is silent). The critic
-//! learns returns standardised by a running mean and variance; its outputs are mapped back
+//! Value normalisation (docs/scenario.md §3; MAPPO's `ValueNorm`, ours: the paper is silent). The
+//! critic learns returns standardised by a running mean and variance; its outputs are mapped back
 //! before they enter GAE.
 
 use serde::{Deserialize, Serialize};

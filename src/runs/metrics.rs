@@ -10,7 +10,7 @@ use crate::ppo::IterationLog;
 use std::fmt;
 use std::path::Path;
 
-/// The columns of `metrics.csv` (SPEC 3's logged quantities), in file order.
+/// The columns of `metrics.csv` (docs/scenario.md §3's logged quantities), in file order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Metric {
     /// Iterations completed, from 1.

@@ -2,13 +2,12 @@
 //! opens, read back bit-exactly and replayed against the simulator.
 //!
 //! A [`Recorder`] watches an episode (e.g. through the `on_start` / `on_step` hooks of
-//! [`crate::policy::evaluate`], or simply with [`record_episode`]) and yields a [`Trace`]:
-//! the full [`EnvConfig`], metadata ([`TraceMeta`]), the terminals, the initial UAV state and,
-//! per step, every action and every recorded value. [`Trace::write_csv`] writes it,
-//! [`Trace::read_csv`] reads it back (every problem is one [`Error::Trace`] line naming it), and
-//! [`Trace::replay`] re-simulates the episode from the recorded initial state and actions
-//! (SPEC 4: the environment is plain scalar IEEE arithmetic) and compares every recorded value
-//! bit for bit.
+//! [`crate::policy::evaluate`], or simply with [`record_episode`]) and yields a [`Trace`]: the full
+//! [`EnvConfig`], metadata ([`TraceMeta`]), the terminals, the initial UAV state and, per step,
+//! every action and every recorded value. [`Trace::write_csv`] writes it, [`Trace::read_csv`] reads
+//! it back (every problem is one [`Error::Trace`] line naming it), and [`Trace::replay`]
+//! re-simulates the episode from the recorded initial state and actions (docs/scenario.md §4: the
+//! environment is plain scalar IEEE arithmetic) and compares every recorded value bit for bit.
 //!
 //! An output format: it depends on `env` (and `policy`, to record), never the reverse. The
 //! header lines are derived from [`TraceMeta`] and [`EnvConfig`] by serde (`header.rs`), so a
@@ -54,15 +53,15 @@
 //! | `kind` | `terminal`, `uav` or `step` |
 //! | `step` | 0 for terminals and the initial UAV state; t = 1..episode_length for the state after the t-th action |
 //! | `id` | terminal index (terminal rows) or UAV id (uav rows); empty in step rows |
-//! | `action` | uav rows of step t >= 1: the action (0..17, SPEC 1.2) the UAV took at step t |
+//! | `action` | uav rows of step t >= 1: the action (0..17, docs/scenario.md §1.2) the UAV took at step t |
 //! | `x`, `y` | terminal position, or UAV position after step t (initial position at step 0) |
 //! | `vx`, `vy` | UAV velocity after step t (at rest at step 0) |
 //! | `reward` | uav rows, t >= 1: the UAV's reward of step t |
-//! | `energy` | uav rows, t >= 1: energy_i of step t (SPEC 1.3) |
+//! | `energy` | uav rows, t >= 1: energy_i of step t (docs/scenario.md §1.4) |
 //! | `coverage` | step rows: distinct covered terminals / terminals after step t |
 //! | `covered` | step rows: distinct covered terminals |
 //! | `connected` | step rows: 1 if the communication graph is connected after step t, else 0 |
-//! | `interventions` | step rows: moves undone by the shield at step t (SPEC 1.4) |
+//! | `interventions` | step rows: moves undone by the shield at step t (docs/scenario.md §1.5) |
 //!
 //! The writer emits the terminal rows, the step-0 uav rows, then for each step its `step` row
 //! followed by its uav rows in id order; the reader accepts the rows in any order, but every row
@@ -164,7 +163,7 @@ pub struct TraceStep {
     pub velocities: Vec<[f64; 2]>,
     /// Each UAV's reward.
     pub rewards: Vec<f64>,
-    /// Each UAV's energy_i (SPEC 1.3).
+    /// Each UAV's energy_i (docs/scenario.md §1.4).
     pub energy: Vec<f64>,
     /// Distinct covered terminals / terminals.
     pub coverage: f64,
