@@ -2,9 +2,8 @@
 //! weights (docs/scenario.md §5 publishes them).
 //!
 //! ```text
-//! CARGO_TARGET_DIR=/work/target-heur cargo run --release --example heuristic_tune
-//! CARGO_TARGET_DIR=/work/target-heur cargo run --release --example heuristic_tune -- \
-//!     --episodes 20 attract_cap=0.5,1,2 force_min=0.1,0.25
+//! cargo run --release --example heuristic_tune
+//! cargo run --release --example heuristic_tune -- --episodes 20 attract_cap=0.5,1,2 force_min=0.1,0.25
 //! ```
 //!
 //! Without `key=values` arguments it prints the comparison table: reward, coverage, energy and

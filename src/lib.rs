@@ -6,7 +6,7 @@
 //!
 //! | layer | modules | what |
 //! |---|---|---|
-//! | front end | `main.rs` (the `sbppo` binary) | the command line |
+//! | front end | `main.rs` and `cli/` (the `sbppo` binary, behind the `cli` feature) | the command line |
 //! | studies | [`experiment`], [`report`], [`bench`](mod@bench) | the paper's sweep over seeds, shards and ablations; its summary and figures; throughput |
 //! | runs | [`runs`] | a run directory: `metrics.csv`, `timing.csv`, checkpoints, curves, exact resume |
 //! | training | [`ppo`] | rollout buffer -> GAE -> clipped surrogate and value losses -> two gradient branches -> routing -> Adam (§3.2.3, Algorithm 1) |

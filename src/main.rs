@@ -372,16 +372,21 @@ struct BenchArgs {
     threads: u64,
 }
 
+/// A metric's name and its value in an episode.
+type Field = (&'static str, fn(&EpisodeMetrics) -> f64);
+
+/// The metrics `eval` and `rollout` print.
+const EPISODE_METRICS: [Field; 4] = [
+    ("reward", |m| m.reward),
+    ("coverage", |m| m.coverage),
+    ("energy", |m| m.energy),
+    ("connectivity", |m| m.connectivity),
+];
+
 /// Mean and sample standard deviation over episodes of each metric, as `prefix.name: mean` and
 /// `prefix.name.sd: sd` lines.
 fn print_metrics(prefix: &str, all: &[EpisodeMetrics]) {
-    let fields: [(&str, fn(&EpisodeMetrics) -> f64, usize); 4] = [
-        ("reward", |m| m.reward, 4),
-        ("coverage", |m| m.coverage, 4),
-        ("energy", |m| m.energy, 4),
-        ("connectivity", |m| m.connectivity, 4),
-    ];
-    for (name, of, digits) in fields {
+    for (name, of) in EPISODE_METRICS {
         let xs: Vec<f64> = all.iter().map(of).collect();
         let k = xs.len() as f64;
         let mean = xs.iter().sum::<f64>() / k;
@@ -390,8 +395,8 @@ fn print_metrics(prefix: &str, all: &[EpisodeMetrics]) {
         } else {
             0.0
         };
-        println!("{prefix}{name}: {mean:.digits$}");
-        println!("{prefix}{name}.sd: {sd:.digits$}");
+        println!("{prefix}{name}: {mean:.4}");
+        println!("{prefix}{name}.sd: {sd:.4}");
     }
 }
 
@@ -512,9 +517,8 @@ fn train_start(args: &TrainArgs) -> Result<Option<Start>> {
     };
     let dir = runs::run_dir(resume)?;
     let ck = runs::load_run(&dir)?;
-    settings::check_resumed(&ck.config, &line)?;
+    let wanted = settings::resumed_iterations(&ck.config, &line)? as u64;
     let planned = ck.config.ppo.iterations as u64;
-    let wanted = args.iterations.unwrap_or(planned);
     if wanted < ck.iteration {
         return Err(Error::Usage(format!(
             "--iterations {wanted} is below the {} iterations the run has done",
@@ -570,10 +574,11 @@ fn train(args: TrainArgs) -> Result<()> {
         format!("resumed {} at iteration {from} of {total}", dir.display())
     });
     progress::catch_interrupts();
+    let resumed_to = start.is_none().then_some(cfg.ppo.iterations);
     let t = runs::train_in(
         &dir,
         start,
-        args.iterations.map(|k| k as usize),
+        resumed_to,
         args.checkpoint_every as usize,
         args.threads as usize,
         |_, log| {

@@ -407,6 +407,11 @@ pub fn write_report(
     options: &Options,
     progress: &mut dyn FnMut(&str),
 ) -> Result<Written> {
+    if options.episodes == 0 {
+        return Err(Error::Usage(
+            "a report evaluates at least one episode per policy and seed".into(),
+        ));
+    }
     let runs = read_plan(dir)?;
     let out = report_dir(dir);
     std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;

@@ -813,6 +813,14 @@ fn a_config_file_or_settings_train_the_bytes_of_the_flags() {
         2,
         "--set ppo.adam.lr=0.1 differs from the resumed run's 0.0005 (ppo.adam.lr)",
     );
+    let out = stdout(&sbppo(&[
+        "train",
+        "--resume",
+        f,
+        "--set",
+        "ppo.iterations=3",
+    ]));
+    assert!(out.contains("iterations: 3"), "{out}");
     // Bad files are one line naming the problem.
     let bad = d.join("bad.json");
     std::fs::write(&bad, "{not json").unwrap();

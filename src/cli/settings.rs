@@ -165,15 +165,19 @@ fn named_by_option(base: &TrainConfig, given: &[&Given], e: Error) -> Error {
     }
 }
 
-/// Checks that the options given with `--resume` leave the run as it is, but for its number of
-/// iterations (which `--iterations` may raise); the error names the first option that differs.
-pub fn check_resumed(run: &TrainConfig, line: &[Given]) -> Result<()> {
+/// The number of iterations the options given with `--resume` ask of the run `run`, after
+/// checking that they leave it as it is otherwise; the error names the first option that
+/// differs.
+pub fn resumed_iterations(run: &TrainConfig, line: &[Given]) -> Result<usize> {
     no_conflicts(line)?;
     let all: Vec<Setting> = line.iter().map(|g| g.setting.clone()).collect();
-    let asked = config::apply(run, &all)?;
+    let asked = config::apply(run, &all).map_err(|e| {
+        let given: Vec<&Given> = line.iter().collect();
+        named_by_option(run, &given, e)
+    })?;
     let differ = config::diff(run, &asked);
     let Some((key, was, _)) = differ.iter().find(|(k, _, _)| k != "ppo.iterations") else {
-        return Ok(());
+        return Ok(asked.ppo.iterations);
     };
     // The option that set the key, or the enum whose variant it changed.
     let g = line

@@ -146,16 +146,13 @@ fn set(current: &mut Vec<(String, String)>, s: &Setting) -> Result<()> {
 fn not_a_key(current: &[(String, String)], key: &str) -> Error {
     if let Some((parent, _)) = key.rsplit_once('.')
         && let Some((_, now)) = current.iter().find(|(k, _)| k == parent)
-        && variant_pairs(parent, now).is_some()
-    {
-        if let Some(v) = variant_names(parent)
+        && let Some(v) = variant_names(parent)
             .iter()
             .find(|v| variant_keys(parent, v).iter().any(|k| k == key))
-        {
-            return Error::Usage(format!(
-                "{key} needs {parent}={v} (it is {now}); set {parent}={v} first"
-            ));
-        }
+    {
+        return Error::Usage(format!(
+            "{key} needs {parent}={v} (it is {now}); set {parent}={v} first"
+        ));
     }
     let all = keys();
     let near = all
