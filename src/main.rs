@@ -516,7 +516,10 @@ fn train_start(args: &TrainArgs) -> Result<Option<Start>> {
         }));
     };
     let dir = runs::run_dir(resume)?;
+    runs::check_free(&dir)?;
     let ck = runs::load_run(&dir)?;
+    // A checkpoint that cannot be trained is refused before anything is printed.
+    ck.model()?;
     let wanted = settings::resumed_iterations(&ck.config, &line)? as u64;
     let planned = ck.config.ppo.iterations as u64;
     if wanted < ck.iteration {
@@ -597,19 +600,18 @@ fn train(args: TrainArgs) -> Result<()> {
     bar.finish();
     let files = RunFiles::new(&dir);
     if !t.finished() {
-        eprintln!(
+        progress::exit_interrupted(&format!(
             "interrupted at iteration {} of {total}: checkpoint written; continue with: sbppo \
              train --resume {}",
             t.iteration(),
             dir.display()
-        );
-        std::process::exit(130);
+        ));
     }
     println!("arch: {}", t.config().arch);
     println!("iterations: {}", t.iteration());
     println!("wall_seconds: {:.1}", bar.elapsed().as_secs_f64());
     let table = Table::<Metric>::read(&files.metrics())?;
-    let last = (table.rows() as u64).min(10) as usize;
+    let last = table.rows().min(10);
     for (name, m) in [
         ("reward", Metric::EpisodeReward),
         ("coverage", Metric::Coverage),
@@ -672,10 +674,8 @@ fn eval(args: EvalArgs) -> Result<()> {
     println!("iteration: {}", ck.iteration);
     println!("scenario: the checkpoint's ({})", scenario_line(cfg));
     println!("actions: sampled from the learned categorical head (action stream of --seed)");
-    println!(
-        "episodes: {episodes} per policy, the same maps for every policy (seed {})",
-        args.seed
-    );
+    println!("episodes: {episodes}");
+    println!("maps: seed {}, the same for every policy", args.seed);
     print_metrics("learned.", &mine);
     for (b, m) in &baselines {
         print_metrics(&format!("{b}."), m);
@@ -840,12 +840,11 @@ fn experiment(args: ExperimentArgs) -> Result<()> {
         )));
     }
     if progress::interrupted() {
-        eprintln!(
+        progress::exit_interrupted(&format!(
             "interrupted: {} of {total} iterations done, checkpoints written; continue with the \
              same command",
             bar.position()
-        );
-        std::process::exit(130);
+        ));
     }
     println!("next: sbppo report {}", args.out.display());
     Ok(())

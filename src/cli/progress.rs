@@ -36,6 +36,13 @@ pub fn interrupted() -> bool {
     INTERRUPTED.load(Ordering::SeqCst)
 }
 
+/// Ends the process after a stop that Ctrl-C asked for: `message` (where the work stands and
+/// how to continue) on stderr, exit status 130 as a shell gives a process ended by SIGINT.
+pub fn exit_interrupted(message: &str) -> ! {
+    eprintln!("{message}");
+    std::process::exit(130)
+}
+
 /// The metrics an update shows.
 #[derive(Debug, Clone, Copy)]
 pub struct Shown {

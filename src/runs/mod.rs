@@ -251,8 +251,17 @@ fn occupied(dir: &Path, status: &RunStatus) -> Error {
     })
 }
 
+/// Fails with [`Error::Busy`] if another process trains in `dir` now (a check before the
+/// fact: [`train_in`] takes the lock for good).
+pub fn check_free(dir: &Path) -> Result<()> {
+    if dir.is_dir() {
+        RunLock::acquire(dir)?;
+    }
+    Ok(())
+}
+
 /// Checks that a fresh run may start in `dir` (which [`train_in`] checks again under the run's
-/// lock): it holds no run, or does not exist.
+/// lock): it does not exist, or holds no run and no process trains there.
 pub fn check_fresh(dir: &Path) -> Result<()> {
     if dir.is_file() {
         return Err(Error::Run(format!(
@@ -260,6 +269,7 @@ pub fn check_fresh(dir: &Path) -> Result<()> {
             dir.display()
         )));
     }
+    check_free(dir)?;
     match run_status(dir)? {
         RunStatus::Empty => Ok(()),
         status => Err(occupied(dir, &status)),
