@@ -7,6 +7,17 @@
 
 mod cli;
 
+/// `println!`, but a closed stdout (`sbppo show DIR | head`) ends the process quietly where
+/// `println!` would panic.
+macro_rules! out {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        if writeln!(std::io::stdout(), $($arg)*).is_err() {
+            std::process::exit(0);
+        }
+    }};
+}
+
 use clap::{Args, Parser, Subcommand};
 use cli::parse::{self, List, named, named_list};
 use cli::progress::{self, Progress, Shown};
@@ -395,8 +406,8 @@ fn print_metrics(prefix: &str, all: &[EpisodeMetrics]) {
         } else {
             0.0
         };
-        println!("{prefix}{name}: {mean:.4}");
-        println!("{prefix}{name}.sd: {sd:.4}");
+        out!("{prefix}{name}: {mean:.4}");
+        out!("{prefix}{name}.sd: {sd:.4}");
     }
 }
 
@@ -470,18 +481,18 @@ fn rollout(args: RolloutArgs) -> Result<()> {
     if let (Some(path), Some(r)) = (&args.trace, recorder.into_inner()) {
         r.finish().write_csv(path)?;
     }
-    println!("policy: {name}");
-    println!("episodes: {episodes}");
+    out!("policy: {name}");
+    out!("episodes: {episodes}");
     print_metrics("", &metrics);
     if let Connectivity::Shield { .. } = cfg.connectivity {
         // The total over all episodes, and the share of moves it is.
         let undone = policy::mean_metrics(&metrics).interventions;
         let moves = (episodes * cfg.episode_length * cfg.n_uavs) as f64;
-        println!("shield_interventions: {undone}");
-        println!("undone_fraction: {:.4}", undone as f64 / moves);
+        out!("shield_interventions: {undone}");
+        out!("undone_fraction: {:.4}", undone as f64 / moves);
     }
     if let Some(path) = &args.trace {
-        println!("trace: {}", path.display());
+        out!("trace: {}", path.display());
     }
     Ok(())
 }
@@ -530,12 +541,12 @@ fn train_start(args: &TrainArgs) -> Result<Option<Start>> {
     }
     if ck.iteration >= planned && wanted == ck.iteration {
         let d = dir.display();
-        println!("run: {d}");
-        println!(
+        out!("run: {d}");
+        out!(
             "status: finished ({} of {planned} iterations)",
             ck.iteration
         );
-        println!(
+        out!(
             "extend: sbppo train --resume {d} --iterations {}",
             2 * ck.iteration
         );
@@ -607,9 +618,9 @@ fn train(args: TrainArgs) -> Result<()> {
             dir.display()
         ));
     }
-    println!("arch: {}", t.config().arch);
-    println!("iterations: {}", t.iteration());
-    println!("wall_seconds: {:.1}", bar.elapsed().as_secs_f64());
+    out!("arch: {}", t.config().arch);
+    out!("iterations: {}", t.iteration());
+    out!("wall_seconds: {:.1}", bar.elapsed().as_secs_f64());
     let table = Table::<Metric>::read(&files.metrics())?;
     let last = table.rows().min(10);
     for (name, m) in [
@@ -620,16 +631,16 @@ fn train(args: TrainArgs) -> Result<()> {
     ] {
         let col = table.column(m);
         let tail = &col[col.len() - last..];
-        println!(
+        out!(
             "last{last}.{name}: {:.4}",
             tail.iter().sum::<f64>() / last.max(1) as f64
         );
     }
-    println!("config: {}", files.config().display());
-    println!("metrics: {}", files.metrics().display());
-    println!("curves: {}", files.curves().display());
-    println!("checkpoint: {}", files.checkpoint().display());
-    println!("next: sbppo eval --checkpoint {}", dir.display());
+    out!("config: {}", files.config().display());
+    out!("metrics: {}", files.metrics().display());
+    out!("curves: {}", files.curves().display());
+    out!("checkpoint: {}", files.checkpoint().display());
+    out!("next: sbppo eval --checkpoint {}", dir.display());
     Ok(())
 }
 
@@ -669,13 +680,13 @@ fn eval(args: EvalArgs) -> Result<()> {
         .map(|&b| Ok((b, run(b.policy(args.seed).as_mut())?)))
         .collect::<Result<_>>()?;
     bar.finish();
-    println!("checkpoint: {}", path.display());
-    println!("arch: {}", ck.config.arch);
-    println!("iteration: {}", ck.iteration);
-    println!("scenario: the checkpoint's ({})", scenario_line(cfg));
-    println!("actions: sampled from the learned categorical head (action stream of --seed)");
-    println!("episodes: {episodes}");
-    println!("maps: seed {}, the same for every policy", args.seed);
+    out!("checkpoint: {}", path.display());
+    out!("arch: {}", ck.config.arch);
+    out!("iteration: {}", ck.iteration);
+    out!("scenario: the checkpoint's ({})", scenario_line(cfg));
+    out!("actions: sampled from the learned categorical head (action stream of --seed)");
+    out!("episodes: {episodes}");
+    out!("maps: seed {}, the same for every policy", args.seed);
     print_metrics("learned.", &mine);
     for (b, m) in &baselines {
         print_metrics(&format!("{b}."), m);
@@ -694,18 +705,18 @@ fn show(args: ShowArgs) -> Result<()> {
     ck.model()?;
     let planned = ck.config.ppo.iterations as u64;
     if let Some(d) = &dir {
-        println!("run: {}", d.display());
+        out!("run: {}", d.display());
     }
-    println!("checkpoint: {}", ck_path.display());
-    println!("arch: {}", ck.config.arch);
+    out!("checkpoint: {}", ck_path.display());
+    out!("arch: {}", ck.config.arch);
     let status = if ck.iteration >= planned {
         "finished"
     } else {
         "stopped"
     };
-    println!("iteration: {} of {planned} ({status})", ck.iteration);
+    out!("iteration: {} of {planned} ({status})", ck.iteration);
     for (k, v) in runs::config::pairs(&ck.config) {
-        println!("config.{k}: {v}");
+        out!("config.{k}: {v}");
     }
     let Some(dir) = dir else { return Ok(()) };
     let table = match Table::<Metric>::read(&RunFiles::new(&dir).metrics()) {
@@ -718,11 +729,11 @@ fn show(args: ShowArgs) -> Result<()> {
     if table.rows() > 0 {
         for m in Metric::ALL {
             let v = table.column(m)[table.rows() - 1];
-            println!("last.{}: {v}", m.name());
+            out!("last.{}: {v}", m.name());
         }
     }
     if ck.iteration < planned {
-        println!("continue: sbppo train --resume {}", dir.display());
+        out!("continue: sbppo train --resume {}", dir.display());
     }
     Ok(())
 }
@@ -809,21 +820,21 @@ fn experiment(args: ExperimentArgs) -> Result<()> {
     );
     bar.finish();
     let count = |f: fn(&Outcome) -> bool| outcomes.iter().filter(|o| f(o)).count();
-    println!(
+    out!(
         "runs: {} (of {} planned, slice {}..{})",
         shard.len(),
         all.len(),
         range.start + 1,
         range.end
     );
-    println!("trained: {}", count(|o| matches!(o, Outcome::Trained)));
-    println!(
+    out!("trained: {}", count(|o| matches!(o, Outcome::Trained)));
+    out!(
         "resumed: {}",
         count(|o| matches!(o, Outcome::Resumed { .. }))
     );
-    println!("skipped: {}", count(|o| matches!(o, Outcome::Skipped)));
-    println!("busy: {}", count(|o| matches!(o, Outcome::Busy)));
-    println!("stopped: {}", count(|o| matches!(o, Outcome::Stopped)));
+    out!("skipped: {}", count(|o| matches!(o, Outcome::Skipped)));
+    out!("busy: {}", count(|o| matches!(o, Outcome::Busy)));
+    out!("stopped: {}", count(|o| matches!(o, Outcome::Stopped)));
     let failed: Vec<&String> = outcomes
         .iter()
         .filter_map(|o| match o {
@@ -831,8 +842,8 @@ fn experiment(args: ExperimentArgs) -> Result<()> {
             _ => None,
         })
         .collect();
-    println!("failed: {}", failed.len());
-    println!("wall_seconds: {:.1}", bar.elapsed().as_secs_f64());
+    out!("failed: {}", failed.len());
+    out!("wall_seconds: {:.1}", bar.elapsed().as_secs_f64());
     if let Some(first) = failed.first() {
         return Err(Error::Run(format!(
             "{} run(s) failed; first: {first}",
@@ -846,7 +857,7 @@ fn experiment(args: ExperimentArgs) -> Result<()> {
             bar.position()
         ));
     }
-    println!("next: sbppo report {}", args.out.display());
+    out!("next: sbppo report {}", args.out.display());
     Ok(())
 }
 
@@ -859,11 +870,11 @@ fn report(args: ReportArgs) -> Result<()> {
     let written =
         report::write_report(&args.dir, &options, &mut |what| eprintln!("report: {what}"))?;
     let s = &written.runs;
-    println!("planned: {}", s.planned);
-    println!("finished: {}", s.finished);
-    println!("partial: {}", s.partial);
-    println!("missing: {}", s.missing);
-    println!("damaged: {}", s.damaged);
+    out!("planned: {}", s.planned);
+    out!("finished: {}", s.finished);
+    out!("partial: {}", s.partial);
+    out!("missing: {}", s.missing);
+    out!("damaged: {}", s.damaged);
     if s.finished < s.planned {
         eprintln!(
             "{} of {} planned runs are not finished (see the Gaps section of summary.md)",
@@ -871,11 +882,11 @@ fn report(args: ReportArgs) -> Result<()> {
             s.planned
         );
     }
-    println!("figures: {}", written.figures);
+    out!("figures: {}", written.figures);
     if let Some(p) = &args.marl_eval {
-        println!("marl_eval: {}", p.display());
+        out!("marl_eval: {}", p.display());
     }
-    println!("summary: {}", written.summary.display());
+    out!("summary: {}", written.summary.display());
     Ok(())
 }
 
@@ -884,13 +895,13 @@ fn render(args: RenderArgs) -> Result<()> {
     match (&args.frames, &args.out) {
         (Some(dir), _) => {
             let n = render::write_frames(&trace, dir)?;
-            println!("frames: {n}");
-            println!("dir: {}", dir.display());
+            out!("frames: {n}");
+            out!("dir: {}", dir.display());
         }
         (None, Some(out)) => {
             let svg = render::scene_svg(&trace, args.step)?;
             render::write_svg(out, &svg)?;
-            println!("wrote: {}", out.display());
+            out!("wrote: {}", out.display());
         }
         (None, None) => return Err(Error::Usage("give --out FILE.svg or --frames DIR".into())),
     }
@@ -898,11 +909,11 @@ fn render(args: RenderArgs) -> Result<()> {
 }
 
 fn bench(args: BenchArgs) -> Result<()> {
-    let mut line = |l: String| println!("{l}");
+    let mut line = |l: String| out!("{l}");
     match args.what {
         BenchTarget::Env => sbppo::bench::env_report(args.seconds, &mut line),
         BenchTarget::Nn => {
-            println!(
+            out!(
                 "{}",
                 sbppo::bench::nn::measure(&sbppo::bench::nn::NnBenchConfig::default())
             );
@@ -924,7 +935,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Report(args) => report(args),
         Command::Replay(args) => {
             let report = Trace::read_csv(&args.trace)?.replay()?;
-            println!("replay matches: {report}");
+            out!("replay matches: {report}");
             Ok(())
         }
         Command::Render(args) => render(args),

@@ -850,6 +850,17 @@ fn show_prints_a_runs_config_progress_and_last_metrics() {
         assert!(out.contains("config.ppo.adam.lr: 0.0005"), "{out}");
         value(&out, "last.coverage");
     }
+    // Output into a pipe closed early (`sbppo show DIR | head -1`) ends quietly.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_sbppo"))
+        .args(["show", run.to_str().unwrap()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert!(out.stderr.is_empty(), "{}", stderr(&out));
 }
 
 #[test]
