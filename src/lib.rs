@@ -8,7 +8,7 @@
 //! |---|---|---|
 //! | front end | `main.rs` and `cli/` (the `sbppo` binary, behind the `cli` feature) | the command line |
 //! | studies | [`experiment`], [`report`], [`bench`](mod@bench) | the paper's sweep over seeds, shards and ablations; its summary and figures; throughput |
-//! | runs | [`runs`] | a run directory: `metrics.csv`, `timing.csv`, checkpoints, curves, exact resume |
+//! | runs | [`runs`] | a run directory: `config.json`, `metrics.csv`, `timing.csv`, checkpoints, curves, exact resume; `key=value` settings of the configuration |
 //! | training | [`ppo`] | rollout buffer -> GAE -> clipped surrogate and value losses -> two gradient branches -> routing -> Adam (§3.2.3, Algorithm 1) |
 //! | models, policies, formats | [`nn`], [`policy`], [`trace`], [`render`], [`checkpoint`] | layers with manual backprop and the six architectures of §3.2.2; the baselines; CSV traces and replay; SVG scenes and charts; checkpoint files |
 //! | scenario | [`env`](mod@env) | the coverage scenario of §3.1 and §4.2 (placement, dynamics, reward, connectivity, observations, adjacency) |
