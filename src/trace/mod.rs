@@ -56,15 +56,15 @@
 //! | `kind` | `terminal`, `uav` or `step` |
 //! | `step` | 0 for terminals and the initial UAV state; t = 1..episode_length for the state after the t-th action |
 //! | `id` | terminal index (terminal rows) or UAV id (uav rows); empty in step rows |
-//! | `action` | uav rows of step t >= 1: the action (0..17, SPEC 1.2) the UAV took at step t |
+//! | `action` | uav rows of step t >= 1: the action (0..17, docs/scenario.md §1.2) the UAV took at step t |
 //! | `x`, `y` | terminal position, or UAV position after step t (initial position at step 0) |
 //! | `vx`, `vy` | UAV velocity after step t (at rest at step 0) |
 //! | `reward` | uav rows, t >= 1: the UAV's reward of step t |
-//! | `energy` | uav rows, t >= 1: energy_i of step t (SPEC 1.3) |
+//! | `energy` | uav rows, t >= 1: energy_i of step t (docs/scenario.md §1.4) |
 //! | `coverage` | step rows: distinct covered terminals / terminals after step t |
 //! | `covered` | step rows: distinct covered terminals |
 //! | `connected` | step rows: 1 if the communication graph is connected after step t, else 0 |
-//! | `interventions` | step rows: moves undone by the shield at step t (SPEC 1.4) |
+//! | `interventions` | step rows: moves undone by the shield at step t (docs/scenario.md §1.5) |
 //! | `observations` | step rows: FNV-1a of every UAV's observation the step-t actions were chosen from (f32, little-endian), 16 hex digits |
 //!
 //! * The last line, `# digest=` and 16 hex digits, is the FNV-1a digest of every byte before
@@ -122,6 +122,7 @@
 
 use crate::env::{EnvConfig, EpisodeMetrics, N_ACTIONS, Scenario, StepInfo};
 use crate::error::{Error, Result};
+use crate::flat::{self, show};
 use crate::fsutil;
 use crate::policy::{Policy, StepView, evaluate};
 use crate::rng::{self, Stream};
@@ -149,7 +150,6 @@ const META: &str = "meta";
 /// Prefix of the header keys of [`EnvConfig`].
 const ENV: &str = "env";
 
-mod header;
 mod read;
 
 /// Where a trace comes from. The replay re-derives the episode's start from it: the placement
@@ -202,7 +202,7 @@ pub struct TraceStep {
     pub velocities: Vec<[f64; 2]>,
     /// Each UAV's reward.
     pub rewards: Vec<f64>,
-    /// Each UAV's energy_i (SPEC 1.3).
+    /// Each UAV's energy_i (docs/scenario.md §1.4).
     pub energy: Vec<f64>,
     /// Distinct covered terminals / terminals.
     pub coverage: f64,
@@ -373,16 +373,6 @@ fn trace_err(msg: impl Into<String>) -> Error {
     Error::Trace(msg.into())
 }
 
-/// A short, one-line, quoted rendering of untrusted text for error messages.
-fn show(s: &str) -> String {
-    const MAX: usize = 40;
-    let mut t: String = s.chars().take(MAX).collect();
-    if s.chars().nth(MAX).is_some() {
-        t.push_str("...");
-    }
-    format!("{t:?}")
-}
-
 /// `None` if `p` lies on the `map` square, else `(x, y) is off the map [0, map]`.
 fn off_map(map: f64, p: [f64; 2]) -> Option<String> {
     let on = p.iter().all(|&c| (0.0..=map).contains(&c));
@@ -478,8 +468,8 @@ impl Trace {
              # and the state, reward and energy after it; step rows hold the swarm's values.\n",
         );
         for lines in [
-            header::lines(META, &self.meta),
-            header::lines(ENV, &self.config),
+            flat::lines(META, &self.meta),
+            flat::lines(ENV, &self.config),
         ] {
             for (k, v) in lines.map_err(|e| trace_err(e.0))? {
                 let _ = writeln!(s, "# {k}={v}");
