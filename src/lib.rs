@@ -6,13 +6,12 @@
 //!
 //! | layer | modules | what |
 //! |---|---|---|
-//! | front end | `main.rs` (the `sbppo` binary) | the command line |
+//! | front end | `main.rs` and `cli/` (the `sbppo` binary, behind the `cli` feature) | the command line |
 //! | studies | [`experiment`], [`report`], [`bench`](mod@bench), [`export`] | the paper's sweep over seeds, shards and ablations; its summary and figures; throughput; a trained actor as a blob for the on-board runtime `sbppo-actor` |
-//! | runs | [`runs`] | a run directory: `metrics.csv`, `timing.csv`, checkpoints, curves, exact resume |
 //! | training | [`ppo`] | rollout buffer -> GAE -> clipped surrogate and value losses -> two gradient branches -> routing -> Adam (§3.2.3, Algorithm 1) |
 //! | models, policies, formats | [`nn`], [`policy`], [`trace`], [`render`], [`checkpoint`] | layers with manual backprop and the six architectures of §3.2.2; the baselines; CSV traces and replay; SVG scenes and charts; checkpoint files |
 //! | scenario | [`env`](mod@env) | the coverage scenario of §3.1 and §4.2 (placement, dynamics, reward, connectivity, observations, adjacency) |
-//! | base | [`rng`], [`error`], [`names`], [`fsutil`] | random streams, the error type, named enums, atomic writes |
+//! | base | [`rng`], [`error`], [`names`], [`fsutil`], [`json`], `flat` | random streams, the error type, named enums, atomic writes, JSON text, config structs as `key=value` pairs |
 //!
 //! Where the paper's equations live: dynamics, reward and the connectivity shield in
 //! [`env`](mod@env); the graph aggregator `h = alpha x + (1 - alpha) D^-1/2 A D^-1/2 x` (§3.2.1) in
@@ -28,12 +27,11 @@
 //! use sbppo::env::{EnvConfig, Scenario};
 //! use sbppo::policy::{Heuristic, Policy};
 //! use sbppo::ppo::{PpoConfig, TrainConfig, Trainer};
-//! use sbppo::rng::{Stream, stream};
 //!
 //! # fn main() -> sbppo::Result<()> {
 //! // One episode of the paper's scenario (10 UAVs, 120 terminals) under the heuristic.
 //! let cfg = EnvConfig::default();
-//! let mut scenario = Scenario::new(cfg.clone(), stream(7, Stream::Scenario(0)))?;
+//! let mut scenario = Scenario::seeded(cfg.clone(), 7)?;
 //! scenario.reset()?;
 //! let (n, mut heuristic) = (cfg.n_uavs, Heuristic::default());
 //! let (mut obs, mut actions, mut rewards) = (vec![0.0; n * cfg.obs_dim()], vec![0; n], vec![0.0; n]);
@@ -66,7 +64,9 @@ pub mod env;
 pub mod error;
 pub mod experiment;
 pub mod export;
+mod flat;
 pub mod fsutil;
+pub mod json;
 pub mod names;
 pub mod nn;
 pub mod policy;

@@ -1,5 +1,5 @@
-//! One scenario: its state, the step that advances it (SPEC 1.1b: integrate, shield, cover,
-//! reward) and the per-episode metrics (SPEC 1.3).
+//! One scenario: its state, the step that advances it (docs/scenario.md §1.3: integrate, shield,
+//! cover, reward) and the per-episode metrics (docs/scenario.md §1.4).
 
 use super::comm_graph::CommGraph;
 use super::config::{Connectivity, EnvConfig};
@@ -9,6 +9,7 @@ use super::safety::{self, MaskScratch};
 use super::state::{Swarm, Terminals};
 use super::{N_ACTIONS, connectivity, dynamics, placement, reward};
 use crate::error::{Error, Result};
+use crate::rng::{self, Stream};
 use rand_chacha::ChaCha8Rng;
 
 /// What one step reports besides the rewards.
@@ -20,13 +21,13 @@ pub struct StepInfo {
     pub coverage: f64,
     /// Whether the communication graph after the step is connected.
     pub connected: bool,
-    /// Moves undone by the shield this step (SPEC 1.4; 0 in other modes).
+    /// Moves undone by the shield this step (docs/scenario.md §1.5; 0 in other modes).
     pub interventions: usize,
     /// The episode reached its time limit with this step (a truncation, not a terminal state).
     pub truncated: bool,
 }
 
-/// Per-episode metrics (SPEC 1.3).
+/// Per-episode metrics (docs/scenario.md §1.4).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct EpisodeMetrics {
     /// Sum over steps of the reward, averaged over agents.
@@ -69,7 +70,7 @@ struct Accumulator {
 
 /// One map with its UAVs and terminals (paper §3.1, §4.2).
 ///
-/// Build it with [`Scenario::new`], start an episode with [`Scenario::reset`] (or
+/// Build it with [`Scenario::seeded`] (or [`Scenario::new`] from a placement stream), start an episode with [`Scenario::reset`] (or
 /// [`Scenario::reset_to`] a given state), then alternate [`Scenario::write_observations`] (and
 /// the adjacency, [`CommGraph::write_adjacency`] of [`Scenario::graph`]) with
 /// [`Scenario::step`] until [`StepInfo::truncated`]. Every buffer is sized at construction:
@@ -78,10 +79,9 @@ struct Accumulator {
 /// ```
 /// use sbppo::env::{EnvConfig, Scenario};
 /// use sbppo::policy::{Policy, Random};
-/// use sbppo::rng::{Stream, stream};
 ///
 /// let cfg = EnvConfig::default();
-/// let mut sc = Scenario::new(cfg.clone(), stream(7, Stream::Scenario(0)))?;
+/// let mut sc = Scenario::seeded(cfg.clone(), 7)?;
 /// sc.reset()?;
 /// let (n, mut policy) = (cfg.n_uavs, Random::new(7));
 /// let (mut obs, mut actions, mut rewards) = (vec![0.0; n * cfg.obs_dim()], vec![0; n], vec![0.0; n]);
@@ -134,6 +134,13 @@ impl Scenario {
         })
     }
 
+    /// A scenario whose placements come from master seed `seed` (its placement stream of
+    /// scenario 0, [`Stream::Scenario`]`(0)`): the maps that `sbppo rollout --seed` and
+    /// [`crate::policy::evaluate`] use. Validates `cfg`.
+    pub fn seeded(cfg: EnvConfig, seed: u64) -> Result<Self> {
+        Scenario::new(cfg, rng::stream(seed, Stream::Scenario(0)))
+    }
+
     /// The configuration.
     pub fn config(&self) -> &EnvConfig {
         &self.cfg
@@ -149,7 +156,7 @@ impl Scenario {
         self.rng = rng;
     }
 
-    /// Starts a new episode: new terminals, a connected swarm at rest (SPEC 1.1).
+    /// Starts a new episode: new terminals, a connected swarm at rest (docs/scenario.md §1.1).
     pub fn reset(&mut self) -> Result<()> {
         self.ready = false;
         placement::place_terminals(&self.cfg, &mut self.rng, &mut self.terminals.pos)?;
@@ -200,8 +207,8 @@ impl Scenario {
         self.ready = true;
     }
 
-    /// Advances one step (SPEC 1.1b) with one action per UAV, writing each UAV's reward:
-    /// integrate the dynamics, preserve connectivity, count coverage, then the rewards.
+    /// Advances one step (docs/scenario.md §1.3) with one action per UAV, writing each UAV's
+    /// reward: integrate the dynamics, preserve connectivity, count coverage, then the rewards.
     pub fn step(&mut self, actions: &[usize], rewards: &mut [f64]) -> Result<StepInfo> {
         self.check_step(actions, rewards)?;
         dynamics::integrate(&self.cfg, actions, &mut self.swarm);
@@ -279,8 +286,8 @@ impl Scenario {
         }
     }
 
-    /// Writes the observations of all UAVs (SPEC 1.5), agent-major: agent i's `obs_dim` values
-    /// at `[i * obs_dim ..]`, every value in [-1, 1].
+    /// Writes the observations of all UAVs (docs/scenario.md §1.6), agent-major: agent i's
+    /// `obs_dim` values at `[i * obs_dim ..]`, every value in [-1, 1].
     pub fn write_observations(&mut self, out: &mut [f32]) {
         self.observer
             .write(&self.cfg, &self.swarm, &self.terminals, &self.graph, out);
@@ -335,7 +342,7 @@ impl Scenario {
         self.t
     }
 
-    /// Metrics of the episode so far (SPEC 1.3); all zero before the first step.
+    /// Metrics of the episode so far (docs/scenario.md §1.4); all zero before the first step.
     pub fn episode_metrics(&self) -> EpisodeMetrics {
         let steps = self.t.max(1) as f64;
         EpisodeMetrics {

@@ -11,6 +11,7 @@
 
 pub mod alloc;
 pub mod fd;
+pub mod svg;
 
 use rand::RngExt;
 use sbppo::rng::{Stream, stream};
