@@ -4,7 +4,7 @@ use super::trainer::model_for;
 use super::{Checkpoint, TrainConfig};
 use crate::env::{MaskScratch, N_ACTIONS, Scenario};
 use crate::error::{Error, Result};
-use crate::nn::{Model, Workspace, greedy, sample};
+use crate::nn::{Model, Workspace, greedy as greedy_actions, sample};
 use crate::policy::Policy;
 use crate::rng::{self, Stream};
 use rand_chacha::ChaCha8Rng;
@@ -92,16 +92,7 @@ impl Learned {
             .model
             .forward(&self.params, &mut self.ws, obs, adj, steps);
         if greedy {
-            for (j, a) in actions.iter_mut().enumerate() {
-                // `>` keeps the lowest index among equal logits (and never picks a NaN).
-                let mut best = 0;
-                for k in 1..out.logits.nrows() {
-                    if out.logits[(k, j)] > out.logits[(best, j)] {
-                        best = k;
-                    }
-                }
-                *a = best;
-            }
+            greedy_actions(out.logits, None, actions);
         } else {
             self.logp.resize(b, 0.0);
             sample(out.logits, None, &mut self.rng, actions, &mut self.logp);
@@ -137,7 +128,7 @@ impl Policy for Learned {
             .model
             .forward(&self.params, &mut self.ws, obs, &self.adj, 1);
         if self.acting.greedy {
-            greedy(out.logits, mask, actions);
+            greedy_actions(out.logits, mask, actions);
         } else {
             sample(out.logits, mask, &mut self.rng, actions, &mut self.logp);
         }
