@@ -11,7 +11,7 @@ use crate::env::{GroupReward, IndividualReward, TerminalLayout};
 use crate::error::{Error, Result};
 use crate::fsutil;
 use crate::nn::Arch;
-use crate::ppo::{Checkpoint, IterationLog, Routing, TrainConfig};
+use crate::ppo::{Checkpoint, ConnectivityCost, IterationLog, Routing, TrainConfig};
 use crate::runs::{RunFiles, RunLock, RunStatus, config, run_status, train_locked};
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
@@ -32,6 +32,9 @@ pub enum Ablation {
     Reward,
     /// `clustered` terminals (base: uniform).
     Terminals,
+    /// The adaptive connectivity cost (docs/scenario.md §1.7): `connectivity none` without
+    /// and with the `pid` cost at its defaults (base: the sweep's connectivity mode).
+    Cost,
 }
 
 impl Ablation {
@@ -81,6 +84,22 @@ impl Ablation {
                     with(&|c| c.env.terminal_layout = TerminalLayout::CLUSTERED),
                 )]
             }
+            Ablation::Cost => {
+                let unshielded = |c: &mut TrainConfig| {
+                    c.env.connectivity = Connectivity::None;
+                    c.env.action_mask = false;
+                };
+                vec![
+                    ("connectivity-none".into(), with(&unshielded)),
+                    (
+                        "cost-pid".into(),
+                        with(&|c| {
+                            unshielded(c);
+                            c.ppo.connectivity_cost = ConnectivityCost::PID;
+                        }),
+                    ),
+                ]
+            }
         }
     }
 }
@@ -92,6 +111,7 @@ crate::named!(Ablation, "ablations", "ablation", [
     ValueNorm => "value-norm",
     Reward => "reward",
     Terminals => "terminals",
+    Cost => "cost",
 ]);
 
 /// `I/K`: the I-th (1-based) of K equal contiguous slices of the run list.

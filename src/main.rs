@@ -29,7 +29,7 @@ use sbppo::env::{
 use sbppo::experiment::{self, Ablation, Outcome, Shard};
 use sbppo::nn::Arch;
 use sbppo::policy::{self, Baseline, Policy};
-use sbppo::ppo::{Checkpoint, Learned, Routing, TrainConfig};
+use sbppo::ppo::{Checkpoint, ConnectivityCost, Learned, Routing, TrainConfig};
 use sbppo::report::{self, XAxis};
 use sbppo::runs::config::Setting;
 use sbppo::runs::metrics::{Metric, Table};
@@ -181,6 +181,59 @@ impl EnvArgs {
     }
 }
 
+/// The adaptive connectivity cost (docs/scenario.md §1.7): a Lagrangian charge on the moves
+/// that break the swarm, for runs with `--connectivity none`.
+#[derive(Args, Clone, Default)]
+struct CostArgs {
+    /// Charge each pivotal mover (the UAV whose move disconnected the swarm) a cost whose
+    /// multiplier a PID controller sets every iteration: `pid`, or `off` [default: off].
+    #[arg(long, value_parser = named::<ConnectivityCost>())]
+    connectivity_cost: Option<ConnectivityCost>,
+    /// The cost rate allowed, charged moves per agent step in [0, 1], for
+    /// `--connectivity-cost pid` [default: 0.01].
+    #[arg(long, value_name = "RATE", value_parser = parse::non_negative_f64)]
+    cost_budget: Option<f64>,
+    /// The controller's proportional gain [default: 10].
+    #[arg(long, value_name = "KP", value_parser = parse::non_negative_f64)]
+    cost_kp: Option<f64>,
+    /// The controller's integral gain [default: 1].
+    #[arg(long, value_name = "KI", value_parser = parse::non_negative_f64)]
+    cost_ki: Option<f64>,
+    /// The controller's derivative gain, on rises of the rate [default: 10].
+    #[arg(long, value_name = "KD", value_parser = parse::non_negative_f64)]
+    cost_kd: Option<f64>,
+}
+
+impl CostArgs {
+    /// The options as the settings they stand for.
+    fn settings(&self) -> Vec<Given> {
+        let mut out = Vec::new();
+        if let Some(c) = self.connectivity_cost {
+            out.push(Given::new(
+                "--connectivity-cost",
+                "ppo.connectivity_cost",
+                c.name(),
+            ));
+        }
+        let gains = [
+            ("--cost-budget", "budget", self.cost_budget),
+            ("--cost-kp", "kp", self.cost_kp),
+            ("--cost-ki", "ki", self.cost_ki),
+            ("--cost-kd", "kd", self.cost_kd),
+        ];
+        for (option, key, value) in gains {
+            if let Some(v) = value {
+                out.push(Given::new(
+                    option,
+                    &format!("ppo.connectivity_cost.{key}"),
+                    v,
+                ));
+            }
+        }
+        out
+    }
+}
+
 /// Where a run's configuration comes from, beyond the options of its command.
 #[derive(Args, Clone, Default)]
 struct ConfigArgs {
@@ -261,6 +314,8 @@ struct TrainArgs {
     #[command(flatten)]
     env: EnvArgs,
     #[command(flatten)]
+    cost: CostArgs,
+    #[command(flatten)]
     config: ConfigArgs,
 }
 
@@ -284,6 +339,7 @@ impl TrainArgs {
             out.push(Given::new("--value-norm", "ppo.value_norm", v));
         }
         out.extend(self.env.settings());
+        out.extend(self.cost.settings());
         out.extend(settings::from_sets(&self.config.sets));
         out
     }
@@ -306,6 +362,12 @@ struct EvalArgs {
     /// The raw network: no action mask and no shield (connectivity is still measured).
     #[arg(long)]
     no_safety: bool,
+    /// Also print, per policy, the lengths of the swarm's minimum-spanning-tree links over
+    /// every step (quantiles, and shares near and beyond the comm range), the rate of moves
+    /// that break the swarm, and whether each move the shield undid was the breaking move or
+    /// one on the cut-off side (docs/scenario.md §1.7).
+    #[arg(long)]
+    diagnose: bool,
 }
 
 #[derive(Args)]
@@ -684,14 +746,18 @@ fn eval(args: EvalArgs) -> Result<()> {
     let episodes = args.episodes as usize;
     let samples = (cfg.episode_length * cfg.n_uavs) as u64;
     let bar = Progress::new(0, 4 * args.episodes, samples, None);
-    let run = |p: &mut dyn Policy| -> Result<Vec<EpisodeMetrics>> {
-        policy::evaluate(
+    let run = |p: &mut dyn Policy| -> Result<(Vec<EpisodeMetrics>, Vec<f64>)> {
+        let mut links = Vec::new();
+        let metrics = policy::evaluate(
             cfg,
             args.seed,
             episodes,
             p,
             |_, _| {},
             |v| {
+                if args.diagnose {
+                    sbppo::env::spanning_tree_lengths(v.scenario.positions(), &mut links);
+                }
                 if v.info.truncated {
                     let m = v.scenario.episode_metrics();
                     bar.advance(
@@ -704,10 +770,11 @@ fn eval(args: EvalArgs) -> Result<()> {
                     );
                 }
             },
-        )
+        )?;
+        Ok((metrics, links))
     };
     let mine = run(&mut learned)?;
-    let baselines: Vec<(Baseline, Vec<EpisodeMetrics>)> = Baseline::ALL
+    let baselines: Vec<(Baseline, (Vec<EpisodeMetrics>, Vec<f64>))> = Baseline::ALL
         .iter()
         .map(|&b| Ok((b, run(b.policy(args.seed).as_mut())?)))
         .collect::<Result<_>>()?;
@@ -731,11 +798,57 @@ fn eval(args: EvalArgs) -> Result<()> {
     );
     out!("episodes: {episodes}");
     out!("maps: seed {}, the same for every policy", args.seed);
-    print_metrics("learned.", &mine);
-    for (b, m) in &baselines {
+    print_metrics("learned.", &mine.0);
+    for (b, (m, _)) in &baselines {
         print_metrics(&format!("{b}."), m);
     }
+    if args.diagnose {
+        print_diagnostics("learned.", cfg, &mine.0, mine.1);
+        for (b, (m, links)) in baselines {
+            print_diagnostics(&format!("{b}."), cfg, &m, links);
+        }
+    }
     Ok(())
+}
+
+/// The lines of `eval --diagnose` for one policy (docs/scenario.md §1.7): its spanning-tree
+/// link lengths over every step, its rate of breaking moves, and the shield's undos by side.
+fn print_diagnostics(prefix: &str, cfg: &EnvConfig, all: &[EpisodeMetrics], mut links: Vec<f64>) {
+    links.sort_by(f64::total_cmp);
+    let at = |q: f64| {
+        let k = ((q * links.len() as f64).ceil() as usize).clamp(1, links.len().max(1));
+        links.get(k - 1).copied().unwrap_or(f64::NAN)
+    };
+    let share = |f: &dyn Fn(f64) -> bool| {
+        links.iter().filter(|&&l| f(l)).count() as f64 / links.len().max(1) as f64
+    };
+    let range = cfg.comm_range;
+    for (name, q) in [("p10", 0.1), ("p50", 0.5), ("p90", 0.9), ("max", 1.0)] {
+        out!("{prefix}tree_link.{name}: {:.3}", at(q));
+    }
+    out!(
+        "{prefix}tree_link.near_range: {:.4}",
+        share(&|l| l > 0.9 * range && l <= range)
+    );
+    out!(
+        "{prefix}tree_link.beyond_range: {:.4}",
+        share(&|l| l > range)
+    );
+    let moves = (all.len() * cfg.episode_length * cfg.n_uavs).max(1) as f64;
+    let total = |f: fn(&EpisodeMetrics) -> usize| all.iter().map(f).sum::<usize>();
+    out!(
+        "{prefix}breaking_moves.rate: {:.5}",
+        total(|m| m.charged) as f64 / moves
+    );
+    let (undone, pivotal, cut_off) = (
+        total(|m| m.interventions),
+        total(|m| m.undone_pivotal),
+        total(|m| m.undone_cut_off),
+    );
+    out!("{prefix}undone: {undone}");
+    out!("{prefix}undone.mover: {pivotal}");
+    out!("{prefix}undone.cut_off: {cut_off}");
+    out!("{prefix}undone.other: {}", undone - pivotal - cut_off);
 }
 
 fn show(args: ShowArgs) -> Result<()> {

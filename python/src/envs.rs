@@ -64,6 +64,9 @@ fn start_info(sc: &Scenario) -> StepInfo {
         coverage: covered as f64 / sc.terminals().len() as f64,
         connected: sc.graph().is_connected(),
         interventions: 0,
+        undone_pivotal: 0,
+        undone_cut_off: 0,
+        charged: 0,
         truncated: false,
     }
 }

@@ -12,6 +12,7 @@
 //! | `dynamics.rs` | one step of the UAV dynamics (§3.1.2, docs/scenario.md §1.3) |
 //! | `comm_graph.rs` | [`CommGraph`]: links within comm range, components, A and D^-1/2 A D^-1/2 (§3.2.1) |
 //! | `connectivity.rs` | connectivity preservation: the shield and the penalty term (docs/scenario.md §1.5) |
+//! | `pivotal.rs` | the connectivity cost of the pivotal movers, spanning-tree link lengths (docs/scenario.md §1.7) |
 //! | `coverage.rs` | [`Coverage`]: which UAVs cover which terminals (§3.1.3) |
 //! | `reward.rs` | individual, group and energy terms of the reward (§3.1.3, §4.3) |
 //! | `observation.rs` | the observation of each agent (§3.1.2, docs/scenario.md §1.6) |
@@ -30,6 +31,7 @@ mod coverage;
 mod dynamics;
 mod grid;
 mod observation;
+mod pivotal;
 mod placement;
 mod reward;
 mod safety;
@@ -43,6 +45,7 @@ pub use config::{
 };
 pub use coverage::Coverage;
 use grid::Grid;
+pub use pivotal::spanning_tree_lengths;
 pub use safety::{MaskScratch, write_action_mask};
 pub use scenario::{EpisodeMetrics, Scenario, StepInfo};
 pub use vec_env::{VecEnv, VecStep};

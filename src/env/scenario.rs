@@ -5,6 +5,7 @@ use super::comm_graph::CommGraph;
 use super::config::{Connectivity, EnvConfig};
 use super::coverage::Coverage;
 use super::observation::ObservationWriter;
+use super::pivotal::{self, PivotScratch};
 use super::safety::{self, MaskScratch};
 use super::state::{Swarm, Terminals};
 use super::{N_ACTIONS, connectivity, dynamics, placement, reward};
@@ -23,6 +24,15 @@ pub struct StepInfo {
     pub connected: bool,
     /// Moves undone by the shield this step (docs/scenario.md §1.5; 0 in other modes).
     pub interventions: usize,
+    /// Of those, the moves of pivotal movers (docs/scenario.md §1.7): the UAVs whose own move
+    /// broke the swarm.
+    pub undone_pivotal: usize,
+    /// Of those, the moves of UAVs that were not pivotal and outside the largest component
+    /// before the shield: the cut-off side. The others were undone inside the largest one.
+    pub undone_cut_off: usize,
+    /// UAVs charged the connectivity cost this step (docs/scenario.md §1.7; see
+    /// [`Scenario::costs`]).
+    pub charged: usize,
     /// The episode reached its time limit with this step (a truncation, not a terminal state).
     pub truncated: bool,
 }
@@ -40,11 +50,17 @@ pub struct EpisodeMetrics {
     pub connectivity: f64,
     /// Shield interventions in the episode.
     pub interventions: usize,
+    /// Of those, undone moves of pivotal movers (docs/scenario.md §1.7).
+    pub undone_pivotal: usize,
+    /// Of those, undone moves on the cut-off side (not pivotal, outside the largest component).
+    pub undone_cut_off: usize,
+    /// Moves charged the connectivity cost in the episode (docs/scenario.md §1.7).
+    pub charged: usize,
 }
 
 impl EpisodeMetrics {
-    /// The mean of each metric over episodes, except `interventions`, which is the total of
-    /// the episodes' undone moves.
+    /// The mean of each metric over episodes, except the counts (`interventions`,
+    /// `undone_pivotal`, `undone_cut_off`, `charged`), which are the episodes' totals.
     pub fn mean(all: &[EpisodeMetrics]) -> EpisodeMetrics {
         let k = all.len().max(1) as f64;
         let sum = |f: fn(&EpisodeMetrics) -> f64| all.iter().map(f).sum::<f64>() / k;
@@ -54,8 +70,20 @@ impl EpisodeMetrics {
             energy: sum(|m| m.energy),
             connectivity: sum(|m| m.connectivity),
             interventions: all.iter().map(|m| m.interventions).sum(),
+            undone_pivotal: all.iter().map(|m| m.undone_pivotal).sum(),
+            undone_cut_off: all.iter().map(|m| m.undone_cut_off).sum(),
+            charged: all.iter().map(|m| m.charged).sum(),
         }
     }
+}
+
+/// The counts of one step that [`Scenario::record`] adds up.
+#[derive(Debug, Clone, Copy)]
+struct Charges {
+    interventions: usize,
+    undone_pivotal: usize,
+    undone_cut_off: usize,
+    charged: usize,
 }
 
 /// Sums over the steps of the episode so far, for [`EpisodeMetrics`].
@@ -66,6 +94,9 @@ struct Accumulator {
     energy: f64,
     connected: usize,
     interventions: usize,
+    undone_pivotal: usize,
+    undone_cut_off: usize,
+    charged: usize,
 }
 
 /// One map with its UAVs and terminals (paper §3.1, §4.2).
@@ -110,6 +141,11 @@ pub struct Scenario {
     coverage: Coverage,
     /// Per UAV, energy_i of the last step.
     energy: Vec<f64>,
+    /// Per UAV, the connectivity cost of the last step (docs/scenario.md §1.7).
+    cost: Vec<f64>,
+    pivot: PivotScratch,
+    /// Per UAV, whether it was outside the largest component before this step's shield.
+    cut_off: Vec<bool>,
     observer: ObservationWriter,
     acc: Accumulator,
 }
@@ -128,6 +164,9 @@ impl Scenario {
             graph: CommGraph::new(&cfg),
             coverage: Coverage::new(&cfg),
             energy: vec![0.5; cfg.n_uavs],
+            cost: vec![0.0; cfg.n_uavs],
+            pivot: PivotScratch::new(&cfg),
+            cut_off: vec![false; cfg.n_uavs],
             observer: ObservationWriter::new(&cfg),
             acc: Accumulator::default(),
             cfg,
@@ -202,19 +241,42 @@ impl Scenario {
         self.coverage
             .update(&self.terminals.pos, &self.terminals.grid, &self.swarm.pos);
         self.energy.iter_mut().for_each(|e| *e = 0.5);
+        self.cost.iter_mut().for_each(|c| *c = 0.0);
         self.t = 0;
         self.acc = Accumulator::default();
         self.ready = true;
     }
 
     /// Advances one step (docs/scenario.md §1.3) with one action per UAV, writing each UAV's
-    /// reward: integrate the dynamics, preserve connectivity, count coverage, then the rewards.
+    /// reward: integrate the dynamics, charge the connectivity cost (docs/scenario.md §1.7),
+    /// preserve connectivity, count coverage, then the rewards.
     pub fn step(&mut self, actions: &[usize], rewards: &mut [f64]) -> Result<StepInfo> {
         self.check_step(actions, rewards)?;
         dynamics::integrate(&self.cfg, actions, &mut self.swarm);
         self.graph.rebuild(&self.swarm.pos);
+        let charged = pivotal::charge_pivotal(
+            &self.swarm.prev_pos,
+            &self.swarm.pos,
+            &self.graph,
+            &mut self.pivot,
+            &mut self.cost,
+        );
+        let (mut undone_pivotal, mut undone_cut_off) = (0, 0);
         let interventions = match self.cfg.connectivity {
-            Connectivity::Shield { .. } => connectivity::shield(&mut self.graph, &mut self.swarm),
+            Connectivity::Shield { .. } => {
+                for (i, c) in self.cut_off.iter_mut().enumerate() {
+                    *c = !self.graph.in_largest(i);
+                }
+                let k = connectivity::shield(&mut self.graph, &mut self.swarm);
+                for i in (0..self.cfg.n_uavs).filter(|&i| self.swarm.undone[i]) {
+                    if self.cost[i] > 0.0 {
+                        undone_pivotal += 1;
+                    } else if self.cut_off[i] {
+                        undone_cut_off += 1;
+                    }
+                }
+                k
+            }
             _ => 0,
         };
         let covered =
@@ -228,7 +290,16 @@ impl Scenario {
             &mut self.energy,
             rewards,
         );
-        Ok(self.record(rewards, covered, interventions))
+        Ok(self.record(
+            rewards,
+            covered,
+            Charges {
+                interventions,
+                undone_pivotal,
+                undone_cut_off,
+                charged,
+            },
+        ))
     }
 
     /// `Ok` if [`Scenario::step`] may be called now, else the [`Error::Episode`] it would
@@ -268,7 +339,13 @@ impl Scenario {
     }
 
     /// Adds the step to the episode's sums and advances the clock.
-    fn record(&mut self, rewards: &[f64], covered: usize, interventions: usize) -> StepInfo {
+    fn record(&mut self, rewards: &[f64], covered: usize, charges: Charges) -> StepInfo {
+        let Charges {
+            interventions,
+            undone_pivotal,
+            undone_cut_off,
+            charged,
+        } = charges;
         let connected = self.graph.is_connected();
         let coverage = covered as f64 / self.cfg.n_terminals as f64;
         self.acc.reward += rewards.iter().sum::<f64>();
@@ -276,12 +353,18 @@ impl Scenario {
         self.acc.energy += self.energy.iter().sum::<f64>();
         self.acc.connected += usize::from(connected);
         self.acc.interventions += interventions;
+        self.acc.undone_pivotal += undone_pivotal;
+        self.acc.undone_cut_off += undone_cut_off;
+        self.acc.charged += charged;
         self.t += 1;
         StepInfo {
             covered,
             coverage,
             connected,
             interventions,
+            undone_pivotal,
+            undone_cut_off,
+            charged,
             truncated: self.t == self.cfg.episode_length,
         }
     }
@@ -332,6 +415,12 @@ impl Scenario {
         self.terminals.grid.for_each_near(p, f)
     }
 
+    /// Per UAV, the connectivity cost c_i in {0, 1} of the last step (docs/scenario.md §1.7): 1
+    /// for a pivotal mover, the UAV whose move broke the swarm; 0 before the first step.
+    pub fn costs(&self) -> &[f64] {
+        &self.cost
+    }
+
     /// Per UAV, energy_i of the last step (0.5 before the first).
     pub fn energy(&self) -> &[f64] {
         &self.energy
@@ -351,6 +440,9 @@ impl Scenario {
             energy: self.acc.energy / (steps * self.cfg.n_uavs as f64),
             connectivity: self.acc.connected as f64 / steps,
             interventions: self.acc.interventions,
+            undone_pivotal: self.acc.undone_pivotal,
+            undone_cut_off: self.acc.undone_cut_off,
+            charged: self.acc.charged,
         }
     }
 }

@@ -18,6 +18,8 @@ pub struct VecStep {
     pub mask: Vec<u8>,
     /// Rewards, one per sample.
     pub rewards: Vec<f64>,
+    /// The connectivity cost of the step, one per sample ([`Scenario::costs`]).
+    pub costs: Vec<f64>,
     /// Per-scenario step info.
     pub infos: Vec<StepInfo>,
     /// Whether the episodes reached their time limit (they all have the same length).
@@ -63,6 +65,7 @@ impl VecEnv {
                 Vec::new()
             },
             rewards: vec![0.0; s * n],
+            costs: vec![0.0; s * n],
             infos: vec![StepInfo::default(); s],
             truncated: false,
         }
@@ -105,6 +108,7 @@ impl VecEnv {
             s.reset()?;
         }
         out.truncated = false;
+        out.costs.iter_mut().for_each(|c| *c = 0.0);
         self.observe(out);
         Ok(())
     }
@@ -122,6 +126,7 @@ impl VecEnv {
         for (k, s) in self.scenarios.iter_mut().enumerate() {
             let r = &mut out.rewards[k * n..(k + 1) * n];
             out.infos[k] = s.step(&actions[k * n..(k + 1) * n], r)?;
+            out.costs[k * n..(k + 1) * n].copy_from_slice(s.costs());
         }
         out.truncated = out.infos.iter().all(|i| i.truncated);
         self.observe(out);

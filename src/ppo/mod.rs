@@ -35,6 +35,7 @@
 //! # }
 //! ```
 
+mod cost;
 mod gae;
 mod learned;
 pub mod loss;
@@ -44,6 +45,7 @@ mod trainer;
 pub mod update;
 mod value_norm;
 
+pub use cost::{ConnectivityCost, PidLagrangian, shaped};
 pub use gae::gae;
 pub use learned::{Acting, Learned};
 pub use loss::{LossConfig, PolicyStats, policy_loss, value_loss};
@@ -85,6 +87,10 @@ pub struct PpoConfig {
     pub value_norm: bool,
     /// Adam hyper-parameters (lr 5e-4, betas 0.9 / 0.999, eps 1e-5).
     pub adam: AdamConfig,
+    /// The adaptive connectivity cost (docs/scenario.md §1.7; ours, off by default). A config
+    /// without the field (written before it existed) reads as `off`.
+    #[serde(default)]
+    pub connectivity_cost: ConnectivityCost,
 }
 
 impl PpoConfig {
@@ -110,6 +116,7 @@ impl Default for PpoConfig {
             max_grad_norm: 0.5,
             value_norm: true,
             adam: AdamConfig::default(),
+            connectivity_cost: ConnectivityCost::Off,
         }
     }
 }
@@ -175,11 +182,13 @@ impl TrainConfig {
                 return Err(Error::config(f, format!("must be in [0, 1), got {b}")));
             }
         }
+        p.connectivity_cost.validate(&self.env)?;
         // The rollout buffer holds every step of every scenario: observations, adjacency and
-        // seven per-sample values (action, log-prob, value, reward, advantage, return, target).
+        // eight per-sample values (action, log-prob, value, reward, cost, advantage, return,
+        // target).
         let e = &self.env;
         let samples = (e.episode_length * e.scenarios) as u128 * e.n_uavs as u128;
-        let bytes = samples * (4 * (e.obs_dim() + e.n_uavs) as u128 + 48);
+        let bytes = samples * (4 * (e.obs_dim() + e.n_uavs) as u128 + 56);
         implied(
             "env.episode_length",
             "bytes of rollout buffer (episode_length x scenarios x n_uavs samples)",

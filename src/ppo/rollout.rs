@@ -24,8 +24,10 @@ pub struct RolloutBuffer {
     pub logp: Vec<f32>,
     /// V(s_t) (denormalised when value normalisation is on).
     pub values: Vec<f64>,
-    /// Rewards.
+    /// Rewards (the environment's; the trainer shapes them when the connectivity cost is on).
     pub rewards: Vec<f64>,
+    /// The connectivity cost of each sample's move (docs/scenario.md §1.7).
+    pub costs: Vec<f64>,
     /// V of the state after the last step, per agent of the last unit of each scenario.
     pub bootstrap: Vec<f64>,
     /// GAE advantages.
@@ -88,6 +90,7 @@ pub fn collect(
     buf.logp.resize(steps * width, 0.0);
     buf.values.resize(steps * width, 0.0);
     buf.rewards.resize(steps * width, 0.0);
+    buf.costs.resize(steps * width, 0.0);
     buf.bootstrap.resize(width, 0.0);
     env.reset(None, step)?;
     for t in 0..steps {
@@ -111,6 +114,7 @@ pub fn collect(
         }
         env.step(&buf.actions[at..at + width], step)?;
         buf.rewards[at..at + width].copy_from_slice(&step.rewards);
+        buf.costs[at..at + width].copy_from_slice(&step.costs);
     }
     // The episode ends by its time limit: bootstrap the last state with V (docs/scenario.md §3).
     let out = model.forward(params, ws, &step.obs, &step.adj, s);

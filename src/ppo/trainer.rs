@@ -3,7 +3,7 @@
 
 use super::rollout::{Envs, RolloutBuffer, RolloutPolicy, collect};
 use super::update::Updater;
-use super::{TrainConfig, ValueNorm, gae};
+use super::{PidLagrangian, TrainConfig, ValueNorm, gae, shaped};
 use crate::env::{EpisodeMetrics, VecEnv, VecStep};
 use crate::error::{Error, Result};
 use crate::nn::{Adam, Model, ModelConfig, Params, Workspace};
@@ -37,6 +37,9 @@ pub struct Checkpoint {
     /// writes the logs ([`crate::runs`]), so that a resumed run can tell its own log from
     /// another's. Training carries it along and never reads it.
     pub log_digest: u64,
+    /// The connectivity cost's controller (docs/scenario.md §1.7; at its start when the cost
+    /// is off).
+    pub cost: PidLagrangian,
 }
 
 impl Checkpoint {
@@ -82,6 +85,11 @@ impl Checkpoint {
                 "holds non-finite value-normalisation statistics".into(),
             ));
         }
+        if !self.cost.is_finite() || self.cost.lambda < 0.0 || self.cost.integral < 0.0 {
+            return Err(Error::Checkpoint(
+                "holds a connectivity-cost controller with a negative or non-finite state".into(),
+            ));
+        }
         Ok(model)
     }
 }
@@ -108,6 +116,11 @@ pub struct IterationLog {
     pub clip_frac: f64,
     /// 1 - Var(returns - values) / Var(returns) over the rollout.
     pub explained_variance: f64,
+    /// Moves charged the connectivity cost per agent step of the rollout (docs/scenario.md
+    /// §1.7; measured whether or not the cost is on).
+    pub cost_rate: f64,
+    /// The multiplier the rollout's rewards were shaped with (0 with the cost off).
+    pub lambda: f64,
     /// Seconds spent in the rollout (not deterministic; goes to `timing.csv`).
     pub rollout_seconds: f64,
     /// Seconds spent in the update (not deterministic; goes to `timing.csv`).
@@ -126,6 +139,7 @@ pub struct Trainer {
     minibatch_rng: ChaCha8Rng,
     iteration: u64,
     log_digest: u64,
+    cost: PidLagrangian,
     step: VecStep,
     rollout: RolloutBuffer,
     rollout_ws: Workspace<f32>,
@@ -159,6 +173,7 @@ impl Trainer {
             minibatch_rng: rng::stream(cfg.seed, Stream::Minibatch),
             scenario_rngs: VecEnv::new(cfg.env.clone(), cfg.seed)?.rngs(),
             log_digest: crate::checkpoint::FNV_BASIS,
+            cost: PidLagrangian::default(),
             config: cfg,
         })
     }
@@ -184,6 +199,7 @@ impl Trainer {
             minibatch_rng: ck.minibatch_rng,
             iteration: ck.iteration,
             log_digest: ck.log_digest,
+            cost: ck.cost,
         })
     }
 
@@ -248,6 +264,7 @@ impl Trainer {
             minibatch_rng: self.minibatch_rng.clone(),
             scenario_rngs: self.env.rngs(),
             log_digest: self.log_digest,
+            cost: self.cost,
         }
     }
 
@@ -281,6 +298,7 @@ impl Trainer {
             },
         )?;
         let rollout_seconds = t0.elapsed().as_secs_f64();
+        let (cost_rate, lambda) = self.charge_connectivity_cost();
         let explained_variance = self.advantages_and_targets();
         let t1 = Instant::now();
         let at = |e: Error| match e {
@@ -317,9 +335,27 @@ impl Trainer {
             approx_kl: stats.policy.approx_kl / k,
             clip_frac: stats.policy.clip_frac / k,
             explained_variance,
+            cost_rate,
+            lambda,
             rollout_seconds,
             update_seconds,
         })
+    }
+
+    /// The rollout's cost rate, and with the cost on the controller's new multiplier, with
+    /// which the rollout's rewards are shaped in place (docs/scenario.md §1.7).
+    fn charge_connectivity_cost(&mut self) -> (f64, f64) {
+        let r = &mut self.rollout;
+        let rate = r.costs.iter().sum::<f64>() / r.costs.len().max(1) as f64;
+        let mode = self.cfg.ppo.connectivity_cost;
+        if !mode.is_on() {
+            return (rate, 0.0);
+        }
+        let lambda = self.cost.update(mode, rate);
+        for (reward, &c) in r.rewards.iter_mut().zip(&r.costs) {
+            *reward = shaped(*reward, c, lambda);
+        }
+        (rate, lambda)
     }
 
     /// GAE and returns, the value-normalisation update (once per iteration), and the critic's

@@ -1,5 +1,6 @@
-//! The two CSV files a run writes, each from one column table: `metrics.csv` (one
-//! deterministic row per iteration, [`Metric`]) and `timing.csv` (wall seconds, [`Timing`]).
+//! The CSV files a run writes, each from one column table: `metrics.csv` (one
+//! deterministic row per iteration, [`Metric`]), `timing.csv` (wall seconds, [`Timing`]) and,
+//! with the connectivity cost on, `cost.csv` (its rate and multiplier, [`CostLog`]).
 //! The header, the row writer, the reader, the curves and the report all take their columns
 //! from these tables.
 
@@ -72,6 +73,24 @@ crate::named!(Timing, "timing.csv", "timing column", [
     Iteration => "iteration",
     RolloutSeconds => "rollout_seconds",
     UpdateSeconds => "update_seconds",
+]);
+
+/// The columns of `cost.csv`, written only by runs with the connectivity cost on
+/// (docs/scenario.md §1.7), so that other runs' files stay as they were.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum CostLog {
+    /// Iterations completed, from 1.
+    Iteration,
+    /// Moves charged per agent step of the rollout.
+    CostRate,
+    /// The multiplier the rollout's rewards were shaped with.
+    Lambda,
+}
+
+crate::named!(CostLog, "cost.csv", "cost column", [
+    Iteration => "iteration",
+    CostRate => "cost_rate",
+    Lambda => "lambda",
 ]);
 
 /// One cell of a row, formatted as the file stores it.
@@ -168,6 +187,20 @@ impl Schema for Timing {
             Timing::Iteration => Cell::Count(l.iteration),
             Timing::RolloutSeconds => Cell::Seconds(l.rollout_seconds),
             Timing::UpdateSeconds => Cell::Seconds(l.update_seconds),
+        }
+    }
+}
+
+impl Schema for CostLog {
+    const COLUMNS: &'static [Self] = &CostLog::ALL;
+    fn column_name(self) -> &'static str {
+        self.name()
+    }
+    fn cell(self, l: &IterationLog) -> Cell {
+        match self {
+            CostLog::Iteration => Cell::Count(l.iteration),
+            CostLog::CostRate => Cell::Real(l.cost_rate),
+            CostLog::Lambda => Cell::Real(l.lambda),
         }
     }
 }
