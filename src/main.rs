@@ -190,16 +190,16 @@ struct CostArgs {
     #[arg(long, value_parser = named::<ConnectivityCost>())]
     connectivity_cost: Option<ConnectivityCost>,
     /// The cost rate allowed, charged moves per agent step in [0, 1], for
-    /// `--connectivity-cost pid` [default: 0.01].
+    /// `--connectivity-cost pid` [default: 0.005].
     #[arg(long, value_name = "RATE", value_parser = parse::non_negative_f64)]
     cost_budget: Option<f64>,
-    /// The controller's proportional gain [default: 10].
+    /// The controller's proportional gain [default: 20].
     #[arg(long, value_name = "KP", value_parser = parse::non_negative_f64)]
     cost_kp: Option<f64>,
-    /// The controller's integral gain [default: 1].
+    /// The controller's integral gain [default: 5].
     #[arg(long, value_name = "KI", value_parser = parse::non_negative_f64)]
     cost_ki: Option<f64>,
-    /// The controller's derivative gain, on rises of the rate [default: 10].
+    /// The controller's derivative gain, on rises of the rate [default: 20].
     #[arg(long, value_name = "KD", value_parser = parse::non_negative_f64)]
     cost_kd: Option<f64>,
 }
@@ -748,9 +748,10 @@ fn eval(args: EvalArgs) -> Result<()> {
     let bar = Progress::new(0, 4 * args.episodes, samples, None);
     let run = |p: &mut dyn Policy| -> Result<(Vec<EpisodeMetrics>, Vec<f64>)> {
         let mut links = Vec::new();
-        let metrics = policy::evaluate(
-            cfg,
-            args.seed,
+        let mut sc = sbppo::env::Scenario::seeded(cfg.clone(), args.seed)?;
+        sc.set_cost_tracking(args.diagnose);
+        let metrics = policy::evaluate_in(
+            &mut sc,
             episodes,
             p,
             |_, _| {},

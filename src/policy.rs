@@ -105,24 +105,37 @@ pub fn evaluate(
     seed: u64,
     episodes: usize,
     policy: &mut dyn Policy,
+    on_start: impl FnMut(usize, &Scenario),
+    on_step: impl FnMut(StepView<'_>),
+) -> Result<Vec<EpisodeMetrics>> {
+    let mut sc = Scenario::seeded(cfg.clone(), seed)?;
+    evaluate_in(&mut sc, episodes, policy, on_start, on_step)
+}
+
+/// [`evaluate`] in a scenario the caller built (e.g. with
+/// [`Scenario::set_cost_tracking`] on): `episodes` episodes from its placement stream as it is.
+pub fn evaluate_in(
+    sc: &mut Scenario,
+    episodes: usize,
+    policy: &mut dyn Policy,
     mut on_start: impl FnMut(usize, &Scenario),
     mut on_step: impl FnMut(StepView<'_>),
 ) -> Result<Vec<EpisodeMetrics>> {
-    let mut sc = Scenario::seeded(cfg.clone(), seed)?;
+    let cfg = sc.config().clone();
     let n = cfg.n_uavs;
     let mut obs = vec![0.0f32; n * cfg.obs_dim()];
     let (mut actions, mut rewards) = (vec![0usize; n], vec![0.0f64; n]);
     let mut out = Vec::with_capacity(episodes);
     for episode in 0..episodes {
         sc.reset()?;
-        on_start(episode, &sc);
+        on_start(episode, sc);
         loop {
             sc.write_observations(&mut obs);
             policy.act(&sc, &obs, &mut actions);
             let info = sc.step(&actions, &mut rewards)?;
             on_step(StepView {
                 episode,
-                scenario: &sc,
+                scenario: sc,
                 observations: &obs,
                 actions: &actions,
                 rewards: &rewards,

@@ -25,6 +25,7 @@ fn chain(connectivity: Connectivity) -> (Scenario, [usize; 3]) {
         ..EnvConfig::default()
     };
     let mut sc = Scenario::seeded(cfg, 0).unwrap();
+    sc.set_cost_tracking(true);
     let pos = [[100.0, 100.0], [129.5, 100.0], [159.0, 100.0]];
     sc.reset_to(&[[0.0, 0.0]], &pos, &[[0.0; 2]; 3]).unwrap();
     assert!(sc.graph().is_connected());
@@ -63,6 +64,17 @@ fn the_mover_is_charged_not_the_uav_it_cut_off() {
     let info = sc.step(&[0, 0, 0], &mut rewards).unwrap();
     assert!(info.connected);
     assert_eq!((sc.costs(), info.charged), ([0.0; 3].as_slice(), 0));
+    // Without cost tracking the step is the same but charges and sorts nothing.
+    let (mut plain, _) = chain(Connectivity::SHIELD);
+    plain.set_cost_tracking(false);
+    let (mut tracked, _) = chain(Connectivity::SHIELD);
+    let mut r2 = [0.0; 3];
+    let a = plain.step(&actions, &mut rewards).unwrap();
+    let b = tracked.step(&actions, &mut r2).unwrap();
+    assert_eq!((rewards, plain.positions()), (r2, tracked.positions()));
+    assert_eq!((a.interventions, a.undone_pivotal, a.charged), (3, 0, 0));
+    assert_eq!((b.interventions, b.undone_pivotal, b.charged), (3, 1, 1));
+    assert_eq!(plain.costs(), [0.0; 3]);
 }
 
 /// A tiny run without the shield, the Soft-DRGN reward and the cost on with a zero budget and
@@ -247,4 +259,45 @@ fn the_command_line_refuses_bad_cost_options_in_one_line() {
         "valid: off, pid",
     );
     assert!(!out.exists(), "a refused run left a folder");
+}
+
+#[test]
+fn the_cost_is_set_by_key_and_is_an_ablation_of_the_sweep() {
+    use sbppo::experiment::Ablation;
+    use sbppo::runs::config::{Setting, apply};
+    let sets: Vec<Setting> = [
+        "env.connectivity=none",
+        "ppo.connectivity_cost=pid",
+        "ppo.connectivity_cost.budget=0.02",
+        "ppo.connectivity_cost.kd=0",
+    ]
+    .iter()
+    .map(|s| s.parse().unwrap())
+    .collect();
+    let c = apply(&TrainConfig::default(), &sets).unwrap();
+    c.validate().unwrap();
+    assert_eq!(
+        c.ppo.connectivity_cost,
+        ConnectivityCost::Pid {
+            budget: 0.02,
+            kp: 20.0,
+            ki: 5.0,
+            kd: 0.0
+        }
+    );
+    // The JSON of config.json names the variant with its parameters and reads back.
+    let json = sbppo::runs::config::to_json(&c);
+    assert!(
+        json.contains("\"connectivity_cost\": {\n      \"pid\": {"),
+        "{json}"
+    );
+    let variants = Ablation::Cost.variants(&TrainConfig::default());
+    let labels: Vec<&str> = variants.iter().map(|(l, _)| l.as_str()).collect();
+    assert_eq!(labels, ["connectivity-none", "cost-pid"]);
+    for (label, cfg) in &variants {
+        cfg.validate().unwrap_or_else(|e| panic!("{label}: {e}"));
+        assert_eq!(cfg.env.connectivity, Connectivity::None);
+    }
+    assert!(variants[1].1.ppo.connectivity_cost.is_on());
+    assert!(!variants[0].1.ppo.connectivity_cost.is_on());
 }

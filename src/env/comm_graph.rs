@@ -150,6 +150,16 @@ impl CommGraph {
         self.comp[i] == self.largest
     }
 
+    /// Whether a UAV of another component than `c` lies within comm range of `p`, the graph's
+    /// UAVs being at `pos` (the positions it was last built from).
+    pub(super) fn links_other_component(&self, pos: &[[f64; 2]], p: [f64; 2], c: u32) -> bool {
+        let mut found = false;
+        self.grid.for_each_near(p, |j| {
+            found |= self.comp[j] != c && dist2(p, pos[j]) <= self.range2;
+        });
+        found
+    }
+
     /// Whether the graph is connected.
     pub fn is_connected(&self) -> bool {
         self.comp_size.len() == 1

@@ -54,11 +54,15 @@ pub(super) fn charge_pivotal(
         return 0;
     }
     let components = after.component_sizes().len();
+    let comp = after.components();
     let PivotScratch { pos: trial, graph } = scratch;
     trial.copy_from_slice(pos);
     let mut charged = 0;
     for i in 0..pos.len() {
-        if prev[i] == pos[i] {
+        // Undoing i's move changes only i's links; it can merge components only if i's old
+        // position reaches a UAV outside i's component (all the parts i's component would fall
+        // into without i are linked to i now). The cheap test spares most rebuilds.
+        if prev[i] == pos[i] || !after.links_other_component(pos, prev[i], comp[i]) {
             continue;
         }
         trial[i] = prev[i];
@@ -75,7 +79,6 @@ pub(super) fn charge_pivotal(
     // A joint break: the moved ends of the links of the previous graph that now cross
     // components.
     graph.rebuild(prev);
-    let comp = after.components();
     for i in 0..pos.len() {
         let cut = graph
             .neighbors(i)
@@ -177,6 +180,59 @@ mod tests {
         // UAV 0, at the other end of the cut link, did not move: only UAV 1 is charged.
         let prev = [[100.0, 100.0], [129.0, 100.0]];
         assert_eq!(charge(&prev, &[[100.0, 100.0], [131.0, 100.0]]), [0.0, 1.0]);
+    }
+
+    /// Rule 1 without the neighbourhood test: one rebuild per moved UAV.
+    fn pivotal_by_brute_force(cfg: &EnvConfig, prev: &[[f64; 2]], pos: &[[f64; 2]]) -> Vec<f64> {
+        let k = CommGraph::of(cfg, pos).component_sizes().len();
+        (0..pos.len())
+            .map(|i| {
+                let mut trial = pos.to_vec();
+                trial[i] = prev[i];
+                let fewer = CommGraph::of(cfg, &trial).component_sizes().len() < k;
+                f64::from(u8::from(prev[i] != pos[i] && fewer))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_neighbourhood_test_skips_only_uavs_that_cannot_be_pivotal() {
+        use rand::RngExt;
+        let c = EnvConfig {
+            n_uavs: 12,
+            map_size: 90.0,
+            ..EnvConfig::default()
+        };
+        let mut rng = crate::rng::stream(5, crate::rng::Stream::Actions);
+        let mut s = PivotScratch::new(&c);
+        let (mut cost, mut pivotal_steps) = (vec![0.0; c.n_uavs], 0);
+        for _ in 0..3000 {
+            let prev: Vec<[f64; 2]> = (0..c.n_uavs)
+                .map(|_| [rng.random_range(0.0..90.0), rng.random_range(0.0..90.0)])
+                .collect();
+            let pos: Vec<[f64; 2]> = prev
+                .iter()
+                .map(|p| {
+                    let moved = rng.random_range(0..4) > 0;
+                    let d = if moved { 6.0 } else { 0.0 };
+                    [
+                        p[0] + rng.random_range(-d..=d),
+                        p[1] + rng.random_range(-d..=d),
+                    ]
+                })
+                .collect();
+            let after = CommGraph::of(&c, &pos);
+            charge_pivotal(&prev, &pos, &after, &mut s, &mut cost);
+            let want = pivotal_by_brute_force(&c, &prev, &pos);
+            if want.iter().any(|&x| x > 0.0) {
+                pivotal_steps += 1;
+                assert_eq!(cost, want, "{prev:?} -> {pos:?}");
+            }
+        }
+        assert!(
+            pivotal_steps > 100,
+            "only {pivotal_steps} scenes had a pivotal mover"
+        );
     }
 
     #[test]

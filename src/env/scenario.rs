@@ -25,10 +25,11 @@ pub struct StepInfo {
     /// Moves undone by the shield this step (docs/scenario.md §1.5; 0 in other modes).
     pub interventions: usize,
     /// Of those, the moves of pivotal movers (docs/scenario.md §1.7): the UAVs whose own move
-    /// broke the swarm.
+    /// broke the swarm (counted with [`Scenario::set_cost_tracking`] on, else 0).
     pub undone_pivotal: usize,
     /// Of those, the moves of UAVs that were not pivotal and outside the largest component
-    /// before the shield: the cut-off side. The others were undone inside the largest one.
+    /// before the shield: the cut-off side. The others were undone inside the largest one
+    /// (counted with [`Scenario::set_cost_tracking`] on, else 0).
     pub undone_cut_off: usize,
     /// UAVs charged the connectivity cost this step (docs/scenario.md §1.7; see
     /// [`Scenario::costs`]).
@@ -146,6 +147,9 @@ pub struct Scenario {
     pivot: PivotScratch,
     /// Per UAV, whether it was outside the largest component before this step's shield.
     cut_off: Vec<bool>,
+    /// Whether steps charge the connectivity cost (off unless asked for: it costs graph
+    /// rebuilds on the steps that break the swarm).
+    track_cost: bool,
     observer: ObservationWriter,
     acc: Accumulator,
 }
@@ -167,6 +171,7 @@ impl Scenario {
             cost: vec![0.0; cfg.n_uavs],
             pivot: PivotScratch::new(&cfg),
             cut_off: vec![false; cfg.n_uavs],
+            track_cost: false,
             observer: ObservationWriter::new(&cfg),
             acc: Accumulator::default(),
             cfg,
@@ -254,16 +259,20 @@ impl Scenario {
         self.check_step(actions, rewards)?;
         dynamics::integrate(&self.cfg, actions, &mut self.swarm);
         self.graph.rebuild(&self.swarm.pos);
-        let charged = pivotal::charge_pivotal(
-            &self.swarm.prev_pos,
-            &self.swarm.pos,
-            &self.graph,
-            &mut self.pivot,
-            &mut self.cost,
-        );
+        let charged = if self.track_cost {
+            pivotal::charge_pivotal(
+                &self.swarm.prev_pos,
+                &self.swarm.pos,
+                &self.graph,
+                &mut self.pivot,
+                &mut self.cost,
+            )
+        } else {
+            0
+        };
         let (mut undone_pivotal, mut undone_cut_off) = (0, 0);
         let interventions = match self.cfg.connectivity {
-            Connectivity::Shield { .. } => {
+            Connectivity::Shield { .. } if self.track_cost => {
                 for (i, c) in self.cut_off.iter_mut().enumerate() {
                     *c = !self.graph.in_largest(i);
                 }
@@ -277,6 +286,7 @@ impl Scenario {
                 }
                 k
             }
+            Connectivity::Shield { .. } => connectivity::shield(&mut self.graph, &mut self.swarm),
             _ => 0,
         };
         let covered =
@@ -416,9 +426,23 @@ impl Scenario {
     }
 
     /// Per UAV, the connectivity cost c_i in {0, 1} of the last step (docs/scenario.md §1.7): 1
-    /// for a pivotal mover, the UAV whose move broke the swarm; 0 before the first step.
+    /// for a pivotal mover, the UAV whose move broke the swarm; 0 before the first step, and
+    /// always 0 unless [`Scenario::set_cost_tracking`] is on.
     pub fn costs(&self) -> &[f64] {
         &self.cost
+    }
+
+    /// Turns the connectivity cost (docs/scenario.md §1.7) on or off for the following steps:
+    /// with it on, each step charges the pivotal movers ([`Scenario::costs`],
+    /// [`StepInfo::charged`]) and, under the shield, sorts its undone moves by side
+    /// ([`StepInfo::undone_pivotal`], [`StepInfo::undone_cut_off`]). Off by default, since a
+    /// step that breaks the swarm then costs graph rebuilds; the dynamics, rewards and every
+    /// other metric are the same either way.
+    pub fn set_cost_tracking(&mut self, on: bool) {
+        self.track_cost = on;
+        if !on {
+            self.cost.iter_mut().for_each(|c| *c = 0.0);
+        }
     }
 
     /// Per UAV, energy_i of the last step (0.5 before the first).

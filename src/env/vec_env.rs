@@ -18,7 +18,8 @@ pub struct VecStep {
     pub mask: Vec<u8>,
     /// Rewards, one per sample.
     pub rewards: Vec<f64>,
-    /// The connectivity cost of the step, one per sample ([`Scenario::costs`]).
+    /// The connectivity cost of the step, one per sample ([`Scenario::costs`]; 0 unless
+    /// [`VecEnv::set_cost_tracking`] is on).
     pub costs: Vec<f64>,
     /// Per-scenario step info.
     pub infos: Vec<StepInfo>,
@@ -69,6 +70,14 @@ impl VecEnv {
             infos: vec![StepInfo::default(); s],
             truncated: false,
         }
+    }
+
+    /// Turns the connectivity cost on or off in every scenario
+    /// ([`Scenario::set_cost_tracking`]); [`VecStep::costs`] stays 0 while it is off.
+    pub fn set_cost_tracking(&mut self, on: bool) {
+        self.scenarios
+            .iter_mut()
+            .for_each(|s| s.set_cost_tracking(on));
     }
 
     /// The scenarios.

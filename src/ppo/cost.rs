@@ -22,13 +22,13 @@ pub enum ConnectivityCost {
     /// `e = J - budget`, `I = max(0, I + e)`, `J` the iteration's cost rate (charged moves per
     /// agent step).
     Pid {
-        /// The cost rate the run may spend, in [0, 1] (default 0.01: one move in a hundred).
+        /// The cost rate the run may spend, in [0, 1] (default 0.005: one move in 200).
         budget: f64,
-        /// Proportional gain (default 10).
+        /// Proportional gain (default 20).
         kp: f64,
-        /// Integral gain (default 1).
+        /// Integral gain (default 5).
         ki: f64,
-        /// Derivative gain, on increases of the rate only (default 10).
+        /// Derivative gain, on increases of the rate only (default 20).
         kd: f64,
     },
 }
@@ -36,10 +36,10 @@ pub enum ConnectivityCost {
 impl ConnectivityCost {
     /// The `pid` mode with its defaults (docs/scenario.md §1.7).
     pub const PID: ConnectivityCost = ConnectivityCost::Pid {
-        budget: 0.01,
-        kp: 10.0,
-        ki: 1.0,
-        kd: 10.0,
+        budget: 0.005,
+        kp: 20.0,
+        ki: 5.0,
+        kd: 20.0,
     };
 
     /// Whether the cost is charged.

@@ -117,7 +117,7 @@ pub struct IterationLog {
     /// 1 - Var(returns - values) / Var(returns) over the rollout.
     pub explained_variance: f64,
     /// Moves charged the connectivity cost per agent step of the rollout (docs/scenario.md
-    /// §1.7; measured whether or not the cost is on).
+    /// §1.7; 0 with the cost off, whose steps do not charge it).
     pub cost_rate: f64,
     /// The multiplier the rollout's rewards were shaped with (0 with the cost off).
     pub lambda: f64,
@@ -183,6 +183,7 @@ impl Trainer {
         let model = ck.model()?;
         let mut env = VecEnv::new(ck.config.env.clone(), ck.config.seed)?;
         env.set_rngs(ck.scenario_rngs)?;
+        env.set_cost_tracking(ck.config.ppo.connectivity_cost.is_on());
         let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
         Ok(Trainer {
             step: env.buffers(),
