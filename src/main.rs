@@ -63,7 +63,8 @@ enum Command {
     Train(TrainArgs),
     /// Evaluate a checkpoint beside the heuristic, hover and random baselines on the same maps:
     /// in the checkpoint's scenario, actions sampled from the learned policy; mean and
-    /// standard deviation over episodes.
+    /// standard deviation over episodes, the share of moves the shield undid, the mask-hit
+    /// rate, and paired differences (mean, 95% t interval) against heuristic and hover.
     #[command(arg_required_else_help = true)]
     Eval(EvalArgs),
     /// Run a baseline or learned policy on seeded episodes and print its mean metrics.
@@ -731,11 +732,45 @@ fn eval(args: EvalArgs) -> Result<()> {
     );
     out!("episodes: {episodes}");
     out!("maps: seed {}, the same for every policy", args.seed);
+    let moves = cfg.episode_length * cfg.n_uavs;
     print_metrics("learned.", &mine);
+    print_safety("learned.", &mine, moves);
+    if let Some(hit) = learned.mask_hit() {
+        out!("learned.mask_hit: {hit:.4}");
+    }
     for (b, m) in &baselines {
         print_metrics(&format!("{b}."), m);
+        print_safety(&format!("{b}."), m, moves);
+    }
+    for (b, m) in &baselines {
+        if matches!(b, Baseline::Heuristic | Baseline::Hover) {
+            print_paired(&format!("learned-{b}."), &mine, m);
+        }
     }
     Ok(())
+}
+
+/// The share of moves the shield undid over all episodes, as `prefix.undone`.
+fn print_safety(prefix: &str, all: &[EpisodeMetrics], moves_per_episode: usize) {
+    let undone = all.iter().map(|m| m.interventions).sum::<usize>();
+    let moves = (moves_per_episode * all.len()).max(1);
+    out!("{prefix}undone: {:.4}", undone as f64 / moves as f64);
+}
+
+/// Paired differences on the same maps (episode `e` of both lists met the same map): the mean
+/// difference of each metric and the half-width of its 95% t interval over the episodes, as
+/// `prefix.name: mean` and `prefix.name.ci95: half-width`.
+fn print_paired(prefix: &str, mine: &[EpisodeMetrics], theirs: &[EpisodeMetrics]) {
+    for (name, of) in EPISODE_METRICS {
+        let d: Vec<f64> = mine
+            .iter()
+            .zip(theirs)
+            .map(|(a, b)| of(a) - of(b))
+            .collect();
+        let (mean, half) = report::mean_ci(&d);
+        out!("{prefix}{name}: {mean:+.4}");
+        out!("{prefix}{name}.ci95: {half:.4}");
+    }
 }
 
 fn show(args: ShowArgs) -> Result<()> {

@@ -41,7 +41,7 @@ use crate::experiment::{PLAN_HEADER, plan_path};
 use crate::fsutil;
 use crate::nn::Arch;
 use crate::policy::{Baseline, Policy, evaluate};
-use crate::ppo::{Checkpoint, Learned, TrainConfig};
+use crate::ppo::{Acting, Checkpoint, Learned, TrainConfig};
 use crate::render::{self, Chart, Reference, Series};
 use crate::rng::{self, Stream};
 use crate::runs::RunFiles;
@@ -112,6 +112,57 @@ pub fn bootstrap_ci(xs: &[f64], stat: fn(&[f64]) -> f64) -> (f64, f64) {
         })
         .collect();
     stats.sort_by(f64::total_cmp);
+    percentile_interval(&stats)
+}
+
+/// rliable's probability of improvement of `xs` over `ys`: the share of pairs `(x, y)` with
+/// `x > y`, ties counting half (the Mann-Whitney U statistic over `|xs| |ys|`). NaN if either
+/// is empty.
+pub fn probability_of_improvement(xs: &[f64], ys: &[f64]) -> f64 {
+    if xs.is_empty() || ys.is_empty() {
+        return f64::NAN;
+    }
+    let mut wins = 0.0;
+    for x in xs {
+        for y in ys {
+            wins += if x > y {
+                1.0
+            } else if x == y {
+                0.5
+            } else {
+                0.0
+            };
+        }
+    }
+    wins / (xs.len() * ys.len()) as f64
+}
+
+/// The 95% percentile bootstrap interval of [`probability_of_improvement`], resampling `xs`
+/// and `ys` independently ([`BOOTSTRAP_REPS`] times, stream [`Stream::Bootstrap`]). NaNs when
+/// either has fewer than two values.
+pub fn poi_ci(xs: &[f64], ys: &[f64]) -> (f64, f64) {
+    if xs.len() < 2 || ys.len() < 2 {
+        return (f64::NAN, f64::NAN);
+    }
+    let mut rng = rng::stream(1, Stream::Bootstrap);
+    let (mut a, mut b) = (vec![0.0; xs.len()], vec![0.0; ys.len()]);
+    let mut stats: Vec<f64> = (0..BOOTSTRAP_REPS)
+        .map(|_| {
+            for s in a.iter_mut() {
+                *s = xs[rng.random_range(0..xs.len())];
+            }
+            for s in b.iter_mut() {
+                *s = ys[rng.random_range(0..ys.len())];
+            }
+            probability_of_improvement(&a, &b)
+        })
+        .collect();
+    stats.sort_by(f64::total_cmp);
+    percentile_interval(&stats)
+}
+
+/// The 2.5% and 97.5% percentiles of sorted `stats` (linear interpolation, as numpy's).
+fn percentile_interval(stats: &[f64]) -> (f64, f64) {
     let at = |q: f64| {
         let pos = q * (stats.len() - 1) as f64;
         let (lo, frac) = (pos.floor() as usize, pos.fract());
@@ -363,7 +414,12 @@ pub fn report_dir(dir: &Path) -> PathBuf {
 #[derive(Debug, Clone, Default)]
 struct Evaluated {
     name: String,
+    /// How a learned policy acted, when not as trained (sampling under its safety layer):
+    /// `greedy`, or `raw` (no mask, no shield). Such rows are not training curves.
+    acting: Option<&'static str>,
     per_seed: Vec<(u64, Vec<EpisodeMetrics>)>,
+    /// Per seed, the mask-hit rate of its decisions ([`Learned::mask_hit`]), when masked.
+    mask_hit: Vec<f64>,
 }
 
 /// One variant's runs and evaluations.
@@ -544,19 +600,54 @@ fn evaluate_variant<'a>(
         return Ok(v);
     };
     let cfg = first.checkpoint().expect("usable").config.clone();
+    let safety = cfg.env.action_mask || matches!(cfg.env.connectivity, Connectivity::Shield { .. });
+    let mut raw_env = cfg.env.clone();
+    raw_env.action_mask = false;
+    if let Connectivity::Shield { .. } = raw_env.connectivity {
+        raw_env.connectivity = Connectivity::None;
+    }
+    // Sampling as trained, greedy, and (with a safety layer) the raw network.
+    let mut ways = vec![
+        (None, Acting::default()),
+        (
+            Some("greedy"),
+            Acting {
+                greedy: true,
+                no_mask: false,
+            },
+        ),
+    ];
+    if safety {
+        ways.push((
+            Some("raw"),
+            Acting {
+                greedy: false,
+                no_mask: true,
+            },
+        ));
+    }
     for arch in v.archs() {
-        let mut row = Evaluated {
-            name: arch.to_string(),
-            ..Evaluated::default()
-        };
-        for r in v.of_arch(arch) {
-            progress(&format!("{name}: evaluating {arch} seed {}", r.seed));
-            let ck = r.checkpoint().expect("usable");
-            let mut p = Learned::from_checkpoint(ck, EVAL_SEED + r.seed)?;
-            row.per_seed
-                .push((r.seed, eval_episodes(&cfg.env, r.seed, episodes, &mut p)?));
+        for &(acting, how) in &ways {
+            let env = if acting == Some("raw") {
+                &raw_env
+            } else {
+                &cfg.env
+            };
+            let mut row = Evaluated {
+                name: acting.map_or(arch.to_string(), |a| format!("{arch} {a}")),
+                acting,
+                ..Evaluated::default()
+            };
+            for r in v.of_arch(arch) {
+                progress(&format!("{name}: evaluating {} seed {}", row.name, r.seed));
+                let ck = r.checkpoint().expect("usable");
+                let mut p = Learned::from_checkpoint(ck, EVAL_SEED + r.seed)?.with(how);
+                row.per_seed
+                    .push((r.seed, eval_episodes(env, r.seed, episodes, &mut p)?));
+                row.mask_hit.extend(p.mask_hit());
+            }
+            v.evaluated.push(row);
         }
-        v.evaluated.push(row);
     }
     let mut seeds: Vec<u64> = v.usable().map(|r| r.seed).collect();
     seeds.sort();
@@ -600,23 +691,30 @@ fn variant_tables(v: &Variant, episodes: usize, md: &mut String) -> Option<Strin
     let _ = writeln!(
         md,
         "\n### Evaluation ({episodes} held-out episodes per run seed s, maps of seed {EVAL_SEED} + s; mean ± 95% CI over seeds)\n\n\
-| policy | seeds | reward | coverage | energy | connectivity | coverage - hover (paired) | covers more than hover? |\n\
-|---|---|---|---|---|---|---|---|"
+`greedy`: the most probable action; `raw`: the network alone (no action mask, no shield). \
+Undone: share of moves the shield undid; mask hit: probability mass the action mask removed \
+(greedy: share of decisions whose unmasked choice it removed). Paired columns: per seed the \
+difference on the same maps.\n\n\
+| policy | seeds | reward | coverage | energy | connectivity | undone | mask hit | coverage - hover (paired) | more than hover? | coverage - heuristic (paired) | more than heuristic? |\n\
+|---|---|---|---|---|---|---|---|---|---|---|---|"
     );
-    let hover: BTreeMap<u64, f64> = v
-        .evaluated(Baseline::Hover.name())
-        .map(|r| {
-            r.per_seed
-                .iter()
-                .map(|(s, m)| (*s, EpisodeMetrics::mean(m).coverage))
-                .collect()
-        })
-        .unwrap_or_default();
+    let moves = (cfg.env.episode_length * cfg.env.n_uavs) as f64;
+    let reference = |b: Baseline| -> BTreeMap<u64, f64> {
+        v.evaluated(b.name())
+            .map(|r| {
+                r.per_seed
+                    .iter()
+                    .map(|(s, m)| (*s, EpisodeMetrics::mean(m).coverage))
+                    .collect()
+            })
+            .unwrap_or_default()
+    };
+    let (hover, heuristic) = (reference(Baseline::Hover), reference(Baseline::Heuristic));
     let mut variant_row = None;
     for row in &v.evaluated {
-        let _ = writeln!(md, "{}", row.table_row(&hover));
+        let _ = writeln!(md, "{}", row.table_row(&hover, &heuristic, moves));
         if row.name == Arch::GcnShared.name() && !train_cells.is_empty() {
-            let (diff, verdict) = row.against_hover(&hover);
+            let (diff, verdict) = row.against(&hover);
             variant_row = Some(format!(
                 "| {name} | {} | {} | {} | {} | {verdict} |",
                 row.per_seed.len(),
@@ -631,9 +729,17 @@ fn variant_tables(v: &Variant, episodes: usize, md: &mut String) -> Option<Strin
         "\n### Robust aggregates (rliable): interquartile mean over seeds [95% stratified \
          bootstrap interval, {BOOTSTRAP_REPS} resamples]\n\n\
          Beside the t intervals above, as Agarwal et al. (2021) recommend for few seeds; with \
-         fewer than 4 seeds nothing is trimmed and the IQM is the mean.\n\n\
-         | policy | seeds | reward | coverage | energy | connectivity |\n|---|---|---|---|---|---|"
+         fewer than 4 seeds nothing is trimmed and the IQM is the mean. P(coverage > \
+         heuristic): rliable's probability of improvement over seeds, P(X > Y) + P(X = Y) / 2 \
+         for a seed X of the policy and a seed Y of the heuristic, with a bootstrap interval \
+         resampling both.\n\n\
+         | policy | seeds | reward | coverage | energy | connectivity | P(coverage > heuristic) |\n\
+         |---|---|---|---|---|---|---|"
     );
+    let heuristic_seeds: Vec<f64> = v
+        .evaluated(Baseline::Heuristic.name())
+        .map(|r| r.seed_means(|m| m.coverage))
+        .unwrap_or_default();
     for row in &v.evaluated {
         let cells: Vec<String> = SHOWN
             .iter()
@@ -648,9 +754,19 @@ fn variant_tables(v: &Variant, episodes: usize, md: &mut String) -> Option<Strin
                 }
             })
             .collect();
+        let poi = if row.name == Baseline::Heuristic.name() {
+            "-".to_string()
+        } else {
+            let xs = row.seed_means(|m| m.coverage);
+            let p = probability_of_improvement(&xs, &heuristic_seeds);
+            match poi_ci(&xs, &heuristic_seeds) {
+                (lo, hi) if !lo.is_nan() => format!("{p:.2} [{lo:.2}, {hi:.2}]"),
+                _ => format!("{p:.2}"),
+            }
+        };
         let _ = writeln!(
             md,
-            "| {} | {} | {} |",
+            "| {} | {} | {} | {poi} |",
             row.name,
             row.per_seed.len(),
             cells.join(" | ")
@@ -736,12 +852,13 @@ impl Evaluated {
         mean_ci(&self.seed_means(of)).0
     }
 
-    /// The paired coverage difference to hover on the same seeds, and its verdict.
-    fn against_hover(&self, hover: &BTreeMap<u64, f64>) -> ((f64, f64), &'static str) {
+    /// The paired coverage difference to a reference policy's per-seed coverage on the same
+    /// seeds, and its verdict.
+    fn against(&self, reference: &BTreeMap<u64, f64>) -> ((f64, f64), &'static str) {
         let d: Vec<f64> = self
             .per_seed
             .iter()
-            .map(|(s, e)| EpisodeMetrics::mean(e).coverage - hover[s])
+            .filter_map(|(s, e)| Some(EpisodeMetrics::mean(e).coverage - reference.get(s)?))
             .collect();
         let (m, h) = mean_ci(&d);
         let verdict = if h.is_nan() {
@@ -756,7 +873,12 @@ impl Evaluated {
         ((m, h), verdict)
     }
 
-    fn table_row(&self, hover: &BTreeMap<u64, f64>) -> String {
+    fn table_row(
+        &self,
+        hover: &BTreeMap<u64, f64>,
+        heuristic: &BTreeMap<u64, f64>,
+        moves_per_episode: f64,
+    ) -> String {
         let mut row = format!("| {} | {} |", self.name, self.per_seed.len());
         for m in &SHOWN {
             let _ = write!(
@@ -765,11 +887,24 @@ impl Evaluated {
                 fmt_ci(mean_ci(&self.seed_means(m.of)), m.digits)
             );
         }
-        if self.name == Baseline::Hover.name() {
-            row.push_str(" - | - |");
+        let undone = self.seed_means(|m| m.interventions as f64);
+        let undone: Vec<f64> = undone.iter().map(|u| u / moves_per_episode).collect();
+        let _ = write!(row, " {} |", fmt_ci(mean_ci(&undone), 3));
+        if self.mask_hit.is_empty() {
+            row.push_str(" - |");
         } else {
-            let (diff, verdict) = self.against_hover(hover);
-            let _ = write!(row, " {} | {verdict} |", fmt_ci(diff, 4));
+            let _ = write!(row, " {} |", fmt_ci(mean_ci(&self.mask_hit), 3));
+        }
+        for (name, reference) in [
+            (Baseline::Hover.name(), hover),
+            (Baseline::Heuristic.name(), heuristic),
+        ] {
+            if self.name == name {
+                row.push_str(" - | - |");
+            } else {
+                let (diff, verdict) = self.against(reference);
+                let _ = write!(row, " {} | {verdict} |", fmt_ci(diff, 4));
+            }
         }
         row
     }
@@ -1085,7 +1220,12 @@ fn marl_task(v: &Variant, names: &[&str]) -> Option<Ordered<Ordered<MarlRun>>> {
 fn write_marl_eval(variants: &[Variant], path: &Path) -> Result<()> {
     let mut envs = Vec::new();
     if let Some(base) = variants.iter().find(|v| v.name == "base") {
-        let names: Vec<&str> = base.evaluated.iter().map(|e| e.name.as_str()).collect();
+        let names: Vec<&str> = base
+            .evaluated
+            .iter()
+            .filter(|e| e.acting.is_none())
+            .map(|e| e.name.as_str())
+            .collect();
         if let Some(task) = marl_task(base, &names) {
             envs.push((
                 "sbppo".to_string(),

@@ -951,6 +951,54 @@ fn eval_says_how_it_evaluates_and_prints_a_spread() {
     assert!(out.contains("actions: sampled"), "{out}");
     assert!(value(&out, "random.coverage.sd") > 0.0);
     value(&out, "learned.reward.sd");
+    // The shield's share of undone moves, per policy; no mask, so no mask-hit rate.
+    for p in ["learned", "heuristic", "hover", "random"] {
+        let u = value(&out, &format!("{p}.undone"));
+        assert!((0.0..=1.0).contains(&u), "{p}: {u}");
+    }
+    assert_eq!(value(&out, "hover.undone"), 0.0);
+    assert!(!out.contains("learned.mask_hit"), "{out}");
+    // Paired differences on the same maps: their mean is the difference of the means.
+    for b in ["heuristic", "hover"] {
+        for m in ["reward", "coverage", "connectivity"] {
+            let d = value(&out, &format!("learned-{b}.{m}"));
+            let want = value(&out, &format!("learned.{m}")) - value(&out, &format!("{b}.{m}"));
+            assert!(
+                (d - want).abs() <= 2e-4 * want.abs().max(1.0),
+                "{b}.{m}: {d} vs {want}"
+            );
+            assert!(value(&out, &format!("learned-{b}.{m}.ci95")) >= 0.0);
+        }
+    }
+    // Under the action mask: nothing undone, and the mass the mask removed.
+    let masked = d.join("masked");
+    stdout(&train_tiny(
+        &masked,
+        &[
+            "--iterations",
+            "1",
+            "--connectivity",
+            "shield",
+            "--action-mask",
+            "on",
+        ],
+    ));
+    for greedy in [false, true] {
+        let mut args = vec![
+            "eval",
+            "--checkpoint",
+            masked.to_str().unwrap(),
+            "--episodes",
+            "2",
+        ];
+        if greedy {
+            args.push("--greedy");
+        }
+        let out = stdout(&sbppo(&args));
+        assert_eq!(value(&out, "learned.undone"), 0.0, "{out}");
+        let hit = value(&out, "learned.mask_hit");
+        assert!(hit > 0.0 && hit < 1.0, "greedy {greedy}: {hit}");
+    }
 }
 
 #[test]

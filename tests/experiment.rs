@@ -220,3 +220,21 @@ fn confidence_intervals_use_the_t_distribution() {
     assert!((m - 2.0).abs() < 1e-12 && (h - 4.303 / 3f64.sqrt()).abs() < 1e-12);
     assert!(mean_ci(&[5.0]).1.is_nan());
 }
+
+#[test]
+fn probability_of_improvement_counts_wins_and_half_ties() {
+    use sbppo::report::{poi_ci, probability_of_improvement as poi};
+    // Against y = 2: 1 loses, 2 ties, 3 wins.
+    assert_eq!(poi(&[1.0, 2.0, 3.0], &[2.0]), 0.5);
+    assert_eq!(poi(&[3.0, 4.0], &[1.0, 2.0]), 1.0);
+    assert_eq!(poi(&[1.0], &[1.0, 0.0, 2.0, 3.0]), 0.375);
+    assert!(poi(&[], &[1.0]).is_nan());
+    // Complementary: P(X > Y) + P(Y > X) = 1.
+    let (x, y) = ([0.3, 0.1, 0.7, 0.2], [0.25, 0.4, 0.1]);
+    assert!((poi(&x, &y) + poi(&y, &x) - 1.0).abs() < 1e-15);
+    let (lo, hi) = poi_ci(&x, &y);
+    assert!(lo <= poi(&x, &y) && poi(&x, &y) <= hi && (0.0..=1.0).contains(&lo) && hi <= 1.0);
+    assert!(poi_ci(&[1.0], &y).0.is_nan());
+    // Disjoint samples always win: the interval collapses to 1.
+    assert_eq!(poi_ci(&[5.0, 6.0], &[1.0, 2.0]), (1.0, 1.0));
+}

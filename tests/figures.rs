@@ -109,6 +109,26 @@ fn figures_name_their_lines_bands_and_reference_lines_and_none_is_empty() {
         summary.contains("### Robust aggregates (rliable)"),
         "{summary}"
     );
+    // Sampled and greedy rows for every architecture, paired against hover and heuristic;
+    // no safety layer here (penalty), so no raw rows.
+    for row in [
+        "| gcn-shared | 2 |",
+        "| gcn-shared greedy | 2 |",
+        "| mlp-shared greedy | 2 |",
+    ] {
+        assert!(summary.contains(row), "{row}: {summary}");
+    }
+    assert!(!summary.contains("gcn-shared raw"), "{summary}");
+    assert!(summary.contains("| coverage - heuristic (paired) | more than heuristic? |"));
+    assert!(summary.contains("| P(coverage > heuristic) |"));
+    let heuristic_row = summary
+        .lines()
+        .find(|l| l.starts_with("| heuristic | 2 |") && l.matches('|').count() == 13)
+        .unwrap_or_else(|| panic!("{summary}"));
+    assert!(heuristic_row.ends_with("| - | - |"), "{heuristic_row}");
+    // Greedy and raw rows are not training curves: marl-eval holds the trained algorithms.
+    let marl = std::fs::read_to_string(d.join("marl.json")).unwrap();
+    assert!(!marl.contains("greedy"), "{marl}");
 }
 
 #[test]

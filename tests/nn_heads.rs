@@ -8,7 +8,9 @@ use common::fd;
 use faer::{Mat, MatRef};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use sbppo::nn::{N_ACTIONS, entropy, greedy, log_prob, log_softmax, logp_entropy_backward, sample};
+use sbppo::nn::{
+    N_ACTIONS, entropy, greedy, log_prob, log_softmax, logp_entropy_backward, masked_mass, sample,
+};
 use sbppo::ppo::{PpoConfig, policy_loss, value_loss};
 
 const K: usize = N_ACTIONS;
@@ -527,4 +529,31 @@ fn a_masked_action_is_never_sampled_and_its_log_prob_is_the_masked_one() {
             .unwrap();
         assert_eq!(g[j], best);
     }
+}
+
+#[test]
+fn the_mask_hit_mass_is_the_unmasked_probability_of_the_masked_actions() {
+    let b = 300;
+    // Logits up to +-30: the unmasked softmax is far from uniform.
+    let z = fd::uniform(23, K * b, -30.0, 30.0);
+    let zm = MatRef::from_column_major_slice(&z, K, b);
+    let mask = mask_for(24, &(0..b).map(|j| (7 * j) % K).collect::<Vec<_>>());
+    let mut lp = Mat::<f64>::zeros(K, b);
+    log_softmax(zm, None, lp.as_mut());
+    let expected: f64 = (0..b)
+        .map(|j| {
+            (0..K)
+                .filter(|&c| mask[j * K + c] == 0)
+                .map(|c| lp[(c, j)].exp())
+                .sum::<f64>()
+        })
+        .sum();
+    let got = masked_mass(zm, Some(&mask));
+    assert!(
+        (got - expected).abs() <= 1e-12 * b as f64,
+        "{got} vs {expected}"
+    );
+    assert!(got > 0.0 && got < b as f64);
+    assert_eq!(masked_mass(zm, None), 0.0);
+    assert_eq!(masked_mass(zm, Some(&vec![1u8; K * b])), 0.0);
 }

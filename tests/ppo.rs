@@ -274,7 +274,14 @@ fn a_masked_run_resumes_bit_exactly_and_never_needs_the_shield() {
         let cells: Vec<&str> = row.split(',').collect();
         assert_eq!(cells[5], "1", "a masked swarm disconnected: {row}");
         assert_eq!(cells[12], "0", "the shield undid a masked move: {row}");
+        let hit: f64 = cells[13].parse().unwrap();
+        assert!(hit > 0.0 && hit < 1.0, "mask-hit rate {hit}: {row}");
     }
+    // Without the mask nothing is removed.
+    let unmasked = tmp("mask-off");
+    train(&unmasked, Some(tiny(6, Arch::GcnShared, 1)), None, 1);
+    let off = String::from_utf8(bytes(&unmasked, "metrics.csv")).unwrap();
+    assert!(off.lines().skip(1).all(|r| r.ends_with(",0")), "{off}");
 }
 
 #[test]

@@ -235,3 +235,36 @@ pub fn greedy<T: Scalar>(logits: MatRef<'_, T>, mask: Mask<'_>, actions: &mut [u
         *a = best.expect("nn: a mask allows no action");
     }
 }
+
+/// The probability mass the mask removes, summed over the columns: for each column, the
+/// unmasked softmax's total probability of the masked actions (the mask-hit rate of
+/// docs/scenario.md §1.5, before its mean). Computed in f64; 0 without a mask.
+///
+/// ```
+/// use faer::Mat;
+/// use sbppo::nn::masked_mass;
+///
+/// // Two equal logits, one of them masked: half the mass is removed.
+/// let logits = Mat::<f32>::zeros(2, 1);
+/// assert_eq!(masked_mass(logits.as_ref(), Some(&[1, 0])), 0.5);
+/// assert_eq!(masked_mass(logits.as_ref(), None), 0.0);
+/// ```
+pub fn masked_mass<T: Scalar>(logits: MatRef<'_, T>, mask: Mask<'_>) -> f64 {
+    let Some(mask) = mask else { return 0.0 };
+    let k = logits.nrows();
+    let mut removed = 0.0;
+    for j in 0..logits.ncols() {
+        let (z, m) = (col(logits, j), &mask[j * k..(j + 1) * k]);
+        let top = z.iter().fold(f64::NEG_INFINITY, |a, v| a.max(v.to_f64()));
+        let (mut all, mut cut) = (0.0, 0.0);
+        for (v, &ok) in z.iter().zip(m) {
+            let e = (v.to_f64() - top).exp();
+            all += e;
+            if ok == 0 {
+                cut += e;
+            }
+        }
+        removed += cut / all;
+    }
+    removed
+}

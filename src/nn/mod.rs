@@ -89,7 +89,7 @@ pub use global::{GlobalEncoder, GlobalLinear, GlobalWs};
 pub use graph::{AggWs, GraphAggregator, mix_backward, mix_forward, mixing_matrices};
 pub use heads::{
     Mask, N_ACTIONS, entropy, greedy, log_prob, log_softmax, logp_entropy_backward,
-    logp_entropy_col, sample,
+    logp_entropy_col, masked_mass, sample,
 };
 pub use init::orthogonal;
 pub use kernels::Act;

@@ -4,7 +4,7 @@ use super::trainer::model_for;
 use super::{Checkpoint, TrainConfig};
 use crate::env::{MaskScratch, N_ACTIONS, Scenario};
 use crate::error::{Error, Result};
-use crate::nn::{Model, Workspace, greedy as greedy_actions, sample};
+use crate::nn::{Model, Workspace, greedy as greedy_actions, masked_mass, sample};
 use crate::policy::Policy;
 use crate::rng::{self, Stream};
 use rand_chacha::ChaCha8Rng;
@@ -32,6 +32,18 @@ pub struct Learned {
     acting: Acting,
     mask: Vec<u8>,
     scratch: MaskScratch,
+    all: Vec<usize>,
+    masked: MaskHits,
+}
+
+/// What the action mask took from a [`Learned`] policy's decisions under it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct MaskHits {
+    /// Sampling: the probability mass removed; greedy: decisions whose unmasked choice was
+    /// masked. Summed.
+    removed: f64,
+    /// Decisions taken under the mask.
+    decisions: u64,
 }
 
 impl Learned {
@@ -45,6 +57,16 @@ impl Learned {
         let model = model_for(cfg)?;
         let params = model.init_params::<f32, _>(&mut rng::stream(cfg.seed, Stream::Init));
         Ok(Self::new(model, params.values, seed))
+    }
+
+    /// The mask-hit rate of the decisions taken so far under the scenario's action mask: when
+    /// sampling, the mean probability mass the mask removed (the expected share of moves it
+    /// prevented, as in `metrics.csv`, docs/scenario.md §1.5); when greedy, the share of
+    /// decisions whose unmasked most probable action was masked. `None` if no decision was
+    /// masked (mask off or [`Acting::no_mask`]).
+    pub fn mask_hit(&self) -> Option<f64> {
+        let m = self.masked;
+        (m.decisions > 0).then(|| m.removed / m.decisions as f64)
     }
 
     /// Acts as `acting` says.
@@ -112,6 +134,8 @@ impl Learned {
             acting: Acting::default(),
             mask: vec![1; n * N_ACTIONS],
             scratch: MaskScratch::default(),
+            all: vec![0; n],
+            masked: MaskHits::default(),
         }
     }
 }
@@ -131,6 +155,20 @@ impl Policy for Learned {
             greedy_actions(out.logits, mask, actions);
         } else {
             sample(out.logits, mask, &mut self.rng, actions, &mut self.logp);
+        }
+        if let Some(m) = mask {
+            self.masked.decisions += actions.len() as u64;
+            self.masked.removed += if self.acting.greedy {
+                greedy_actions(out.logits, None, &mut self.all);
+                let k = N_ACTIONS;
+                self.all
+                    .iter()
+                    .enumerate()
+                    .filter(|&(j, &a)| m[j * k + a] == 0)
+                    .count() as f64
+            } else {
+                masked_mass(out.logits, mask)
+            };
         }
     }
 }

@@ -4,7 +4,7 @@
 use super::ValueNorm;
 use crate::env::{EpisodeMetrics, VecEnv, VecStep};
 use crate::error::Result;
-use crate::nn::{Model, N_ACTIONS, Params, Workspace, sample};
+use crate::nn::{Model, N_ACTIONS, Params, Workspace, masked_mass, sample};
 use rand_chacha::ChaCha8Rng;
 
 /// The rollout buffer of one iteration. The time steps of all scenarios are "units" of `n`
@@ -34,6 +34,9 @@ pub struct RolloutBuffer {
     pub returns: Vec<f64>,
     /// The critic's regression targets (the returns, normalised when value norm is on).
     pub targets: Vec<f32>,
+    /// The mask-hit rate: the mean over samples of the probability mass the action mask removed
+    /// from the rollout policy (0 with the mask off; docs/scenario.md §1.5).
+    pub mask_hit: f64,
 }
 
 /// The scenario interface of a rollout: the parallel environment and its step buffers.
@@ -90,6 +93,7 @@ pub fn collect(
     buf.rewards.resize(steps * width, 0.0);
     buf.bootstrap.resize(width, 0.0);
     env.reset(None, step)?;
+    let mut removed = 0.0;
     for t in 0..steps {
         let at = t * width;
         buf.obs[at * dim..(at + width) * dim].copy_from_slice(&step.obs);
@@ -99,6 +103,7 @@ pub fn collect(
             &step.mask[..]
         });
         let out = model.forward(params, ws, &step.obs, &step.adj, s);
+        removed += masked_mass(out.logits, mask);
         sample(
             out.logits,
             mask,
@@ -112,6 +117,7 @@ pub fn collect(
         env.step(&buf.actions[at..at + width], step)?;
         buf.rewards[at..at + width].copy_from_slice(&step.rewards);
     }
+    buf.mask_hit = removed / (steps * width) as f64;
     // The episode ends by its time limit: bootstrap the last state with V (docs/scenario.md §3).
     let out = model.forward(params, ws, &step.obs, &step.adj, s);
     for (v, &o) in buf.bootstrap.iter_mut().zip(out.values) {

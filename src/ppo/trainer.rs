@@ -108,6 +108,8 @@ pub struct IterationLog {
     pub clip_frac: f64,
     /// 1 - Var(returns - values) / Var(returns) over the rollout.
     pub explained_variance: f64,
+    /// The rollout's mask-hit rate ([`super::RolloutBuffer::mask_hit`]).
+    pub mask_hit: f64,
     /// Seconds spent in the rollout (not deterministic; goes to `timing.csv`).
     pub rollout_seconds: f64,
     /// Seconds spent in the update (not deterministic; goes to `timing.csv`).
@@ -317,6 +319,7 @@ impl Trainer {
             approx_kl: stats.policy.approx_kl / k,
             clip_frac: stats.policy.clip_frac / k,
             explained_variance,
+            mask_hit: self.rollout.mask_hit,
             rollout_seconds,
             update_seconds,
         })

@@ -39,6 +39,8 @@ pub enum Metric {
     ExplainedVariance,
     /// Moves undone by the shield, total over the iteration's episodes.
     ShieldInterventions,
+    /// Mean probability mass the action mask removed from the rollout policy (0 without it).
+    MaskHit,
 }
 
 crate::named!(Metric, "metrics.csv", "metrics column", [
@@ -55,6 +57,7 @@ crate::named!(Metric, "metrics.csv", "metrics column", [
     ClipFrac => "clip_frac",
     ExplainedVariance => "explained_variance",
     ShieldInterventions => "shield_interventions",
+    MaskHit => "mask_hit",
 ]);
 
 /// The columns of `timing.csv`, in file order.
@@ -154,6 +157,7 @@ impl Schema for Metric {
             Metric::ClipFrac => Cell::Real(l.clip_frac),
             Metric::ExplainedVariance => Cell::Real(l.explained_variance),
             Metric::ShieldInterventions => Cell::Count(e.interventions as u64),
+            Metric::MaskHit => Cell::Real(l.mask_hit),
         }
     }
 }
