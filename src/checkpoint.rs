@@ -14,8 +14,8 @@ use std::path::Path;
 /// Identifies an sbppo checkpoint.
 pub const MAGIC: &[u8; 8] = b"SBPPO-CK";
 /// The format version this build writes and reads (2: the checkpoint holds the digest of the
-/// run's logged rows).
-pub const VERSION: u32 = 2;
+/// run's logged rows; 3: one action-sampling stream per scenario, and `ppo.chunks`).
+pub const VERSION: u32 = 3;
 /// Largest checkpoint read or decoded (the paper-size models need a few MiB).
 pub const MAX_BYTES: usize = 256 * 1024 * 1024;
 

@@ -251,10 +251,15 @@ struct TrainArgs {
     /// Write a checkpoint every K iterations (and at the end, and on Ctrl-C).
     #[arg(long, value_name = "K", default_value_t = 10, value_parser = parse::checkpoint_every)]
     checkpoint_every: u64,
-    /// Threads for the update: 1 or 2. The update splits each minibatch into 2 chunks of
-    /// whole time steps, one per thread; results are identical for 1 and 2.
+    /// Threads for the rollout (one scenario each) and the update (one chunk of each minibatch
+    /// each, see --chunks); results are identical for any count.
     #[arg(long, default_value_t = 2, value_parser = parse::threads)]
     threads: u64,
+    /// Chunks of whole time steps each minibatch is split into, summed in chunk order (a
+    /// setting of the run, `ppo.chunks`: it changes the bits, the thread count does not; up to
+    /// this many threads share the update) [default: 8].
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=sbppo::ppo::MAX_CHUNKS as u64))]
+    chunks: Option<u64>,
     /// Without a terminal (nohup, a batch log), print a progress line every N iterations.
     #[arg(long, value_name = "N", default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
     log_every: u64,
@@ -282,6 +287,9 @@ impl TrainArgs {
         }
         if let Some(v) = self.value_norm {
             out.push(Given::new("--value-norm", "ppo.value_norm", v));
+        }
+        if let Some(k) = self.chunks {
+            out.push(Given::new("--chunks", "ppo.chunks", k));
         }
         out.extend(self.env.settings());
         out.extend(settings::from_sets(&self.config.sets));
@@ -399,7 +407,7 @@ struct BenchArgs {
     /// Seconds per measurement (for `train`: per architecture).
     #[arg(long, default_value_t = 2.0, value_parser = parse::positive_f64)]
     seconds: f64,
-    /// Update threads for `train`: 1 or 2 (see `train --help`).
+    /// Threads for `train` (rollout and update; see `train --help`).
     #[arg(long, default_value_t = 2, value_parser = parse::threads)]
     threads: u64,
 }

@@ -10,8 +10,11 @@ use rand_chacha::ChaCha8Rng;
 pub enum Stream {
     /// Network initialisation (docs/scenario.md §2.1).
     Init,
-    /// Action sampling of every policy that samples.
+    /// Action sampling of every policy that samples (evaluation, rollouts of a policy).
     Actions,
+    /// Action sampling of parallel training scenario `k`: each scenario of a training rollout
+    /// samples from its own stream, so that scenarios step on any number of threads.
+    ScenarioActions(u32),
     /// Minibatch shuffles of the PPO update.
     Minibatch,
     /// Placements (terminals and UAVs) of parallel scenario `k`.
@@ -28,6 +31,8 @@ impl Stream {
             Stream::Minibatch => 3,
             Stream::Bootstrap => 4,
             Stream::Scenario(k) => 1_000 + u64::from(k),
+            // Above every `Scenario(k)` number (1_000 + u32::MAX < 2^32).
+            Stream::ScenarioActions(k) => (1 << 33) + u64::from(k),
         }
     }
 }
@@ -59,6 +64,11 @@ mod tests {
         assert_eq!(a, stream(7, Stream::Scenario(0)).next_u64());
         assert_ne!(a, stream(7, Stream::Scenario(1)).next_u64());
         assert_ne!(a, stream(8, Stream::Scenario(0)).next_u64());
+        assert_ne!(a, stream(7, Stream::ScenarioActions(0)).next_u64());
+        assert_ne!(
+            stream(7, Stream::ScenarioActions(0)).next_u64(),
+            stream(7, Stream::ScenarioActions(1)).next_u64()
+        );
         assert_ne!(
             stream(7, Stream::Init).next_u64(),
             stream(7, Stream::Actions).next_u64()

@@ -542,7 +542,8 @@ fn help_lists_the_values_and_says_why() {
         "[possible values: uniform, clustered]",
         "[possible values: paper, exclusive]",
         "[possible values: formula, component-average]",
-        "2 chunks of whole time steps, one per thread",
+        "results are identical for any count",
+        "Chunks of whole time steps each minibatch is split into",
         "--set <KEY=VALUE>",
         "--config <FILE.json>",
         "docs/scenario.md",
@@ -567,9 +568,14 @@ fn option_errors_say_what_is_wanted() {
         "a checkpoint every K iterations",
     );
     fails(
-        &sbppo(&["train", "--threads", "64", "--out", "x"]),
+        &sbppo(&["train", "--threads", "0", "--out", "x"]),
         2,
-        "splits each minibatch into 2 chunks",
+        "not a number of threads in 1..=1024",
+    );
+    fails(
+        &sbppo(&["train", "--chunks", "0", "--out", "x"]),
+        2,
+        "--chunks",
     );
     fails(
         &sbppo(&["train", "--set", "ppo.adam.lrr=1", "--out", "x"]),

@@ -231,23 +231,49 @@ fn same_seed_gives_identical_files_and_another_seed_differs() {
     );
 }
 
+/// Five scenarios (the rollout's lanes) and 8 chunks of 3 units per minibatch (the update's):
+/// 1, 2, 3 and 8 threads split both phases differently (3 leaves lanes and workers uneven, 8
+/// more than the scenarios) and give the same bytes.
 #[test]
 fn the_thread_count_does_not_change_a_bit() {
     for arch in [Arch::GcnShared, Arch::MlpGlobal] {
-        let (one, two) = (tmp(&format!("t1-{arch}")), tmp(&format!("t2-{arch}")));
-        train(&one, Some(tiny(3, arch, 2)), None, 1);
-        train(&two, Some(tiny(3, arch, 2)), None, 2);
-        assert_eq!(
-            bytes(&one, "checkpoint.bin"),
-            bytes(&two, "checkpoint.bin"),
-            "{arch}"
-        );
-        assert_eq!(
-            bytes(&one, "metrics.csv"),
-            bytes(&two, "metrics.csv"),
-            "{arch}"
-        );
+        let cfg = || {
+            let mut c = tiny(3, arch, 2);
+            c.env.scenarios = 5;
+            c.env.episode_length = 10;
+            c.env.action_mask = arch == Arch::GcnShared;
+            c
+        };
+        assert_eq!(cfg().ppo.chunks, 8);
+        let one = tmp(&format!("t1-{arch}"));
+        train(&one, Some(cfg()), None, 1);
+        for threads in [2, 3, 8] {
+            let other = tmp(&format!("t{threads}-{arch}"));
+            train(&other, Some(cfg()), None, threads);
+            for f in ["checkpoint.bin", "metrics.csv"] {
+                assert_eq!(
+                    bytes(&one, f),
+                    bytes(&other, f),
+                    "{arch}: {f} differs between 1 and {threads} threads"
+                );
+            }
+        }
     }
+}
+
+/// The chunk count is a setting of the run: it changes the bits (the gradient is summed in
+/// another order), which is why it is fixed by the configuration and not by the threads.
+#[test]
+fn the_chunk_count_is_part_of_the_run() {
+    let (eight, two) = (tmp("chunks-8"), tmp("chunks-2"));
+    train(&eight, Some(tiny(3, Arch::GcnShared, 2)), None, 2);
+    let mut c = tiny(3, Arch::GcnShared, 2);
+    c.ppo.chunks = 2;
+    train(&two, Some(c), None, 2);
+    let load = |d: &Path| -> Checkpoint { checkpoint::load(&d.join("checkpoint.bin")).unwrap() };
+    let (a, b) = (load(&eight), load(&two));
+    assert_eq!((a.config.ppo.chunks, b.config.ppo.chunks), (8, 2));
+    assert_ne!(a.params, b.params);
 }
 
 #[test]
@@ -388,6 +414,8 @@ fn invalid_training_configs_name_the_field() {
     assert_eq!(field(|c| c.ppo.epochs = 0), "ppo.epochs");
     assert_eq!(field(|c| c.ppo.minibatches = 0), "ppo.minibatches");
     assert_eq!(field(|c| c.ppo.minibatches = 501), "ppo.minibatches");
+    assert_eq!(field(|c| c.ppo.chunks = 0), "ppo.chunks");
+    assert_eq!(field(|c| c.ppo.chunks = 257), "ppo.chunks");
     assert_eq!(field(|c| c.ppo.gamma = 1.5), "ppo.gamma");
     assert_eq!(field(|c| c.ppo.adam.lr = 0.0), "ppo.adam.lr");
     assert_eq!(field(|c| c.alpha = -0.5), "alpha");

@@ -124,14 +124,16 @@ pub fn checkpoint_every(s: &str) -> Result<u64, String> {
     }
 }
 
-/// Update threads: 1 up to the update's chunk count.
+/// The most threads `--threads` accepts.
+pub const MAX_THREADS: u64 = 1024;
+
+/// Training threads: 1 up to [`MAX_THREADS`] (the results are the same for any count).
 pub fn threads(s: &str) -> Result<u64, String> {
-    let max = sbppo::ppo::CHUNKS as u64;
     match s.parse::<u64>() {
-        Ok(k) if (1..=max).contains(&k) => Ok(k),
+        Ok(k) if (1..=MAX_THREADS).contains(&k) => Ok(k),
         _ => Err(format!(
-            "`{s}` is not 1..={max}: the update splits each minibatch into {max} chunks, one per \
-             thread, so more threads would idle (the results are the same for any count)"
+            "`{s}` is not a number of threads in 1..={MAX_THREADS} (the results are the same \
+             for any count)"
         )),
     }
 }

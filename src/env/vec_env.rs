@@ -73,6 +73,12 @@ impl VecEnv {
         &self.scenarios
     }
 
+    /// The scenarios, to step each on its own (the training rollout steps them on several
+    /// threads, each writing straight into its share of the rollout buffer).
+    pub fn scenarios_mut(&mut self) -> &mut [Scenario] {
+        &mut self.scenarios
+    }
+
     /// The placement streams, for a checkpoint.
     pub fn rngs(&self) -> Vec<ChaCha8Rng> {
         self.scenarios.iter().map(|s| s.rng().clone()).collect()

@@ -50,7 +50,7 @@ pub use loss::{LossConfig, PolicyStats, policy_loss, value_loss};
 pub use rollout::RolloutBuffer;
 pub use routing::{GradNorms, Routing, clip_and_combine, combine};
 pub use trainer::{Checkpoint, IterationLog, Trainer};
-pub use update::{CHUNKS, apply_update, normalize_advantages};
+pub use update::{MAX_CHUNKS, apply_update, normalize_advantages};
 pub use value_norm::ValueNorm;
 
 use crate::env::EnvConfig;
@@ -75,6 +75,10 @@ pub struct PpoConfig {
     pub epochs: usize,
     /// Minibatches per epoch, each of whole time steps (4).
     pub minibatches: usize,
+    /// Chunks of whole time steps each minibatch is split into (8; ours): their gradients are
+    /// summed in chunk order, so the chunks run on any number of threads with the same bits,
+    /// and up to this many threads share an update (docs/scenario.md §4).
+    pub chunks: usize,
     /// Clip range epsilon (0.2).
     pub clip_eps: f64,
     /// Entropy bonus coefficient (0.01).
@@ -105,6 +109,7 @@ impl Default for PpoConfig {
             lambda: 0.95,
             epochs: 10,
             minibatches: 4,
+            chunks: 8,
             clip_eps: 0.2,
             entropy_coef: 0.01,
             max_grad_norm: 0.5,
@@ -162,6 +167,7 @@ impl TrainConfig {
             1,
             self.env.episode_length * self.env.scenarios,
         )?;
+        count("ppo.chunks", p.chunks, 1, MAX_CHUNKS)?;
         positive("ppo.clip_eps", p.clip_eps)?;
         non_negative("ppo.entropy_coef", p.entropy_coef)?;
         positive("ppo.max_grad_norm", p.max_grad_norm)?;

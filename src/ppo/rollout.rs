@@ -1,15 +1,19 @@
 //! Collecting experience (Algorithm 1, "collect trajectories"): one episode in every parallel
-//! scenario, with one batched forward per step for all agents of all scenarios.
+//! scenario. Each scenario is stepped on its own: a forward of its `n` agents per step, actions
+//! from its own sampling stream, observations written by the environment straight into the
+//! rollout buffer. The scenarios share nothing, so they run on any number of threads with the
+//! same bits (docs/scenario.md §4).
 
 use super::ValueNorm;
-use crate::env::{EpisodeMetrics, VecEnv, VecStep};
+use crate::env::{EpisodeMetrics, MaskScratch, Scenario, VecEnv};
 use crate::error::Result;
 use crate::nn::{Model, N_ACTIONS, Params, Workspace, sample};
 use rand_chacha::ChaCha8Rng;
 
 /// The rollout buffer of one iteration. The time steps of all scenarios are "units" of `n`
-/// agents, numbered `u = t * scenarios + s`; agent `i` of unit `u` is sample `u * n + i`, so a
-/// unit's observations, adjacency, actions, ... are contiguous.
+/// agents, numbered scenario-major, `u = s * steps + t`; agent `i` of unit `u` is sample
+/// `u * n + i`, so a unit's observations, adjacency, actions, ... are contiguous, and so is
+/// each scenario's whole episode.
 #[derive(Debug, Clone, Default)]
 pub struct RolloutBuffer {
     /// Observations, `obs_dim` per sample.
@@ -26,7 +30,7 @@ pub struct RolloutBuffer {
     pub values: Vec<f64>,
     /// Rewards.
     pub rewards: Vec<f64>,
-    /// V of the state after the last step, per agent of the last unit of each scenario.
+    /// V of the state after the last step, `n` per scenario.
     pub bootstrap: Vec<f64>,
     /// GAE advantages.
     pub advantages: Vec<f64>,
@@ -36,90 +40,198 @@ pub struct RolloutBuffer {
     pub targets: Vec<f32>,
 }
 
-/// The scenario interface of a rollout: the parallel environment and its step buffers.
-pub struct Envs<'a> {
-    /// The parallel scenarios.
-    pub env: &'a mut VecEnv,
-    /// Their step buffers.
-    pub step: &'a mut VecStep,
+/// One worker's scratch: a forward workspace, the action mask's scratch and the observation
+/// of the state after the last step (for the bootstrap). Kept across rollouts.
+#[derive(Debug, Clone, Default)]
+pub struct Lane {
+    ws: Workspace<f32>,
+    mask: MaskScratch,
+    last_obs: Vec<f32>,
+    last_adj: Vec<f32>,
 }
 
-/// The policy of a rollout: network, parameters, a workspace, the action stream and the
-/// value normalisation its critic's outputs are mapped back through (`None`: off).
+/// The policy of a rollout: network, parameters, one action-sampling stream per scenario and
+/// the value normalisation its critic's outputs are mapped back through (`None`: off).
 pub struct RolloutPolicy<'a> {
     /// The network.
     pub model: &'a Model,
     /// Its parameters.
     pub params: &'a Params<f32>,
-    /// A forward workspace.
-    pub ws: &'a mut Workspace<f32>,
-    /// The action-sampling stream.
-    pub rng: &'a mut ChaCha8Rng,
+    /// The action-sampling streams, one per scenario.
+    pub rngs: &'a mut [ChaCha8Rng],
     /// The value normalisation, if on.
     pub value_norm: Option<&'a ValueNorm>,
 }
 
-/// Runs one episode in every scenario, filling `buf` up to (not including) the advantages;
-/// returns each scenario's episode metrics.
+/// One scenario's share of the rollout buffer.
+struct Slot<'b> {
+    obs: &'b mut [f32],
+    adj: &'b mut [f32],
+    mask: &'b mut [u8],
+    actions: &'b mut [usize],
+    logp: &'b mut [f32],
+    values: &'b mut [f64],
+    rewards: &'b mut [f64],
+    bootstrap: &'b mut [f64],
+}
+
+/// Runs one episode in every scenario of `env` on `lanes.len()` threads (scenario `s` on lane
+/// `s % lanes.len()`), filling `buf` up to (not including) the advantages; returns each
+/// scenario's episode metrics. The bits do not depend on the number of lanes.
+///
+/// # Panics
+/// If `lanes` is empty or `policy.rngs` does not hold one stream per scenario.
 pub fn collect(
     buf: &mut RolloutBuffer,
-    envs: Envs<'_>,
+    env: &mut VecEnv,
     policy: RolloutPolicy<'_>,
+    lanes: &mut [Lane],
 ) -> Result<Vec<EpisodeMetrics>> {
-    let Envs { env, step } = envs;
     let RolloutPolicy {
         model,
         params,
-        ws,
-        rng,
+        rngs,
         value_norm,
     } = policy;
-    // The critic's outputs, mapped back to returns.
-    let denormalize = |v: f32| value_norm.map_or(f64::from(v), |n| n.denormalize(f64::from(v)));
-    let c = env.config();
+    let c = env.config().clone();
     let (n, dim, s, steps) = (c.n_uavs, c.obs_dim(), c.scenarios, c.episode_length);
-    let width = s * n;
-    buf.obs.resize(steps * width * dim, 0.0);
+    assert!(!lanes.is_empty(), "rollout: no lanes");
+    assert_eq!(rngs.len(), s, "rollout: one action stream per scenario");
+    let samples = steps * s * n;
+    let k = N_ACTIONS;
+    buf.obs.resize(samples * dim, 0.0);
     buf.adj.resize(steps * s * n * n, 0.0);
-    let (k, masked) = (N_ACTIONS, c.action_mask);
     buf.mask
-        .resize(if masked { steps * width * k } else { 0 }, 1);
-    buf.actions.resize(steps * width, 0);
-    buf.logp.resize(steps * width, 0.0);
-    buf.values.resize(steps * width, 0.0);
-    buf.rewards.resize(steps * width, 0.0);
-    buf.bootstrap.resize(width, 0.0);
-    env.reset(None, step)?;
-    for t in 0..steps {
-        let at = t * width;
-        buf.obs[at * dim..(at + width) * dim].copy_from_slice(&step.obs);
-        buf.adj[t * s * n * n..(t + 1) * s * n * n].copy_from_slice(&step.adj);
-        let mask = masked.then(|| {
-            buf.mask[at * k..(at + width) * k].copy_from_slice(&step.mask);
-            &step.mask[..]
-        });
-        let out = model.forward(params, ws, &step.obs, &step.adj, s);
-        sample(
-            out.logits,
-            mask,
-            rng,
-            &mut buf.actions[at..at + width],
-            &mut buf.logp[at..at + width],
+        .resize(if c.action_mask { samples * k } else { 0 }, 1);
+    buf.actions.resize(samples, 0);
+    buf.logp.resize(samples, 0.0);
+    buf.values.resize(samples, 0.0);
+    buf.rewards.resize(samples, 0.0);
+    buf.bootstrap.resize(s * n, 0.0);
+    let per = steps * n;
+    let mask_per = if c.action_mask { per * k } else { 0 };
+    let mut mask_chunks: Vec<&mut [u8]> = if c.action_mask {
+        buf.mask.chunks_mut(mask_per).collect()
+    } else {
+        (0..s).map(|_| <&mut [u8]>::default()).collect()
+    };
+    let slots = buf
+        .obs
+        .chunks_mut(per * dim)
+        .zip(buf.adj.chunks_mut(steps * n * n))
+        .zip(mask_chunks.drain(..))
+        .zip(buf.actions.chunks_mut(per))
+        .zip(buf.logp.chunks_mut(per))
+        .zip(buf.values.chunks_mut(per))
+        .zip(buf.rewards.chunks_mut(per))
+        .zip(buf.bootstrap.chunks_mut(n))
+        .map(
+            |(((((((obs, adj), mask), actions), logp), values), rewards), bootstrap)| Slot {
+                obs,
+                adj,
+                mask,
+                actions,
+                logp,
+                values,
+                rewards,
+                bootstrap,
+            },
         );
-        for (v, &o) in buf.values[at..at + width].iter_mut().zip(out.values) {
-            *v = denormalize(o);
-        }
-        env.step(&buf.actions[at..at + width], step)?;
-        buf.rewards[at..at + width].copy_from_slice(&step.rewards);
+    // Scenario s goes to lane s % lanes: a fixed assignment, though any would give the same bits.
+    let t = lanes.len().min(s);
+    let mut work: Vec<Vec<(&mut Scenario, &mut ChaCha8Rng, Slot<'_>)>> =
+        (0..t).map(|_| Vec::new()).collect();
+    for (j, ((sc, rng), slot)) in env
+        .scenarios_mut()
+        .iter_mut()
+        .zip(rngs.iter_mut())
+        .zip(slots)
+        .enumerate()
+    {
+        work[j % t].push((sc, rng, slot));
     }
-    // The episode ends by its time limit: bootstrap the last state with V (docs/scenario.md §3).
-    let out = model.forward(params, ws, &step.obs, &step.adj, s);
-    for (v, &o) in buf.bootstrap.iter_mut().zip(out.values) {
-        *v = denormalize(o);
+    let run = |lane: &mut Lane, jobs: Vec<(&mut Scenario, &mut ChaCha8Rng, Slot<'_>)>| {
+        jobs.into_iter()
+            .try_for_each(|(sc, rng, slot)| episode(model, params, value_norm, sc, rng, slot, lane))
+    };
+    let run = &run;
+    let mut results: Vec<Result<()>> = Vec::with_capacity(t);
+    if t == 1 {
+        results.push(run(&mut lanes[0], work.pop().expect("one lane")));
+    } else {
+        std::thread::scope(|scope| {
+            let mut lanes_it = lanes.iter_mut();
+            let first_lane = lanes_it.next().expect("a lane");
+            let mut work_it = work.into_iter();
+            let first_work = work_it.next().expect("work");
+            let handles: Vec<_> = lanes_it
+                .zip(work_it)
+                .map(|(lane, jobs)| scope.spawn(move || run(lane, jobs)))
+                .collect();
+            results.push(run(first_lane, first_work));
+            for h in handles {
+                results.push(h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
+            }
+        });
     }
+    results.into_iter().collect::<Result<()>>()?;
     Ok(env
         .scenarios()
         .iter()
         .map(|s| s.episode_metrics())
         .collect())
+}
+
+/// One episode of one scenario into its slot of the buffer.
+fn episode(
+    model: &Model,
+    params: &Params<f32>,
+    value_norm: Option<&ValueNorm>,
+    sc: &mut Scenario,
+    rng: &mut ChaCha8Rng,
+    slot: Slot<'_>,
+    lane: &mut Lane,
+) -> Result<()> {
+    // The critic's outputs, mapped back to returns.
+    let denormalize = |v: f32| value_norm.map_or(f64::from(v), |n| n.denormalize(f64::from(v)));
+    let c = sc.config();
+    let (n, dim, k, masked) = (c.n_uavs, c.obs_dim(), N_ACTIONS, c.action_mask);
+    let steps = c.episode_length;
+    sc.reset()?;
+    for t in 0..steps {
+        let (obs, adj) = (
+            &mut slot.obs[t * n * dim..(t + 1) * n * dim],
+            &mut slot.adj[t * n * n..(t + 1) * n * n],
+        );
+        sc.write_observations(obs);
+        sc.graph().write_adjacency(adj);
+        let mask = masked.then(|| {
+            let m = &mut slot.mask[t * n * k..(t + 1) * n * k];
+            sc.write_action_mask(&mut lane.mask, m);
+            &m[..]
+        });
+        let out = model.forward(params, &mut lane.ws, obs, adj, 1);
+        let at = t * n..(t + 1) * n;
+        sample(
+            out.logits,
+            mask,
+            rng,
+            &mut slot.actions[at.clone()],
+            &mut slot.logp[at.clone()],
+        );
+        for (v, &o) in slot.values[at.clone()].iter_mut().zip(out.values) {
+            *v = denormalize(o);
+        }
+        sc.step(&slot.actions[at.clone()], &mut slot.rewards[at])?;
+    }
+    // The episode ends by its time limit: bootstrap the last state with V (docs/scenario.md §3).
+    lane.last_obs.resize(n * dim, 0.0);
+    lane.last_adj.resize(n * n, 0.0);
+    sc.write_observations(&mut lane.last_obs);
+    sc.graph().write_adjacency(&mut lane.last_adj);
+    let out = model.forward(params, &mut lane.ws, &lane.last_obs, &lane.last_adj, 1);
+    for (v, &o) in slot.bootstrap.iter_mut().zip(out.values) {
+        *v = denormalize(o);
+    }
+    Ok(())
 }

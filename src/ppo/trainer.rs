@@ -1,12 +1,12 @@
 //! One training run's state and its iteration, top to bottom like Algorithm 1 of the paper:
 //! rollout -> GAE -> value targets -> epochs of minibatch updates -> log.
 
-use super::rollout::{Envs, RolloutBuffer, RolloutPolicy, collect};
+use super::rollout::{Lane, RolloutBuffer, RolloutPolicy, collect};
 use super::update::Updater;
 use super::{TrainConfig, ValueNorm, gae};
-use crate::env::{EpisodeMetrics, VecEnv, VecStep};
+use crate::env::{EpisodeMetrics, VecEnv};
 use crate::error::{Error, Result};
-use crate::nn::{Adam, Model, ModelConfig, Params, Workspace};
+use crate::nn::{Adam, Model, ModelConfig, Params};
 use crate::rng::{self, Stream};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -27,8 +27,8 @@ pub struct Checkpoint {
     pub adam: Adam<f32>,
     /// Running return statistics.
     pub value_norm: ValueNorm,
-    /// The action-sampling stream.
-    pub action_rng: ChaCha8Rng,
+    /// Each scenario's action-sampling stream.
+    pub action_rngs: Vec<ChaCha8Rng>,
     /// The minibatch-shuffle stream.
     pub minibatch_rng: ChaCha8Rng,
     /// Each scenario's placement stream.
@@ -61,12 +61,17 @@ impl Checkpoint {
                 self.iteration, self.config.ppo.iterations
             )));
         }
-        if self.scenario_rngs.len() != self.config.env.scenarios {
-            return Err(Error::Checkpoint(format!(
-                "holds {} scenario streams for {} scenarios",
-                self.scenario_rngs.len(),
-                self.config.env.scenarios
-            )));
+        for (what, rngs) in [
+            ("scenario", &self.scenario_rngs),
+            ("action", &self.action_rngs),
+        ] {
+            if rngs.len() != self.config.env.scenarios {
+                return Err(Error::Checkpoint(format!(
+                    "holds {} {what} streams for {} scenarios",
+                    rngs.len(),
+                    self.config.env.scenarios
+                )));
+            }
         }
         for (what, values) in [
             ("parameters", &self.params),
@@ -122,13 +127,12 @@ pub struct Trainer {
     adam: Adam<f32>,
     value_norm: ValueNorm,
     env: VecEnv,
-    action_rng: ChaCha8Rng,
+    action_rngs: Vec<ChaCha8Rng>,
     minibatch_rng: ChaCha8Rng,
     iteration: u64,
     log_digest: u64,
-    step: VecStep,
     rollout: RolloutBuffer,
-    rollout_ws: Workspace<f32>,
+    lanes: Vec<Lane>,
     updater: Updater,
 }
 
@@ -155,7 +159,9 @@ impl Trainer {
             params: params.values,
             adam: Adam::new(model.n_params(), cfg.ppo.adam),
             value_norm: ValueNorm::default(),
-            action_rng: rng::stream(cfg.seed, Stream::Actions),
+            action_rngs: (0..cfg.env.scenarios)
+                .map(|k| rng::stream(cfg.seed, Stream::ScenarioActions(k as u32)))
+                .collect(),
             minibatch_rng: rng::stream(cfg.seed, Stream::Minibatch),
             scenario_rngs: VecEnv::new(cfg.env.clone(), cfg.seed)?.rngs(),
             log_digest: crate::checkpoint::FNV_BASIS,
@@ -170,27 +176,30 @@ impl Trainer {
         env.set_rngs(ck.scenario_rngs)?;
         let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
         Ok(Trainer {
-            step: env.buffers(),
-            updater: Updater::new(&model, threads),
+            updater: Updater::new(&model, ck.config.ppo.chunks, threads),
             rollout: RolloutBuffer::default(),
-            rollout_ws: Workspace::new(),
+            lanes: vec![Lane::default(); threads.min(ck.config.env.scenarios)],
             cfg: ck.config,
             model,
             params: Params::from_vec(ck.params),
             adam: ck.adam,
             value_norm: ck.value_norm,
             env,
-            action_rng: ck.action_rng,
+            action_rngs: ck.action_rngs,
             minibatch_rng: ck.minibatch_rng,
             iteration: ck.iteration,
             log_digest: ck.log_digest,
         })
     }
 
-    /// Runs the chunks of a minibatch on `threads` threads (1 ..= [`super::CHUNKS`]); the
-    /// results are the same bits either way.
+    /// Runs the rollout's scenarios and the chunks of each minibatch on `threads` threads (at
+    /// least 1; beyond the scenarios, or `ppo.chunks`, threads idle in that phase); the results
+    /// are the same bits for any count.
     pub fn set_threads(&mut self, threads: usize) {
+        let threads = threads.max(1);
         self.updater.set_threads(threads);
+        self.lanes
+            .resize_with(threads.min(self.cfg.env.scenarios), Lane::default);
     }
 
     /// The configuration.
@@ -244,7 +253,7 @@ impl Trainer {
             params: self.params.values.clone(),
             adam: self.adam.clone(),
             value_norm: self.value_norm.clone(),
-            action_rng: self.action_rng.clone(),
+            action_rngs: self.action_rngs.clone(),
             minibatch_rng: self.minibatch_rng.clone(),
             scenario_rngs: self.env.rngs(),
             log_digest: self.log_digest,
@@ -268,17 +277,14 @@ impl Trainer {
         let t0 = Instant::now();
         let per_scenario = collect(
             &mut self.rollout,
-            Envs {
-                env: &mut self.env,
-                step: &mut self.step,
-            },
+            &mut self.env,
             RolloutPolicy {
                 model: &self.model,
                 params: &self.params,
-                ws: &mut self.rollout_ws,
-                rng: &mut self.action_rng,
+                rngs: &mut self.action_rngs,
                 value_norm: self.cfg.ppo.value_norm.then_some(&self.value_norm),
             },
+            &mut self.lanes,
         )?;
         let rollout_seconds = t0.elapsed().as_secs_f64();
         let explained_variance = self.advantages_and_targets();
@@ -327,19 +333,30 @@ impl Trainer {
     fn advantages_and_targets(&mut self) -> f64 {
         let c = &self.cfg;
         let r = &mut self.rollout;
-        let width = c.env.scenarios * c.env.n_uavs;
+        let n = c.env.n_uavs;
+        let per = c.env.episode_length * n;
         r.advantages.resize(r.rewards.len(), 0.0);
         r.returns.resize(r.rewards.len(), 0.0);
-        gae(
-            &r.rewards,
-            &r.values,
-            &r.bootstrap,
-            width,
-            c.ppo.gamma,
-            c.ppo.lambda,
-            &mut r.advantages,
-            &mut r.returns,
-        );
+        // Scenario-major: each scenario's episode is `episode_length` steps of `n` agents.
+        for ((((rewards, values), bootstrap), advantages), returns) in r
+            .rewards
+            .chunks(per)
+            .zip(r.values.chunks(per))
+            .zip(r.bootstrap.chunks(n))
+            .zip(r.advantages.chunks_mut(per))
+            .zip(r.returns.chunks_mut(per))
+        {
+            gae(
+                rewards,
+                values,
+                bootstrap,
+                n,
+                c.ppo.gamma,
+                c.ppo.lambda,
+                advantages,
+                returns,
+            );
+        }
         if c.ppo.value_norm {
             self.value_norm.update(&r.returns);
         }

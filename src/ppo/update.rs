@@ -4,9 +4,10 @@
 //! losses, back-propagate each into its own branch buffer, clip each branch, route the shared
 //! backbone's gradient, and step Adam.
 //!
-//! A minibatch is always split into [`CHUNKS`] chunks of whole time steps, whatever the thread
-//! count; each chunk's losses divide by the whole minibatch's size, and the chunks' gradients
-//! are summed in chunk order, so the update's bits do not depend on the threads.
+//! A minibatch is always split into `ppo.chunks` chunks of whole time steps (a fixed part of the
+//! configuration), whatever the thread count; each chunk's losses divide by the whole
+//! minibatch's size, the chunks run on any number of threads, and their gradients are summed in
+//! chunk order, so the update's bits do not depend on the threads.
 
 use super::loss::{LossConfig, PolicyStats, policy_loss, value_loss};
 use super::rollout::RolloutBuffer;
@@ -19,9 +20,9 @@ use faer::{MatMut, MatRef};
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 
-/// A minibatch is always split into this many chunks, whatever the thread count, and their
-/// gradients are summed in chunk order: the update's bits do not depend on the threads.
-pub const CHUNKS: usize = 2;
+/// The most chunks a minibatch may be split into (`ppo.chunks`): each holds two gradient
+/// buffers the size of the network.
+pub const MAX_CHUNKS: usize = 256;
 
 /// Sums over the minibatches of one update.
 #[derive(Debug, Clone, Copy, Default)]
@@ -100,6 +101,8 @@ struct Chunk {
     critic: Grads<f32>,
     dlogits: Vec<f32>,
     dvalues: Vec<f32>,
+    /// The chunk's policy statistics and value loss of the last minibatch.
+    result: (PolicyStats, f64),
 }
 
 /// The update's buffers: the minibatch, a workspace and two branch buffers per chunk, the
@@ -114,8 +117,8 @@ pub struct Updater {
 }
 
 impl Updater {
-    /// Buffers for `model`, running the chunks on `threads` threads (at most [`CHUNKS`]).
-    pub fn new(model: &Model, threads: usize) -> Self {
+    /// Buffers for `model` and `chunks` chunks per minibatch, run on `threads` threads.
+    pub fn new(model: &Model, chunks: usize, threads: usize) -> Self {
         let chunk = Chunk {
             units: 0..0,
             ws: Workspace::new(),
@@ -123,19 +126,21 @@ impl Updater {
             critic: model.zero_grads(),
             dlogits: Vec::new(),
             dvalues: Vec::new(),
+            result: (PolicyStats::default(), 0.0),
         };
         Updater {
             mb: Minibatch::default(),
-            chunks: vec![chunk; CHUNKS],
+            chunks: vec![chunk; chunks.max(1)],
             combined: model.zero_grads(),
             order: Vec::new(),
-            threads: threads.clamp(1, CHUNKS),
+            threads: threads.max(1),
         }
     }
 
-    /// Runs the chunks on `threads` threads (1 ..= [`CHUNKS`]); the bits are the same.
+    /// Runs the chunks on `threads` threads (at least 1; more than the chunks would idle); the
+    /// bits are the same for any count.
     pub fn set_threads(&mut self, threads: usize) {
-        self.threads = threads.clamp(1, CHUNKS);
+        self.threads = threads.max(1);
     }
 
     /// Epochs of shuffled minibatches of whole units over the rollout, each a full PPO step.
@@ -200,8 +205,9 @@ impl Updater {
         Ok(stats)
     }
 
-    /// Forward, losses and backward of every chunk of the minibatch, on up to
-    /// [`CHUNKS`] threads; returns the minibatch's policy statistics and value loss.
+    /// Forward, losses and backward of every chunk of the minibatch, chunk `k` on thread
+    /// `k % threads`; returns the minibatch's policy statistics and value loss, summed in chunk
+    /// order.
     fn gradients(
         &mut self,
         model: &Model,
@@ -210,29 +216,39 @@ impl Updater {
         reach: SharedReach,
     ) -> (PolicyStats, f64) {
         let mb = &self.mb;
-        let per_chunk = mb.units.div_ceil(CHUNKS);
+        let per_chunk = mb.units.div_ceil(self.chunks.len());
         for (k, c) in self.chunks.iter_mut().enumerate() {
             c.units = (k * per_chunk).min(mb.units)..((k + 1) * per_chunk).min(mb.units);
         }
         let denom = mb.units * model.config().n_agents;
-        let run = |c: &mut Chunk| chunk_gradients(model, params, mb, c, denom, loss, reach);
-        let results: Vec<(PolicyStats, f64)> = if self.threads > 1 {
-            let (first, rest) = self.chunks.split_at_mut(1);
-            std::thread::scope(|scope| {
-                let handles: Vec<_> = rest.iter_mut().map(|c| scope.spawn(|| run(c))).collect();
-                let mut out = vec![run(&mut first[0])];
-                for h in handles {
-                    out.push(h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
-                }
-                out
-            })
-        } else {
-            self.chunks.iter_mut().map(run).collect()
+        let run = |c: &mut Chunk| {
+            c.result = chunk_gradients(model, params, mb, c, denom, loss, reach);
         };
-        results
-            .into_iter()
-            .fold((PolicyStats::default(), 0.0), |(s, v), (s2, v2)| {
-                (s + s2, v + v2)
+        let t = self.threads.min(self.chunks.len());
+        if t > 1 {
+            let run = &run;
+            let mut work: Vec<Vec<&mut Chunk>> = (0..t).map(|_| Vec::new()).collect();
+            for (k, c) in self.chunks.iter_mut().enumerate() {
+                work[k % t].push(c);
+            }
+            std::thread::scope(|scope| {
+                let mut work = work.into_iter();
+                let first = work.next().expect("a worker");
+                let handles: Vec<_> = work
+                    .map(|w| scope.spawn(move || w.into_iter().for_each(run)))
+                    .collect();
+                first.into_iter().for_each(run);
+                for h in handles {
+                    h.join().unwrap_or_else(|p| std::panic::resume_unwind(p));
+                }
+            });
+        } else {
+            self.chunks.iter_mut().for_each(run);
+        }
+        self.chunks
+            .iter()
+            .fold((PolicyStats::default(), 0.0), |(s, v), c| {
+                (s + c.result.0, v + c.result.1)
             })
     }
 }
