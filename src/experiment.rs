@@ -32,6 +32,8 @@ pub enum Ablation {
     Reward,
     /// `clustered` terminals (base: uniform).
     Terminals,
+    /// The preemptive connectivity action mask on (base: off; docs/scenario.md §1.5).
+    ActionMask,
 }
 
 impl Ablation {
@@ -81,6 +83,9 @@ impl Ablation {
                     with(&|c| c.env.terminal_layout = TerminalLayout::CLUSTERED),
                 )]
             }
+            Ablation::ActionMask => {
+                vec![("action-mask".into(), with(&|c| c.env.action_mask = true))]
+            }
         }
     }
 }
@@ -92,6 +97,7 @@ crate::named!(Ablation, "ablations", "ablation", [
     ValueNorm => "value-norm",
     Reward => "reward",
     Terminals => "terminals",
+    ActionMask => "action-mask",
 ]);
 
 /// `I/K`: the I-th (1-based) of K equal contiguous slices of the run list.
