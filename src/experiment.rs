@@ -32,6 +32,8 @@ pub enum Ablation {
     Reward,
     /// `clustered` terminals (base: uniform).
     Terminals,
+    /// The preemptive connectivity action mask on (base: off; docs/scenario.md §1.5).
+    ActionMask,
     /// The adaptive connectivity cost (docs/scenario.md §1.7): `connectivity none` without
     /// and with the `pid` cost at its defaults (base: the sweep's connectivity mode).
     Cost,
@@ -84,6 +86,9 @@ impl Ablation {
                     with(&|c| c.env.terminal_layout = TerminalLayout::CLUSTERED),
                 )]
             }
+            Ablation::ActionMask => {
+                vec![("action-mask".into(), with(&|c| c.env.action_mask = true))]
+            }
             Ablation::Cost => {
                 let unshielded = |c: &mut TrainConfig| {
                     c.env.connectivity = Connectivity::None;
@@ -111,6 +116,7 @@ crate::named!(Ablation, "ablations", "ablation", [
     ValueNorm => "value-norm",
     Reward => "reward",
     Terminals => "terminals",
+    ActionMask => "action-mask",
     Cost => "cost",
 ]);
 

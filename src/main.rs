@@ -63,7 +63,8 @@ enum Command {
     Train(TrainArgs),
     /// Evaluate a checkpoint beside the heuristic, hover and random baselines on the same maps:
     /// in the checkpoint's scenario, actions sampled from the learned policy; mean and
-    /// standard deviation over episodes.
+    /// standard deviation over episodes, the share of moves the shield undid, the mask-hit
+    /// rate, and paired differences (mean, 95% t interval) against heuristic and hover.
     #[command(arg_required_else_help = true)]
     Eval(EvalArgs),
     /// Run a baseline or learned policy on seeded episodes and print its mean metrics.
@@ -304,10 +305,15 @@ struct TrainArgs {
     /// Write a checkpoint every K iterations (and at the end, and on Ctrl-C).
     #[arg(long, value_name = "K", default_value_t = 10, value_parser = parse::checkpoint_every)]
     checkpoint_every: u64,
-    /// Threads for the update: 1 or 2. The update splits each minibatch into 2 chunks of
-    /// whole time steps, one per thread; results are identical for 1 and 2.
+    /// Threads for the rollout (one scenario each) and the update (one chunk of each minibatch
+    /// each, see --chunks); results are identical for any count.
     #[arg(long, default_value_t = 2, value_parser = parse::threads)]
     threads: u64,
+    /// Chunks of whole time steps each minibatch is split into, summed in chunk order (a
+    /// setting of the run, `ppo.chunks`: it changes the bits, the thread count does not; up to
+    /// this many threads share the update) [default: 8].
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=sbppo::ppo::MAX_CHUNKS as u64))]
+    chunks: Option<u64>,
     /// Without a terminal (nohup, a batch log), print a progress line every N iterations.
     #[arg(long, value_name = "N", default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
     log_every: u64,
@@ -337,6 +343,9 @@ impl TrainArgs {
         }
         if let Some(v) = self.value_norm {
             out.push(Given::new("--value-norm", "ppo.value_norm", v));
+        }
+        if let Some(k) = self.chunks {
+            out.push(Given::new("--chunks", "ppo.chunks", k));
         }
         out.extend(self.env.settings());
         out.extend(self.cost.settings());
@@ -461,7 +470,7 @@ struct BenchArgs {
     /// Seconds per measurement (for `train`: per architecture).
     #[arg(long, default_value_t = 2.0, value_parser = parse::positive_f64)]
     seconds: f64,
-    /// Update threads for `train`: 1 or 2 (see `train --help`).
+    /// Threads for `train` (rollout and update; see `train --help`).
     #[arg(long, default_value_t = 2, value_parser = parse::threads)]
     threads: u64,
 }
@@ -799,9 +808,20 @@ fn eval(args: EvalArgs) -> Result<()> {
     );
     out!("episodes: {episodes}");
     out!("maps: seed {}, the same for every policy", args.seed);
+    let moves = cfg.episode_length * cfg.n_uavs;
     print_metrics("learned.", &mine.0);
+    print_safety("learned.", &mine.0, moves);
+    if let Some(hit) = learned.mask_hit() {
+        out!("learned.mask_hit: {hit:.4}");
+    }
     for (b, (m, _)) in &baselines {
         print_metrics(&format!("{b}."), m);
+        print_safety(&format!("{b}."), m, moves);
+    }
+    for (b, (m, _)) in &baselines {
+        if matches!(b, Baseline::Heuristic | Baseline::Hover) {
+            print_paired(&format!("learned-{b}."), &mine.0, m);
+        }
     }
     if args.diagnose {
         print_diagnostics("learned.", cfg, &mine.0, mine.1);
@@ -846,10 +866,37 @@ fn print_diagnostics(prefix: &str, cfg: &EnvConfig, all: &[EpisodeMetrics], mut 
         total(|m| m.undone_pivotal),
         total(|m| m.undone_cut_off),
     );
-    out!("{prefix}undone: {undone}");
-    out!("{prefix}undone.mover: {pivotal}");
-    out!("{prefix}undone.cut_off: {cut_off}");
-    out!("{prefix}undone.other: {}", undone - pivotal - cut_off);
+    // As shares of the undone moves (`prefix.undone` is their share of all moves).
+    let of_undone = |k: usize| k as f64 / undone.max(1) as f64;
+    out!("{prefix}undone.mover: {:.4}", of_undone(pivotal));
+    out!("{prefix}undone.cut_off: {:.4}", of_undone(cut_off));
+    out!(
+        "{prefix}undone.other: {:.4}",
+        of_undone(undone - pivotal - cut_off)
+    );
+}
+
+/// The share of moves the shield undid over all episodes, as `prefix.undone`.
+fn print_safety(prefix: &str, all: &[EpisodeMetrics], moves_per_episode: usize) {
+    let undone = all.iter().map(|m| m.interventions).sum::<usize>();
+    let moves = (moves_per_episode * all.len()).max(1);
+    out!("{prefix}undone: {:.4}", undone as f64 / moves as f64);
+}
+
+/// Paired differences on the same maps (episode `e` of both lists met the same map): the mean
+/// difference of each metric and the half-width of its 95% t interval over the episodes, as
+/// `prefix.name: mean` and `prefix.name.ci95: half-width`.
+fn print_paired(prefix: &str, mine: &[EpisodeMetrics], theirs: &[EpisodeMetrics]) {
+    for (name, of) in EPISODE_METRICS {
+        let d: Vec<f64> = mine
+            .iter()
+            .zip(theirs)
+            .map(|(a, b)| of(a) - of(b))
+            .collect();
+        let (mean, half) = report::mean_ci(&d);
+        out!("{prefix}{name}: {mean:+.4}");
+        out!("{prefix}{name}.ci95: {half:.4}");
+    }
 }
 
 fn show(args: ShowArgs) -> Result<()> {

@@ -542,7 +542,8 @@ fn help_lists_the_values_and_says_why() {
         "[possible values: uniform, clustered]",
         "[possible values: paper, exclusive]",
         "[possible values: formula, component-average]",
-        "2 chunks of whole time steps, one per thread",
+        "results are identical for any count",
+        "Chunks of whole time steps each minibatch is split into",
         "--set <KEY=VALUE>",
         "--config <FILE.json>",
         "docs/scenario.md",
@@ -567,9 +568,14 @@ fn option_errors_say_what_is_wanted() {
         "a checkpoint every K iterations",
     );
     fails(
-        &sbppo(&["train", "--threads", "64", "--out", "x"]),
+        &sbppo(&["train", "--threads", "0", "--out", "x"]),
         2,
-        "splits each minibatch into 2 chunks",
+        "not a number of threads in 1..=1024",
+    );
+    fails(
+        &sbppo(&["train", "--chunks", "0", "--out", "x"]),
+        2,
+        "--chunks",
     );
     fails(
         &sbppo(&["train", "--set", "ppo.adam.lrr=1", "--out", "x"]),
@@ -951,6 +957,54 @@ fn eval_says_how_it_evaluates_and_prints_a_spread() {
     assert!(out.contains("actions: sampled"), "{out}");
     assert!(value(&out, "random.coverage.sd") > 0.0);
     value(&out, "learned.reward.sd");
+    // The shield's share of undone moves, per policy; no mask, so no mask-hit rate.
+    for p in ["learned", "heuristic", "hover", "random"] {
+        let u = value(&out, &format!("{p}.undone"));
+        assert!((0.0..=1.0).contains(&u), "{p}: {u}");
+    }
+    assert_eq!(value(&out, "hover.undone"), 0.0);
+    assert!(!out.contains("learned.mask_hit"), "{out}");
+    // Paired differences on the same maps: their mean is the difference of the means.
+    for b in ["heuristic", "hover"] {
+        for m in ["reward", "coverage", "connectivity"] {
+            let d = value(&out, &format!("learned-{b}.{m}"));
+            let want = value(&out, &format!("learned.{m}")) - value(&out, &format!("{b}.{m}"));
+            assert!(
+                (d - want).abs() <= 2e-4 * want.abs().max(1.0),
+                "{b}.{m}: {d} vs {want}"
+            );
+            assert!(value(&out, &format!("learned-{b}.{m}.ci95")) >= 0.0);
+        }
+    }
+    // Under the action mask: nothing undone, and the mass the mask removed.
+    let masked = d.join("masked");
+    stdout(&train_tiny(
+        &masked,
+        &[
+            "--iterations",
+            "1",
+            "--connectivity",
+            "shield",
+            "--action-mask",
+            "on",
+        ],
+    ));
+    for greedy in [false, true] {
+        let mut args = vec![
+            "eval",
+            "--checkpoint",
+            masked.to_str().unwrap(),
+            "--episodes",
+            "2",
+        ];
+        if greedy {
+            args.push("--greedy");
+        }
+        let out = stdout(&sbppo(&args));
+        assert_eq!(value(&out, "learned.undone"), 0.0, "{out}");
+        let hit = value(&out, "learned.mask_hit");
+        assert!(hit > 0.0 && hit < 1.0, "greedy {greedy}: {hit}");
+    }
 }
 
 #[test]

@@ -95,8 +95,8 @@ const STRONG: ConnectivityCost = ConnectivityCost::Pid {
     kd: 20.0,
 };
 
-fn train(dir: &Path, cfg: Option<TrainConfig>, iterations: Option<usize>) {
-    train_in(dir, cfg, iterations, 2, 2, |_, _| true).unwrap();
+fn train(dir: &Path, cfg: Option<TrainConfig>, iterations: Option<usize>, threads: usize) {
+    train_in(dir, cfg, iterations, 2, threads, |_, _| true).unwrap();
 }
 
 fn bytes(dir: &Path, file: &str) -> Vec<u8> {
@@ -110,9 +110,10 @@ fn a_cost_run_resumes_bit_exactly_with_its_controller_and_logs_it() {
         common::tmp_dir("cost", "split"),
         common::tmp_dir("cost", "off"),
     );
-    train(&whole, Some(costly(4, STRONG)), None);
-    train(&split, Some(costly(3, STRONG)), None);
-    train(&split, None, Some(4));
+    // Split and on another thread count: the same bytes.
+    train(&whole, Some(costly(4, STRONG)), None, 2);
+    train(&split, Some(costly(3, STRONG)), None, 1);
+    train(&split, None, Some(4), 2);
     for f in ["checkpoint.bin", "metrics.csv", "cost.csv", "curves.svg"] {
         assert_eq!(
             bytes(&whole, f),
@@ -134,7 +135,7 @@ fn a_cost_run_resumes_bit_exactly_with_its_controller_and_logs_it() {
     assert_eq!(ck.cost.lambda, rows[3][2]);
     assert_eq!(ck.cost.prev_rate, Some(rows[3][1]));
     // The shaped rewards change training; a run with the cost off writes no cost.csv.
-    train(&off, Some(costly(4, ConnectivityCost::Off)), None);
+    train(&off, Some(costly(4, ConnectivityCost::Off)), None, 2);
     assert!(!off.join("cost.csv").exists());
     assert_ne!(
         bytes(&whole, "checkpoint.bin"),
