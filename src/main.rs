@@ -737,6 +737,10 @@ fn train(args: TrainArgs) -> Result<()> {
     Ok(())
 }
 
+/// A policy's episodes in `eval`, and with `--diagnose` the lengths of its spanning-tree links
+/// over every step.
+type Evaluated = (Vec<EpisodeMetrics>, Vec<f64>);
+
 fn eval(args: EvalArgs) -> Result<()> {
     let path = runs::checkpoint_path(&args.checkpoint)?;
     let ck: Checkpoint = checkpoint::load(&path)?;
@@ -755,7 +759,7 @@ fn eval(args: EvalArgs) -> Result<()> {
     let episodes = args.episodes as usize;
     let samples = (cfg.episode_length * cfg.n_uavs) as u64;
     let bar = Progress::new(0, 4 * args.episodes, samples, None);
-    let run = |p: &mut dyn Policy| -> Result<(Vec<EpisodeMetrics>, Vec<f64>)> {
+    let run = |p: &mut dyn Policy| -> Result<Evaluated> {
         let mut links = Vec::new();
         let mut sc = sbppo::env::Scenario::seeded(cfg.clone(), args.seed)?;
         sc.set_cost_tracking(args.diagnose);
@@ -784,7 +788,7 @@ fn eval(args: EvalArgs) -> Result<()> {
         Ok((metrics, links))
     };
     let mine = run(&mut learned)?;
-    let baselines: Vec<(Baseline, (Vec<EpisodeMetrics>, Vec<f64>))> = Baseline::ALL
+    let baselines: Vec<(Baseline, Evaluated)> = Baseline::ALL
         .iter()
         .map(|&b| Ok((b, run(b.policy(args.seed).as_mut())?)))
         .collect::<Result<_>>()?;

@@ -131,7 +131,7 @@ pub fn evaluate_in(
         on_start(episode, sc);
         loop {
             sc.write_observations(&mut obs);
-            policy.act(&sc, &obs, &mut actions);
+            policy.act(sc, &obs, &mut actions);
             let info = sc.step(&actions, &mut rewards)?;
             on_step(StepView {
                 episode,
