@@ -13,13 +13,42 @@ use std::path::Path;
 
 /// Identifies an sbppo checkpoint.
 pub const MAGIC: &[u8; 8] = b"SBPPO-CK";
-/// The format version this build writes and reads (2: the checkpoint holds the digest of the
-/// run's logged rows).
-pub const VERSION: u32 = 2;
+/// The format version this build writes (2: the checkpoint holds the digest of the run's
+/// logged rows; 3: the configuration's warm start). It reads this version, and the older ones
+/// from [`OLDEST`] that its payload type upgrades ([`Payload::upgrade`]).
+pub const VERSION: u32 = 3;
+/// The oldest format version this build reads.
+pub const OLDEST: u32 = 2;
 /// Largest checkpoint read or decoded (the paper-size models need a few MiB).
 pub const MAX_BYTES: usize = 256 * 1024 * 1024;
 
 const HEADER: usize = 8 + 4 + 8;
+
+/// What a checkpoint holds: a serde payload that may know how to read the payloads of older
+/// format versions.
+pub trait Payload: Serialize + DeserializeOwned {
+    /// The payload of a checkpoint of format `version` (`OLDEST..VERSION`) from its decoded
+    /// body bytes; by default, older versions are refused.
+    fn upgrade(version: u32, body: &[u8]) -> Result<Self> {
+        let _ = body;
+        Err(Error::Checkpoint(format!(
+            "format version {version}, this build reads version {VERSION}"
+        )))
+    }
+}
+
+/// Decodes a whole payload of type `T` from `body` with the checkpoint's bincode settings
+/// (bounded by [`MAX_BYTES`]); returns it and the bytes it used.
+pub fn decode_prefix<T: DeserializeOwned>(body: &[u8]) -> Result<(T, usize)> {
+    bincode::serde::decode_from_slice(body, bincode_config())
+        .map_err(|e| Error::Checkpoint(format!("corrupted: undecodable payload ({e:?})")))
+}
+
+/// `value` encoded with the checkpoint's bincode settings (no frame).
+pub fn encode_body<T: Serialize>(value: &T) -> Result<Vec<u8>> {
+    bincode::serde::encode_to_vec(value, bincode_config())
+        .map_err(|e| Error::Checkpoint(format!("cannot encode: {e}")))
+}
 
 fn bincode_config() -> impl bincode::config::Config {
     bincode::config::standard().with_limit::<MAX_BYTES>()
@@ -42,8 +71,7 @@ pub fn fnv1a_extend(h: u64, bytes: &[u8]) -> u64 {
 
 /// Frames `payload` as checkpoint bytes.
 pub fn encode<T: Serialize>(payload: &T) -> Result<Vec<u8>> {
-    let body = bincode::serde::encode_to_vec(payload, bincode_config())
-        .map_err(|e| Error::Checkpoint(format!("cannot encode: {e}")))?;
+    let body = encode_body(payload)?;
     let mut out = Vec::with_capacity(HEADER + body.len() + 8);
     out.extend_from_slice(MAGIC);
     out.extend_from_slice(&VERSION.to_le_bytes());
@@ -54,8 +82,8 @@ pub fn encode<T: Serialize>(payload: &T) -> Result<Vec<u8>> {
 }
 
 /// Checks the frame's header (tag, version, then the payload length against [`MAX_BYTES`]) and
-/// returns the whole frame's length in bytes.
-fn frame_len(head: &[u8]) -> Result<u64> {
+/// returns the whole frame's length in bytes and its version.
+fn frame_len(head: &[u8]) -> Result<(u64, u32)> {
     if head.len() < MAGIC.len() || &head[..MAGIC.len()] != MAGIC {
         return Err(Error::Checkpoint(
             "not an sbppo checkpoint (no SBPPO-CK tag)".into(),
@@ -68,9 +96,9 @@ fn frame_len(head: &[u8]) -> Result<u64> {
         )));
     }
     let version = u32::from_le_bytes(head[8..12].try_into().expect("4 bytes"));
-    if version != VERSION {
+    if !(OLDEST..=VERSION).contains(&version) {
         return Err(Error::Checkpoint(format!(
-            "format version {version}, this build reads version {VERSION}"
+            "format version {version}, this build reads versions {OLDEST} to {VERSION}"
         )));
     }
     let len = u64::from_le_bytes(head[12..20].try_into().expect("8 bytes"));
@@ -80,12 +108,12 @@ fn frame_len(head: &[u8]) -> Result<u64> {
             "claims {want} bytes, more than the {MAX_BYTES} a checkpoint may have"
         )));
     }
-    Ok(want)
+    Ok((want, version))
 }
 
 /// Unframes and decodes checkpoint bytes, naming the first fault found.
-pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T> {
-    let want = frame_len(bytes)?;
+pub fn decode<T: Payload>(bytes: &[u8]) -> Result<T> {
+    let (want, version) = frame_len(bytes)?;
     let len = want - HEADER as u64 - 8;
     if (bytes.len() as u64) < want {
         return Err(Error::Checkpoint(format!(
@@ -104,8 +132,10 @@ pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T> {
     if fnv1a(body) != sum {
         return Err(Error::Checkpoint("corrupted: checksum mismatch".into()));
     }
-    let (value, used): (T, usize) = bincode::serde::decode_from_slice(body, bincode_config())
-        .map_err(|e| Error::Checkpoint(format!("corrupted: undecodable payload ({e:?})")))?;
+    if version != VERSION {
+        return T::upgrade(version, body);
+    }
+    let (value, used): (T, usize) = decode_prefix(body)?;
     if used != body.len() {
         return Err(Error::Checkpoint(
             "corrupted: payload longer than its content".into(),
@@ -122,7 +152,7 @@ pub fn save<T: Serialize>(path: &Path, payload: &T) -> Result<()> {
 /// Reads a checkpoint; errors name the file. Only a regular file is read, its header first,
 /// and no more bytes than the header announces (at most [`MAX_BYTES`]), so that a device, a
 /// directory or a foreign file is refused before anything large is read.
-pub fn load<T: DeserializeOwned>(path: &Path) -> Result<T> {
+pub fn load<T: Payload>(path: &Path) -> Result<T> {
     use std::io::Read;
     let named = |e: Error| match e {
         Error::Checkpoint(m) => Error::Checkpoint(format!("{}: {m}", path.display())),
@@ -139,7 +169,7 @@ pub fn load<T: DeserializeOwned>(path: &Path) -> Result<T> {
         .take(HEADER as u64)
         .read_to_end(&mut bytes)
         .map_err(|e| Error::io(path, e))?;
-    let want = frame_len(&bytes).map_err(named)?;
+    let (want, _) = frame_len(&bytes).map_err(named)?;
     if meta.len() < want {
         return Err(named(Error::Checkpoint(format!(
             "truncated: {} of {want} bytes",
@@ -169,6 +199,8 @@ mod tests {
         w: Vec<f32>,
     }
 
+    impl Payload for P {}
+
     fn sample() -> P {
         P {
             name: "gcn-shared".into(),
@@ -193,6 +225,9 @@ mod tests {
         let mut v = good.clone();
         v[8] = 9;
         assert!(msg(&v).contains("format version 9"));
+        // An older version the payload does not upgrade.
+        v[8] = OLDEST as u8;
+        assert!(msg(&v).contains("format version 2, this build reads version 3"));
         let mut c = good.clone();
         c[HEADER + 2] ^= 0x40;
         assert!(msg(&c).contains("checksum mismatch"));

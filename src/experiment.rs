@@ -11,7 +11,7 @@ use crate::env::{GroupReward, IndividualReward, TerminalLayout};
 use crate::error::{Error, Result};
 use crate::fsutil;
 use crate::nn::Arch;
-use crate::ppo::{Checkpoint, IterationLog, Routing, TrainConfig};
+use crate::ppo::{Checkpoint, IterationLog, Routing, TrainConfig, WarmStart};
 use crate::runs::{RunFiles, RunLock, RunStatus, config, run_status, train_locked};
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
@@ -32,6 +32,9 @@ pub enum Ablation {
     Reward,
     /// `clustered` terminals (base: uniform).
     Terminals,
+    /// The warm start from the heuristic with its default schedule (base: off;
+    /// docs/scenario.md §3.2).
+    WarmStart,
 }
 
 impl Ablation {
@@ -81,6 +84,10 @@ impl Ablation {
                     with(&|c| c.env.terminal_layout = TerminalLayout::CLUSTERED),
                 )]
             }
+            Ablation::WarmStart => vec![(
+                "warm-start-heuristic".into(),
+                with(&|c| c.warm_start = WarmStart::HEURISTIC),
+            )],
         }
     }
 }
@@ -92,6 +99,7 @@ crate::named!(Ablation, "ablations", "ablation", [
     ValueNorm => "value-norm",
     Reward => "reward",
     Terminals => "terminals",
+    WarmStart => "warm-start",
 ]);
 
 /// `I/K`: the I-th (1-based) of K equal contiguous slices of the run list.

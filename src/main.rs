@@ -29,7 +29,7 @@ use sbppo::env::{
 use sbppo::experiment::{self, Ablation, Outcome, Shard};
 use sbppo::nn::Arch;
 use sbppo::policy::{self, Baseline, Policy};
-use sbppo::ppo::{Checkpoint, Learned, Routing, TrainConfig};
+use sbppo::ppo::{Checkpoint, Learned, Routing, TrainConfig, WarmStart};
 use sbppo::report::{self, XAxis};
 use sbppo::runs::config::Setting;
 use sbppo::runs::metrics::{Metric, Table};
@@ -248,6 +248,11 @@ struct TrainArgs {
     /// Value normalisation (§3) [default: on].
     #[arg(long, value_name = "on|off", value_parser = parse::on_off)]
     value_norm: Option<bool>,
+    /// Warm start (§3.2): `heuristic` clones the heuristic, then warms up the critic, then
+    /// runs PPO with a fading cross-entropy to it (schedule: --set warm_start.bc_iterations=N,
+    /// ...; `sbppo show RUN` lists the keys) [default: off].
+    #[arg(long, value_parser = named::<WarmStart>())]
+    warm_start: Option<WarmStart>,
     /// Write a checkpoint every K iterations (and at the end, and on Ctrl-C).
     #[arg(long, value_name = "K", default_value_t = 10, value_parser = parse::checkpoint_every)]
     checkpoint_every: u64,
@@ -282,6 +287,9 @@ impl TrainArgs {
         }
         if let Some(v) = self.value_norm {
             out.push(Given::new("--value-norm", "ppo.value_norm", v));
+        }
+        if let Some(w) = self.warm_start {
+            out.push(Given::new("--warm-start", "warm_start", w.name()));
         }
         out.extend(self.env.settings());
         out.extend(settings::from_sets(&self.config.sets));

@@ -37,6 +37,7 @@
 
 use super::Policy;
 use crate::env::{ACTIONS, Scenario, Thrust};
+use serde::{Deserialize, Serialize};
 
 /// Weights of the heuristic. All of them are ours (docs/scenario.md §5 publishes them); the
 /// defaults were tuned with `examples/heuristic_tune.rs` at paper size (default `EnvConfig`,
@@ -76,7 +77,7 @@ use crate::env::{ACTIONS, Scenario, Thrust};
 /// - `idle_brake` with `force_min` 0.6 lowers the energy index from 0.63 to 0.58 (reward +45)
 ///   for about 0.006 less coverage; off by default, because coverage is the metric that says
 ///   whether coverage was achieved (docs/scenario.md §1.4).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct HeuristicParams {
     /// Forces are evaluated at `p + lookahead * v * dt` (in steps; 0.0; 0.8 would be the
     /// coasting position).
@@ -108,7 +109,13 @@ pub struct HeuristicParams {
 
 impl Default for HeuristicParams {
     fn default() -> Self {
-        HeuristicParams {
+        HeuristicParams::DEFAULT
+    }
+}
+
+impl HeuristicParams {
+    /// The tuned weights of the table above (a constant, for configuration enums' defaults).
+    pub const DEFAULT: HeuristicParams = HeuristicParams {
             lookahead: 0.0,
             attract_gain: 2.0,
             attract_cap: 2.0,
@@ -120,7 +127,21 @@ impl Default for HeuristicParams {
             force_min: 0.25,
             claim_at_coast: false,
             idle_brake: false,
-        }
+    };
+
+    /// The weights by name, in declaration order (the booleans aside), for validation.
+    pub fn weights(&self) -> [(&'static str, f64); 9] {
+        [
+            ("lookahead", self.lookahead),
+            ("attract_gain", self.attract_gain),
+            ("attract_cap", self.attract_cap),
+            ("repulse_gain", self.repulse_gain),
+            ("repulse_range", self.repulse_range),
+            ("spring_gain", self.spring_gain),
+            ("spring_start", self.spring_start),
+            ("spring_scale", self.spring_scale),
+            ("force_min", self.force_min),
+        ]
     }
 }
 

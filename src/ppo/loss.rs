@@ -177,3 +177,55 @@ pub fn value_loss<T: Scalar>(values: &[T], targets: &[T], denom: usize, dvalues:
     }
     0.5 * s / denom as f64
 }
+
+/// The warm start's cloning loss (docs/scenario.md §3.2) `weight * mean(-log pi(label | o))`
+/// over `denom`, with its gradient w.r.t. the logits *added* to `dlogits` (so that it joins
+/// the surrogate's): `weight (p_k - [k = label]) / denom`, and 0 for a masked logit. The
+/// probabilities are those of the masked distribution under a `mask`, which must allow every
+/// label. Returns the unweighted mean `-log pi(label | o)` over `denom`.
+///
+/// # Panics
+/// If `labels` is shorter than the number of columns, or `denom` is 0.
+pub fn cross_entropy<T: Scalar>(
+    logits: MatRef<'_, T>,
+    mask: Mask<'_>,
+    labels: &[usize],
+    denom: usize,
+    weight: f64,
+    mut dlogits: MatMut<'_, T>,
+) -> f64 {
+    let k = logits.nrows();
+    let b = logits.ncols();
+    assert!(k <= 256, "ppo: at most 256 actions");
+    assert!(denom > 0, "ppo: zero denominator");
+    assert!(labels.len() >= b, "ppo: fewer labels than the batch");
+    assert_eq!(dlogits.shape(), logits.shape(), "ppo: dlogits shape");
+    let w = T::from_f64(weight / denom as f64);
+    let mut lp = [T::ZERO; 256];
+    let mut sum = 0.0;
+    for j in 0..b {
+        let z = logits
+            .col(j)
+            .try_as_col_major()
+            .expect("ppo: unit row stride")
+            .as_slice();
+        let lp = &mut lp[..k];
+        let a = labels[j];
+        let m = mask.map(|m| &m[j * k..(j + 1) * k]);
+        let (logp, _) = logp_entropy_col(z, a, m, lp);
+        sum -= logp.to_f64();
+        let d = dlogits
+            .rb_mut()
+            .col_mut(j)
+            .try_as_col_major_mut()
+            .expect("ppo: unit row stride")
+            .as_slice_mut();
+        for (c, (o, l)) in d.iter_mut().zip(lp.iter()).enumerate() {
+            if m.is_none_or(|m| m[c] != 0) {
+                let onehot = if c == a { T::ONE } else { T::ZERO };
+                *o += w * (l.exp() - onehot);
+            }
+        }
+    }
+    sum / denom as f64
+}

@@ -9,7 +9,9 @@
 //!   buffers, per-branch clipping and the shared backbone's [`routing`] ([`clip_and_combine`]),
 //!   and the Adam step ([`apply_update`]);
 //! - [`Trainer`]: the whole training state, one [`Trainer::iterate`] per iteration, and its
-//!   [`Checkpoint`] for exact resume; [`Learned`]: a trained actor as a policy.
+//!   [`Checkpoint`] for exact resume; [`Learned`]: a trained actor as a policy;
+//! - [`WarmStart`]: the optional warm start from the heuristic (behaviour cloning, DAgger, a
+//!   critic warm-up, then PPO with a fading cross-entropy), phases of the trainer's iterations.
 //!
 //! Run directories (metrics files, curves, resume) are the business of `sbppo::runs`, above
 //! this module.
@@ -43,15 +45,17 @@ pub mod routing;
 mod trainer;
 pub mod update;
 mod value_norm;
+pub mod warm;
 
 pub use gae::gae;
 pub use learned::{Acting, Learned};
-pub use loss::{LossConfig, PolicyStats, policy_loss, value_loss};
+pub use loss::{LossConfig, PolicyStats, cross_entropy, policy_loss, value_loss};
 pub use rollout::RolloutBuffer;
 pub use routing::{GradNorms, Routing, clip_and_combine, combine};
 pub use trainer::{Checkpoint, IterationLog, Trainer};
-pub use update::{CHUNKS, apply_update, normalize_advantages};
+pub use update::{CHUNKS, Objective, apply_update, normalize_advantages};
 pub use value_norm::ValueNorm;
+pub use warm::{Phase, WarmLog, WarmStart};
 
 use crate::env::EnvConfig;
 use crate::error::check::{count, implied, non_negative, positive, unit_interval};
@@ -130,6 +134,10 @@ pub struct TrainConfig {
     pub alpha: f64,
     /// PPO (docs/scenario.md §3).
     pub ppo: PpoConfig,
+    /// The warm start from the heuristic (docs/scenario.md §3.2; `off`, the paper's method, by
+    /// default). The last field, so that a checkpoint of format 2 (which has none) upgrades by
+    /// appending `off`.
+    pub warm_start: WarmStart,
 }
 
 impl Default for TrainConfig {
@@ -141,6 +149,7 @@ impl Default for TrainConfig {
             routing: Routing::default(),
             alpha: 0.5,
             ppo: PpoConfig::default(),
+            warm_start: WarmStart::Off,
         }
     }
 }
@@ -186,6 +195,6 @@ impl TrainConfig {
             bytes,
             MAX_ROLLOUT_BYTES,
         )?;
-        Ok(())
+        self.warm_start.validate()
     }
 }

@@ -2,6 +2,7 @@
 //! scenario, with one batched forward per step for all agents of all scenarios.
 
 use super::ValueNorm;
+use super::warm::Teacher;
 use crate::env::{EpisodeMetrics, VecEnv, VecStep};
 use crate::error::Result;
 use crate::nn::{Model, N_ACTIONS, Params, Workspace, sample};
@@ -18,8 +19,11 @@ pub struct RolloutBuffer {
     pub adj: Vec<f32>,
     /// With the action mask on: the allowed actions, 17 per sample; empty otherwise.
     pub mask: Vec<u8>,
-    /// Sampled actions.
+    /// Sampled actions (the heuristic's while it acts, see [`Teacher`]).
     pub actions: Vec<usize>,
+    /// With a warm start: the heuristic's action per sample, the cloning target; empty
+    /// otherwise.
+    pub labels: Vec<usize>,
     /// Their log-probabilities under the rollout policy.
     pub logp: Vec<f32>,
     /// V(s_t) (denormalised when value normalisation is on).
@@ -57,6 +61,8 @@ pub struct RolloutPolicy<'a> {
     pub rng: &'a mut ChaCha8Rng,
     /// The value normalisation, if on.
     pub value_norm: Option<&'a ValueNorm>,
+    /// With a warm start: the heuristic that labels (and may take) every action.
+    pub teacher: Option<&'a mut Teacher>,
 }
 
 /// Runs one episode in every scenario, filling `buf` up to (not including) the advantages;
@@ -73,6 +79,7 @@ pub fn collect(
         ws,
         rng,
         value_norm,
+        mut teacher,
     } = policy;
     // The critic's outputs, mapped back to returns.
     let denormalize = |v: f32| value_norm.map_or(f64::from(v), |n| n.denormalize(f64::from(v)));
@@ -89,6 +96,10 @@ pub fn collect(
     buf.values.resize(steps * width, 0.0);
     buf.rewards.resize(steps * width, 0.0);
     buf.bootstrap.resize(width, 0.0);
+    match teacher.as_deref_mut() {
+        Some(teacher) => teacher.start(buf, steps * width),
+        None => buf.labels.clear(),
+    }
     env.reset(None, step)?;
     for t in 0..steps {
         let at = t * width;
@@ -106,6 +117,17 @@ pub fn collect(
             &mut buf.actions[at..at + width],
             &mut buf.logp[at..at + width],
         );
+        if let Some(teacher) = teacher.as_deref_mut() {
+            teacher.label(
+                env.scenarios(),
+                &step.obs,
+                mask,
+                out.logits,
+                &mut buf.labels[at..at + width],
+                &mut buf.actions[at..at + width],
+                &mut buf.logp[at..at + width],
+            );
+        }
         for (v, &o) in buf.values[at..at + width].iter_mut().zip(out.values) {
             *v = denormalize(o);
         }

@@ -2,11 +2,13 @@
 //! rollout -> GAE -> value targets -> epochs of minibatch updates -> log.
 
 use super::rollout::{Envs, RolloutBuffer, RolloutPolicy, collect};
-use super::update::Updater;
-use super::{TrainConfig, ValueNorm, gae};
-use crate::env::{EpisodeMetrics, VecEnv, VecStep};
+use super::update::{Objective, Updater};
+use super::warm::{Phase, Teacher, WarmLog, WarmStart};
+use super::{PpoConfig, TrainConfig, ValueNorm, gae};
+use crate::env::{EnvConfig, EpisodeMetrics, VecEnv, VecStep};
 use crate::error::{Error, Result};
-use crate::nn::{Adam, Model, ModelConfig, Params, Workspace};
+use crate::nn::{Adam, Arch, Model, ModelConfig, Owner, Params, Workspace};
+use crate::ppo::Routing;
 use crate::rng::{self, Stream};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -86,6 +88,43 @@ impl Checkpoint {
     }
 }
 
+/// The configuration as checkpoint format 2 wrote it: [`TrainConfig`] without its last field,
+/// `warm_start`.
+#[derive(Deserialize)]
+#[allow(dead_code)] // only decoded, for its length
+struct ConfigV2 {
+    seed: u64,
+    env: EnvConfig,
+    arch: Arch,
+    routing: Routing,
+    alpha: f64,
+    ppo: PpoConfig,
+}
+
+impl crate::checkpoint::Payload for Checkpoint {
+    /// Format 2 is format 3 without the configuration's `warm_start`, the configuration's last
+    /// field and so the end of the checkpoint's first: the upgrade inserts `off` there.
+    fn upgrade(version: u32, body: &[u8]) -> Result<Self> {
+        use crate::checkpoint::{decode_prefix, encode_body};
+        if version != 2 {
+            return Err(Error::Checkpoint(format!(
+                "format version {version} cannot be upgraded"
+            )));
+        }
+        let (_, at): (ConfigV2, usize) = decode_prefix(body)?;
+        let mut v3 = body[..at].to_vec();
+        v3.extend(encode_body(&WarmStart::Off)?);
+        v3.extend_from_slice(&body[at..]);
+        let (ck, used): (Checkpoint, usize) = decode_prefix(&v3)?;
+        if used != v3.len() {
+            return Err(Error::Checkpoint(
+                "corrupted: payload longer than its content".into(),
+            ));
+        }
+        Ok(ck)
+    }
+}
+
 /// What one iteration reports (the columns of `metrics.csv`, docs/scenario.md §3, plus wall times).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct IterationLog {
@@ -112,6 +151,8 @@ pub struct IterationLog {
     pub rollout_seconds: f64,
     /// Seconds spent in the update (not deterministic; goes to `timing.csv`).
     pub update_seconds: f64,
+    /// With a warm start: its phase, cross-entropy and agreement (`warm_start.csv`).
+    pub warm: Option<WarmLog>,
 }
 
 /// The training state of one run.
@@ -130,6 +171,8 @@ pub struct Trainer {
     rollout: RolloutBuffer,
     rollout_ws: Workspace<f32>,
     updater: Updater,
+    /// With a warm start: the heuristic that labels the rollouts.
+    teacher: Option<Teacher>,
 }
 
 impl std::fmt::Debug for Trainer {
@@ -169,7 +212,12 @@ impl Trainer {
         let mut env = VecEnv::new(ck.config.env.clone(), ck.config.seed)?;
         env.set_rngs(ck.scenario_rngs)?;
         let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let teacher = match ck.config.warm_start {
+            WarmStart::Off => None,
+            WarmStart::Heuristic { teacher, .. } => Some(Teacher::new(teacher)),
+        };
         Ok(Trainer {
+            teacher,
             step: env.buffers(),
             updater: Updater::new(&model, threads),
             rollout: RolloutBuffer::default(),
@@ -265,6 +313,11 @@ impl Trainer {
     /// A non-finite loss, gradient or parameter ends it with [`Error::Diverged`] naming the
     /// tensor; the trainer must then be rebuilt from its last checkpoint.
     pub fn iterate(&mut self) -> Result<IterationLog> {
+        let warm = self.cfg.warm_start;
+        let phase = warm.phase(self.iteration);
+        if let Some(t) = self.teacher.as_mut() {
+            t.acts = phase == Phase::Clone;
+        }
         let t0 = Instant::now();
         let per_scenario = collect(
             &mut self.rollout,
@@ -278,15 +331,39 @@ impl Trainer {
                 ws: &mut self.rollout_ws,
                 rng: &mut self.action_rng,
                 value_norm: self.cfg.ppo.value_norm.then_some(&self.value_norm),
+                teacher: self.teacher.as_mut(),
             },
         )?;
         let rollout_seconds = t0.elapsed().as_secs_f64();
         let explained_variance = self.advantages_and_targets();
         let t1 = Instant::now();
+        let number = self.iteration + 1;
         let at = |e: Error| match e {
-            Error::Diverged(m) => Error::Diverged(format!("iteration {}: {m}", self.iteration + 1)),
+            Error::Diverged(m) => Error::Diverged(format!("iteration {number}: {m}")),
             other => other,
         };
+        let objective = match phase {
+            _ if !warm.is_on() => Objective::ppo(&self.cfg.ppo),
+            Phase::Clone | Phase::Dagger => Objective {
+                epochs: warm.epochs(self.iteration, self.cfg.ppo.epochs),
+                surrogate: false,
+                value: false,
+                ce_weight: 1.0,
+            },
+            Phase::CriticWarmup => Objective {
+                value: true,
+                surrogate: false,
+                ..Objective::ppo(&self.cfg.ppo)
+            },
+            Phase::Ppo => Objective {
+                ce_weight: warm.ce_weight(self.iteration),
+                ..Objective::ppo(&self.cfg.ppo)
+            },
+        };
+        // The critic warm-up freezes the actor: its gradients are zero, but Adam's moments
+        // from the cloning phases would still move it, so its parameters and moments are put
+        // back after the update (the critic's gradients do not depend on them).
+        let frozen = (phase == Phase::CriticWarmup && warm.is_on()).then(|| self.actor_state());
         let stats = self
             .updater
             .update(
@@ -296,8 +373,12 @@ impl Trainer {
                 &mut self.adam,
                 &self.rollout,
                 &mut self.minibatch_rng,
+                objective,
             )
             .map_err(at)?;
+        if let Some(saved) = frozen {
+            self.restore_actor_state(&saved);
+        }
         if let Some(t) = first_non_finite(&self.model, &self.params) {
             return Err(at(Error::Diverged(format!(
                 "non-finite parameters in {t} after the update"
@@ -319,7 +400,42 @@ impl Trainer {
             explained_variance,
             rollout_seconds,
             update_seconds,
+            warm: self.teacher.as_ref().map(|t| {
+                let (ce_loss, agreement) = t.scores();
+                WarmLog {
+                    phase,
+                    ce_weight: objective.ce_weight,
+                    ce_loss,
+                    agreement,
+                }
+            }),
         })
+    }
+
+    /// The actor-owned parameters with their Adam moments, in layout order.
+    fn actor_state(&self) -> Vec<[f32; 3]> {
+        let mut out = Vec::new();
+        for t in self.model.layout().tensors() {
+            if t.owner == Owner::Actor {
+                for k in t.range() {
+                    out.push([self.params[k], self.adam.m[k], self.adam.v[k]]);
+                }
+            }
+        }
+        out
+    }
+
+    /// Puts back what [`Trainer::actor_state`] saved.
+    fn restore_actor_state(&mut self, saved: &[[f32; 3]]) {
+        let mut it = saved.iter();
+        for t in self.model.layout().tensors() {
+            if t.owner == Owner::Actor {
+                for k in t.range() {
+                    let [p, m, v] = *it.next().expect("the same layout");
+                    (self.params[k], self.adam.m[k], self.adam.v[k]) = (p, m, v);
+                }
+            }
+        }
     }
 
     /// GAE and returns, the value-normalisation update (once per iteration), and the critic's

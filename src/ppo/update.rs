@@ -8,7 +8,7 @@
 //! count; each chunk's losses divide by the whole minibatch's size, and the chunks' gradients
 //! are summed in chunk order, so the update's bits do not depend on the threads.
 
-use super::loss::{LossConfig, PolicyStats, policy_loss, value_loss};
+use super::loss::{LossConfig, PolicyStats, cross_entropy, policy_loss, value_loss};
 use super::rollout::RolloutBuffer;
 use super::routing::{GradNorms, Routing, clip_and_combine};
 use super::trainer::first_non_finite;
@@ -34,6 +34,34 @@ pub struct UpdateStats {
     pub updates: usize,
 }
 
+/// What an update trains: PPO's two losses by default ([`Objective::ppo`]); the phases of a
+/// warm start (docs/scenario.md §3.2) switch either off and add the cross-entropy to the
+/// heuristic's actions.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Objective {
+    /// Passes over the rollout.
+    pub epochs: usize,
+    /// Whether the clipped surrogate with its entropy bonus trains the actor.
+    pub surrogate: bool,
+    /// Whether the value loss trains the critic.
+    pub value: bool,
+    /// The weight of the cross-entropy to the rollout's labels (0: none, and no labels
+    /// needed).
+    pub ce_weight: f64,
+}
+
+impl Objective {
+    /// The paper's update: `ppo.epochs` of both PPO losses, no cross-entropy.
+    pub fn ppo(cfg: &PpoConfig) -> Self {
+        Objective {
+            epochs: cfg.epochs,
+            surrogate: true,
+            value: true,
+            ce_weight: 0.0,
+        }
+    }
+}
+
 /// One minibatch of whole time steps ("units", see [`RolloutBuffer`]), gathered contiguously.
 #[derive(Debug, Clone, Default)]
 struct Minibatch {
@@ -42,6 +70,7 @@ struct Minibatch {
     adj: Vec<f32>,
     mask: Vec<u8>,
     actions: Vec<usize>,
+    labels: Vec<usize>,
     logp: Vec<f32>,
     raw_advantages: Vec<f64>,
     advantages: Vec<f32>,
@@ -56,6 +85,7 @@ impl Minibatch {
         self.adj.clear();
         self.mask.clear();
         self.actions.clear();
+        self.labels.clear();
         self.logp.clear();
         self.raw_advantages.clear();
         self.targets.clear();
@@ -71,6 +101,9 @@ impl Minibatch {
                     .extend_from_slice(&r.mask[u * n * k..(u + 1) * n * k]);
             }
             self.actions.extend_from_slice(&r.actions[agents.clone()]);
+            if !r.labels.is_empty() {
+                self.labels.extend_from_slice(&r.labels[agents.clone()]);
+            }
             self.logp.extend_from_slice(&r.logp[agents.clone()]);
             self.raw_advantages
                 .extend_from_slice(&r.advantages[agents.clone()]);
@@ -138,8 +171,10 @@ impl Updater {
         self.threads = threads.clamp(1, CHUNKS);
     }
 
-    /// Epochs of shuffled minibatches of whole units over the rollout, each a full PPO step.
-    /// A non-finite loss or gradient stops the update before it reaches the parameters.
+    /// Epochs of shuffled minibatches of whole units over the rollout, each a full step of
+    /// `objective` (a PPO step by default). A non-finite loss or gradient stops the update
+    /// before it reaches the parameters.
+    #[allow(clippy::too_many_arguments)]
     pub fn update(
         &mut self,
         cfg: &TrainConfig,
@@ -148,9 +183,10 @@ impl Updater {
         adam: &mut Adam<f32>,
         rollout: &RolloutBuffer,
         minibatch_rng: &mut ChaCha8Rng,
+        objective: Objective,
     ) -> Result<UpdateStats> {
+        let epochs = objective.epochs;
         let PpoConfig {
-            epochs,
             minibatches,
             max_grad_norm,
             ..
@@ -172,7 +208,7 @@ impl Updater {
                 start += len;
                 normalize_advantages(&self.mb.raw_advantages, &mut self.mb.advantages);
                 let (policy, value_loss) =
-                    self.gradients(model, params, &loss, cfg.routing.reach());
+                    self.gradients(model, params, &loss, cfg.routing.reach(), objective);
                 stats.policy += policy;
                 stats.value_loss += value_loss;
                 stats.updates += 1;
@@ -208,6 +244,7 @@ impl Updater {
         params: &[f32],
         loss: &LossConfig,
         reach: SharedReach,
+        objective: Objective,
     ) -> (PolicyStats, f64) {
         let mb = &self.mb;
         let per_chunk = mb.units.div_ceil(CHUNKS);
@@ -215,7 +252,8 @@ impl Updater {
             c.units = (k * per_chunk).min(mb.units)..((k + 1) * per_chunk).min(mb.units);
         }
         let denom = mb.units * model.config().n_agents;
-        let run = |c: &mut Chunk| chunk_gradients(model, params, mb, c, denom, loss, reach);
+        let run =
+            |c: &mut Chunk| chunk_gradients(model, params, mb, c, denom, loss, reach, objective);
         let results: Vec<(PolicyStats, f64)> = if self.threads > 1 {
             let (first, rest) = self.chunks.split_at_mut(1);
             std::thread::scope(|scope| {
@@ -249,7 +287,9 @@ fn sum_chunks(chunks: &mut [Chunk]) -> &mut Chunk {
 
 /// One chunk's share of the minibatch step: forward, the clipped surrogate with its entropy
 /// bonus and the value loss (means over the whole minibatch, `denom` samples), and the backward
-/// into the chunk's two branch buffers.
+/// into the chunk's two branch buffers; `objective` may switch a loss off or add the
+/// cross-entropy (whose value then joins `actor_loss`).
+#[allow(clippy::too_many_arguments)]
 fn chunk_gradients(
     model: &Model,
     params: &[f32],
@@ -258,6 +298,7 @@ fn chunk_gradients(
     denom: usize,
     loss: &LossConfig,
     reach: SharedReach,
+    objective: Objective,
 ) -> (PolicyStats, f64) {
     if c.units.is_empty() {
         return (PolicyStats::default(), 0.0);
@@ -274,7 +315,7 @@ fn chunk_gradients(
     let out = model.forward(params, &mut c.ws, obs, adj, steps);
     let dl = MatMut::from_column_major_slice_mut(&mut c.dlogits, N_ACTIONS, cols);
     let mask = (!mb.mask.is_empty()).then(|| &mb.mask[s.start * N_ACTIONS..s.end * N_ACTIONS]);
-    let stats = policy_loss(
+    let mut stats = policy_loss(
         out.logits,
         mask,
         &mb.actions[s.clone()],
@@ -284,7 +325,26 @@ fn chunk_gradients(
         loss,
         dl,
     );
-    let value_loss = value_loss(out.values, &mb.targets[s], denom, &mut c.dvalues);
+    let value_loss = value_loss(out.values, &mb.targets[s.clone()], denom, &mut c.dvalues);
+    if !objective.surrogate {
+        c.dlogits.fill(0.0);
+        stats.actor_loss = 0.0;
+    }
+    if objective.ce_weight > 0.0 {
+        let dl = MatMut::from_column_major_slice_mut(&mut c.dlogits, N_ACTIONS, cols);
+        let ce = cross_entropy(
+            out.logits,
+            mask,
+            &mb.labels[s],
+            denom,
+            objective.ce_weight,
+            dl,
+        );
+        stats.actor_loss += objective.ce_weight * ce;
+    }
+    if !objective.value {
+        c.dvalues.fill(0.0);
+    }
     let dl = MatRef::from_column_major_slice(&c.dlogits, N_ACTIONS, cols);
     model.backward(
         params,

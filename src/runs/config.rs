@@ -25,7 +25,7 @@
 use crate::env::{Connectivity, TerminalLayout};
 use crate::error::{Error, Result};
 use crate::flat::{self, Pairs};
-use crate::ppo::TrainConfig;
+use crate::ppo::{TrainConfig, WarmStart};
 use std::str::FromStr;
 
 /// One `key=value` setting.
@@ -90,6 +90,7 @@ fn variant_pairs(key: &str, name: &str) -> Option<Result<Vec<(String, String)>>>
     match key {
         "env.connectivity" => Some(of::<Connectivity>(key, name)),
         "env.terminal_layout" => Some(of::<TerminalLayout>(key, name)),
+        "warm_start" => Some(of::<WarmStart>(key, name)),
         _ => None,
     }
 }
@@ -175,6 +176,7 @@ fn variant_names(key: &str) -> Vec<&'static str> {
     match key {
         "env.connectivity" => Connectivity::ALL.iter().map(|c| c.name()).collect(),
         "env.terminal_layout" => TerminalLayout::ALL.iter().map(|t| t.name()).collect(),
+        "warm_start" => WarmStart::ALL.iter().map(|w| w.name()).collect(),
         _ => Vec::new(),
     }
 }

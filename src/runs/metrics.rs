@@ -1,5 +1,7 @@
-//! The two CSV files a run writes, each from one column table: `metrics.csv` (one
-//! deterministic row per iteration, [`Metric`]) and `timing.csv` (wall seconds, [`Timing`]).
+//! The CSV files a run writes, each from one column table: `metrics.csv` (one deterministic
+//! row per iteration, [`Metric`]), `timing.csv` (wall seconds, [`Timing`]) and, only when the
+//! run has a warm start, `warm_start.csv` (its phase, cross-entropy and agreement, [`Warm`]),
+//! so that the other runs' files keep their columns.
 //! The header, the row writer, the reader, the curves and the report all take their columns
 //! from these tables.
 
@@ -72,6 +74,30 @@ crate::named!(Timing, "timing.csv", "timing column", [
     Iteration => "iteration",
     RolloutSeconds => "rollout_seconds",
     UpdateSeconds => "update_seconds",
+]);
+
+/// The columns of `warm_start.csv` (docs/scenario.md §3.2), written by a warm-started run only,
+/// in file order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Warm {
+    /// Iterations completed, from 1.
+    Iteration,
+    /// The iteration's phase: 0 clone, 1 dagger, 2 critic-warmup, 3 ppo.
+    Phase,
+    /// The weight of the cross-entropy to the heuristic in the iteration's update.
+    CeWeight,
+    /// Mean `-log pi(a_heur | o)` over the rollout, under the rollout policy.
+    CeLoss,
+    /// Share of the rollout's samples whose greedy action is the heuristic's.
+    Agreement,
+}
+
+crate::named!(Warm, "warm_start.csv", "warm-start column", [
+    Iteration => "iteration",
+    Phase => "phase",
+    CeWeight => "ce_weight",
+    CeLoss => "ce_loss",
+    Agreement => "agreement",
 ]);
 
 /// One cell of a row, formatted as the file stores it.
@@ -154,6 +180,23 @@ impl Schema for Metric {
             Metric::ClipFrac => Cell::Real(l.clip_frac),
             Metric::ExplainedVariance => Cell::Real(l.explained_variance),
             Metric::ShieldInterventions => Cell::Count(e.interventions as u64),
+        }
+    }
+}
+
+impl Schema for Warm {
+    const COLUMNS: &'static [Self] = &Warm::ALL;
+    fn column_name(self) -> &'static str {
+        self.name()
+    }
+    fn cell(self, l: &IterationLog) -> Cell {
+        let w = l.warm.unwrap_or_default();
+        match self {
+            Warm::Iteration => Cell::Count(l.iteration),
+            Warm::Phase => Cell::Count(w.phase.index()),
+            Warm::CeWeight => Cell::Real(w.ce_weight),
+            Warm::CeLoss => Cell::Real(w.ce_loss),
+            Warm::Agreement => Cell::Real(w.agreement),
         }
     }
 }

@@ -1,6 +1,7 @@
 //! A training run in an output directory ([`RunFiles`]): `config.json` (the configuration,
 //! readable), `metrics.csv` (one deterministic row per iteration), `timing.csv` (wall seconds),
-//! `checkpoint.bin` (atomic), `curves.svg`. This module sits above [`crate::ppo`]: training
+//! `warm_start.csv` (only with a warm start: its phase, cross-entropy and agreement per
+//! iteration), `checkpoint.bin` (atomic), `curves.svg`. This module sits above [`crate::ppo`]: training
 //! knows nothing of files.
 //!
 //! The checkpoint is the authority. A run starts by writing the checkpoint of iteration 0,
@@ -22,7 +23,7 @@ use crate::error::{Error, Result};
 use crate::fsutil;
 use crate::ppo::{Checkpoint, IterationLog, TrainConfig, Trainer};
 use crate::render::{Chart, Series, grid_svg, moving_average};
-use metrics::{Metric, Table, Timing};
+use metrics::{Metric, Table, Timing, Warm};
 use std::path::{Path, PathBuf};
 
 /// The files of a run directory.
@@ -54,6 +55,10 @@ impl RunFiles {
     /// `timing.csv`.
     pub fn timing(&self) -> PathBuf {
         self.dir.join("timing.csv")
+    }
+    /// `warm_start.csv` (written by a warm-started run only).
+    pub fn warm_start(&self) -> PathBuf {
+        self.dir.join("warm_start.csv")
     }
     /// `curves.svg`.
     pub fn curves(&self) -> PathBuf {
@@ -353,6 +358,9 @@ pub fn train_locked(
             write_config(&files, t.config())?;
             metrics::create::<Metric>(&files.metrics())?;
             metrics::create::<Timing>(&files.timing())?;
+            if t.config().warm_start.is_on() {
+                metrics::create::<Warm>(&files.warm_start())?;
+            }
             t
         }
         (Some(_), status) => return Err(occupied(dir, &status)),
@@ -381,6 +389,9 @@ pub fn train_locked(
                 )));
             }
             metrics::truncate::<Timing>(&files.timing(), t.iteration())?;
+            if t.config().warm_start.is_on() {
+                metrics::truncate::<Warm>(&files.warm_start(), t.iteration())?;
+            }
             t
         }
     };
@@ -397,6 +408,9 @@ pub fn train_locked(
         let digest = metrics::append::<Metric>(&files.metrics(), &log, trainer.log_digest())?;
         trainer.set_log_digest(digest);
         metrics::append::<Timing>(&files.timing(), &log, 0)?;
+        if log.warm.is_some() {
+            metrics::append::<Warm>(&files.warm_start(), &log, 0)?;
+        }
         let saved = log.iteration % every == 0 || trainer.finished();
         if saved {
             checkpoint::save(&files.checkpoint(), &trainer.checkpoint())?;

@@ -1,0 +1,417 @@
+//! A warm start from the heuristic (docs/scenario.md §3.2, ours): the first iterations of a run
+//! clone the virtual-force deployment of [`crate::policy::Heuristic`] into the actor, then warm
+//! the critic up with the actor frozen, then hand over to PPO with a cross-entropy term to the
+//! heuristic whose weight fades to zero.
+//!
+//! The phases are iterations of the run (each one rollout, then one update), so that the
+//! [`Phase`] of an iteration is a function of its number and a checkpoint taken in any phase
+//! resumes bit for bit with no extra state:
+//!
+//! | iterations | phase | who acts in the rollout | what the update trains |
+//! |---|---|---|---|
+//! | `bc_iterations` | [`Phase::Clone`] | the heuristic | the actor, cross-entropy to the heuristic's actions |
+//! | `dagger_iterations` | [`Phase::Dagger`] | the learner (sampled) | the actor, cross-entropy to the heuristic's actions on the learner's states |
+//! | `critic_warmup_iterations` | [`Phase::CriticWarmup`] | the learner | the critic only (actor-owned parameters frozen) |
+//! | the rest | [`Phase::Ppo`] | the learner | PPO plus `w_t` times the cross-entropy, `w_t` falling linearly from `ce_weight` to 0 over `ce_fade_iterations` |
+//!
+//! The heuristic needs the scenario state, not the local observation, so every rollout of a
+//! warm-started run labels each sample with the heuristic's action in that state
+//! ([`Teacher`]); the rollout also measures the cross-entropy and the greedy agreement with
+//! those labels under the rollout policy ([`WarmLog`]).
+
+use super::rollout::RolloutBuffer;
+use crate::env::{ACTIONS, EnvConfig, N_ACTIONS, Scenario, Thrust};
+use crate::error::check::{count, non_negative};
+use crate::error::{Error, Result};
+use crate::nn::{Scalar, greedy, logp_entropy_col};
+use crate::policy::{Heuristic, HeuristicParams, Policy};
+use faer::MatRef;
+use serde::{Deserialize, Serialize};
+
+/// The warm start of a run (`warm_start`; docs/scenario.md §3.2): `off` (the paper's method,
+/// the default) or `heuristic` with its schedule and the heuristic's weights.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum WarmStart {
+    /// No warm start: every iteration is PPO (default).
+    #[default]
+    Off,
+    /// Clone the heuristic, then warm the critic up, then PPO with a fading cross-entropy.
+    Heuristic {
+        /// Iterations of behaviour cloning on the heuristic's own episodes (20).
+        bc_iterations: usize,
+        /// Passes over the rollout per cloning update, in both cloning phases (10).
+        bc_epochs: usize,
+        /// Iterations of DAgger-style cloning on the learner's own states, relabelled by the
+        /// heuristic (20).
+        dagger_iterations: usize,
+        /// Iterations that train only the critic, the actor frozen (10).
+        critic_warmup_iterations: usize,
+        /// The cross-entropy weight at the first PPO iteration (1.0).
+        ce_weight: f64,
+        /// PPO iterations over which the weight falls linearly to 0 (100; 0: no term).
+        ce_fade_iterations: usize,
+        /// The heuristic's weights (those of `policy::HeuristicParams`, defaults tuned there).
+        teacher: HeuristicParams,
+    },
+}
+
+impl WarmStart {
+    /// The heuristic warm start with its default schedule.
+    pub const HEURISTIC: WarmStart = WarmStart::Heuristic {
+        bc_iterations: 20,
+        bc_epochs: 10,
+        dagger_iterations: 20,
+        critic_warmup_iterations: 10,
+        ce_weight: 1.0,
+        ce_fade_iterations: 100,
+        teacher: HeuristicParams::DEFAULT,
+    };
+
+    /// Whether a warm start is on.
+    pub fn is_on(&self) -> bool {
+        !matches!(self, WarmStart::Off)
+    }
+
+    /// The phase of the iteration that follows `done` completed iterations.
+    pub fn phase(&self, done: u64) -> Phase {
+        let WarmStart::Heuristic {
+            bc_iterations,
+            dagger_iterations,
+            critic_warmup_iterations,
+            ..
+        } = *self
+        else {
+            return Phase::Ppo;
+        };
+        let (bc, dagger) = (bc_iterations as u64, dagger_iterations as u64);
+        let warm = critic_warmup_iterations as u64;
+        if done < bc {
+            Phase::Clone
+        } else if done < bc + dagger {
+            Phase::Dagger
+        } else if done < bc + dagger + warm {
+            Phase::CriticWarmup
+        } else {
+            Phase::Ppo
+        }
+    }
+
+    /// The weight of the cross-entropy in the update of the iteration after `done`: 1 in the
+    /// cloning phases, 0 in the critic warm-up, and in PPO `ce_weight (1 - k / fade)` for its
+    /// `k`-th PPO iteration (from 0) while `k < fade`, then 0.
+    pub fn ce_weight(&self, done: u64) -> f64 {
+        let WarmStart::Heuristic {
+            bc_iterations,
+            dagger_iterations,
+            critic_warmup_iterations,
+            ce_weight,
+            ce_fade_iterations,
+            ..
+        } = *self
+        else {
+            return 0.0;
+        };
+        match self.phase(done) {
+            Phase::Clone | Phase::Dagger => 1.0,
+            Phase::CriticWarmup => 0.0,
+            Phase::Ppo => {
+                let start = (bc_iterations + dagger_iterations + critic_warmup_iterations) as u64;
+                let k = done - start;
+                let fade = ce_fade_iterations as u64;
+                if k < fade {
+                    ce_weight * (1.0 - k as f64 / fade as f64)
+                } else {
+                    0.0
+                }
+            }
+        }
+    }
+
+    /// Passes over the rollout in the update of the iteration after `done`: `bc_epochs` in the
+    /// cloning phases, `ppo_epochs` otherwise.
+    pub fn epochs(&self, done: u64, ppo_epochs: usize) -> usize {
+        match (self, self.phase(done)) {
+            (WarmStart::Heuristic { bc_epochs, .. }, Phase::Clone | Phase::Dagger) => *bc_epochs,
+            _ => ppo_epochs,
+        }
+    }
+
+    /// Checks every field; the error names the first invalid one.
+    pub fn validate(&self) -> Result<()> {
+        let WarmStart::Heuristic {
+            bc_iterations,
+            bc_epochs,
+            dagger_iterations,
+            critic_warmup_iterations,
+            ce_weight,
+            ce_fade_iterations,
+            teacher,
+        } = *self
+        else {
+            return Ok(());
+        };
+        const MAX: usize = 10_000_000;
+        count("warm_start.bc_iterations", bc_iterations, 0, MAX)?;
+        count("warm_start.bc_epochs", bc_epochs, 1, 1_000)?;
+        count("warm_start.dagger_iterations", dagger_iterations, 0, MAX)?;
+        count(
+            "warm_start.critic_warmup_iterations",
+            critic_warmup_iterations,
+            0,
+            MAX,
+        )?;
+        non_negative("warm_start.ce_weight", ce_weight)?;
+        count("warm_start.ce_fade_iterations", ce_fade_iterations, 0, MAX)?;
+        for ((key, _), (_, x)) in TEACHER_KEYS.iter().zip(teacher.weights()) {
+            if !x.is_finite() {
+                return Err(Error::config(key, format!("must be finite, got {x}")));
+            }
+        }
+        if teacher.spring_scale <= 0.0 {
+            return Err(Error::config(
+                "warm_start.teacher.spring_scale",
+                format!("must be > 0, got {}", teacher.spring_scale),
+            ));
+        }
+        Ok(())
+    }
+}
+
+crate::named!(WarmStart, "warm_start", "warm start", params [
+    WarmStart::Off => "off" = WarmStart::Off,
+    WarmStart::Heuristic { .. } => "heuristic" = WarmStart::HEURISTIC,
+]);
+
+/// The configuration keys of the heuristic's weights, in the order of
+/// [`HeuristicParams::weights`] (with their short names).
+const TEACHER_KEYS: [(&str, &str); 9] = [
+    ("warm_start.teacher.lookahead", "lookahead"),
+    ("warm_start.teacher.attract_gain", "attract_gain"),
+    ("warm_start.teacher.attract_cap", "attract_cap"),
+    ("warm_start.teacher.repulse_gain", "repulse_gain"),
+    ("warm_start.teacher.repulse_range", "repulse_range"),
+    ("warm_start.teacher.spring_gain", "spring_gain"),
+    ("warm_start.teacher.spring_start", "spring_start"),
+    ("warm_start.teacher.spring_scale", "spring_scale"),
+    ("warm_start.teacher.force_min", "force_min"),
+];
+
+/// What an iteration is for (see the module docs); `metrics` writes it as its number.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Phase {
+    /// Behaviour cloning on the heuristic's episodes (0).
+    Clone,
+    /// Cloning on the learner's states, relabelled (1).
+    Dagger,
+    /// Critic only, actor frozen (2).
+    CriticWarmup,
+    /// PPO (3), with the fading cross-entropy while its weight is above 0.
+    #[default]
+    Ppo,
+}
+
+crate::named!(Phase, "phase", "warm-start phase", [
+    Clone => "clone",
+    Dagger => "dagger",
+    CriticWarmup => "critic-warmup",
+    Ppo => "ppo",
+]);
+
+impl Phase {
+    /// The phase's number in `warm_start.csv` (0 clone, 1 dagger, 2 critic-warmup, 3 ppo).
+    pub fn index(self) -> u64 {
+        Phase::ALL.iter().position(|p| *p == self).unwrap_or(0) as u64
+    }
+}
+
+/// What a warm-started iteration adds to its log (`warm_start.csv`).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct WarmLog {
+    /// The iteration's phase.
+    pub phase: Phase,
+    /// The cross-entropy weight of its update.
+    pub ce_weight: f64,
+    /// Mean over the rollout's samples of `-log pi(a_heur | o)` under the rollout policy
+    /// (the masked distribution with the action mask on).
+    pub ce_loss: f64,
+    /// Share of the rollout's samples whose greedy action (the most probable allowed one) is
+    /// the heuristic's.
+    pub agreement: f64,
+}
+
+/// The heuristic as a labeller of rollouts: its action for every agent of every scenario at
+/// every step, projected onto the allowed actions when the action mask is on.
+#[derive(Debug, Clone)]
+pub struct Teacher {
+    heuristic: Heuristic,
+    /// The learner's greedy actions of a step.
+    greedy: Vec<usize>,
+    /// Whether the heuristic's actions are the ones the rollout takes (phase `clone`).
+    pub acts: bool,
+    /// Sums of the rollout's cross-entropy and agreement, and the samples they cover.
+    ce_sum: f64,
+    agree: u64,
+    samples: u64,
+}
+
+impl Teacher {
+    /// The heuristic with `params`.
+    pub fn new(params: HeuristicParams) -> Self {
+        Teacher {
+            heuristic: Heuristic::new(params),
+            greedy: Vec::new(),
+            acts: false,
+            ce_sum: 0.0,
+            agree: 0,
+            samples: 0,
+        }
+    }
+
+    /// Starts a rollout: clears the sums and sizes `buf.labels` for `len` samples.
+    pub fn start(&mut self, buf: &mut RolloutBuffer, len: usize) {
+        buf.labels.resize(len, 0);
+        (self.ce_sum, self.agree, self.samples) = (0.0, 0, 0);
+    }
+
+    /// Labels one step of every scenario: writes the heuristic's (allowed) action per agent
+    /// into `labels`, scores the learner's `logits` against them and, when the teacher acts,
+    /// replaces the sampled `actions` (and their `logp`) by the labels.
+    #[allow(clippy::too_many_arguments)]
+    pub fn label<T: Scalar>(
+        &mut self,
+        scenarios: &[Scenario],
+        obs: &[f32],
+        mask: Option<&[u8]>,
+        logits: MatRef<'_, T>,
+        labels: &mut [usize],
+        actions: &mut [usize],
+        logp: &mut [T],
+    ) {
+        let Some(first) = scenarios.first() else {
+            return;
+        };
+        let cfg = first.config();
+        let (n, dim, k) = (cfg.n_uavs, cfg.obs_dim(), N_ACTIONS);
+        for (s, sc) in scenarios.iter().enumerate() {
+            let agents = s * n..(s + 1) * n;
+            self.heuristic.act(
+                sc,
+                &obs[agents.start * dim..agents.end * dim],
+                &mut labels[agents.clone()],
+            );
+        }
+        self.greedy.resize(labels.len(), 0);
+        greedy(logits, mask, &mut self.greedy);
+        let mut lp = [T::ZERO; N_ACTIONS];
+        for (j, label) in labels.iter_mut().enumerate() {
+            let m = mask.map(|m| &m[j * k..(j + 1) * k]);
+            if let Some(m) = m {
+                *label = nearest_allowed(cfg, *label, m);
+            }
+            let z = logits
+                .col(j)
+                .try_as_col_major()
+                .expect("ppo: unit row stride")
+                .as_slice();
+            let (l, _) = logp_entropy_col(z, *label, m, &mut lp);
+            self.ce_sum -= l.to_f64();
+            self.agree += u64::from(self.greedy[j] == *label);
+            self.samples += 1;
+            if self.acts {
+                actions[j] = *label;
+                logp[j] = l;
+            }
+        }
+    }
+
+    /// The rollout's mean cross-entropy and agreement.
+    pub fn scores(&self) -> (f64, f64) {
+        let k = self.samples.max(1) as f64;
+        (self.ce_sum / k, self.agree as f64 / k)
+    }
+}
+
+/// `action` if the mask column `m` allows it, else the allowed action whose acceleration is
+/// nearest to `action`'s (Euclidean; ties to the lowest index). Braking (action 0) is always
+/// allowed (docs/scenario.md §1.5), so there is one.
+pub fn nearest_allowed(cfg: &EnvConfig, action: usize, m: &[u8]) -> usize {
+    if m[action] != 0 {
+        return action;
+    }
+    let accel = |a: usize| {
+        let (thrust, dir) = ACTIONS[a];
+        let mag = match thrust {
+            Thrust::Zero => 0.0,
+            Thrust::Low => cfg.accel_low,
+            Thrust::High => cfg.accel_high,
+        };
+        [mag * dir[0], mag * dir[1]]
+    };
+    let want = accel(action);
+    let mut best = (f64::INFINITY, 0);
+    for c in (0..N_ACTIONS).filter(|&c| m[c] != 0) {
+        let a = accel(c);
+        let d = (a[0] - want[0]).powi(2) + (a[1] - want[1]).powi(2);
+        if d < best.0 {
+            best = (d, c);
+        }
+    }
+    best.1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_schedule_runs_clone_dagger_warmup_then_fading_ppo() {
+        let w = WarmStart::Heuristic {
+            bc_iterations: 2,
+            bc_epochs: 3,
+            dagger_iterations: 1,
+            critic_warmup_iterations: 2,
+            ce_weight: 0.5,
+            ce_fade_iterations: 4,
+            teacher: HeuristicParams::DEFAULT,
+        };
+        let phases: Vec<Phase> = (0..7).map(|t| w.phase(t)).collect();
+        use Phase::*;
+        assert_eq!(
+            phases,
+            [Clone, Clone, Dagger, CriticWarmup, CriticWarmup, Ppo, Ppo]
+        );
+        let weights: Vec<f64> = (0..11).map(|t| w.ce_weight(t)).collect();
+        assert_eq!(
+            weights,
+            [1.0, 1.0, 1.0, 0.0, 0.0, 0.5, 0.375, 0.25, 0.125, 0.0, 0.0]
+        );
+        assert_eq!((w.epochs(2, 10), w.epochs(3, 10)), (3, 10));
+        assert_eq!(WarmStart::Off.phase(0), Ppo);
+        assert_eq!(WarmStart::Off.ce_weight(0), 0.0);
+        assert_eq!(Phase::CriticWarmup.index(), 2);
+    }
+
+    #[test]
+    fn teacher_keys_follow_the_weights() {
+        for ((key, name), (field, _)) in TEACHER_KEYS.iter().zip(HeuristicParams::DEFAULT.weights())
+        {
+            assert_eq!(*name, field);
+            assert_eq!(*key, format!("warm_start.teacher.{field}"));
+        }
+    }
+
+    #[test]
+    fn a_masked_label_becomes_the_nearest_allowed_action() {
+        let cfg = EnvConfig::default();
+        let mut m = [0u8; N_ACTIONS];
+        m[0] = 1;
+        // Only braking allowed: every label becomes 0.
+        assert_eq!(nearest_allowed(&cfg, 9, &m), 0);
+        // Action 9 (high east) masked, 1 (low east) allowed: the low thrust the same way.
+        m[1] = 1;
+        assert_eq!(nearest_allowed(&cfg, 9, &m), 1);
+        m[9] = 1;
+        assert_eq!(nearest_allowed(&cfg, 9, &m), 9);
+    }
+}
