@@ -9,7 +9,7 @@ use faer::{Mat, MatRef};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use sbppo::nn::{N_ACTIONS, entropy, greedy, log_prob, log_softmax, logp_entropy_backward, sample};
-use sbppo::ppo::{PpoConfig, policy_loss, value_loss};
+use sbppo::ppo::{PpoConfig, cross_entropy, policy_loss, value_loss};
 
 const K: usize = N_ACTIONS;
 
@@ -526,5 +526,65 @@ fn a_masked_action_is_never_sampled_and_its_log_prob_is_the_masked_one() {
             .max_by(|&a, &c| z[j * K + a].total_cmp(&z[j * K + c]))
             .unwrap();
         assert_eq!(g[j], best);
+    }
+}
+
+#[test]
+fn cross_entropy_to_labels_fd() {
+    // The warm start's cloning loss w * mean(-log pi(label)) over denom 40 for 24 columns,
+    // unmasked and masked, against central differences w.r.t. every logit (h = 1e-4, floor
+    // 1e-8, tolerance 1e-6). The gradient is added to what dlogits holds; masked logits get
+    // none; the returned value is the unweighted mean, checked against log_prob (1e-14).
+    let (b, denom, w) = (24, 40, 0.7);
+    let z0 = fd::uniform(21, K * b, -3.0, 3.0);
+    let labels: Vec<usize> = fd::coords(22, 1000, b).iter().map(|c| c % K).collect();
+    let masked = mask_for(23, &labels);
+    for (name, mask) in [("unmasked", None), ("masked", Some(&masked[..]))] {
+        let mut z = z0.clone();
+        let base = fd::uniform(24, K * b, -1.0, 1.0);
+        let mut g = Mat::<f64>::from_fn(K, b, |i, j| base[j * K + i]);
+        let ce = cross_entropy(
+            MatRef::from_column_major_slice(&z, K, b),
+            mask,
+            &labels,
+            denom,
+            w,
+            g.as_mut(),
+        );
+        let mut g = flat(g.as_ref());
+        // What the loss added, with the starting contents taken back out.
+        for (d, b0) in g.iter_mut().zip(&base) {
+            *d -= b0;
+        }
+        let mut lp = vec![0.0; b];
+        log_prob(
+            MatRef::from_column_major_slice(&z, K, b),
+            mask,
+            &labels,
+            &mut lp,
+        );
+        let direct = -lp.iter().sum::<f64>() / denom as f64;
+        assert!((ce - direct).abs() <= 1e-14, "{name}: {ce} vs {direct}");
+        if let Some(m) = mask {
+            for (e, &allowed) in m.iter().enumerate() {
+                if allowed == 0 {
+                    assert!(g[e].abs() <= 1e-15, "{name}: masked logit {e} moved");
+                }
+            }
+        }
+        let mut f = |z: &[f64]| {
+            let mut lp = vec![0.0; b];
+            log_prob(
+                MatRef::from_column_major_slice(z, K, b),
+                mask,
+                &labels,
+                &mut lp,
+            );
+            -w * fd::sum(lp.iter().copied()) / denom as f64
+        };
+        let coords: Vec<usize> = (0..K * b)
+            .filter(|&e| mask.is_none_or(|m| m[e] != 0))
+            .collect();
+        fd::check(name, &mut f, &mut z, &g, coords, 1e-4, 1e-8, 1e-6);
     }
 }

@@ -145,15 +145,19 @@ fn set(current: &mut Vec<(String, String)>, s: &Setting) -> Result<()> {
 
 /// Why `key` cannot be set: a parameter of another variant than the current one, or no key.
 fn not_a_key(current: &[(String, String)], key: &str) -> Error {
-    if let Some((parent, _)) = key.rsplit_once('.')
-        && let Some((_, now)) = current.iter().find(|(k, _)| k == parent)
-        && let Some(v) = variant_names(parent)
-            .iter()
-            .find(|v| variant_keys(parent, v).iter().any(|k| k == key))
-    {
-        return Error::Usage(format!(
-            "{key} needs {parent}={v} (it is {now}); set {parent}={v} first"
-        ));
+    // The enum whose variant would have the key: its nearest ancestor that names variants
+    // (`warm_start` for `warm_start.teacher.force_min`).
+    let ancestors = key.match_indices('.').map(|(at, _)| &key[..at]).rev();
+    for parent in ancestors {
+        if let Some((_, now)) = current.iter().find(|(k, _)| k == parent)
+            && let Some(v) = variant_names(parent)
+                .iter()
+                .find(|v| variant_keys(parent, v).iter().any(|k| k == key))
+        {
+            return Error::Usage(format!(
+                "{key} needs {parent}={v} (it is {now}); set {parent}={v} first"
+            ));
+        }
     }
     let all = keys();
     let near = all
