@@ -59,7 +59,12 @@ fn a_warm_started_run_resumes_bit_exactly_from_a_checkpoint_of_every_phase() {
         let split = tmp(&format!("split-{k}"));
         train_in(&split, Some(warm(3, k, true)), None, 1, 1, |_, _| true).unwrap();
         train_in(&split, None, Some(9), 1, 2, |_, _| true).unwrap();
-        for f in ["checkpoint.bin", "metrics.csv", "warm_start.csv", "curves.svg"] {
+        for f in [
+            "checkpoint.bin",
+            "metrics.csv",
+            "warm_start.csv",
+            "curves.svg",
+        ] {
             assert_eq!(
                 bytes(&whole, f),
                 bytes(&split, f),
@@ -110,7 +115,10 @@ fn heuristic_episodes(cfg: &TrainConfig) -> Vec<EpisodeMetrics> {
         }
         env.step(&actions, &mut step).unwrap();
     }
-    env.scenarios().iter().map(|s| s.episode_metrics()).collect()
+    env.scenarios()
+        .iter()
+        .map(|s| s.episode_metrics())
+        .collect()
 }
 
 #[test]
@@ -204,10 +212,7 @@ fn warm_start_settings_switch_validate_and_name_their_key() {
     let err = |s: &[&str]| apply(&base, &sets(s)).unwrap_err().to_string();
     // A heuristic setting without the warm start, one not of the heuristic, an unknown mode.
     let e = err(&["warm_start.teacher.attract_gain=3"]);
-    assert!(
-        e.contains("needs warm_start=heuristic (it is off)"),
-        "{e}"
-    );
+    assert!(e.contains("needs warm_start=heuristic (it is off)"), "{e}");
     let e = err(&["warm_start=heuristic", "warm_start.teacher.atract_gain=3"]);
     assert!(
         e.contains("did you mean warm_start.teacher.attract_gain?"),
@@ -238,8 +243,14 @@ fn warm_start_settings_switch_validate_and_name_their_key() {
         }
         other => panic!("{other:?}"),
     }
-    assert_eq!(field(&[on, "warm_start.bc_epochs=0"]), "warm_start.bc_epochs");
-    assert_eq!(field(&[on, "warm_start.ce_weight=-1"]), "warm_start.ce_weight");
+    assert_eq!(
+        field(&[on, "warm_start.bc_epochs=0"]),
+        "warm_start.bc_epochs"
+    );
+    assert_eq!(
+        field(&[on, "warm_start.ce_weight=-1"]),
+        "warm_start.ce_weight"
+    );
     for e in [e, err(&["warm_start.teacher.attract_gain=3"])] {
         assert_eq!(e.lines().count(), 1, "{e}");
     }
@@ -252,7 +263,10 @@ fn the_warm_start_ablation_is_one_variant_with_the_default_schedule() {
     assert_eq!(v[0].0, "warm-start-heuristic");
     assert_eq!(v[0].1.warm_start, WarmStart::HEURISTIC);
     v[0].1.validate().unwrap();
-    assert_eq!("warm-start".parse::<Ablation>().unwrap(), Ablation::WarmStart);
+    assert_eq!(
+        "warm-start".parse::<Ablation>().unwrap(),
+        Ablation::WarmStart
+    );
 }
 
 fn sbppo(args: &[&str]) -> (bool, String, String) {
@@ -283,13 +297,24 @@ fn the_command_line_starts_checks_and_resumes_a_warm_start() {
         "--set",
         "warm_start.bc_epochs=1",
     ];
-    let mut args = vec!["train", "--out", dir, "--iterations", "2", "--warm-start", "heuristic"];
+    let mut args = vec![
+        "train",
+        "--out",
+        dir,
+        "--iterations",
+        "2",
+        "--warm-start",
+        "heuristic",
+    ];
     args.extend(small);
     let (ok, _, err) = sbppo(&args);
     assert!(ok, "{err}");
     assert!(d.join("warm_start.csv").exists());
     let json = std::fs::read_to_string(d.join("config.json")).unwrap();
-    assert!(json.contains("\"warm_start\": {\n    \"heuristic\": {"), "{json}");
+    assert!(
+        json.contains("\"warm_start\": {\n    \"heuristic\": {"),
+        "{json}"
+    );
     // A resume keeps the warm start it was started with.
     let (ok, _, err) = sbppo(&["train", "--resume", dir, "--warm-start", "off"]);
     assert!(!ok);
@@ -359,6 +384,8 @@ fn a_format_2_checkpoint_reads_as_one_with_the_warm_start_off() {
     cut.extend(5u64.to_le_bytes());
     cut.extend(&old[..5]);
     cut.extend(fnv1a(&old[..5]).to_le_bytes());
-    let e = checkpoint::decode::<Checkpoint>(&cut).unwrap_err().to_string();
+    let e = checkpoint::decode::<Checkpoint>(&cut)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("undecodable"), "{e}");
 }

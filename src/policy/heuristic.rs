@@ -116,17 +116,17 @@ impl Default for HeuristicParams {
 impl HeuristicParams {
     /// The tuned weights of the table above (a constant, for configuration enums' defaults).
     pub const DEFAULT: HeuristicParams = HeuristicParams {
-            lookahead: 0.0,
-            attract_gain: 2.0,
-            attract_cap: 2.0,
-            repulse_gain: 5.0,
-            repulse_range: 2.0,
-            spring_gain: 3.0,
-            spring_start: 0.8,
-            spring_scale: 0.2,
-            force_min: 0.25,
-            claim_at_coast: false,
-            idle_brake: false,
+        lookahead: 0.0,
+        attract_gain: 2.0,
+        attract_cap: 2.0,
+        repulse_gain: 5.0,
+        repulse_range: 2.0,
+        spring_gain: 3.0,
+        spring_start: 0.8,
+        spring_scale: 0.2,
+        force_min: 0.25,
+        claim_at_coast: false,
+        idle_brake: false,
     };
 
     /// The weights by name, in declaration order (the booleans aside), for validation.
