@@ -32,7 +32,7 @@ use sbppo::policy::{self, Baseline, Policy};
 use sbppo::ppo::{Checkpoint, Learned, Routing, TrainConfig, WarmStart};
 use sbppo::report::{self, XAxis};
 use sbppo::runs::config::Setting;
-use sbppo::runs::metrics::{Metric, Table};
+use sbppo::runs::metrics::{Metric, Table, Warm};
 use sbppo::runs::{self, RunFiles, RunStatus};
 use sbppo::trace::{Recorder, Trace, TraceMeta};
 use sbppo::{Error, Result, render};
@@ -592,6 +592,37 @@ fn train_start(args: &TrainArgs) -> Result<Option<Start>> {
     }))
 }
 
+/// The phases of a warm start as iteration ranges, for the start of a run.
+fn warm_plan(w: &WarmStart) -> Option<String> {
+    let WarmStart::Heuristic {
+        bc_iterations,
+        dagger_iterations,
+        critic_warmup_iterations,
+        ce_fade_iterations,
+        ..
+    } = *w
+    else {
+        return None;
+    };
+    let mut parts = Vec::new();
+    let mut at = 0;
+    for (name, k) in [
+        ("clone", bc_iterations),
+        ("dagger", dagger_iterations),
+        ("critic-warmup", critic_warmup_iterations),
+    ] {
+        if k > 0 {
+            parts.push(format!("{name} {}-{}", at + 1, at + k));
+            at += k;
+        }
+    }
+    parts.push(format!(
+        "then ppo with the cross-entropy to the heuristic fading over {ce_fade_iterations} \
+         iterations"
+    ));
+    Some(format!("warm start (heuristic): {}", parts.join(", ")))
+}
+
 fn train(args: TrainArgs) -> Result<()> {
     let Some(Start {
         dir,
@@ -617,6 +648,9 @@ fn train(args: TrainArgs) -> Result<()> {
     } else {
         format!("resumed {} at iteration {from} of {total}", dir.display())
     });
+    if let Some(plan) = warm_plan(&cfg.warm_start) {
+        bar.println(&plan);
+    }
     progress::catch_interrupts();
     let resumed_to = start.is_none().then_some(cfg.ppo.iterations);
     let t = runs::train_in(
@@ -666,8 +700,24 @@ fn train(args: TrainArgs) -> Result<()> {
             tail.iter().sum::<f64>() / last.max(1) as f64
         );
     }
+    if t.config().warm_start.is_on() {
+        let warm = Table::<Warm>::read(&files.warm_start())?;
+        if warm.rows() > 0 {
+            let at = warm.rows() - 1;
+            let phase = warm.column(Warm::Phase)[at] as usize;
+            out!(
+                "last.phase: {}",
+                sbppo::ppo::Phase::ALL.get(phase).map_or("?", |p| p.name())
+            );
+            out!("last.ce_loss: {:.4}", warm.column(Warm::CeLoss)[at]);
+            out!("last.agreement: {:.4}", warm.column(Warm::Agreement)[at]);
+        }
+    }
     out!("config: {}", files.config().display());
     out!("metrics: {}", files.metrics().display());
+    if t.config().warm_start.is_on() {
+        out!("warm_start: {}", files.warm_start().display());
+    }
     out!("curves: {}", files.curves().display());
     out!("checkpoint: {}", files.checkpoint().display());
     out!("next: sbppo eval --checkpoint {}", dir.display());
