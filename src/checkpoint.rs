@@ -14,11 +14,12 @@ use std::path::Path;
 /// Identifies an sbppo checkpoint.
 pub const MAGIC: &[u8; 8] = b"SBPPO-CK";
 /// The format version this build writes (2: the checkpoint holds the digest of the run's
-/// logged rows; 3: the configuration's warm start). It reads this version, and the older ones
-/// from [`OLDEST`] that its payload type upgrades ([`Payload::upgrade`]).
-pub const VERSION: u32 = 3;
+/// logged rows; 3: one action-sampling stream per scenario, and `ppo.chunks`; 4: the
+/// configuration's warm start). It reads this version, and the older ones from [`OLDEST`]
+/// that its payload type upgrades ([`Payload::upgrade`]).
+pub const VERSION: u32 = 4;
 /// The oldest format version this build reads.
-pub const OLDEST: u32 = 2;
+pub const OLDEST: u32 = 3;
 /// Largest checkpoint read or decoded (the paper-size models need a few MiB).
 pub const MAX_BYTES: usize = 256 * 1024 * 1024;
 
@@ -227,7 +228,7 @@ mod tests {
         assert!(msg(&v).contains("format version 9"));
         // An older version the payload does not upgrade.
         v[8] = OLDEST as u8;
-        assert!(msg(&v).contains("format version 2, this build reads version 3"));
+        assert!(msg(&v).contains("format version 3, this build reads version 4"));
         let mut c = good.clone();
         c[HEADER + 2] ^= 0x40;
         assert!(msg(&c).contains("checksum mismatch"));

@@ -356,31 +356,31 @@ fn the_command_line_starts_checks_and_resumes_a_warm_start() {
 }
 
 #[test]
-fn a_format_2_checkpoint_reads_as_one_with_the_warm_start_off() {
+fn a_format_3_checkpoint_reads_as_one_with_the_warm_start_off() {
     use sbppo::checkpoint::{self, MAGIC, encode_body, fnv1a};
     use sbppo::ppo::Checkpoint;
     let ck = Trainer::new(common::tiny_train(2, Arch::GcnShared, 3))
         .unwrap()
         .checkpoint();
-    // Format 2 is format 3 without the configuration's last field, `warm_start` (`off`: one
+    // Format 3 is format 4 without the configuration's last field, `warm_start` (`off`: one
     // byte, the variant's index), which ends the checkpoint's first field.
     let body = encode_body(&ck).unwrap();
     let end = encode_body(&ck.config).unwrap().len();
     assert_eq!(encode_body(&WarmStart::Off).unwrap(), [0]);
     let old: Vec<u8> = [&body[..end - 1], &body[end..]].concat();
     let mut frame = MAGIC.to_vec();
-    frame.extend(2u32.to_le_bytes());
+    frame.extend(3u32.to_le_bytes());
     frame.extend((old.len() as u64).to_le_bytes());
     frame.extend(&old);
     frame.extend(fnv1a(&old).to_le_bytes());
     assert_eq!(checkpoint::decode::<Checkpoint>(&frame).unwrap(), ck);
-    // Written back, it is format 3.
+    // Written back, it is format 4.
     let new = checkpoint::encode(&ck).unwrap();
     assert_eq!(new[8..12], checkpoint::VERSION.to_le_bytes());
-    assert_eq!(checkpoint::VERSION, 3);
-    // A format 2 frame whose payload is cut inside the configuration is still refused.
+    assert_eq!(checkpoint::VERSION, 4);
+    // A format 3 frame whose payload is cut inside the configuration is still refused.
     let mut cut = MAGIC.to_vec();
-    cut.extend(2u32.to_le_bytes());
+    cut.extend(3u32.to_le_bytes());
     cut.extend(5u64.to_le_bytes());
     cut.extend(&old[..5]);
     cut.extend(fnv1a(&old[..5]).to_le_bytes());

@@ -1,13 +1,13 @@
 //! One training run's state and its iteration, top to bottom like Algorithm 1 of the paper:
 //! rollout -> GAE -> value targets -> epochs of minibatch updates -> log.
 
-use super::rollout::{Envs, RolloutBuffer, RolloutPolicy, collect};
+use super::rollout::{Lane, RolloutBuffer, RolloutPolicy, collect};
 use super::update::{Objective, Updater};
 use super::warm::{Phase, Teacher, WarmLog, WarmStart};
 use super::{PpoConfig, TrainConfig, ValueNorm, gae};
-use crate::env::{EnvConfig, EpisodeMetrics, VecEnv, VecStep};
+use crate::env::{EnvConfig, EpisodeMetrics, VecEnv};
 use crate::error::{Error, Result};
-use crate::nn::{Adam, Arch, Model, ModelConfig, Owner, Params, Workspace};
+use crate::nn::{Adam, Arch, Model, ModelConfig, Owner, Params};
 use crate::ppo::Routing;
 use crate::rng::{self, Stream};
 use rand_chacha::ChaCha8Rng;
@@ -29,8 +29,8 @@ pub struct Checkpoint {
     pub adam: Adam<f32>,
     /// Running return statistics.
     pub value_norm: ValueNorm,
-    /// The action-sampling stream.
-    pub action_rng: ChaCha8Rng,
+    /// Each scenario's action-sampling stream.
+    pub action_rngs: Vec<ChaCha8Rng>,
     /// The minibatch-shuffle stream.
     pub minibatch_rng: ChaCha8Rng,
     /// Each scenario's placement stream.
@@ -63,12 +63,17 @@ impl Checkpoint {
                 self.iteration, self.config.ppo.iterations
             )));
         }
-        if self.scenario_rngs.len() != self.config.env.scenarios {
-            return Err(Error::Checkpoint(format!(
-                "holds {} scenario streams for {} scenarios",
-                self.scenario_rngs.len(),
-                self.config.env.scenarios
-            )));
+        for (what, rngs) in [
+            ("scenario", &self.scenario_rngs),
+            ("action", &self.action_rngs),
+        ] {
+            if rngs.len() != self.config.env.scenarios {
+                return Err(Error::Checkpoint(format!(
+                    "holds {} {what} streams for {} scenarios",
+                    rngs.len(),
+                    self.config.env.scenarios
+                )));
+            }
         }
         for (what, values) in [
             ("parameters", &self.params),
@@ -88,11 +93,11 @@ impl Checkpoint {
     }
 }
 
-/// The configuration as checkpoint format 2 wrote it: [`TrainConfig`] without its last field,
+/// The configuration as checkpoint format 3 wrote it: [`TrainConfig`] without its last field,
 /// `warm_start`.
 #[derive(Deserialize)]
 #[allow(dead_code)] // only decoded, for its length
-struct ConfigV2 {
+struct ConfigV3 {
     seed: u64,
     env: EnvConfig,
     arch: Arch,
@@ -102,21 +107,21 @@ struct ConfigV2 {
 }
 
 impl crate::checkpoint::Payload for Checkpoint {
-    /// Format 2 is format 3 without the configuration's `warm_start`, the configuration's last
+    /// Format 3 is format 4 without the configuration's `warm_start`, the configuration's last
     /// field and so the end of the checkpoint's first: the upgrade inserts `off` there.
     fn upgrade(version: u32, body: &[u8]) -> Result<Self> {
         use crate::checkpoint::{decode_prefix, encode_body};
-        if version != 2 {
+        if version != 3 {
             return Err(Error::Checkpoint(format!(
                 "format version {version} cannot be upgraded"
             )));
         }
-        let (_, at): (ConfigV2, usize) = decode_prefix(body)?;
-        let mut v3 = body[..at].to_vec();
-        v3.extend(encode_body(&WarmStart::Off)?);
-        v3.extend_from_slice(&body[at..]);
-        let (ck, used): (Checkpoint, usize) = decode_prefix(&v3)?;
-        if used != v3.len() {
+        let (_, at): (ConfigV3, usize) = decode_prefix(body)?;
+        let mut v4 = body[..at].to_vec();
+        v4.extend(encode_body(&WarmStart::Off)?);
+        v4.extend_from_slice(&body[at..]);
+        let (ck, used): (Checkpoint, usize) = decode_prefix(&v4)?;
+        if used != v4.len() {
             return Err(Error::Checkpoint(
                 "corrupted: payload longer than its content".into(),
             ));
@@ -147,6 +152,8 @@ pub struct IterationLog {
     pub clip_frac: f64,
     /// 1 - Var(returns - values) / Var(returns) over the rollout.
     pub explained_variance: f64,
+    /// The rollout's mask-hit rate ([`super::RolloutBuffer::mask_hit`]).
+    pub mask_hit: f64,
     /// Seconds spent in the rollout (not deterministic; goes to `timing.csv`).
     pub rollout_seconds: f64,
     /// Seconds spent in the update (not deterministic; goes to `timing.csv`).
@@ -163,13 +170,12 @@ pub struct Trainer {
     adam: Adam<f32>,
     value_norm: ValueNorm,
     env: VecEnv,
-    action_rng: ChaCha8Rng,
+    action_rngs: Vec<ChaCha8Rng>,
     minibatch_rng: ChaCha8Rng,
     iteration: u64,
     log_digest: u64,
-    step: VecStep,
     rollout: RolloutBuffer,
-    rollout_ws: Workspace<f32>,
+    lanes: Vec<Lane>,
     updater: Updater,
     /// With a warm start: the heuristic that labels the rollouts.
     teacher: Option<Teacher>,
@@ -198,7 +204,9 @@ impl Trainer {
             params: params.values,
             adam: Adam::new(model.n_params(), cfg.ppo.adam),
             value_norm: ValueNorm::default(),
-            action_rng: rng::stream(cfg.seed, Stream::Actions),
+            action_rngs: (0..cfg.env.scenarios)
+                .map(|k| rng::stream(cfg.seed, Stream::ScenarioActions(k as u32)))
+                .collect(),
             minibatch_rng: rng::stream(cfg.seed, Stream::Minibatch),
             scenario_rngs: VecEnv::new(cfg.env.clone(), cfg.seed)?.rngs(),
             log_digest: crate::checkpoint::FNV_BASIS,
@@ -218,27 +226,30 @@ impl Trainer {
         };
         Ok(Trainer {
             teacher,
-            step: env.buffers(),
-            updater: Updater::new(&model, threads),
+            updater: Updater::new(&model, ck.config.ppo.chunks, threads),
             rollout: RolloutBuffer::default(),
-            rollout_ws: Workspace::new(),
+            lanes: vec![Lane::default(); threads.min(ck.config.env.scenarios)],
             cfg: ck.config,
             model,
             params: Params::from_vec(ck.params),
             adam: ck.adam,
             value_norm: ck.value_norm,
             env,
-            action_rng: ck.action_rng,
+            action_rngs: ck.action_rngs,
             minibatch_rng: ck.minibatch_rng,
             iteration: ck.iteration,
             log_digest: ck.log_digest,
         })
     }
 
-    /// Runs the chunks of a minibatch on `threads` threads (1 ..= [`super::CHUNKS`]); the
-    /// results are the same bits either way.
+    /// Runs the rollout's scenarios and the chunks of each minibatch on `threads` threads (at
+    /// least 1; beyond the scenarios, or `ppo.chunks`, threads idle in that phase); the results
+    /// are the same bits for any count.
     pub fn set_threads(&mut self, threads: usize) {
+        let threads = threads.max(1);
         self.updater.set_threads(threads);
+        self.lanes
+            .resize_with(threads.min(self.cfg.env.scenarios), Lane::default);
     }
 
     /// The configuration.
@@ -292,7 +303,7 @@ impl Trainer {
             params: self.params.values.clone(),
             adam: self.adam.clone(),
             value_norm: self.value_norm.clone(),
-            action_rng: self.action_rng.clone(),
+            action_rngs: self.action_rngs.clone(),
             minibatch_rng: self.minibatch_rng.clone(),
             scenario_rngs: self.env.rngs(),
             log_digest: self.log_digest,
@@ -321,18 +332,15 @@ impl Trainer {
         let t0 = Instant::now();
         let per_scenario = collect(
             &mut self.rollout,
-            Envs {
-                env: &mut self.env,
-                step: &mut self.step,
-            },
+            &mut self.env,
             RolloutPolicy {
                 model: &self.model,
                 params: &self.params,
-                ws: &mut self.rollout_ws,
-                rng: &mut self.action_rng,
+                rngs: &mut self.action_rngs,
                 value_norm: self.cfg.ppo.value_norm.then_some(&self.value_norm),
                 teacher: self.teacher.as_mut(),
             },
+            &mut self.lanes,
         )?;
         let rollout_seconds = t0.elapsed().as_secs_f64();
         let explained_variance = self.advantages_and_targets();
@@ -398,6 +406,7 @@ impl Trainer {
             approx_kl: stats.policy.approx_kl / k,
             clip_frac: stats.policy.clip_frac / k,
             explained_variance,
+            mask_hit: self.rollout.mask_hit,
             rollout_seconds,
             update_seconds,
             warm: self.teacher.as_ref().map(|t| {
@@ -443,19 +452,30 @@ impl Trainer {
     fn advantages_and_targets(&mut self) -> f64 {
         let c = &self.cfg;
         let r = &mut self.rollout;
-        let width = c.env.scenarios * c.env.n_uavs;
+        let n = c.env.n_uavs;
+        let per = c.env.episode_length * n;
         r.advantages.resize(r.rewards.len(), 0.0);
         r.returns.resize(r.rewards.len(), 0.0);
-        gae(
-            &r.rewards,
-            &r.values,
-            &r.bootstrap,
-            width,
-            c.ppo.gamma,
-            c.ppo.lambda,
-            &mut r.advantages,
-            &mut r.returns,
-        );
+        // Scenario-major: each scenario's episode is `episode_length` steps of `n` agents.
+        for ((((rewards, values), bootstrap), advantages), returns) in r
+            .rewards
+            .chunks(per)
+            .zip(r.values.chunks(per))
+            .zip(r.bootstrap.chunks(n))
+            .zip(r.advantages.chunks_mut(per))
+            .zip(r.returns.chunks_mut(per))
+        {
+            gae(
+                rewards,
+                values,
+                bootstrap,
+                n,
+                c.ppo.gamma,
+                c.ppo.lambda,
+                advantages,
+                returns,
+            );
+        }
         if c.ppo.value_norm {
             self.value_norm.update(&r.returns);
         }

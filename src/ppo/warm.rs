@@ -19,7 +19,6 @@
 //! ([`Teacher`]); the rollout also measures the cross-entropy and the greedy agreement with
 //! those labels under the rollout policy ([`WarmLog`]).
 
-use super::rollout::RolloutBuffer;
 use crate::env::{ACTIONS, EnvConfig, N_ACTIONS, Scenario, Thrust};
 use crate::error::check::{count, non_negative};
 use crate::error::{Error, Result};
@@ -241,15 +240,24 @@ pub struct WarmLog {
 }
 
 /// The heuristic as a labeller of rollouts: its action for every agent of every scenario at
-/// every step, projected onto the allowed actions when the action mask is on.
+/// every step, projected onto the allowed actions when the action mask is on. One
+/// [`Labeler`] per scenario, so that the scenarios of a rollout stay independent (and run on
+/// any number of threads); their scores are summed in scenario order.
 #[derive(Debug, Clone)]
 pub struct Teacher {
+    params: HeuristicParams,
+    /// Whether the heuristic's actions are the ones the rollout takes (phase `clone`).
+    pub acts: bool,
+    labelers: Vec<Labeler>,
+}
+
+/// One scenario's share of a [`Teacher`]: the heuristic with its scratch, and the sums of the
+/// episode's cross-entropy and agreement.
+#[derive(Debug, Clone)]
+pub struct Labeler {
     heuristic: Heuristic,
     /// The learner's greedy actions of a step.
     greedy: Vec<usize>,
-    /// Whether the heuristic's actions are the ones the rollout takes (phase `clone`).
-    pub acts: bool,
-    /// Sums of the rollout's cross-entropy and agreement, and the samples they cover.
     ce_sum: f64,
     agree: u64,
     samples: u64,
@@ -259,48 +267,60 @@ impl Teacher {
     /// The heuristic with `params`.
     pub fn new(params: HeuristicParams) -> Self {
         Teacher {
-            heuristic: Heuristic::new(params),
-            greedy: Vec::new(),
+            params,
             acts: false,
-            ce_sum: 0.0,
-            agree: 0,
-            samples: 0,
+            labelers: Vec::new(),
         }
     }
 
-    /// Starts a rollout: clears the sums and sizes `buf.labels` for `len` samples.
-    pub fn start(&mut self, buf: &mut RolloutBuffer, len: usize) {
-        buf.labels.resize(len, 0);
-        (self.ce_sum, self.agree, self.samples) = (0.0, 0, 0);
+    /// Starts a rollout of `scenarios` scenarios: one labeller each, with cleared sums.
+    pub fn start(&mut self, scenarios: usize) -> &mut [Labeler] {
+        let params = self.params;
+        self.labelers.resize_with(scenarios, || Labeler {
+            heuristic: Heuristic::new(params),
+            greedy: Vec::new(),
+            ce_sum: 0.0,
+            agree: 0,
+            samples: 0,
+        });
+        for l in &mut self.labelers {
+            (l.ce_sum, l.agree, l.samples) = (0.0, 0, 0);
+        }
+        &mut self.labelers
     }
 
-    /// Labels one step of every scenario: writes the heuristic's (allowed) action per agent
-    /// into `labels`, scores the learner's `logits` against them and, when the teacher acts,
-    /// replaces the sampled `actions` (and their `logp`) by the labels.
+    /// The rollout's mean cross-entropy and agreement (sums in scenario order).
+    pub fn scores(&self) -> (f64, f64) {
+        let (mut ce, mut agree, mut samples) = (0.0, 0, 0);
+        for l in &self.labelers {
+            ce += l.ce_sum;
+            agree += l.agree;
+            samples += l.samples;
+        }
+        let k = samples.max(1) as f64;
+        (ce / k, agree as f64 / k)
+    }
+}
+
+impl Labeler {
+    /// Labels one step of scenario `sc`: writes the heuristic's (allowed) action per agent
+    /// into `labels`, scores the learner's `logits` (one column per agent) against them and,
+    /// when the teacher `acts`, replaces the sampled `actions` (and their `logp`) by the labels.
     #[allow(clippy::too_many_arguments)]
     pub fn label<T: Scalar>(
         &mut self,
-        scenarios: &[Scenario],
+        sc: &Scenario,
         obs: &[f32],
         mask: Option<&[u8]>,
         logits: MatRef<'_, T>,
         labels: &mut [usize],
         actions: &mut [usize],
         logp: &mut [T],
+        acts: bool,
     ) {
-        let Some(first) = scenarios.first() else {
-            return;
-        };
-        let cfg = first.config();
-        let (n, dim, k) = (cfg.n_uavs, cfg.obs_dim(), N_ACTIONS);
-        for (s, sc) in scenarios.iter().enumerate() {
-            let agents = s * n..(s + 1) * n;
-            self.heuristic.act(
-                sc,
-                &obs[agents.start * dim..agents.end * dim],
-                &mut labels[agents.clone()],
-            );
-        }
+        let cfg = sc.config();
+        let k = N_ACTIONS;
+        self.heuristic.act(sc, obs, labels);
         self.greedy.resize(labels.len(), 0);
         greedy(logits, mask, &mut self.greedy);
         let mut lp = [T::ZERO; N_ACTIONS];
@@ -318,17 +338,11 @@ impl Teacher {
             self.ce_sum -= l.to_f64();
             self.agree += u64::from(self.greedy[j] == *label);
             self.samples += 1;
-            if self.acts {
+            if acts {
                 actions[j] = *label;
                 logp[j] = l;
             }
         }
-    }
-
-    /// The rollout's mean cross-entropy and agreement.
-    pub fn scores(&self) -> (f64, f64) {
-        let k = self.samples.max(1) as f64;
-        (self.ce_sum / k, self.agree as f64 / k)
     }
 }
 
