@@ -32,6 +32,8 @@ pub enum Ablation {
     Reward,
     /// `clustered` terminals (base: uniform).
     Terminals,
+    /// The preemptive connectivity action mask on (base: off; docs/scenario.md §1.5).
+    ActionMask,
     /// The warm start from the heuristic with its default schedule (base: off;
     /// docs/scenario.md §3.2).
     WarmStart,
@@ -84,6 +86,9 @@ impl Ablation {
                     with(&|c| c.env.terminal_layout = TerminalLayout::CLUSTERED),
                 )]
             }
+            Ablation::ActionMask => {
+                vec![("action-mask".into(), with(&|c| c.env.action_mask = true))]
+            }
             Ablation::WarmStart => vec![(
                 "warm-start-heuristic".into(),
                 with(&|c| c.warm_start = WarmStart::HEURISTIC),
@@ -99,6 +104,7 @@ crate::named!(Ablation, "ablations", "ablation", [
     ValueNorm => "value-norm",
     Reward => "reward",
     Terminals => "terminals",
+    ActionMask => "action-mask",
     WarmStart => "warm-start",
 ]);
 
