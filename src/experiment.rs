@@ -11,7 +11,7 @@ use crate::env::{GroupReward, IndividualReward, TerminalLayout};
 use crate::error::{Error, Result};
 use crate::fsutil;
 use crate::nn::Arch;
-use crate::ppo::{Checkpoint, ConnectivityCost, IterationLog, Routing, TrainConfig};
+use crate::ppo::{Checkpoint, ConnectivityCost, IterationLog, Routing, TrainConfig, WarmStart};
 use crate::runs::{RunFiles, RunLock, RunStatus, config, run_status, train_locked};
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
@@ -37,6 +37,9 @@ pub enum Ablation {
     /// The adaptive connectivity cost (docs/scenario.md §1.7): `connectivity none` without
     /// and with the `pid` cost at its defaults (base: the sweep's connectivity mode).
     Cost,
+    /// The warm start from the heuristic with its default schedule (base: off;
+    /// docs/scenario.md §3.2).
+    WarmStart,
 }
 
 impl Ablation {
@@ -105,6 +108,10 @@ impl Ablation {
                     ),
                 ]
             }
+            Ablation::WarmStart => vec![(
+                "warm-start-heuristic".into(),
+                with(&|c| c.warm_start = WarmStart::HEURISTIC),
+            )],
         }
     }
 }
@@ -118,6 +125,7 @@ crate::named!(Ablation, "ablations", "ablation", [
     Terminals => "terminals",
     ActionMask => "action-mask",
     Cost => "cost",
+    WarmStart => "warm-start",
 ]);
 
 /// `I/K`: the I-th (1-based) of K equal contiguous slices of the run list.

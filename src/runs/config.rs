@@ -25,7 +25,7 @@
 use crate::env::{Connectivity, TerminalLayout};
 use crate::error::{Error, Result};
 use crate::flat::{self, Pairs};
-use crate::ppo::{ConnectivityCost, TrainConfig};
+use crate::ppo::{ConnectivityCost, TrainConfig, WarmStart};
 use std::str::FromStr;
 
 /// One `key=value` setting.
@@ -91,6 +91,7 @@ fn variant_pairs(key: &str, name: &str) -> Option<Result<Vec<(String, String)>>>
         "env.connectivity" => Some(of::<Connectivity>(key, name)),
         "env.terminal_layout" => Some(of::<TerminalLayout>(key, name)),
         "ppo.connectivity_cost" => Some(of::<ConnectivityCost>(key, name)),
+        "warm_start" => Some(of::<WarmStart>(key, name)),
         _ => None,
     }
 }
@@ -145,15 +146,19 @@ fn set(current: &mut Vec<(String, String)>, s: &Setting) -> Result<()> {
 
 /// Why `key` cannot be set: a parameter of another variant than the current one, or no key.
 fn not_a_key(current: &[(String, String)], key: &str) -> Error {
-    if let Some((parent, _)) = key.rsplit_once('.')
-        && let Some((_, now)) = current.iter().find(|(k, _)| k == parent)
-        && let Some(v) = variant_names(parent)
-            .iter()
-            .find(|v| variant_keys(parent, v).iter().any(|k| k == key))
-    {
-        return Error::Usage(format!(
-            "{key} needs {parent}={v} (it is {now}); set {parent}={v} first"
-        ));
+    // The enum whose variant would have the key: its nearest ancestor that names variants
+    // (`warm_start` for `warm_start.teacher.force_min`).
+    let ancestors = key.match_indices('.').map(|(at, _)| &key[..at]).rev();
+    for parent in ancestors {
+        if let Some((_, now)) = current.iter().find(|(k, _)| k == parent)
+            && let Some(v) = variant_names(parent)
+                .iter()
+                .find(|v| variant_keys(parent, v).iter().any(|k| k == key))
+        {
+            return Error::Usage(format!(
+                "{key} needs {parent}={v} (it is {now}); set {parent}={v} first"
+            ));
+        }
     }
     let all = keys();
     let near = all
@@ -177,6 +182,7 @@ fn variant_names(key: &str) -> Vec<&'static str> {
         "env.connectivity" => Connectivity::ALL.iter().map(|c| c.name()).collect(),
         "env.terminal_layout" => TerminalLayout::ALL.iter().map(|t| t.name()).collect(),
         "ppo.connectivity_cost" => ConnectivityCost::ALL.iter().map(|c| c.name()).collect(),
+        "warm_start" => WarmStart::ALL.iter().map(|w| w.name()).collect(),
         _ => Vec::new(),
     }
 }
