@@ -356,7 +356,7 @@ impl Trainer {
                 epochs: warm.epochs(self.iteration, self.cfg.ppo.epochs),
                 surrogate: false,
                 value: false,
-                ce_weight: 1.0,
+                ce_weight: warm.ce_weight(self.iteration),
             },
             Phase::CriticWarmup => Objective {
                 value: true,
