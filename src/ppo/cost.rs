@@ -141,28 +141,30 @@ mod tests {
 
     #[test]
     fn the_controller_follows_stooke_et_al() {
+        // Dyadic numbers, so that every step is exact.
         let cost = ConnectivityCost::Pid {
-            budget: 0.1,
+            budget: 0.25,
             kp: 2.0,
             ki: 0.5,
             kd: 3.0,
         };
         let mut c = PidLagrangian::default();
-        // Over budget by 0.2: I = 0.2, no derivative on the first update.
-        let l = c.update(cost, 0.3);
-        assert!((l - (2.0 * 0.2 + 0.5 * 0.2)).abs() < 1e-12, "{l}");
-        // Rising to 0.4: e = 0.3, I = 0.5, rise 0.1.
-        let l = c.update(cost, 0.4);
-        assert!(
-            (l - (2.0 * 0.3 + 0.5 * 0.5 + 3.0 * 0.1)).abs() < 1e-12,
-            "{l}"
-        );
-        // Far under budget: the integral is clamped at 0 and lambda at 0.
+        // Over budget by 0.5: I = 0.5, no derivative on the first update.
+        assert_eq!(c.update(cost, 0.75), 2.0 * 0.5 + 0.5 * 0.5);
+        // Rising to 1: e = 0.75, I = 1.25, rise 0.25.
+        assert_eq!(c.update(cost, 1.0), 2.0 * 0.75 + 0.5 * 1.25 + 3.0 * 0.25);
+        // Under budget: e = -0.25 shrinks I to 1; -0.5 + 0.5 = 0.
         assert_eq!(c.update(cost, 0.0), 0.0);
-        assert_eq!(c.integral, 0.0);
-        // A falling rate contributes no derivative term.
-        let l = c.update(cost, 0.0);
-        assert_eq!(l, 0.0);
+        assert_eq!(c.integral, 1.0);
+        // Staying under budget: lambda is clamped at 0 (-0.5 + 0.375), then the integral too.
+        assert_eq!(c.update(cost, 0.0), 0.0);
+        for _ in 0..5 {
+            c.update(cost, 0.0);
+        }
+        assert_eq!((c.integral, c.lambda, c.prev_rate), (0.0, 0.0, Some(0.0)));
+        // A falling rate adds no derivative term: from 0.5 down to 0.375, only P and I.
+        c.update(cost, 0.5);
+        assert_eq!(c.update(cost, 0.375), 2.0 * 0.125 + 0.5 * (0.25 + 0.125));
         let mut off = PidLagrangian::default();
         assert_eq!(off.update(ConnectivityCost::Off, 1.0), 0.0);
         assert_eq!(off, PidLagrangian::default());
