@@ -236,6 +236,12 @@ impl Trainer {
         &self.params
     }
 
+    /// The rollout of the last iteration, with its advantages, returns and targets (empty
+    /// before the first); tests recompute an iteration from it.
+    pub fn rollout(&self) -> &RolloutBuffer {
+        &self.rollout
+    }
+
     /// The state that continues this run exactly.
     pub fn checkpoint(&self) -> Checkpoint {
         Checkpoint {
