@@ -37,7 +37,7 @@ use sbppo::runs::{self, RunFiles, RunStatus};
 use sbppo::trace::{Recorder, Trace, TraceMeta};
 use sbppo::{Error, Result, render};
 use std::cell::RefCell;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 #[derive(Parser)]
@@ -220,6 +220,10 @@ struct RolloutArgs {
     /// Record the first episode as a CSV trace (for replay and render).
     #[arg(long, value_name = "FILE.csv")]
     trace: Option<PathBuf>,
+    /// Record every episode as a CSV trace, DIR/episode-K.csv for K = 0..episodes (the folder is
+    /// created; existing traces of those names are replaced).
+    #[arg(long, value_name = "DIR", conflicts_with = "trace")]
+    trace_all: Option<PathBuf>,
     #[command(flatten)]
     env: EnvArgs,
 }
@@ -467,8 +471,14 @@ fn rollout(args: RolloutArgs) -> Result<()> {
         scenario: 0,
         episode: 0,
     };
-    // Both hooks touch the recorder: the first creates it, the second fills it.
+    // Both hooks touch the recorder: the first creates it, the second fills it (and, with
+    // --trace-all, writes each episode's trace as it ends, so one is held at a time).
     let recorder: RefCell<Option<Recorder>> = RefCell::new(None);
+    let write_error: RefCell<Option<Error>> = RefCell::new(None);
+    if let Some(dir) = &args.trace_all {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    }
+    let episode_path = |dir: &Path, episode: usize| dir.join(format!("episode-{episode}.csv"));
     let want_trace = args.trace.is_some();
     let metrics = policy::evaluate(
         &cfg,
@@ -476,15 +486,23 @@ fn rollout(args: RolloutArgs) -> Result<()> {
         episodes,
         policy.as_mut(),
         |episode, sc| {
-            if want_trace && episode == 0 {
-                *recorder.borrow_mut() = Some(Recorder::new(sc, meta.clone()));
+            if (want_trace && episode == 0) || args.trace_all.is_some() {
+                let meta = TraceMeta {
+                    episode,
+                    ..meta.clone()
+                };
+                *recorder.borrow_mut() = Some(Recorder::new(sc, meta));
             }
         },
         |view| {
-            if view.episode == 0
-                && let Some(r) = recorder.borrow_mut().as_mut()
-            {
+            if let Some(r) = recorder.borrow_mut().as_mut() {
                 r.record(&view);
+            }
+            if let (Some(dir), true) = (&args.trace_all, view.info.truncated)
+                && let Some(r) = recorder.borrow_mut().take()
+                && let Err(e) = r.finish().write_csv(&episode_path(dir, view.episode))
+            {
+                write_error.borrow_mut().get_or_insert(e);
             }
             if view.info.truncated {
                 let m = view.scenario.episode_metrics();
@@ -500,6 +518,9 @@ fn rollout(args: RolloutArgs) -> Result<()> {
         },
     )?;
     bar.finish();
+    if let Some(e) = write_error.into_inner() {
+        return Err(e);
+    }
     if let (Some(path), Some(r)) = (&args.trace, recorder.into_inner()) {
         r.finish().write_csv(path)?;
     }
@@ -515,6 +536,14 @@ fn rollout(args: RolloutArgs) -> Result<()> {
     }
     if let Some(path) = &args.trace {
         out!("trace: {}", path.display());
+    }
+    if let Some(dir) = &args.trace_all {
+        out!(
+            "traces: {} ({episodes} episodes)",
+            episode_path(dir, 0)
+                .with_file_name("episode-K.csv")
+                .display()
+        );
     }
     Ok(())
 }

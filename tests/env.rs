@@ -317,6 +317,65 @@ fn shield_undoes_the_breaking_move_and_charges_its_penalty() {
     assert_eq!(s.episode_metrics().interventions, 1);
 }
 
+/// The shield's undo order (docs/scenario.md §1.5): the largest component is recomputed after
+/// every undo, so a UAV of the current largest component is undone only when no other is left.
+/// The scene tells this reading from the other ("the UAVs outside the largest component of the
+/// moved swarm first, then by id", an order fixed once): after the move the components are
+/// {0, 1, 2} (flown west), {3} (flown north) and {4, 5, 6} (at rest); the first two tie at
+/// three and {0, 1, 2} holds the lowest id, so it is the largest. Undoing 3 first (both readings)
+/// links it back to 4 and makes {3, 4, 5, 6} the largest; the shield then undoes 0, 1 and 2,
+/// which reconnects the swarm: 4 undos. The fixed order would undo 3, 4, 5, 6 before 0, 1, 2: 7.
+#[test]
+fn shield_recomputes_the_largest_component_after_every_undo() {
+    let cfg = EnvConfig {
+        connectivity: Connectivity::SHIELD,
+        ..EnvConfig::default()
+    };
+    let y = 100.0;
+    let start = [
+        [51.0, y],
+        [61.0, y],
+        [71.0, y],
+        [100.0, y],
+        [129.99, y],
+        [139.99, y],
+        [149.99, y],
+    ];
+    let west = [-2.0, 0.0];
+    let vel = [west, west, west, [0.0, 2.0], [0.0; 2], [0.0; 2], [0.0; 2]];
+    let (s, _) = hand_built(cfg.clone(), &[[0.0, 0.0]], &start, &vel, &[0; 7]);
+    assert!(s.graph().is_connected());
+    assert_eq!(s.undone(), [true, true, true, true, false, false, false]);
+    assert_eq!(s.episode_metrics().interventions, 4);
+    assert_eq!(s.positions(), start);
+    // Without the shield the same move leaves {0, 1, 2} as the largest component: the
+    // penalty (-5 outside it) falls on 3..6 only, and nothing is undone.
+    let with = |connectivity| EnvConfig {
+        connectivity,
+        ..cfg.clone()
+    };
+    let (s, penalised) = hand_built(
+        with(Connectivity::PENALTY),
+        &[[0.0, 0.0]],
+        &start,
+        &vel,
+        &[0; 7],
+    );
+    let (_, free) = hand_built(
+        with(Connectivity::None),
+        &[[0.0, 0.0]],
+        &start,
+        &vel,
+        &[0; 7],
+    );
+    assert!(!s.graph().is_connected());
+    assert_eq!(s.undone(), [false; 7]);
+    let want = [0.0, 0.0, 0.0, -5.0, -5.0, -5.0, -5.0];
+    for ((p, f), w) in penalised.iter().zip(&free).zip(want) {
+        assert!((p - f - w).abs() < 1e-12, "{penalised:?} vs {free:?}");
+    }
+}
+
 #[test]
 fn shield_keeps_every_step_connected_under_random_actions() {
     let cfg = EnvConfig {

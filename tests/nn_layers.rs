@@ -546,3 +546,46 @@ fn global_critic_matches_explicit_global_state_and_fd() {
         "global", &layout, &mut f, &mut p, &grads, 90, 300, H, 1e-8, 1e-6,
     );
 }
+
+/// The mixing backward is the adjoint of the forward: `<mix_forward(x), dh> = <x, mix_backward(dh)>`
+/// for every step, checked with non-symmetric matrices (the environment's normalised adjacency
+/// is symmetric, and with a symmetric `P` a backward that forgot the transpose would be right by
+/// accident). Exact up to rounding: tolerance 1e-12 relative to the sum of absolute products.
+#[test]
+fn mixing_backward_is_the_adjoint_of_the_forward_for_non_symmetric_matrices() {
+    let (h, n, steps) = (5, 4, 3);
+    let mix = fd::uniform(31, steps * n * n, -1.0, 1.0);
+    // Not symmetric: P_01 != P_10 in every step.
+    for t in 0..steps {
+        let p = &mix[t * n * n..(t + 1) * n * n];
+        assert!((p[1] - p[n]).abs() > 1e-3);
+    }
+    let x = fd::uniform(32, h * n * steps, -1.0, 1.0);
+    let dh = fd::uniform(33, h * n * steps, -1.0, 1.0);
+    let xm = MatRef::from_column_major_slice(&x, h, n * steps);
+    let dhm = MatRef::from_column_major_slice(&dh, h, n * steps);
+    let mut out = Mat::<f64>::zeros(h, n * steps);
+    mix_forward(&mix, xm, n, out.as_mut());
+    let mut dx = Mat::<f64>::zeros(h, n * steps);
+    mix_backward(&mix, dhm, n, dx.as_mut());
+    let lhs = dot(out.as_ref(), &dh);
+    let rhs = dot(dx.as_ref(), &x);
+    let scale: f64 = flat(out.as_ref())
+        .iter()
+        .zip(&dh)
+        .map(|(a, b)| (a * b).abs())
+        .sum();
+    assert!(
+        (lhs - rhs).abs() <= 1e-12 * scale,
+        "<P x, dh> = {lhs} but <x, P^T dh> = {rhs}"
+    );
+    // And the forward is the documented product: column i of step t is sum_j P_ij x_j, with
+    // P row-major, so the check above cannot pass by both sides using P^T.
+    let (t, i) = (1, 2);
+    for f in 0..h {
+        let want: f64 = (0..n)
+            .map(|j| mix[t * n * n + i * n + j] * x[f + (t * n + j) * h])
+            .sum();
+        assert!((out[(f, t * n + i)] - want).abs() < 1e-12);
+    }
+}

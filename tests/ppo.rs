@@ -184,6 +184,43 @@ fn both_routing_lets_the_actor_loss_reach_the_backbone_and_actor_routing_stops_t
     }
 }
 
+/// Through the trainer itself: from one seed, one update (one epoch of one minibatch) under
+/// `critic` and under `both` routing gives different shared parameters and bit-identical actor-
+/// and critic-owned ones. The gradient-norm clip is lifted so that the actor branch's clip
+/// coefficient (taken over the shared tensors too under `both`) cannot differ; a trainer that
+/// ignored the configured routing fails one half or the other.
+#[test]
+fn critic_and_both_routing_differ_exactly_on_the_shared_backbone_after_one_update() {
+    let run = |routing| {
+        let mut cfg = tiny(4, Arch::GcnShared, 1);
+        cfg.routing = routing;
+        cfg.ppo.epochs = 1;
+        cfg.ppo.minibatches = 1;
+        cfg.ppo.max_grad_norm = 1e9;
+        let mut t = Trainer::new(cfg).unwrap();
+        let start = t.params().values.clone();
+        t.iterate().unwrap();
+        (t.model().clone(), start, t.params().values.clone())
+    };
+    let (model, start, critic) = run(Routing::Critic);
+    let (_, start2, both) = run(Routing::Both);
+    assert_eq!(start, start2);
+    for owner in [Owner::Shared, Owner::Actor, Owner::Critic] {
+        for r in tensors_of(&model, owner) {
+            assert_ne!(critic[r.clone()], start[r.clone()], "{owner} did not move");
+            if owner == Owner::Shared {
+                assert_ne!(critic[r.clone()], both[r.clone()], "shared tensor at {r:?}");
+            } else {
+                assert_eq!(
+                    critic[r.clone()],
+                    both[r.clone()],
+                    "{owner} tensor at {r:?}"
+                );
+            }
+        }
+    }
+}
+
 use common::tiny_train as tiny;
 
 fn tmp(name: &str) -> PathBuf {
@@ -394,44 +431,52 @@ fn invalid_training_configs_name_the_field() {
     assert_eq!(field(|c| c.env.n_uavs = 0), "env.n_uavs");
 }
 
-/// Learning (about 20 s in release): the paper's method, briefly trained with the paper's defaults,
-/// beats the random policy on episode reward by at least 100 (random scores about 320 per episode,
-/// docs/scenario.md §1.4) on held-out evaluation seeds, and its entropy falls by at least 0.3 nats
-/// from the uniform policy's 2.83, for two training seeds.
+/// Learning (about SECS s of CPU in release): what learning means in this scenario is covering
+/// more terminals than a swarm that never moves. With the paper's reward `hover` is a strong
+/// local optimum that out-scores random moves on reward (docs/scenario.md §1.4), so a reward
+/// margin over `random` is passed by a policy that collapsed to hovering; the coverage index is
+/// the measure. In the exclusive regime (`exclusive` individual reward, `component-average`
+/// group reward, `shield`; docs/results.md: about twice hover's coverage after 1000
+/// iterations), the paper's method, briefly trained, must cover at least MARGIN more of the
+/// terminals than `hover` and than `random` on held-out evaluation maps, and its entropy must
+/// fall by at least 0.3 nats from the uniform policy's 2.83, for two training seeds.
 #[test]
-fn gcn_shared_learns_to_beat_random_and_its_entropy_falls() {
+fn gcn_shared_learns_to_cover_more_than_hover_in_the_exclusive_regime() {
+    use sbppo::env::{Connectivity, GroupReward, IndividualReward};
+    use sbppo::policy::Hover;
+    const ITERS: usize = 40;
+    const MARGIN: f64 = 0.02;
     for seed in [11u64, 12] {
         let cfg = TrainConfig {
             seed,
+            env: EnvConfig {
+                individual_reward: IndividualReward::Exclusive,
+                group_reward: GroupReward::ComponentAverage,
+                connectivity: Connectivity::SHIELD,
+                ..EnvConfig::default()
+            },
             ..TrainConfig::default()
         };
         let mut t = Trainer::new(cfg.clone()).unwrap();
         let first = t.iterate().unwrap().entropy;
         let mut last = first;
-        for _ in 1..40 {
+        for _ in 1..ITERS {
             last = t.iterate().unwrap().entropy;
         }
         let eval_seed = 1_000 + seed;
-        let mut learned = Learned::from_checkpoint(&t.checkpoint(), eval_seed).unwrap();
-        let l = EpisodeMetrics::mean(
-            &evaluate(&cfg.env, eval_seed, 10, &mut learned, |_, _| {}, |_| {}).unwrap(),
-        );
-        let r = EpisodeMetrics::mean(
-            &evaluate(
-                &cfg.env,
-                eval_seed,
-                10,
-                &mut Random::new(eval_seed),
-                |_, _| {},
-                |_| {},
-            )
-            .unwrap(),
+        let coverage = |p: &mut dyn sbppo::policy::Policy| {
+            EpisodeMetrics::mean(&evaluate(&cfg.env, eval_seed, 10, p, |_, _| {}, |_| {}).unwrap())
+                .coverage
+        };
+        let l = coverage(&mut Learned::from_checkpoint(&t.checkpoint(), eval_seed).unwrap());
+        let h = coverage(&mut Hover);
+        let r = coverage(&mut Random::new(eval_seed));
+        eprintln!(
+            "seed {seed}: coverage learned {l}, hover {h}, random {r}; entropy {first} -> {last}"
         );
         assert!(
-            l.reward > r.reward + 100.0,
-            "seed {seed}: learned {} vs random {}",
-            l.reward,
-            r.reward
+            l > h + MARGIN && l > r + MARGIN,
+            "seed {seed}: coverage learned {l} vs hover {h} and random {r}"
         );
         assert!(last < first - 0.3, "seed {seed}: entropy {first} -> {last}");
     }

@@ -22,12 +22,12 @@
 //! some parameter by a large fraction of `lr` or a statistic by a percent or more.
 //! Run in release mode (a few seconds).
 
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
 use sbppo::env::{EnvConfig, VecEnv};
 use sbppo::nn::{Arch, Model, ModelConfig, N_ACTIONS, Owner, SharedReach, Workspace};
 use sbppo::ppo::{IterationLog, PpoConfig, Routing, TrainConfig, Trainer};
 use sbppo::rng::{Stream, stream};
-use rand::seq::SliceRandom;
-use rand_chacha::ChaCha8Rng;
 
 /// A small run whose update is not trivial: uneven minibatches (16 units into 3), a large
 /// learning rate so that later minibatches leave the clip range, a large entropy coefficient so
@@ -117,7 +117,13 @@ fn log_softmax(z: &[f64], mask: Option<&[u8]>) -> Vec<f64> {
             .sum::<f64>()
             .ln();
     (0..z.len())
-        .map(|c| if allowed(c) { z[c] - lse } else { f64::NEG_INFINITY })
+        .map(|c| {
+            if allowed(c) {
+                z[c] - lse
+            } else {
+                f64::NEG_INFINITY
+            }
+        })
         .collect()
 }
 
@@ -190,7 +196,9 @@ impl Reference {
             let a: Vec<f64> = step.adj.iter().map(|&x| f64::from(x)).collect();
             let (logits, v) = self.forward(&o, &a, s);
             for j in 0..width {
-                let m = e.action_mask.then(|| &step.mask[j * N_ACTIONS..(j + 1) * N_ACTIONS]);
+                let m = e
+                    .action_mask
+                    .then(|| &step.mask[j * N_ACTIONS..(j + 1) * N_ACTIONS]);
                 let lp = log_softmax(&logits[j * N_ACTIONS..(j + 1) * N_ACTIONS], m);
                 logp.push(lp[actions[t * width + j]]);
                 // The critic predicts normalised returns: map them back before GAE.
@@ -292,7 +300,10 @@ impl Reference {
         let raw: Vec<f64> = samples.iter().map(|&j| r.advantages[j]).collect();
         let mean = raw.iter().sum::<f64>() / b as f64;
         let var = raw.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / (b - 1) as f64;
-        let adv: Vec<f64> = raw.iter().map(|a| (a - mean) / (var.sqrt() + 1e-8)).collect();
+        let adv: Vec<f64> = raw
+            .iter()
+            .map(|a| (a - mean) / (var.sqrt() + 1e-8))
+            .collect();
 
         let (logits, values) = self.forward(&obs, &adj, units.len());
         let (eps, c) = (self.cfg.ppo.clip_eps, self.cfg.ppo.entropy_coef);
@@ -392,7 +403,10 @@ impl Reference {
         // Adam with bias correction.
         let a = self.cfg.ppo.adam;
         self.adam_t += 1;
-        let (bc1, bc2) = (1.0 - a.beta1.powi(self.adam_t), 1.0 - a.beta2.powi(self.adam_t));
+        let (bc1, bc2) = (
+            1.0 - a.beta1.powi(self.adam_t),
+            1.0 - a.beta2.powi(self.adam_t),
+        );
         for i in 0..np {
             let g = grad[i];
             self.adam_m[i] = a.beta1 * self.adam_m[i] + (1.0 - a.beta1) * g;

@@ -141,8 +141,9 @@ fn random_policy_trace_round_trips_and_replays() {
     );
     let report = back.replay().unwrap();
     assert_eq!(report.steps, 100);
-    // Start: 2 per terminal and 4 per UAV; per step: the observation digest, 6 per UAV, 4.
-    assert_eq!(report.values, 2 * 120 + 4 * 10 + 100 * (1 + 10 * 6 + 4));
+    // Start: 2 per terminal and 4 per UAV; per step: the observation digest, 11 per UAV
+    // (state, reward, energy, undone, three reward terms, component), 4.
+    assert_eq!(report.values, 2 * 120 + 4 * 10 + 100 * (1 + 10 * 11 + 4));
     assert_eq!(report.metrics, metrics[1]);
     assert!(!report.to_string().contains('\n'));
     // The convenience function records the same episode.
@@ -273,7 +274,7 @@ fn golden_trace_matches_fixture_and_replays() {
     assert_eq!(t.steps[0].actions, vec![3, 8, 13, 1, 6, 11, 16, 4, 9, 14]);
     let report = t.replay().unwrap();
     assert_eq!(report.steps, 100);
-    assert_eq!(report.values, 2 * 120 + 4 * 10 + 100 * (1 + 10 * 6 + 4));
+    assert_eq!(report.values, 2 * 120 + 4 * 10 + 100 * (1 + 10 * 11 + 4));
 }
 
 #[test]
@@ -634,4 +635,71 @@ fn random_edits_never_panic() {
         "no mutated trace replayed (identical digit edits should)"
     );
     let _ = rng.next_u32();
+}
+
+/// Format 3 explains every reward: in every uav row `reward = (individual + group) / energy +
+/// link` bit for bit, the undone flags add up to the step's interventions and carry the undo
+/// penalty, and the components say whether the swarm is connected. Checked on shield episodes
+/// (with an undo penalty) and on penalty episodes, each with its own link term.
+#[test]
+fn every_reward_is_explained_by_its_terms() {
+    let shield = EnvConfig {
+        connectivity: Connectivity::Shield { undo_penalty: 0.25 },
+        individual_reward: IndividualReward::Exclusive,
+        group_reward: GroupReward::ComponentAverage,
+        ..EnvConfig::default()
+    };
+    let penalty = EnvConfig::default();
+    for (cfg, name) in [(shield, "shield"), (penalty, "penalty")] {
+        let t = trace::record_episode(&cfg, 3, 0, &mut Random::new(3), "random").unwrap();
+        let (mut undone, mut outside) = (0, 0);
+        for (k, s) in t.steps.iter().enumerate() {
+            for i in 0..cfg.n_uavs {
+                let r = s.terms[i];
+                let want = (r.individual + r.group) / s.energy[i] + r.link;
+                assert_eq!(
+                    want.to_bits(),
+                    s.rewards[i].to_bits(),
+                    "{name} step {} uav {i}",
+                    k + 1
+                );
+                match cfg.connectivity {
+                    Connectivity::Shield { undo_penalty } => {
+                        let l = if s.undone[i] { -undo_penalty } else { 0.0 };
+                        assert_eq!(r.link, l);
+                    }
+                    _ => {
+                        assert!(!s.undone[i]);
+                        outside += usize::from(r.link == -5.0);
+                    }
+                }
+            }
+            let n_undone = s.undone.iter().filter(|&&u| u).count();
+            assert_eq!(n_undone, s.interventions);
+            undone += n_undone;
+            assert_eq!(s.connected, s.components.iter().all(|&c| c == 0));
+        }
+        // Both kinds of episode exercise their term.
+        assert!(
+            undone + outside > 0,
+            "{name}: no connectivity term in the episode"
+        );
+        // Read back from CSV, the terms are the same bits.
+        let back = Trace::from_csv(t.to_csv().unwrap().as_bytes()).unwrap();
+        assert_eq!(back, t);
+    }
+}
+
+/// A version-2 file (before the per-UAV reward terms) is refused in one line naming both
+/// versions.
+#[test]
+fn a_version_2_trace_is_refused_in_one_line() {
+    let csv = golden_csv().replacen("# sbppo-trace v3", "# sbppo-trace v2", 1);
+    let e = Trace::from_csv(csv.as_bytes()).unwrap_err().to_string();
+    assert!(
+        e.contains("unsupported trace version \"v2\"")
+            && e.contains("reads v3")
+            && !e.contains('\n'),
+        "{e}"
+    );
 }

@@ -43,6 +43,7 @@ pub use config::{
 };
 pub use coverage::Coverage;
 use grid::Grid;
+pub use reward::RewardTerms;
 pub use safety::{MaskScratch, write_action_mask};
 pub use scenario::{EpisodeMetrics, Scenario, StepInfo};
 pub use vec_env::{VecEnv, VecStep};

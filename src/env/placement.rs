@@ -42,7 +42,14 @@ pub(super) fn place_terminals(
     Ok(())
 }
 
-/// `clusters` centres uniform on the map, each at least `separation * map` from the others.
+/// Cluster centres stay at least this fraction of the map side from every edge, as in the
+/// public Soft-DRGN code (centres in [0.15, 0.85] of the map): a centre near an edge would clip a
+/// large share of its terminals onto the edge (16.5% of all terminals on average, up to 45%,
+/// with centres anywhere on the map).
+pub(super) const CENTRE_MARGIN: f64 = 0.15;
+
+/// `clusters` centres uniform on the square `[CENTRE_MARGIN, 1 - CENTRE_MARGIN] * map`, each at
+/// least `separation * map` from the others.
 fn cluster_centres(
     cfg: &EnvConfig,
     rng: &mut ChaCha8Rng,
@@ -51,11 +58,15 @@ fn cluster_centres(
 ) -> Result<Vec<[f64; 2]>> {
     let map = cfg.map_size;
     let min_d2 = (separation * map).powi(2);
+    let (lo, inner) = (CENTRE_MARGIN * map, (1.0 - 2.0 * CENTRE_MARGIN) * map);
     let mut centres: Vec<[f64; 2]> = Vec::with_capacity(clusters);
     for c in 0..clusters {
         let fits = |p: [f64; 2]| centres.iter().all(|&q| dist2(p, q) >= min_d2);
         let Some(p) = (0..cfg.placement_redraws)
-            .map(|_| uniform_point(rng, map))
+            .map(|_| {
+                let [x, y] = uniform_point(rng, inner);
+                [lo + x, lo + y]
+            })
             .find(|&p| fits(p))
         else {
             return Err(Error::Placement(format!(

@@ -44,23 +44,44 @@ fn group(mode: GroupReward, coverage: &Coverage, graph: &CommGraph, i: usize, n_
     }
 }
 
-/// Writes every UAV's reward and energy_i for the swarm after its move (and the shield).
+/// The terms of one UAV's reward of one step: `reward = (individual + group) / energy + link`
+/// (docs/scenario.md §1.4, §1.5), with energy_i recorded beside it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RewardTerms {
+    /// individual_i: n_i, or -1 when the UAV is credited with no terminal.
+    pub individual: f64,
+    /// group_i (the paper's formula or the component average).
+    pub group: f64,
+    /// The connectivity term: `-weight` outside the largest component (`penalty`),
+    /// `-undo_penalty` for an undone move (`shield`), else 0.
+    pub link: f64,
+}
+
+/// Writes every UAV's reward, its terms and energy_i for the swarm after its move (and the
+/// shield).
 pub(super) fn write_rewards(
     cfg: &EnvConfig,
     graph: &CommGraph,
     coverage: &mut Coverage,
     swarm: &Swarm,
     energies: &mut [f64],
+    terms: &mut [RewardTerms],
     rewards: &mut [f64],
 ) {
     if cfg.group_reward == GroupReward::ComponentAverage {
         coverage.count_by_component(graph);
     }
-    for (i, (reward, e)) in rewards.iter_mut().zip(energies).enumerate() {
+    for (i, ((reward, e), terms)) in rewards.iter_mut().zip(energies).zip(terms).enumerate() {
         let n_i = credited(cfg.individual_reward, coverage, i);
         let group = group(cfg.group_reward, coverage, graph, i, n_i as f64);
         *e = energy(swarm.vel[i], cfg.v_max);
         let link = link_term(cfg.connectivity, graph, swarm, i);
-        *reward = (individual(n_i) + group) / *e + link;
+        let individual = individual(n_i);
+        *reward = (individual + group) / *e + link;
+        *terms = RewardTerms {
+            individual,
+            group,
+            link,
+        };
     }
 }

@@ -5,6 +5,7 @@ use super::comm_graph::CommGraph;
 use super::config::{Connectivity, EnvConfig};
 use super::coverage::Coverage;
 use super::observation::ObservationWriter;
+use super::reward::RewardTerms;
 use super::safety::{self, MaskScratch};
 use super::state::{Swarm, Terminals};
 use super::{N_ACTIONS, connectivity, dynamics, placement, reward};
@@ -110,6 +111,8 @@ pub struct Scenario {
     coverage: Coverage,
     /// Per UAV, energy_i of the last step.
     energy: Vec<f64>,
+    /// Per UAV, the terms of the last step's reward.
+    terms: Vec<RewardTerms>,
     observer: ObservationWriter,
     acc: Accumulator,
 }
@@ -128,6 +131,7 @@ impl Scenario {
             graph: CommGraph::new(&cfg),
             coverage: Coverage::new(&cfg),
             energy: vec![0.5; cfg.n_uavs],
+            terms: vec![RewardTerms::default(); cfg.n_uavs],
             observer: ObservationWriter::new(&cfg),
             acc: Accumulator::default(),
             cfg,
@@ -202,6 +206,8 @@ impl Scenario {
         self.coverage
             .update(&self.terminals.pos, &self.terminals.grid, &self.swarm.pos);
         self.energy.iter_mut().for_each(|e| *e = 0.5);
+        self.terms.fill(RewardTerms::default());
+        self.swarm.undone.fill(false);
         self.t = 0;
         self.acc = Accumulator::default();
         self.ready = true;
@@ -226,6 +232,7 @@ impl Scenario {
             &mut self.coverage,
             &self.swarm,
             &mut self.energy,
+            &mut self.terms,
             rewards,
         );
         Ok(self.record(rewards, covered, interventions))
@@ -330,6 +337,17 @@ impl Scenario {
     /// Terminals close to `p` (a superset of those within the sensing radius): for policies.
     pub fn terminals_near(&self, p: [f64; 2], f: impl FnMut(usize)) {
         self.terminals.grid.for_each_near(p, f)
+    }
+
+    /// Per UAV, the terms of the last step's reward (zero before the first step).
+    pub fn reward_terms(&self) -> &[RewardTerms] {
+        &self.terms
+    }
+
+    /// Per UAV, whether the shield undid its move at the last step (docs/scenario.md §1.5;
+    /// always false in the other connectivity modes and before the first step).
+    pub fn undone(&self) -> &[bool] {
+        &self.swarm.undone
     }
 
     /// Per UAV, energy_i of the last step (0.5 before the first).

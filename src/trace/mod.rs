@@ -15,10 +15,10 @@
 //! new config field needs no edit here; `read.rs` parses the table, naming the line of every
 //! problem.
 //!
-//! # File layout (version 2)
+//! # File layout (version 3)
 //!
 //! ```text
-//! # sbppo-trace v2
+//! # sbppo-trace v3
 //! # One episode of the sbppo multi-UAV coverage scenario. ...
 //! # meta.policy=random
 //! # meta.seed=7
@@ -31,24 +31,26 @@
 //! # env.connectivity.weight=5
 //! # env.uav_slots=none
 //! # ... (every field of EnvConfig)
-//! kind,step,id,action,x,y,vx,vy,reward,energy,coverage,covered,connected,interventions,observations
-//! terminal,0,0,,12.25,130.5,,,,,,,,,
+//! kind,step,id,action,x,y,vx,vy,reward,energy,coverage,covered,connected,interventions,observations,undone,individual,group,link,component
+//! terminal,0,0,,12.25,130.5,,,,,,,,,,,,,,
 //! ...
-//! uav,0,0,,101.5,88.25,0,0,,,,,,,
+//! uav,0,0,,101.5,88.25,0,0,,,,,,,,,,,,
 //! ...
-//! step,1,,,,,,,,,0.108,13,1,0,1f0621a8cdcfbac4
-//! uav,1,0,7,101.5,87.75,0,-0.5,2.1,0.625,,,,,
+//! step,1,,,,,,,,,0.108,13,1,0,1f0621a8cdcfbac4,,,,,
+//! uav,1,0,7,101.5,87.75,0,-0.5,2.1,0.625,,,,,,0,1,0.05,0,0
 //! ...
 //! # digest=48a562e20310f09d
 //! ```
 //!
-//! * The first line is the magic and version line `# sbppo-trace v2`.
+//! * The first line is the magic and version line `# sbppo-trace v3`. Version 2 files (no
+//!   per-UAV reward terms) are refused with a one-line error naming both versions; re-record
+//!   them with this build.
 //! * Header lines `# key=value` follow, derived by serde from [`TraceMeta`] (`meta.policy`,
 //!   `meta.seed`, `meta.scenario`, `meta.episode`) and then [`EnvConfig`] (one `env.<field>` line per field, in
 //!   declaration order): enums by name with their parameters as sub-keys
 //!   (`env.connectivity=penalty`, `env.connectivity.weight=5`), options as `none` or the value,
 //!   text escaped (`\\`, `\n`, `\r`, `\u{..}`). Other `#` lines are free comments.
-//! * Then one CSV table with a header row. Every row has the same 15 columns; a column that
+//! * Then one CSV table with a header row. Every row has the same 20 columns; a column that
 //!   does not apply to a row's kind is empty (pandas reads it as NaN):
 //!
 //! | column | meaning |
@@ -66,6 +68,14 @@
 //! | `connected` | step rows: 1 if the communication graph is connected after step t, else 0 |
 //! | `interventions` | step rows: moves undone by the shield at step t (docs/scenario.md §1.5) |
 //! | `observations` | step rows: FNV-1a of every UAV's observation the step-t actions were chosen from (f32, little-endian), 16 hex digits |
+//! | `undone` | uav rows, t >= 1: 1 if the shield undid the UAV's step-t move, else 0 (docs/scenario.md §1.5) |
+//! | `individual` | uav rows, t >= 1: individual_i of step t, n_i or -1 (docs/scenario.md §1.4) |
+//! | `group` | uav rows, t >= 1: group_i of step t |
+//! | `link` | uav rows, t >= 1: the connectivity term of step t (penalty or undo penalty, else 0) |
+//! | `component` | uav rows, t >= 1: the UAV's communication component after step t, numbered in order of their lowest member id |
+//!
+//! Every reward is explained by its row: `reward = (individual + group) / energy + link`, the
+//! very expression the simulator evaluates (so with the same rounding).
 //!
 //! * The last line, `# digest=` and 16 hex digits, is the FNV-1a digest of every byte before
 //!   it: [`Trace::replay`] refuses a file edited after it was written.
@@ -120,7 +130,7 @@
 //! # Ok::<(), sbppo::Error>(())
 //! ```
 
-use crate::env::{EnvConfig, EpisodeMetrics, N_ACTIONS, Scenario, StepInfo};
+use crate::env::{EnvConfig, EpisodeMetrics, N_ACTIONS, RewardTerms, Scenario, StepInfo};
 use crate::error::{Error, Result};
 use crate::flat::{self, show};
 use crate::fsutil;
@@ -133,11 +143,12 @@ use std::path::Path;
 
 /// The first line of every trace file: magic and format version (2: the start is re-derived
 /// from `meta.seed`, `meta.scenario` and `meta.episode`, steps carry an observation digest, and
-/// the last line is the file's digest).
-pub const MAGIC: &str = "# sbppo-trace v2";
+/// the last line is the file's digest; 3: uav rows carry the shield's undo, the reward's terms
+/// and the UAV's component).
+pub const MAGIC: &str = "# sbppo-trace v3";
 
 /// The column header row of the table.
-pub const COLUMNS: &str = "kind,step,id,action,x,y,vx,vy,reward,energy,coverage,covered,connected,interventions,observations";
+pub const COLUMNS: &str = "kind,step,id,action,x,y,vx,vy,reward,energy,coverage,covered,connected,interventions,observations,undone,individual,group,link,component";
 
 /// The start of the last line: the FNV-1a digest (16 hex digits) of every byte before it.
 pub const DIGEST: &str = "# digest=";
@@ -214,6 +225,12 @@ pub struct TraceStep {
     pub interventions: usize,
     /// [`observation_digest`] of every UAV's observation the actions were chosen from.
     pub observations: u64,
+    /// Whether the shield undid each UAV's move at this step (docs/scenario.md §1.5).
+    pub undone: Vec<bool>,
+    /// The terms of each UAV's reward: `reward = (individual + group) / energy + link`.
+    pub terms: Vec<RewardTerms>,
+    /// Each UAV's communication component after the step ([`crate::env::CommGraph::components`]).
+    pub components: Vec<u32>,
 }
 
 /// One recorded episode of one scenario. Two traces are equal when their content is, wherever
@@ -253,7 +270,7 @@ pub struct ReplayReport {
     /// Steps re-simulated.
     pub steps: usize,
     /// Recorded values found bit-identical to the re-derivation and re-simulation: 2 per
-    /// terminal and 4 per UAV at the start, then per step the observation digest, 6 per UAV
+    /// terminal and 4 per UAV at the start, then per step the observation digest, 11 per UAV
     /// and 4 swarm values.
     pub values: usize,
     /// The re-simulated episode's metrics.
@@ -319,6 +336,9 @@ impl Recorder {
             connected: view.info.connected,
             interventions: view.info.interventions,
             observations: observation_digest(view.observations),
+            undone: sc.undone().to_vec(),
+            terms: sc.reward_terms().to_vec(),
+            components: sc.graph().components().to_vec(),
         });
     }
 
@@ -478,7 +498,7 @@ impl Trace {
         s.push_str(COLUMNS);
         s.push('\n');
         for (k, p) in self.terminals.iter().enumerate() {
-            let _ = writeln!(s, "terminal,0,{k},,{},{},,,,,,,,,", p[0], p[1]);
+            let _ = writeln!(s, "terminal,0,{k},,{},{},,,,,,,,,,,,,,", p[0], p[1]);
         }
         for (i, (p, v)) in self
             .initial_positions
@@ -486,13 +506,17 @@ impl Trace {
             .zip(&self.initial_velocities)
             .enumerate()
         {
-            let _ = writeln!(s, "uav,0,{i},,{},{},{},{},,,,,,,", p[0], p[1], v[0], v[1]);
+            let _ = writeln!(
+                s,
+                "uav,0,{i},,{},{},{},{},,,,,,,,,,,,",
+                p[0], p[1], v[0], v[1]
+            );
         }
         for (k, st) in self.steps.iter().enumerate() {
             let t = k + 1;
             let _ = writeln!(
                 s,
-                "step,{t},,,,,,,,,{},{},{},{},{:016x}",
+                "step,{t},,,,,,,,,{},{},{},{},{:016x},,,,,",
                 st.coverage,
                 st.covered,
                 u8::from(st.connected),
@@ -500,11 +524,22 @@ impl Trace {
                 st.observations
             );
             for i in 0..n {
-                let (p, v) = (st.positions[i], st.velocities[i]);
+                let (p, v, r) = (st.positions[i], st.velocities[i], st.terms[i]);
                 let _ = writeln!(
                     s,
-                    "uav,{t},{i},{},{},{},{},{},{},{},,,,,",
-                    st.actions[i], p[0], p[1], v[0], v[1], st.rewards[i], st.energy[i]
+                    "uav,{t},{i},{},{},{},{},{},{},{},,,,,,{},{},{},{},{}",
+                    st.actions[i],
+                    p[0],
+                    p[1],
+                    v[0],
+                    v[1],
+                    st.rewards[i],
+                    st.energy[i],
+                    u8::from(st.undone[i]),
+                    r.individual,
+                    r.group,
+                    r.link,
+                    st.components[i]
                 );
             }
         }
@@ -648,11 +683,15 @@ impl TraceStep {
             self.velocities.len(),
             self.rewards.len(),
             self.energy.len(),
+            self.undone.len(),
+            self.terms.len(),
+            self.components.len(),
         ];
         if lens.iter().any(|&l| l != n) {
             return Err(format!(
-                "{} actions, {} positions, {} velocities, {} rewards, {} energies for {n} UAVs",
-                lens[0], lens[1], lens[2], lens[3], lens[4]
+                "{} actions, {} positions, {} velocities, {} rewards, {} energies, {} undone \
+                 flags, {} reward terms, {} components for {n} UAVs",
+                lens[0], lens[1], lens[2], lens[3], lens[4], lens[5], lens[6], lens[7]
             ));
         }
         for i in 0..n {
@@ -666,10 +705,33 @@ impl TraceStep {
                 return Err(format!("uav {i} at {off}"));
             }
             let [vx, vy] = self.velocities[i];
-            let values = [vx, vy, self.rewards[i], self.energy[i]];
+            let r = self.terms[i];
+            let values = [
+                vx,
+                vy,
+                self.rewards[i],
+                self.energy[i],
+                r.individual,
+                r.group,
+                r.link,
+            ];
             if let Some(j) = values.iter().position(|x| !x.is_finite()) {
-                let what = ["vx", "vy", "reward", "energy"][j];
+                let what = [
+                    "vx",
+                    "vy",
+                    "reward",
+                    "energy",
+                    "individual",
+                    "group",
+                    "link",
+                ][j];
                 return Err(format!("uav {i} {what} is not finite"));
+            }
+            if self.components[i] as usize >= n {
+                return Err(format!(
+                    "uav {i} component {} is not in 0..{n}",
+                    self.components[i]
+                ));
             }
         }
         check_swarm(c, self.coverage, self.covered, self.interventions)
@@ -687,7 +749,9 @@ impl TraceStep {
             Err(format!("{what}: recorded {rec}, simulated {sim}"))
         };
         let (pos, vel, energy) = (sc.positions(), sc.velocities(), sc.energy());
+        let (terms, undone, comp) = (sc.reward_terms(), sc.undone(), sc.graph().components());
         for i in 0..pos.len() {
+            let (r, s) = (self.terms[i], terms[i]);
             let uav = [
                 ("x", self.positions[i][0], pos[i][0]),
                 ("y", self.positions[i][1], pos[i][1]),
@@ -695,9 +759,18 @@ impl TraceStep {
                 ("vy", self.velocities[i][1], vel[i][1]),
                 ("reward", self.rewards[i], rewards[i]),
                 ("energy", self.energy[i], energy[i]),
+                ("individual", r.individual, s.individual),
+                ("group", r.group, s.group),
+                ("link", r.link, s.link),
             ];
             if let Some((what, rec, sim)) = uav.iter().find(|v| v.1.to_bits() != v.2.to_bits()) {
                 return differ(&format!("uav {i} {what}"), rec, sim);
+            }
+            if self.undone[i] != undone[i] {
+                return differ(&format!("uav {i} undone"), &self.undone[i], &undone[i]);
+            }
+            if self.components[i] != comp[i] {
+                return differ(&format!("uav {i} component"), &self.components[i], &comp[i]);
             }
         }
         // Display is the shortest text that reads back to the same bits, so equal text is
@@ -716,6 +789,6 @@ impl TraceStep {
         if let Some((what, rec, sim)) = swarm.iter().find(|v| v.1 != v.2) {
             return differ(what, rec, sim);
         }
-        Ok(6 * pos.len() + swarm.len())
+        Ok(11 * pos.len() + swarm.len())
     }
 }

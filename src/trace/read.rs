@@ -1,11 +1,11 @@
-//! Reading version-2 trace CSV (see the module docs of [`crate::trace`]): the header (through
+//! Reading version-3 trace CSV (see the module docs of [`crate::trace`]): the header (through
 //! [`Pairs`]), the rows, and the checks that name every problem with its line.
 
 use super::{
     COLUMNS, DIGEST, ENV, FileDigest, MAGIC, META, Trace, TraceMeta, TraceStep, check_swarm,
     off_map, show,
 };
-use crate::env::{EnvConfig, N_ACTIONS};
+use crate::env::{EnvConfig, N_ACTIONS, RewardTerms};
 use crate::error::Error;
 use crate::flat::{Pairs, keys};
 
@@ -35,6 +35,11 @@ const C_COVERED: usize = 11;
 const C_CONNECTED: usize = 12;
 const C_INTERVENTIONS: usize = 13;
 const C_OBSERVATIONS: usize = 14;
+const C_UNDONE: usize = 15;
+const C_INDIVIDUAL: usize = 16;
+const C_GROUP: usize = 17;
+const C_LINK: usize = 18;
+const C_COMPONENT: usize = 19;
 
 fn column(c: usize) -> &'static str {
     COLUMNS.split(',').nth(c).unwrap_or("?")
@@ -174,8 +179,16 @@ fn read_header<'a>(
 enum Data {
     Terminal([f64; 2]),
     Initial([f64; 4]),
-    Uav(u8, [f64; 6]),
+    Uav(u8, [f64; 6], Explained),
     Step(f64, u32, bool, u32, u64),
+}
+
+/// What a uav row of a step adds to explain its reward: undone, the terms, the component.
+#[derive(Debug, Clone, Copy)]
+struct Explained {
+    undone: bool,
+    terms: RewardTerms,
+    component: u32,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -399,13 +412,45 @@ fn uav_row(c: &Cells, step: u64, i: u64, map: f64, layout: &Layout) -> Parse<(Sl
         c.only(&[C_X, C_Y, C_VX, C_VY])?;
         return Ok((Slot::Initial(i), Data::Initial([p[0], p[1], vx, vy])));
     }
-    c.only(&[C_ACTION, C_X, C_Y, C_VX, C_VY, C_REWARD, C_ENERGY])?;
+    c.only(&[
+        C_ACTION,
+        C_X,
+        C_Y,
+        C_VX,
+        C_VY,
+        C_REWARD,
+        C_ENERGY,
+        C_UNDONE,
+        C_INDIVIDUAL,
+        C_GROUP,
+        C_LINK,
+        C_COMPONENT,
+    ])?;
     let a = c.int(C_ACTION)?;
     if a >= N_ACTIONS as u64 {
         return Err(c.err(format!("action {a} is not in 0..{N_ACTIONS}")));
     }
     let v = [p[0], p[1], vx, vy, c.num(C_REWARD)?, c.num(C_ENERGY)?];
-    Ok((Slot::Uav(step, i), Data::Uav(a as u8, v)))
+    let undone = match c.f[C_UNDONE] {
+        "0" => false,
+        "1" => true,
+        s => return Err(c.err(format!("undone {} is not 0 or 1", show(s)))),
+    };
+    let component = c.int(C_COMPONENT)?;
+    if component >= layout.n {
+        return Err(c.err(format!("component {component} is not in 0..{}", layout.n)));
+    }
+    let terms = RewardTerms {
+        individual: c.num(C_INDIVIDUAL)?,
+        group: c.num(C_GROUP)?,
+        link: c.num(C_LINK)?,
+    };
+    let explained = Explained {
+        undone,
+        terms,
+        component: component as u32,
+    };
+    Ok((Slot::Uav(step, i), Data::Uav(a as u8, v, explained)))
 }
 
 fn step_row(c: &Cells, step: u64, cfg: &EnvConfig) -> Parse<(Slot, Data)> {
@@ -523,9 +568,12 @@ fn add_row(trace: &mut Trace, data: Data, n: usize) {
                 connected,
                 interventions: interventions as usize,
                 observations,
+                undone: Vec::with_capacity(n),
+                terms: Vec::with_capacity(n),
+                components: Vec::with_capacity(n),
             });
         }
-        Data::Uav(a, [x, y, vx, vy, reward, energy]) => {
+        Data::Uav(a, [x, y, vx, vy, reward, energy], e) => {
             // Canonical order puts the step row first, so the step exists.
             if let Some(s) = trace.steps.last_mut() {
                 s.actions.push(usize::from(a));
@@ -533,6 +581,9 @@ fn add_row(trace: &mut Trace, data: Data, n: usize) {
                 s.velocities.push([vx, vy]);
                 s.rewards.push(reward);
                 s.energy.push(energy);
+                s.undone.push(e.undone);
+                s.terms.push(e.terms);
+                s.components.push(e.component);
             }
         }
     }
@@ -569,8 +620,10 @@ mod tests {
     }
 
     #[test]
-    fn columns_are_fifteen() {
-        assert_eq!(N_COLS, 15);
+    fn columns_are_twenty() {
+        assert_eq!(N_COLS, 20);
+        assert_eq!(column(C_UNDONE), "undone");
+        assert_eq!(column(C_COMPONENT), "component");
         assert_eq!(column(C_INTERVENTIONS), "interventions");
         assert_eq!(column(C_OBSERVATIONS), "observations");
         assert_eq!(column(C_ACTION), "action");
