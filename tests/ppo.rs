@@ -431,21 +431,22 @@ fn invalid_training_configs_name_the_field() {
     assert_eq!(field(|c| c.env.n_uavs = 0), "env.n_uavs");
 }
 
-/// Learning (about SECS s of CPU in release): what learning means in this scenario is covering
+/// Learning (about 25 s of CPU in release; measured with `/usr/bin/time`): what learning means in this scenario is covering
 /// more terminals than a swarm that never moves. With the paper's reward `hover` is a strong
 /// local optimum that out-scores random moves on reward (docs/scenario.md §1.4), so a reward
 /// margin over `random` is passed by a policy that collapsed to hovering; the coverage index is
 /// the measure. In the exclusive regime (`exclusive` individual reward, `component-average`
 /// group reward, `shield`; docs/results.md: about twice hover's coverage after 1000
-/// iterations), the paper's method, briefly trained, must cover at least MARGIN more of the
-/// terminals than `hover` and than `random` on held-out evaluation maps, and its entropy must
+/// iterations), the paper's method, briefly trained (40 iterations), must cover at least 0.04
+/// more of the terminals than `hover` (about 0.08 on these maps) and than `random` (about 0.11)
+/// on held-out evaluation maps (measured: 0.170 and 0.173), and its entropy must
 /// fall by at least 0.3 nats from the uniform policy's 2.83, for two training seeds.
 #[test]
 fn gcn_shared_learns_to_cover_more_than_hover_in_the_exclusive_regime() {
     use sbppo::env::{Connectivity, GroupReward, IndividualReward};
     use sbppo::policy::Hover;
     const ITERS: usize = 40;
-    const MARGIN: f64 = 0.02;
+    const MARGIN: f64 = 0.04;
     for seed in [11u64, 12] {
         let cfg = TrainConfig {
             seed,
@@ -504,5 +505,35 @@ fn training_bits_match_the_golden_metrics() {
             String::from_utf8(want).unwrap(),
             "{arch}"
         );
+    }
+}
+
+/// The first golden fixture never leaves the clip range (`clip_frac` is 0 in every row) and
+/// never binds the gradient-norm clip, so a changed clip epsilon or a removed clip leaves it
+/// byte-identical. This one pins a configuration where both bind (tests/ppo_reference.rs
+/// asserts that they do, and checks the same run against an f64 reference); its rows must show
+/// a positive clip fraction. Regenerate with `SBPPO_BLESS=1` when a change is meant to move bits.
+#[test]
+fn training_bits_with_binding_clips_match_their_golden_metrics() {
+    let run = tmp("golden-clips");
+    train(
+        &run,
+        Some(common::binding_clips(Routing::Critic, false)),
+        None,
+        2,
+    );
+    let got = String::from_utf8(bytes(&run, "metrics.csv")).unwrap();
+    let fixture =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/golden_metrics_binding-clips.csv");
+    if std::env::var_os("SBPPO_BLESS").is_some() {
+        std::fs::write(&fixture, &got).unwrap();
+    }
+    let want = std::fs::read_to_string(&fixture).expect("fixture (SBPPO_BLESS=1 creates it)");
+    assert_eq!(got, want);
+    let header: Vec<&str> = got.lines().next().unwrap().split(',').collect();
+    let col = header.iter().position(|&c| c == "clip_frac").unwrap();
+    for row in got.lines().skip(1) {
+        let clip_frac: f64 = row.split(',').nth(col).unwrap().parse().unwrap();
+        assert!(clip_frac > 0.0, "{row}");
     }
 }

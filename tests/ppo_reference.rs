@@ -24,40 +24,14 @@
 
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
-use sbppo::env::{EnvConfig, VecEnv};
-use sbppo::nn::{Arch, Model, ModelConfig, N_ACTIONS, Owner, SharedReach, Workspace};
-use sbppo::ppo::{IterationLog, PpoConfig, Routing, TrainConfig, Trainer};
+use sbppo::env::VecEnv;
+use sbppo::nn::{Model, ModelConfig, N_ACTIONS, Owner, SharedReach, Workspace};
+use sbppo::ppo::{IterationLog, Routing, TrainConfig, Trainer};
 use sbppo::rng::{Stream, stream};
 
-/// A small run whose update is not trivial: uneven minibatches (16 units into 3), a large
-/// learning rate so that later minibatches leave the clip range, a large entropy coefficient so
-/// that the advantages' scale matters to Adam (which is otherwise invariant to it), and value
-/// normalisation on (its effect on GAE appears from the second iteration).
-fn config(routing: Routing, action_mask: bool) -> TrainConfig {
-    let mut cfg = TrainConfig {
-        seed: 7,
-        arch: Arch::GcnShared,
-        routing,
-        env: EnvConfig {
-            scenarios: 2,
-            episode_length: 8,
-            n_uavs: 4,
-            action_mask,
-            ..EnvConfig::default()
-        },
-        ppo: PpoConfig {
-            iterations: 2,
-            epochs: 2,
-            minibatches: 3,
-            entropy_coef: 0.5,
-            value_norm: true,
-            ..PpoConfig::default()
-        },
-        ..TrainConfig::default()
-    };
-    cfg.ppo.adam.lr = 3e-3;
-    cfg
-}
+mod common;
+
+use common::binding_clips as config;
 
 /// The reference's running state: parameters, Adam, return statistics, the scenarios and the
 /// minibatch stream.

@@ -149,3 +149,35 @@ pub fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
 pub fn to_f64(xs: &[f32]) -> Vec<f64> {
     xs.iter().map(|&x| f64::from(x)).collect()
 }
+
+/// A small run whose update is not trivial, shared by the f64 reference of tests/ppo_reference.rs
+/// (which asserts that in it the surrogate clip and both branches' gradient-norm clips bind)
+/// and the second golden fixture of tests/ppo.rs: 4 UAVs, 2 scenarios of 8 steps, uneven
+/// minibatches (16 units into 3), 2 epochs, a large learning rate (3e-3) so that later
+/// minibatches leave the clip range, a large entropy coefficient (0.5) so that the advantages'
+/// scale matters to Adam (which is otherwise invariant to it), value normalisation on.
+pub fn binding_clips(routing: sbppo::ppo::Routing, action_mask: bool) -> sbppo::ppo::TrainConfig {
+    let mut cfg = sbppo::ppo::TrainConfig {
+        seed: 7,
+        arch: sbppo::nn::Arch::GcnShared,
+        routing,
+        env: EnvConfig {
+            scenarios: 2,
+            episode_length: 8,
+            n_uavs: 4,
+            action_mask,
+            ..EnvConfig::default()
+        },
+        ppo: sbppo::ppo::PpoConfig {
+            iterations: 2,
+            epochs: 2,
+            minibatches: 3,
+            entropy_coef: 0.5,
+            value_norm: true,
+            ..sbppo::ppo::PpoConfig::default()
+        },
+        ..sbppo::ppo::TrainConfig::default()
+    };
+    cfg.ppo.adam.lr = 3e-3;
+    cfg
+}
