@@ -81,6 +81,37 @@ fn clustered_terminals_concentrate_around_three_centres() {
     );
 }
 
+/// Cluster centres stay in [0.15, 0.85] of the map (docs/scenario.md §1.1, as the public
+/// Soft-DRGN code): few terminals are clipped onto the map edge. With centres anywhere on the
+/// map 16.5% of the terminals were, on average over maps (up to 45% on one map); with a centre
+/// at least 1.5 sigma from each edge the expected share is about 2% (measured here: 2.0%, worst
+/// map 7.5%). Over 200 maps the mean must stay below 3% and no map may exceed 15%.
+#[test]
+fn clustered_centres_stay_off_the_map_edges() {
+    let cfg = EnvConfig {
+        terminal_layout: TerminalLayout::CLUSTERED,
+        ..EnvConfig::default()
+    };
+    let map = cfg.map_size;
+    let mut s = scenario(cfg.clone(), 0);
+    let (mut sum, mut worst) = (0.0, 0.0f64);
+    let maps = 200;
+    for _ in 0..maps {
+        s.reset().unwrap();
+        let t = s.terminals();
+        let edge = t
+            .iter()
+            .filter(|p| p.iter().any(|&c| c == 0.0 || c == map))
+            .count() as f64
+            / t.len() as f64;
+        sum += edge;
+        worst = worst.max(edge);
+    }
+    let mean = sum / maps as f64;
+    eprintln!("terminals on the edge: mean {mean}, worst map {worst}");
+    assert!(mean < 0.03 && worst < 0.15, "mean {mean}, worst {worst}");
+}
+
 #[test]
 fn positions_stay_on_map_and_speeds_within_v_max() {
     let cfg = EnvConfig {

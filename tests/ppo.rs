@@ -204,17 +204,23 @@ fn critic_and_both_routing_differ_exactly_on_the_shared_backbone_after_one_updat
     };
     let (model, start, critic) = run(Routing::Critic);
     let (_, start2, both) = run(Routing::Both);
-    assert_eq!(start, start2);
+    assert!(start == start2);
+    // Compared with `==` on whole tensors: a failure names the tensor, not its values.
     for owner in [Owner::Shared, Owner::Actor, Owner::Critic] {
         for r in tensors_of(&model, owner) {
-            assert_ne!(critic[r.clone()], start[r.clone()], "{owner} did not move");
+            assert!(
+                critic[r.clone()] != start[r.clone()],
+                "{owner} {r:?} did not move"
+            );
             if owner == Owner::Shared {
-                assert_ne!(critic[r.clone()], both[r.clone()], "shared tensor at {r:?}");
+                assert!(
+                    critic[r.clone()] != both[r.clone()],
+                    "shared tensor {r:?} is the same under critic and both routing"
+                );
             } else {
-                assert_eq!(
-                    critic[r.clone()],
-                    both[r.clone()],
-                    "{owner} tensor at {r:?}"
+                assert!(
+                    critic[r.clone()] == both[r.clone()],
+                    "{owner} tensor {r:?} differs between critic and both routing"
                 );
             }
         }

@@ -51,6 +51,12 @@ class CsvTrace:
         self.actions = np.zeros((steps, n), dtype=np.int64)
         self.rewards = np.zeros((steps, n))
         self.energy = np.zeros((steps, n))
+        # Format 3: what explains each reward.
+        self.undone = np.zeros((steps, n), dtype=bool)
+        self.individual = np.zeros((steps, n))
+        self.group = np.zeros((steps, n))
+        self.link = np.zeros((steps, n))
+        self.component = np.zeros((steps, n), dtype=np.int64)
         for r in uav:
             t, i = int(r["step"]), int(r["id"])
             self.positions[t, i] = float(r["x"]), float(r["y"])
@@ -59,6 +65,11 @@ class CsvTrace:
                 self.actions[t - 1, i] = int(r["action"])
                 self.rewards[t - 1, i] = float(r["reward"])
                 self.energy[t - 1, i] = float(r["energy"])
+                self.undone[t - 1, i] = r["undone"] == "1"
+                self.individual[t - 1, i] = float(r["individual"])
+                self.group[t - 1, i] = float(r["group"])
+                self.link[t - 1, i] = float(r["link"])
+                self.component[t - 1, i] = int(r["component"])
         swarm = sorted((r for r in rows if r["kind"] == "step"), key=lambda r: int(r["step"]))
         self.coverage = np.array([float(r["coverage"]) for r in swarm])
         self.covered = np.array([int(r["covered"]) for r in swarm])

@@ -50,6 +50,10 @@ def test_a_cli_episode_re_runs_bit_for_bit_from_python(cli, tmp_path, policy, se
     run(cli, "rollout", "--policy", policy, "--seed", seed, "--episodes", 1,
         "--trace", cli_trace, *flags)
     rec = CsvTrace(cli_trace)
+    # Every reward is explained by its terms, with the simulator's rounding; the undone flags
+    # add up to the shield's interventions.
+    assert same_bits((rec.individual + rec.group) / rec.energy + rec.link, rec.rewards)
+    assert (rec.undone.sum(axis=1) == rec.interventions).all()
 
     env = sbppo.parallel_env(**config)
     env.reset(seed=seed)

@@ -6,8 +6,11 @@ use super::comm_graph::CommGraph;
 use super::config::Connectivity;
 use super::state::Swarm;
 
-/// Undoes moves (position back, velocity 0) until `graph` is connected: UAVs outside the
-/// largest component first, then by id, the largest component recomputed after each undo.
+/// Undoes moves (position back, velocity 0) until `graph` is connected (docs/scenario.md §1.5).
+/// Each undo takes, among the UAVs not yet undone, the lowest id outside the largest component
+/// of the graph *as it is now*, or the lowest id left if there is none; the graph is rebuilt
+/// after every undo. An undo can therefore make another component the largest, and the next
+/// undo then comes from outside that one: the order is not fixed from the moved swarm.
 /// Returns how many moves were undone (the shield interventions).
 pub(super) fn shield(graph: &mut CommGraph, swarm: &mut Swarm) -> usize {
     let n = swarm.pos.len();
