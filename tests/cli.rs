@@ -90,6 +90,68 @@ fn rollout_prints_one_metric_per_line_and_its_trace_replays_and_renders() {
     assert!(value(&out, "shield_interventions") > 0.0);
 }
 
+/// `rollout --trace-all DIR` records every episode as `DIR/episode-K.csv`, each the trace of
+/// that episode (`meta.episode=K`, its own map), each replaying; the first is the file
+/// `--trace` writes. `--trace` and `--trace-all` together are refused.
+#[test]
+fn rollout_trace_all_records_every_episode() {
+    let d = tmp("trace-all");
+    let dir = d.join("traces");
+    let args = [
+        "rollout",
+        "--policy",
+        "random",
+        "--seed",
+        "4",
+        "--episodes",
+        "3",
+    ];
+    let out = stdout(&sbppo(
+        &[&args[..], &["--trace-all", dir.to_str().unwrap()]].concat(),
+    ));
+    assert!(out.contains("traces: "), "{out}");
+    let first = d.join("first.csv");
+    stdout(&sbppo(
+        &[&args[..], &["--trace", first.to_str().unwrap()]].concat(),
+    ));
+    let mut files: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    files.sort();
+    assert_eq!(files, ["episode-0.csv", "episode-1.csv", "episode-2.csv"]);
+    let mut terminals = Vec::new();
+    for (k, f) in files.iter().enumerate() {
+        let path = dir.join(f);
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.contains(&format!("\n# meta.episode={k}\n")), "{f}");
+        let r = stdout(&sbppo(&["replay", "--trace", path.to_str().unwrap()]));
+        assert!(r.starts_with("replay matches: 100 steps"), "{f}: {r}");
+        terminals.push(
+            text.lines()
+                .find(|l| l.starts_with("terminal,0,0,"))
+                .map(String::from),
+        );
+    }
+    assert!(terminals[0] != terminals[1] && terminals[1] != terminals[2]);
+    assert_eq!(
+        std::fs::read(dir.join("episode-0.csv")).unwrap(),
+        std::fs::read(&first).unwrap()
+    );
+    let both = [
+        &args[..],
+        &[
+            "--trace",
+            first.to_str().unwrap(),
+            "--trace-all",
+            dir.to_str().unwrap(),
+        ],
+    ]
+    .concat();
+    let out = sbppo(&both);
+    assert_eq!(out.status.code(), Some(2));
+}
+
 #[test]
 fn bad_arguments_are_one_line_with_exit_2() {
     let exp = |extra: &'static [&'static str]| {

@@ -20,6 +20,15 @@
 //! every parameter and 1e-4 (relative) on the logged statistics (f64 sums of f32 terms, whose
 //! measured differences are below 1e-5), while each of the bugs this file exists to catch moves
 //! some parameter by a large fraction of `lr` or a statistic by a percent or more.
+//!
+//! The configuration ([`common::binding_clips`], shared with a golden fixture of tests/ppo.rs)
+//! makes every part of the update matter: the surrogate clip and both branches' norm clips bind
+//! (asserted below), minibatches are uneven, value normalisation is on. Each of these bugs,
+//! introduced on purpose, fails here: the trainer using `both` routing whatever the config
+//! (critic test), rollout values not denormalised before GAE (from the second iteration, when
+//! the statistics are no longer 0 and 1), the advantage standard deviation divided by N instead
+//! of N - 1, a minibatch gather that shifts the advantages by one agent, a chunk that skips a
+//! unit, a removed surrogate clip, a removed gradient-norm clip.
 //! Run in release mode (a few seconds).
 
 use rand::seq::SliceRandom;
