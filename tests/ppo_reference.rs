@@ -31,6 +31,9 @@
 //! unit, a removed surrogate clip, a removed gradient-norm clip.
 //! Run in release mode (a few seconds).
 
+// The reference is written as plain index loops on purpose, to read like the formulas.
+#![allow(clippy::needless_range_loop)]
+
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use sbppo::env::VecEnv;
