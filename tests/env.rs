@@ -81,6 +81,37 @@ fn clustered_terminals_concentrate_around_three_centres() {
     );
 }
 
+/// Cluster centres stay in [0.15, 0.85] of the map (docs/scenario.md §1.1, as the public
+/// Soft-DRGN code): few terminals are clipped onto the map edge. With centres anywhere on the
+/// map 16.5% of the terminals were, on average over maps (up to 45% on one map); with a centre
+/// at least 1.5 sigma from each edge the expected share is about 2% (measured here: 2.0%, worst
+/// map 7.5%). Over 200 maps the mean must stay below 3% and no map may exceed 15%.
+#[test]
+fn clustered_centres_stay_off_the_map_edges() {
+    let cfg = EnvConfig {
+        terminal_layout: TerminalLayout::CLUSTERED,
+        ..EnvConfig::default()
+    };
+    let map = cfg.map_size;
+    let mut s = scenario(cfg.clone(), 0);
+    let (mut sum, mut worst) = (0.0, 0.0f64);
+    let maps = 200;
+    for _ in 0..maps {
+        s.reset().unwrap();
+        let t = s.terminals();
+        let edge = t
+            .iter()
+            .filter(|p| p.iter().any(|&c| c == 0.0 || c == map))
+            .count() as f64
+            / t.len() as f64;
+        sum += edge;
+        worst = worst.max(edge);
+    }
+    let mean = sum / maps as f64;
+    eprintln!("terminals on the edge: mean {mean}, worst map {worst}");
+    assert!(mean < 0.03 && worst < 0.15, "mean {mean}, worst {worst}");
+}
+
 #[test]
 fn positions_stay_on_map_and_speeds_within_v_max() {
     let cfg = EnvConfig {
@@ -315,6 +346,65 @@ fn shield_undoes_the_breaking_move_and_charges_its_penalty() {
     assert_eq!(s.velocities()[1], [0.0, 0.0]);
     assert_eq!(r, vec![-2.0, -2.0 - 1.0]);
     assert_eq!(s.episode_metrics().interventions, 1);
+}
+
+/// The shield's undo order (docs/scenario.md §1.5): the largest component is recomputed after
+/// every undo, so a UAV of the current largest component is undone only when no other is left.
+/// The scene tells this reading from the other ("the UAVs outside the largest component of the
+/// moved swarm first, then by id", an order fixed once): after the move the components are
+/// {0, 1, 2} (flown west), {3} (flown north) and {4, 5, 6} (at rest); the first two tie at
+/// three and {0, 1, 2} holds the lowest id, so it is the largest. Undoing 3 first (both readings)
+/// links it back to 4 and makes {3, 4, 5, 6} the largest; the shield then undoes 0, 1 and 2,
+/// which reconnects the swarm: 4 undos. The fixed order would undo 3, 4, 5, 6 before 0, 1, 2: 7.
+#[test]
+fn shield_recomputes_the_largest_component_after_every_undo() {
+    let cfg = EnvConfig {
+        connectivity: Connectivity::SHIELD,
+        ..EnvConfig::default()
+    };
+    let y = 100.0;
+    let start = [
+        [51.0, y],
+        [61.0, y],
+        [71.0, y],
+        [100.0, y],
+        [129.99, y],
+        [139.99, y],
+        [149.99, y],
+    ];
+    let west = [-2.0, 0.0];
+    let vel = [west, west, west, [0.0, 2.0], [0.0; 2], [0.0; 2], [0.0; 2]];
+    let (s, _) = hand_built(cfg.clone(), &[[0.0, 0.0]], &start, &vel, &[0; 7]);
+    assert!(s.graph().is_connected());
+    assert_eq!(s.undone(), [true, true, true, true, false, false, false]);
+    assert_eq!(s.episode_metrics().interventions, 4);
+    assert_eq!(s.positions(), start);
+    // Without the shield the same move leaves {0, 1, 2} as the largest component: the
+    // penalty (-5 outside it) falls on 3..6 only, and nothing is undone.
+    let with = |connectivity| EnvConfig {
+        connectivity,
+        ..cfg.clone()
+    };
+    let (s, penalised) = hand_built(
+        with(Connectivity::PENALTY),
+        &[[0.0, 0.0]],
+        &start,
+        &vel,
+        &[0; 7],
+    );
+    let (_, free) = hand_built(
+        with(Connectivity::None),
+        &[[0.0, 0.0]],
+        &start,
+        &vel,
+        &[0; 7],
+    );
+    assert!(!s.graph().is_connected());
+    assert_eq!(s.undone(), [false; 7]);
+    let want = [0.0, 0.0, 0.0, -5.0, -5.0, -5.0, -5.0];
+    for ((p, f), w) in penalised.iter().zip(&free).zip(want) {
+        assert!((p - f - w).abs() < 1e-12, "{penalised:?} vs {free:?}");
+    }
 }
 
 #[test]

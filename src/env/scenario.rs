@@ -6,6 +6,7 @@ use super::config::{Connectivity, EnvConfig};
 use super::coverage::Coverage;
 use super::observation::ObservationWriter;
 use super::pivotal::{self, PivotScratch};
+use super::reward::RewardTerms;
 use super::safety::{self, MaskScratch};
 use super::state::{Swarm, Terminals};
 use super::{N_ACTIONS, connectivity, dynamics, placement, reward};
@@ -150,6 +151,8 @@ pub struct Scenario {
     /// Whether steps charge the connectivity cost (off unless asked for: it costs graph
     /// rebuilds on the steps that break the swarm).
     track_cost: bool,
+    /// Per UAV, the terms of the last step's reward.
+    terms: Vec<RewardTerms>,
     observer: ObservationWriter,
     acc: Accumulator,
 }
@@ -172,6 +175,7 @@ impl Scenario {
             pivot: PivotScratch::new(&cfg),
             cut_off: vec![false; cfg.n_uavs],
             track_cost: false,
+            terms: vec![RewardTerms::default(); cfg.n_uavs],
             observer: ObservationWriter::new(&cfg),
             acc: Accumulator::default(),
             cfg,
@@ -247,6 +251,8 @@ impl Scenario {
             .update(&self.terminals.pos, &self.terminals.grid, &self.swarm.pos);
         self.energy.iter_mut().for_each(|e| *e = 0.5);
         self.cost.iter_mut().for_each(|c| *c = 0.0);
+        self.terms.fill(RewardTerms::default());
+        self.swarm.undone.fill(false);
         self.t = 0;
         self.acc = Accumulator::default();
         self.ready = true;
@@ -298,6 +304,7 @@ impl Scenario {
             &mut self.coverage,
             &self.swarm,
             &mut self.energy,
+            &mut self.terms,
             rewards,
         );
         Ok(self.record(
@@ -443,6 +450,17 @@ impl Scenario {
         if !on {
             self.cost.iter_mut().for_each(|c| *c = 0.0);
         }
+    }
+
+    /// Per UAV, the terms of the last step's reward (zero before the first step).
+    pub fn reward_terms(&self) -> &[RewardTerms] {
+        &self.terms
+    }
+
+    /// Per UAV, whether the shield undid its move at the last step (docs/scenario.md §1.5;
+    /// always false in the other connectivity modes and before the first step).
+    pub fn undone(&self) -> &[bool] {
+        &self.swarm.undone
     }
 
     /// Per UAV, energy_i of the last step (0.5 before the first).
