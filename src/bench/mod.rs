@@ -5,7 +5,7 @@ pub mod nn;
 
 use crate::env::{EnvConfig, N_ACTIONS, Scenario, VecEnv};
 use crate::error::Result;
-use crate::nn::Arch;
+use crate::nn::{Arch, Model};
 use crate::ppo::{TrainConfig, Trainer};
 use std::time::Instant;
 
@@ -155,11 +155,30 @@ pub fn env_report(seconds: f64, out: &mut dyn FnMut(String)) -> Result<()> {
     Ok(())
 }
 
+/// Matmul FLOPs of one training iteration of `cfg` (2 m n k per product, [`Model::matmul_flops`]):
+/// the rollout's forwards (every step of every scenario, plus the bootstrap forward) and
+/// `epochs` forward + backward passes over every sample, with the routing's reach.
+pub fn iteration_flops(model: &Model, cfg: &TrainConfig) -> u64 {
+    let (e, p) = (&cfg.env, &cfg.ppo);
+    let reach = cfg.routing.reach();
+    let (rollout, _) = model.matmul_flops(e.scenarios * (e.episode_length + 1), reach);
+    let (f, b) = model.matmul_flops(e.scenarios * e.episode_length, reach);
+    rollout + p.epochs as u64 * (f + b)
+}
+
 /// The `sbppo bench train` report: for every architecture at paper size, seconds per
 /// iteration (one episode in each of 5 scenarios, then 10 epochs x 4 minibatches) split into
-/// rollout and update, and agent-samples per second; each measured for at least `seconds`
-/// after one warm-up iteration, on `threads` update threads.
+/// rollout and update, and agent-samples per second; each phase's share (rollout, advantages,
+/// gathers, forward, losses, backward, the chunks' reduction, clipping and Adam); and the ratio
+/// of the iteration to its FLOP floor: its matmul FLOPs ([`iteration_flops`]) at faer's
+/// large-matmul rate (the fastest of one 1024^3 product timed before every iteration, so that
+/// both see the same load), times `min(threads, cores)`, for the fastest iteration and the mean
+/// one. Each architecture
+/// is measured for at least `seconds` after one warm-up iteration, on `threads` threads.
 pub fn train_report(seconds: f64, threads: usize, out: &mut dyn FnMut(String)) -> Result<()> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let used = threads.clamp(1, cores);
+    let mut product = nn::SquareMatmul::new(1024);
     for arch in Arch::ALL {
         let mut t = Trainer::new(TrainConfig {
             arch,
@@ -167,20 +186,56 @@ pub fn train_report(seconds: f64, threads: usize, out: &mut dyn FnMut(String)) -
         })?;
         t.set_threads(threads);
         t.iterate()?;
+        t.set_profiling(true);
         let (mut rollout, mut update, mut k) = (0.0, 0.0, 0);
+        let (mut whole, mut fastest) = (0.0, f64::INFINITY);
+        // One reference product before every iteration: the fastest of each, measured under the
+        // same (shared-machine) load, make the ratio.
+        let mut rate = 0.0f64;
         while k < 2 || rollout + update < seconds {
+            rate = rate.max(product.gflops());
+            let start = Instant::now();
             let log = t.iterate()?;
+            let took = start.elapsed().as_secs_f64();
+            (whole, fastest) = (whole + took, fastest.min(took));
             rollout += log.rollout_seconds;
             update += log.update_seconds;
             k += 1;
         }
+        let whole = whole / k as f64;
         let (r, u) = (rollout / k as f64, update / k as f64);
-        let samples =
-            t.config().env.episode_length * t.config().env.scenarios * t.config().env.n_uavs;
+        let c = t.config().clone();
+        let samples = c.env.episode_length * c.env.scenarios * c.env.n_uavs;
         out(format!(
             "{arch}: {:.3} s per iteration (rollout {r:.3} s, update {u:.3} s), {:.0} agent-samples/s, {k} iterations, {threads} threads",
             r + u,
             samples as f64 / (r + u)
+        ));
+        let p = t.phases().expect("profiling is on");
+        let per = |x: f64| x / k as f64;
+        let serial = p.rollout + p.advantages + p.gather + p.chunks + p.reduce + p.step;
+        out(format!(
+            "{arch} phases (s per iteration): rollout {:.4}, advantages {:.4}, gather {:.4}, \
+             chunks {:.4} [forward {:.4}, losses {:.4}, backward {:.4} thread-s], reduce {:.4}, \
+             clip+adam {:.4}, other {:.4}",
+            per(p.rollout),
+            per(p.advantages),
+            per(p.gather),
+            per(p.chunks),
+            per(p.forward),
+            per(p.losses),
+            per(p.backward),
+            per(p.reduce),
+            per(p.step),
+            (whole - per(serial)).max(0.0),
+        ));
+        let flops = iteration_flops(t.model(), &c);
+        let floor = flops as f64 / (rate * 1e9 * used as f64);
+        out(format!(
+            "{arch} floor: {:.2} GFLOP per iteration / (faer 1024^3 f32 Par::Seq {rate:.1} GFLOP/s x {used} of {cores} cores) = {floor:.4} s; fastest iteration {fastest:.4} s = {:.2} x floor (mean {:.2} x)",
+            flops as f64 / 1e9,
+            fastest / floor,
+            whole / floor
         ));
     }
     Ok(())

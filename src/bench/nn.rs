@@ -236,34 +236,49 @@ impl BenchData {
     }
 }
 
-/// faer's rate on an `s x s x s` f32 product, `Par::Seq`, fastest of `repeats` (GFLOP/s).
-pub fn square_matmul_gflops(s: usize, repeats: usize) -> f64 {
-    let a = Mat::<f32>::from_fn(s, s, |i, j| ((i * 7 + j * 3) % 17) as f32 / 17.0 - 0.5);
-    let b = Mat::<f32>::from_fn(s, s, |i, j| ((i * 5 + j * 11) % 13) as f32 / 13.0 - 0.5);
-    let mut c = Mat::<f32>::zeros(s, s);
-    matmul(
-        c.as_mut(),
-        Accum::Replace,
-        a.as_ref(),
-        b.as_ref(),
-        1.0,
-        Par::Seq,
-    );
-    let mut best = f64::INFINITY;
-    for _ in 0..repeats.max(1) {
+/// The reference product: an `s x s x s` f32 product with faer, `Par::Seq`.
+#[derive(Debug, Clone)]
+pub struct SquareMatmul {
+    a: Mat<f32>,
+    b: Mat<f32>,
+    c: Mat<f32>,
+}
+
+impl SquareMatmul {
+    /// Fixed `s x s` operands, and one warm-up product.
+    pub fn new(s: usize) -> Self {
+        let a = Mat::<f32>::from_fn(s, s, |i, j| ((i * 7 + j * 3) % 17) as f32 / 17.0 - 0.5);
+        let b = Mat::<f32>::from_fn(s, s, |i, j| ((i * 5 + j * 11) % 13) as f32 / 13.0 - 0.5);
+        let mut m = SquareMatmul {
+            a,
+            b,
+            c: Mat::<f32>::zeros(s, s),
+        };
+        m.gflops();
+        m
+    }
+
+    /// The rate of one product, GFLOP/s.
+    pub fn gflops(&mut self) -> f64 {
         let t0 = Instant::now();
         matmul(
-            c.as_mut(),
+            self.c.as_mut(),
             Accum::Replace,
-            a.as_ref(),
-            b.as_ref(),
+            self.a.as_ref(),
+            self.b.as_ref(),
             1.0,
             Par::Seq,
         );
-        best = best.min(t0.elapsed().as_secs_f64());
+        let t = t0.elapsed().as_secs_f64();
+        std::hint::black_box(&self.c);
+        2.0 * (self.a.nrows() as f64).powi(3) / t / 1e9
     }
-    std::hint::black_box(&c);
-    2.0 * (s as f64).powi(3) / best / 1e9
+}
+
+/// faer's rate on an `s x s x s` f32 product, `Par::Seq`, fastest of `repeats` (GFLOP/s).
+pub fn square_matmul_gflops(s: usize, repeats: usize) -> f64 {
+    let mut m = SquareMatmul::new(s);
+    (0..repeats.max(1)).map(|_| m.gflops()).fold(0.0, f64::max)
 }
 
 /// Runs the measurement (a few seconds with the defaults).

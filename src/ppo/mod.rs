@@ -50,7 +50,7 @@ pub use loss::{LossConfig, PolicyStats, policy_loss, value_loss};
 pub use rollout::RolloutBuffer;
 pub use routing::{GradNorms, Routing, clip_and_combine, combine};
 pub use trainer::{Checkpoint, IterationLog, Trainer};
-pub use update::{MAX_CHUNKS, apply_update, normalize_advantages};
+pub use update::{MAX_CHUNKS, Phases, apply_update, normalize_advantages};
 pub use value_norm::ValueNorm;
 
 use crate::env::EnvConfig;

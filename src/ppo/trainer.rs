@@ -2,7 +2,7 @@
 //! rollout -> GAE -> value targets -> epochs of minibatch updates -> log.
 
 use super::rollout::{Lane, RolloutBuffer, RolloutPolicy, collect};
-use super::update::Updater;
+use super::update::{Phases, Updater};
 use super::{TrainConfig, ValueNorm, gae};
 use crate::env::{EpisodeMetrics, VecEnv};
 use crate::error::{Error, Result};
@@ -202,6 +202,18 @@ impl Trainer {
             .resize_with(threads.min(self.cfg.env.scenarios), Lane::default);
     }
 
+    /// Starts (or, with `false`, stops) measuring the time of each phase of the iterations
+    /// (for `sbppo bench train`; off by default, since the clock is not free); restarting clears
+    /// the sums.
+    pub fn set_profiling(&mut self, on: bool) {
+        self.updater.phases = on.then(Phases::default);
+    }
+
+    /// The phase times summed since profiling started, if it is on.
+    pub fn phases(&self) -> Option<Phases> {
+        self.updater.phases
+    }
+
     /// The configuration.
     pub fn config(&self) -> &TrainConfig {
         &self.cfg
@@ -289,6 +301,11 @@ impl Trainer {
         let rollout_seconds = t0.elapsed().as_secs_f64();
         let explained_variance = self.advantages_and_targets();
         let t1 = Instant::now();
+        if let Some(p) = &mut self.updater.phases {
+            p.rollout += rollout_seconds;
+            p.advantages += (t1 - t0).as_secs_f64() - rollout_seconds;
+            p.iterations += 1;
+        }
         let at = |e: Error| match e {
             Error::Diverged(m) => Error::Diverged(format!("iteration {}: {m}", self.iteration + 1)),
             other => other,

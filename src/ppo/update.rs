@@ -19,10 +19,47 @@ use crate::nn::{Adam, Grads, Model, N_ACTIONS, Params, SharedReach, Workspace};
 use faer::{MatMut, MatRef};
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
+use std::time::Instant;
 
 /// The most chunks a minibatch may be split into (`ppo.chunks`): each holds two gradient
 /// buffers the size of the network.
 pub const MAX_CHUNKS: usize = 256;
+
+/// Seconds spent in each phase of training, summed over iterations; measured only when a
+/// [`super::Trainer`] is asked to profile (`sbppo bench train`), since the clock is not free.
+/// The chunk phases (`forward`, `losses`, `backward`) are summed over chunks, so on several
+/// threads they are thread-seconds; `chunks` is the wall time of the chunk sections.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Phases {
+    /// Iterations measured.
+    pub iterations: usize,
+    /// The rollout (environment steps and forwards of every scenario).
+    pub rollout: f64,
+    /// GAE, value normalisation and the critic's targets.
+    pub advantages: f64,
+    /// Shuffles, minibatch gathers and advantage normalisation.
+    pub gather: f64,
+    /// Forwards of the chunks (thread-seconds).
+    pub forward: f64,
+    /// Clipped-surrogate and value losses with their output gradients (thread-seconds).
+    pub losses: f64,
+    /// Backwards of the chunks (thread-seconds).
+    pub backward: f64,
+    /// Wall time of the chunk sections (forward, losses and backward of every chunk).
+    pub chunks: f64,
+    /// Summing the chunks' gradient buffers.
+    pub reduce: f64,
+    /// Per-branch clipping, routing and the Adam step.
+    pub step: f64,
+}
+
+/// Seconds since `t`, then `t` reset to now.
+fn lap(t: &mut Instant) -> f64 {
+    let now = Instant::now();
+    let d = (now - *t).as_secs_f64();
+    *t = now;
+    d
+}
 
 /// Sums over the minibatches of one update.
 #[derive(Debug, Clone, Copy, Default)]
@@ -103,6 +140,8 @@ struct Chunk {
     dvalues: Vec<f32>,
     /// The chunk's policy statistics and value loss of the last minibatch.
     result: (PolicyStats, f64),
+    /// Seconds of its forward, losses and backward in the last minibatch (when profiling).
+    seconds: [f64; 3],
 }
 
 /// The update's buffers: the minibatch, a workspace and two branch buffers per chunk, the
@@ -114,6 +153,8 @@ pub struct Updater {
     combined: Grads<f32>,
     order: Vec<usize>,
     threads: usize,
+    /// The phase times, when profiling.
+    pub(crate) phases: Option<Phases>,
 }
 
 impl Updater {
@@ -127,6 +168,7 @@ impl Updater {
             dlogits: Vec::new(),
             dvalues: Vec::new(),
             result: (PolicyStats::default(), 0.0),
+            seconds: [0.0; 3],
         };
         Updater {
             mb: Minibatch::default(),
@@ -134,6 +176,7 @@ impl Updater {
             combined: model.zero_grads(),
             order: Vec::new(),
             threads: threads.max(1),
+            phases: None,
         }
     }
 
@@ -167,6 +210,9 @@ impl Updater {
         let mut order = std::mem::take(&mut self.order);
         order.clear();
         order.extend(0..units);
+        let profile = self.phases.is_some();
+        let mut clock = Instant::now();
+        let mut p = Phases::default();
         for _ in 0..epochs {
             order.shuffle(minibatch_rng);
             let mut start = 0;
@@ -176,12 +222,26 @@ impl Updater {
                 self.mb.gather(rollout, &order[start..start + len], n, dim);
                 start += len;
                 normalize_advantages(&self.mb.raw_advantages, &mut self.mb.advantages);
+                if profile {
+                    p.gather += lap(&mut clock);
+                }
                 let (policy, value_loss) =
-                    self.gradients(model, params, &loss, cfg.routing.reach());
+                    self.gradients(model, params, &loss, cfg.routing.reach(), profile);
                 stats.policy += policy;
                 stats.value_loss += value_loss;
                 stats.updates += 1;
+                if profile {
+                    p.chunks += lap(&mut clock);
+                    for c in &self.chunks {
+                        p.forward += c.seconds[0];
+                        p.losses += c.seconds[1];
+                        p.backward += c.seconds[2];
+                    }
+                }
                 let first = sum_chunks(&mut self.chunks);
+                if profile {
+                    p.reduce += lap(&mut clock);
+                }
                 apply_update(
                     model,
                     cfg.routing,
@@ -192,6 +252,9 @@ impl Updater {
                     adam,
                     params,
                 )?;
+                if profile {
+                    p.step += lap(&mut clock);
+                }
                 // Finite gradients but a non-finite loss (an overflow the gradients skipped).
                 if !(policy.actor_loss.is_finite() && value_loss.is_finite()) {
                     return Err(Error::Diverged(format!(
@@ -202,6 +265,15 @@ impl Updater {
             }
         }
         self.order = order;
+        if let Some(all) = &mut self.phases {
+            all.gather += p.gather;
+            all.forward += p.forward;
+            all.losses += p.losses;
+            all.backward += p.backward;
+            all.chunks += p.chunks;
+            all.reduce += p.reduce;
+            all.step += p.step;
+        }
         Ok(stats)
     }
 
@@ -214,6 +286,7 @@ impl Updater {
         params: &[f32],
         loss: &LossConfig,
         reach: SharedReach,
+        profile: bool,
     ) -> (PolicyStats, f64) {
         let mb = &self.mb;
         let per_chunk = mb.units.div_ceil(self.chunks.len());
@@ -222,7 +295,7 @@ impl Updater {
         }
         let denom = mb.units * model.config().n_agents;
         let run = |c: &mut Chunk| {
-            c.result = chunk_gradients(model, params, mb, c, denom, loss, reach);
+            c.result = chunk_gradients(model, params, mb, c, denom, loss, reach, profile);
         };
         let t = self.threads.min(self.chunks.len());
         if t > 1 {
@@ -266,6 +339,7 @@ fn sum_chunks(chunks: &mut [Chunk]) -> &mut Chunk {
 /// One chunk's share of the minibatch step: forward, the clipped surrogate with its entropy
 /// bonus and the value loss (means over the whole minibatch, `denom` samples), and the backward
 /// into the chunk's two branch buffers.
+#[allow(clippy::too_many_arguments)]
 fn chunk_gradients(
     model: &Model,
     params: &[f32],
@@ -274,8 +348,16 @@ fn chunk_gradients(
     denom: usize,
     loss: &LossConfig,
     reach: SharedReach,
+    profile: bool,
 ) -> (PolicyStats, f64) {
+    let mut clock = profile.then(Instant::now);
+    let mut mark = |k: usize, c: &mut Chunk| {
+        if let Some(t) = &mut clock {
+            c.seconds[k] = lap(t);
+        }
+    };
     if c.units.is_empty() {
+        c.seconds = [0.0; 3];
         return (PolicyStats::default(), 0.0);
     }
     let cfg = model.config();
@@ -287,7 +369,9 @@ fn chunk_gradients(
     c.dlogits.resize(N_ACTIONS * cols, 0.0);
     c.dvalues.resize(cols, 0.0);
 
-    let out = model.forward(params, &mut c.ws, obs, adj, steps);
+    model.forward(params, &mut c.ws, obs, adj, steps);
+    mark(0, c);
+    let out = model.outputs(&c.ws);
     let dl = MatMut::from_column_major_slice_mut(&mut c.dlogits, N_ACTIONS, cols);
     let mask = (!mb.mask.is_empty()).then(|| &mb.mask[s.start * N_ACTIONS..s.end * N_ACTIONS]);
     let stats = policy_loss(
@@ -301,6 +385,7 @@ fn chunk_gradients(
         dl,
     );
     let value_loss = value_loss(out.values, &mb.targets[s], denom, &mut c.dvalues);
+    mark(1, c);
     let dl = MatRef::from_column_major_slice(&c.dlogits, N_ACTIONS, cols);
     model.backward(
         params,
@@ -311,6 +396,7 @@ fn chunk_gradients(
         &mut c.actor,
         &mut c.critic,
     );
+    mark(2, c);
     (stats, value_loss)
 }
 
