@@ -15,10 +15,11 @@ use super::routing::{GradNorms, Routing, clip_and_combine};
 use super::trainer::first_non_finite;
 use super::{PpoConfig, TrainConfig};
 use crate::error::{Error, Result};
-use crate::nn::{Adam, Grads, Model, N_ACTIONS, Params, SharedReach, Workspace};
+use crate::nn::{Adam, Grads, Model, N_ACTIONS, Owner, Params, SharedReach, Workspace};
 use faer::{MatMut, MatRef};
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
+use std::ops::Range;
 use std::time::Instant;
 
 /// The most chunks a minibatch may be split into (`ppo.chunks`): each holds two gradient
@@ -211,6 +212,7 @@ impl Updater {
         order.clear();
         order.extend(0..units);
         let profile = self.phases.is_some();
+        let spans = live_spans(model, cfg.routing.reach());
         let mut clock = Instant::now();
         let mut p = Phases::default();
         for _ in 0..epochs {
@@ -238,7 +240,7 @@ impl Updater {
                         p.backward += c.seconds[2];
                     }
                 }
-                let first = sum_chunks(&mut self.chunks);
+                let first = sum_chunks(&mut self.chunks, &spans);
                 if profile {
                     p.reduce += lap(&mut clock);
                 }
@@ -326,14 +328,62 @@ impl Updater {
     }
 }
 
-/// Adds every chunk's branch buffers into the first chunk's, in chunk order.
-fn sum_chunks(chunks: &mut [Chunk]) -> &mut Chunk {
-    let (first, rest) = chunks.split_at_mut(1);
-    for other in rest.iter().filter(|c| !c.units.is_empty()) {
-        first[0].actor.add_assign(&other.actor);
-        first[0].critic.add_assign(&other.critic);
+/// The parameter spans each branch buffer (actor, critic) can hold a non-zero gradient in under
+/// `reach`: the backward fills the rest with zeros, alike in every chunk, so the chunks' sum need
+/// not visit them (adjacent tensors merged into one span).
+fn live_spans(model: &Model, reach: SharedReach) -> [Vec<Range<usize>>; 2] {
+    let mut spans: [Vec<Range<usize>>; 2] = [Vec::new(), Vec::new()];
+    for t in model.layout().tensors() {
+        let live = match t.owner {
+            Owner::Actor => [true, false],
+            Owner::Critic => [false, true],
+            Owner::Shared => [reach.actor, reach.critic],
+        };
+        for (branch, on) in spans.iter_mut().zip(live) {
+            let r = t.range();
+            match branch.last_mut() {
+                Some(last) if on && last.end == r.start => last.end = r.end,
+                _ if on => branch.push(r),
+                _ => {}
+            }
+        }
     }
-    &mut first[0]
+    spans
+}
+
+/// Adds every other non-empty chunk's branch buffers into the first chunk's, in chunk order
+/// (each entry is `((g0 + g1) + g2) + ...`), over the live spans only, a block at a time so
+/// that each entry is read and written once.
+fn sum_chunks<'c>(chunks: &'c mut [Chunk], spans: &[Vec<Range<usize>>; 2]) -> &'c mut Chunk {
+    const BLOCK: usize = 512;
+    let (first, rest) = chunks.split_at_mut(1);
+    let first = &mut first[0];
+    let others = || rest.iter().filter(|c| !c.units.is_empty());
+    if others().next().is_none() {
+        return first;
+    }
+    for (branch, spans) in spans.iter().enumerate() {
+        let dst: &mut [f32] = if branch == 0 {
+            &mut first.actor
+        } else {
+            &mut first.critic
+        };
+        for span in spans {
+            let mut at = span.start;
+            while at < span.end {
+                let end = (at + BLOCK).min(span.end);
+                let acc = &mut dst[at..end];
+                for c in others() {
+                    let src: &[f32] = if branch == 0 { &c.actor } else { &c.critic };
+                    for (a, g) in acc.iter_mut().zip(&src[at..end]) {
+                        *a += g;
+                    }
+                }
+                at = end;
+            }
+        }
+    }
+    first
 }
 
 /// One chunk's share of the minibatch step: forward, the clipped surrogate with its entropy
