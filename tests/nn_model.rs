@@ -714,3 +714,52 @@ fn workspace_reuse_keeps_buffers() {
         );
     }
 }
+
+/// A forward on observations written into the workspace's input (the PPO update gathers them
+/// there) gives the bits of a forward that copies them, also through a workspace that last held
+/// another batch, and the backward after it too.
+#[test]
+fn a_forward_on_gathered_observations_matches_one_that_copies_them() {
+    for arch in Arch::ALL {
+        let m = model(arch);
+        let params: Params<f32> = m.init_params(&mut stream(5, Stream::Init));
+        let (obs64, adj64) = common::env_batch(9, 4);
+        let (obs, adj): (Vec<f32>, Vec<f32>) = (cast_slice(&obs64), cast_slice(&adj64));
+        let (other64, other_adj64) = common::env_batch(10, 6);
+        let b = 4 * m.config().n_agents;
+        let dl: Vec<f32> = (0..N_ACTIONS * b).map(|e| (e % 7) as f32 * 1e-3).collect();
+        let dv: Vec<f32> = (0..b).map(|e| (e % 5) as f32 * 1e-3 - 2e-3).collect();
+        let run = |filled: bool| {
+            let mut ws = Workspace::new();
+            m.forward(
+                &params,
+                &mut ws,
+                &cast_slice::<f64, f32>(&other64),
+                &cast_slice::<f64, f32>(&other_adj64),
+                6,
+            );
+            let out = if filled {
+                m.obs_input(&mut ws, 4).copy_from_slice(&obs);
+                m.forward_filled(&params, &mut ws, &adj, 4)
+            } else {
+                m.forward(&params, &mut ws, &obs, &adj, 4)
+            };
+            let (logits, values) = (out.logits.to_owned(), out.values.to_vec());
+            let (mut ga, mut gc): (Grads<f32>, Grads<f32>) = (m.zero_grads(), m.zero_grads());
+            let dlm = MatRef::from_column_major_slice(&dl, N_ACTIONS, b);
+            m.backward(
+                &params,
+                &mut ws,
+                dlm,
+                &dv,
+                SharedReach::BOTH,
+                &mut ga,
+                &mut gc,
+            );
+            (logits, values, ga.values, gc.values)
+        };
+        let (a, c) = (run(true), run(false));
+        assert!(a.0 == c.0 && a.1 == c.1, "{arch}: outputs differ");
+        assert!(a.2 == c.2 && a.3 == c.3, "{arch}: gradients differ");
+    }
+}

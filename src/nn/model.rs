@@ -464,16 +464,42 @@ impl Model {
         steps: usize,
     ) -> Outputs<'w, T> {
         let c = &self.config;
+        assert_eq!(
+            obs.len(),
+            c.obs_dim * steps * c.n_agents,
+            "nn: observation slice must hold obs_dim * steps * n_agents values"
+        );
+        self.obs_input(ws, steps).copy_from_slice(obs);
+        self.forward_filled(params, ws, adj, steps)
+    }
+
+    /// The workspace's observation input of a forward on `steps` time steps (sample-major,
+    /// `obs_dim` values per sample), for [`Model::forward_filled`]: a caller that gathers the
+    /// observations anyway (the PPO update, from the rollout buffer) writes them here and saves
+    /// [`Model::forward`]'s copy.
+    pub fn obs_input<'w, T: Scalar>(&self, ws: &'w mut Workspace<T>, steps: usize) -> &'w mut [T] {
+        let c = &self.config;
+        ws.obs.slice_mut(c.obs_dim * steps * c.n_agents)
+    }
+
+    /// [`Model::forward`] on the observations written into [`Model::obs_input`] of `ws`: the
+    /// same bits.
+    ///
+    /// # Panics
+    /// If a slice length does not match.
+    pub fn forward_filled<'w, T: Scalar>(
+        &self,
+        params: &[T],
+        ws: &'w mut Workspace<T>,
+        adj: &[T],
+        steps: usize,
+    ) -> Outputs<'w, T> {
+        let c = &self.config;
         let b = steps * c.n_agents;
         assert_eq!(
             params.len(),
             self.layout.len(),
             "nn: parameter buffer does not match the layout"
-        );
-        assert_eq!(
-            obs.len(),
-            c.obs_dim * b,
-            "nn: observation slice must hold obs_dim * steps * n_agents values"
         );
         if c.arch.uses_graph() {
             assert_eq!(
@@ -484,7 +510,6 @@ impl Model {
         }
         ws.cols = b;
         ws.steps = steps;
-        ws.obs.slice_mut(obs.len()).copy_from_slice(obs);
         let Workspace {
             obs: wobs,
             actor,
@@ -493,7 +518,7 @@ impl Model {
             critic_head,
             ..
         } = ws;
-        let obs = wobs.slice(obs.len());
+        let obs = wobs.slice(c.obs_dim * b);
         self.actor_trunk
             .forward(params, obs, c.obs_dim, adj, steps, actor);
         if let Some(t) = &self.critic_trunk {

@@ -38,9 +38,9 @@ pub struct Phases {
     pub rollout: f64,
     /// GAE, value normalisation and the critic's targets.
     pub advantages: f64,
-    /// Shuffles, minibatch gathers and advantage normalisation.
+    /// Shuffles, minibatch gathers (all but the observations) and advantage normalisation.
     pub gather: f64,
-    /// Forwards of the chunks (thread-seconds).
+    /// Forwards of the chunks, with the gather of their observations (thread-seconds).
     pub forward: f64,
     /// Clipped-surrogate and value losses with their output gradients (thread-seconds).
     pub losses: f64,
@@ -73,11 +73,13 @@ pub struct UpdateStats {
     pub updates: usize,
 }
 
-/// One minibatch of whole time steps ("units", see [`RolloutBuffer`]), gathered contiguously.
+/// One minibatch of whole time steps ("units", see [`RolloutBuffer`]), gathered contiguously;
+/// the observations, the bulk of it, are gathered by each chunk straight into its forward's
+/// input (in parallel, and without a staging copy), from `ids`.
 #[derive(Debug, Clone, Default)]
 struct Minibatch {
     units: usize,
-    obs: Vec<f32>,
+    ids: Vec<usize>,
     adj: Vec<f32>,
     mask: Vec<u8>,
     actions: Vec<usize>,
@@ -89,9 +91,10 @@ struct Minibatch {
 
 impl Minibatch {
     /// Copies `units` of the rollout, in the order given.
-    fn gather(&mut self, r: &RolloutBuffer, units: &[usize], n: usize, dim: usize) {
+    fn gather(&mut self, r: &RolloutBuffer, units: &[usize], n: usize) {
         self.units = units.len();
-        self.obs.clear();
+        self.ids.clear();
+        self.ids.extend_from_slice(units);
         self.adj.clear();
         self.mask.clear();
         self.actions.clear();
@@ -100,8 +103,6 @@ impl Minibatch {
         self.targets.clear();
         for &u in units {
             let agents = u * n..(u + 1) * n;
-            self.obs
-                .extend_from_slice(&r.obs[u * n * dim..(u + 1) * n * dim]);
             self.adj
                 .extend_from_slice(&r.adj[u * n * n..(u + 1) * n * n]);
             if !r.mask.is_empty() {
@@ -204,7 +205,7 @@ impl Updater {
             max_grad_norm,
             ..
         } = cfg.ppo;
-        let (n, dim) = (cfg.env.n_uavs, cfg.env.obs_dim());
+        let n = cfg.env.n_uavs;
         let units = cfg.env.episode_length * cfg.env.scenarios;
         let loss = cfg.ppo.loss();
         let mut stats = UpdateStats::default();
@@ -221,14 +222,14 @@ impl Updater {
             for m in 0..minibatches {
                 // Minibatch sizes differ by at most one unit when they do not divide evenly.
                 let len = units / minibatches + usize::from(m < units % minibatches);
-                self.mb.gather(rollout, &order[start..start + len], n, dim);
+                self.mb.gather(rollout, &order[start..start + len], n);
                 start += len;
                 normalize_advantages(&self.mb.raw_advantages, &mut self.mb.advantages);
                 if profile {
                     p.gather += lap(&mut clock);
                 }
                 let (policy, value_loss) =
-                    self.gradients(model, params, &loss, cfg.routing.reach(), profile);
+                    self.gradients(model, params, rollout, &loss, cfg.routing.reach(), profile);
                 stats.policy += policy;
                 stats.value_loss += value_loss;
                 stats.updates += 1;
@@ -286,6 +287,7 @@ impl Updater {
         &mut self,
         model: &Model,
         params: &[f32],
+        rollout: &RolloutBuffer,
         loss: &LossConfig,
         reach: SharedReach,
         profile: bool,
@@ -297,7 +299,7 @@ impl Updater {
         }
         let denom = mb.units * model.config().n_agents;
         let run = |c: &mut Chunk| {
-            c.result = chunk_gradients(model, params, mb, c, denom, loss, reach, profile);
+            c.result = chunk_gradients(model, params, rollout, mb, c, denom, loss, reach, profile);
         };
         let t = self.threads.min(self.chunks.len());
         if t > 1 {
@@ -393,6 +395,7 @@ fn sum_chunks<'c>(chunks: &'c mut [Chunk], spans: &[Vec<Range<usize>>; 2]) -> &'
 fn chunk_gradients(
     model: &Model,
     params: &[f32],
+    rollout: &RolloutBuffer,
     mb: &Minibatch,
     c: &mut Chunk,
     denom: usize,
@@ -414,12 +417,15 @@ fn chunk_gradients(
     let (n, dim) = (cfg.n_agents, cfg.obs_dim);
     let (steps, s) = (c.units.len(), c.units.start * n..c.units.end * n);
     let cols = s.len();
-    let obs = &mb.obs[s.start * dim..s.end * dim];
+    let obs = model.obs_input(&mut c.ws, steps);
+    for (to, &u) in obs.chunks_exact_mut(n * dim).zip(&mb.ids[c.units.clone()]) {
+        to.copy_from_slice(&rollout.obs[u * n * dim..(u + 1) * n * dim]);
+    }
     let adj = &mb.adj[c.units.start * n * n..c.units.end * n * n];
     c.dlogits.resize(N_ACTIONS * cols, 0.0);
     c.dvalues.resize(cols, 0.0);
 
-    model.forward(params, &mut c.ws, obs, adj, steps);
+    model.forward_filled(params, &mut c.ws, adj, steps);
     mark(0, c);
     let out = model.outputs(&c.ws);
     let dl = MatMut::from_column_major_slice_mut(&mut c.dlogits, N_ACTIONS, cols);
