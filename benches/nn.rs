@@ -1,7 +1,7 @@
 //! Criterion benchmarks of the network passes (f32, one thread):
 //! - `gcn-shared fwd+bwd 1250`: forward plus backward of `gcn-shared` on a PPO minibatch of
 //!   125 steps x 10 agents (obs 95), the passes `sbppo::bench::nn::measure` times, with the critic-only backward of the paper's routing;
-//! - `gcn-shared fwd 50`: the forward-only rollout batch (5 scenarios x 10 agents);
+//! - `gcn-shared fwd 10`: the forward-only rollout batch (one scenario's 10 agents);
 //! - `matmul 1024^3`: faer's reference product.
 //!
 //! Run: `cargo bench --bench nn`.
@@ -29,10 +29,10 @@ fn nn(c: &mut Criterion) {
         })
     });
     let mut rws = Workspace::new();
-    g.throughput(Throughput::Elements(50));
-    g.bench_function("gcn-shared fwd 50", |b| {
+    g.throughput(Throughput::Elements(10));
+    g.bench_function("gcn-shared fwd 10", |b| {
         b.iter(|| {
-            data.forward_steps(&mut rws, 5);
+            data.forward_steps(&mut rws, 1);
             black_box(&rws);
         })
     });

@@ -238,5 +238,37 @@ pub fn train_report(seconds: f64, threads: usize, out: &mut dyn FnMut(String)) -
             whole / floor
         ));
     }
+    if threads > 1 {
+        let (one, many) = speedup(seconds, threads)?;
+        out(format!(
+            "gcn-shared speed-up 1 -> {threads} threads: {:.2}x (fastest iterations {one:.4} s and {many:.4} s, taken in turn)",
+            one / many
+        ));
+    }
     Ok(())
+}
+
+/// The fastest `gcn-shared` iteration on 1 thread and on `threads` threads, two runs iterated in
+/// turn for at least `seconds` so that both see the same load; the two runs have the same bits.
+pub fn speedup(seconds: f64, threads: usize) -> Result<(f64, f64)> {
+    let mut runs = Vec::with_capacity(2);
+    for t in [1, threads] {
+        let mut r = Trainer::new(TrainConfig::default())?;
+        r.set_threads(t);
+        runs.push(r);
+    }
+    let mut fastest = [f64::INFINITY; 2];
+    let (start, mut k) = (Instant::now(), 0);
+    while k < 3 || start.elapsed().as_secs_f64() < seconds {
+        for (run, best) in runs.iter_mut().zip(&mut fastest) {
+            let t0 = Instant::now();
+            run.iterate()?;
+            // The first iteration warms the buffers up.
+            if k > 0 {
+                *best = best.min(t0.elapsed().as_secs_f64());
+            }
+        }
+        k += 1;
+    }
+    Ok((fastest[0], fastest[1]))
 }

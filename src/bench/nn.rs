@@ -31,7 +31,8 @@ pub struct NnBenchConfig {
     pub matmul_size: usize,
     /// Timed repetitions of the reference product.
     pub matmul_repeats: usize,
-    /// Steps of the forward-only rollout batch (5 scenarios x 10 agents = 50 columns).
+    /// Steps of the forward-only rollout batch (1: the rollout forwards one scenario's 10
+    /// agents at a time, docs/scenario.md §4).
     pub rollout_steps: usize,
     /// Which heads' gradients enter the shared backbone (the paper's critic-only update).
     pub reach: SharedReach,
@@ -47,7 +48,7 @@ impl Default for NnBenchConfig {
             repeats: 30,
             matmul_size: 1024,
             matmul_repeats: 10,
-            rollout_steps: 5,
+            rollout_steps: 1,
             reach: SharedReach::CRITIC,
         }
     }
