@@ -489,3 +489,24 @@ fn training_bits_match_the_golden_metrics() {
         );
     }
 }
+
+/// A checkpoint holds one action stream per scenario: an edited one with another count is
+/// refused before anything runs, as is one with a missing placement stream.
+#[test]
+fn a_checkpoint_without_one_action_stream_per_scenario_is_refused() {
+    let ck = Trainer::new(tiny(5, Arch::GcnShared, 1))
+        .unwrap()
+        .checkpoint();
+    assert_eq!(ck.action_rngs.len(), 2);
+    let mut short = ck.clone();
+    short.action_rngs.pop();
+    let e = Trainer::from_checkpoint(short).unwrap_err().to_string();
+    assert!(e.contains("holds 1 action streams for 2 scenarios"), "{e}");
+    let mut short = ck;
+    short.scenario_rngs.pop();
+    let e = Trainer::from_checkpoint(short).unwrap_err().to_string();
+    assert!(
+        e.contains("holds 1 scenario streams for 2 scenarios"),
+        "{e}"
+    );
+}
