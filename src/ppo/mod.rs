@@ -55,7 +55,7 @@ pub use loss::{LossConfig, PolicyStats, cross_entropy, policy_loss, value_loss};
 pub use rollout::RolloutBuffer;
 pub use routing::{GradNorms, Routing, clip_and_combine, combine};
 pub use trainer::{Checkpoint, IterationLog, Trainer};
-pub use update::{MAX_CHUNKS, Objective, apply_update, normalize_advantages};
+pub use update::{MAX_CHUNKS, Objective, Phases, apply_update, normalize_advantages};
 pub use value_norm::ValueNorm;
 pub use warm::{Phase, WarmLog, WarmStart};
 

@@ -15,14 +15,52 @@ use super::routing::{GradNorms, Routing, clip_and_combine};
 use super::trainer::first_non_finite;
 use super::{PpoConfig, TrainConfig};
 use crate::error::{Error, Result};
-use crate::nn::{Adam, Grads, Model, N_ACTIONS, Params, SharedReach, Workspace};
+use crate::nn::{Adam, Grads, Model, N_ACTIONS, Owner, Params, SharedReach, Workspace};
 use faer::{MatMut, MatRef};
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
+use std::ops::Range;
+use std::time::Instant;
 
 /// The most chunks a minibatch may be split into (`ppo.chunks`): each holds two gradient
 /// buffers the size of the network.
 pub const MAX_CHUNKS: usize = 256;
+
+/// Seconds spent in each phase of training, summed over iterations; measured only when a
+/// [`super::Trainer`] is asked to profile (`sbppo bench train`), since the clock is not free.
+/// The chunk phases (`forward`, `losses`, `backward`) are summed over chunks, so on several
+/// threads they are thread-seconds; `chunks` is the wall time of the chunk sections.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Phases {
+    /// Iterations measured.
+    pub iterations: usize,
+    /// The rollout (environment steps and forwards of every scenario).
+    pub rollout: f64,
+    /// GAE, value normalisation and the critic's targets.
+    pub advantages: f64,
+    /// Shuffles, minibatch gathers (all but the observations) and advantage normalisation.
+    pub gather: f64,
+    /// Forwards of the chunks, with the gather of their observations (thread-seconds).
+    pub forward: f64,
+    /// Clipped-surrogate and value losses with their output gradients (thread-seconds).
+    pub losses: f64,
+    /// Backwards of the chunks (thread-seconds).
+    pub backward: f64,
+    /// Wall time of the chunk sections (forward, losses and backward of every chunk).
+    pub chunks: f64,
+    /// Summing the chunks' gradient buffers.
+    pub reduce: f64,
+    /// Per-branch clipping, routing and the Adam step.
+    pub step: f64,
+}
+
+/// Seconds since `t`, then `t` reset to now.
+fn lap(t: &mut Instant) -> f64 {
+    let now = Instant::now();
+    let d = (now - *t).as_secs_f64();
+    *t = now;
+    d
+}
 
 /// Sums over the minibatches of one update.
 #[derive(Debug, Clone, Copy, Default)]
@@ -63,11 +101,13 @@ impl Objective {
     }
 }
 
-/// One minibatch of whole time steps ("units", see [`RolloutBuffer`]), gathered contiguously.
+/// One minibatch of whole time steps ("units", see [`RolloutBuffer`]), gathered contiguously;
+/// the observations, the bulk of it, are gathered by each chunk straight into its forward's
+/// input (in parallel, and without a staging copy), from `ids`.
 #[derive(Debug, Clone, Default)]
 struct Minibatch {
     units: usize,
-    obs: Vec<f32>,
+    ids: Vec<usize>,
     adj: Vec<f32>,
     mask: Vec<u8>,
     actions: Vec<usize>,
@@ -80,9 +120,10 @@ struct Minibatch {
 
 impl Minibatch {
     /// Copies `units` of the rollout, in the order given.
-    fn gather(&mut self, r: &RolloutBuffer, units: &[usize], n: usize, dim: usize) {
+    fn gather(&mut self, r: &RolloutBuffer, units: &[usize], n: usize) {
         self.units = units.len();
-        self.obs.clear();
+        self.ids.clear();
+        self.ids.extend_from_slice(units);
         self.adj.clear();
         self.mask.clear();
         self.actions.clear();
@@ -92,8 +133,6 @@ impl Minibatch {
         self.targets.clear();
         for &u in units {
             let agents = u * n..(u + 1) * n;
-            self.obs
-                .extend_from_slice(&r.obs[u * n * dim..(u + 1) * n * dim]);
             self.adj
                 .extend_from_slice(&r.adj[u * n * n..(u + 1) * n * n]);
             if !r.mask.is_empty() {
@@ -136,6 +175,8 @@ struct Chunk {
     dvalues: Vec<f32>,
     /// The chunk's policy statistics and value loss of the last minibatch.
     result: (PolicyStats, f64),
+    /// Seconds of its forward, losses and backward in the last minibatch (when profiling).
+    seconds: [f64; 3],
 }
 
 /// The update's buffers: the minibatch, a workspace and two branch buffers per chunk, the
@@ -147,6 +188,8 @@ pub struct Updater {
     combined: Grads<f32>,
     order: Vec<usize>,
     threads: usize,
+    /// The phase times, when profiling.
+    pub(crate) phases: Option<Phases>,
 }
 
 impl Updater {
@@ -160,6 +203,7 @@ impl Updater {
             dlogits: Vec::new(),
             dvalues: Vec::new(),
             result: (PolicyStats::default(), 0.0),
+            seconds: [0.0; 3],
         };
         Updater {
             mb: Minibatch::default(),
@@ -167,6 +211,7 @@ impl Updater {
             combined: model.zero_grads(),
             order: Vec::new(),
             threads: threads.max(1),
+            phases: None,
         }
     }
 
@@ -196,28 +241,53 @@ impl Updater {
             max_grad_norm,
             ..
         } = cfg.ppo;
-        let (n, dim) = (cfg.env.n_uavs, cfg.env.obs_dim());
+        let n = cfg.env.n_uavs;
         let units = cfg.env.episode_length * cfg.env.scenarios;
         let loss = cfg.ppo.loss();
         let mut stats = UpdateStats::default();
         let mut order = std::mem::take(&mut self.order);
         order.clear();
         order.extend(0..units);
+        let profile = self.phases.is_some();
+        let spans = live_spans(model, cfg.routing.reach());
+        let mut clock = Instant::now();
+        let mut p = Phases::default();
         for _ in 0..epochs {
             order.shuffle(minibatch_rng);
             let mut start = 0;
             for m in 0..minibatches {
                 // Minibatch sizes differ by at most one unit when they do not divide evenly.
                 let len = units / minibatches + usize::from(m < units % minibatches);
-                self.mb.gather(rollout, &order[start..start + len], n, dim);
+                self.mb.gather(rollout, &order[start..start + len], n);
                 start += len;
                 normalize_advantages(&self.mb.raw_advantages, &mut self.mb.advantages);
-                let (policy, value_loss) =
-                    self.gradients(model, params, &loss, cfg.routing.reach(), objective);
+                if profile {
+                    p.gather += lap(&mut clock);
+                }
+                let (policy, value_loss) = self.gradients(
+                    model,
+                    params,
+                    rollout,
+                    &loss,
+                    cfg.routing.reach(),
+                    objective,
+                    profile,
+                );
                 stats.policy += policy;
                 stats.value_loss += value_loss;
                 stats.updates += 1;
-                let first = sum_chunks(&mut self.chunks);
+                if profile {
+                    p.chunks += lap(&mut clock);
+                    for c in &self.chunks {
+                        p.forward += c.seconds[0];
+                        p.losses += c.seconds[1];
+                        p.backward += c.seconds[2];
+                    }
+                }
+                let first = sum_chunks(&mut self.chunks, &spans);
+                if profile {
+                    p.reduce += lap(&mut clock);
+                }
                 apply_update(
                     model,
                     cfg.routing,
@@ -228,6 +298,9 @@ impl Updater {
                     adam,
                     params,
                 )?;
+                if profile {
+                    p.step += lap(&mut clock);
+                }
                 // Finite gradients but a non-finite loss (an overflow the gradients skipped).
                 if !(policy.actor_loss.is_finite() && value_loss.is_finite()) {
                     return Err(Error::Diverged(format!(
@@ -238,6 +311,15 @@ impl Updater {
             }
         }
         self.order = order;
+        if let Some(all) = &mut self.phases {
+            all.gather += p.gather;
+            all.forward += p.forward;
+            all.losses += p.losses;
+            all.backward += p.backward;
+            all.chunks += p.chunks;
+            all.reduce += p.reduce;
+            all.step += p.step;
+        }
         Ok(stats)
     }
 
@@ -248,9 +330,11 @@ impl Updater {
         &mut self,
         model: &Model,
         params: &[f32],
+        rollout: &RolloutBuffer,
         loss: &LossConfig,
         reach: SharedReach,
         objective: Objective,
+        profile: bool,
     ) -> (PolicyStats, f64) {
         let mb = &self.mb;
         let per_chunk = mb.units.div_ceil(self.chunks.len());
@@ -259,7 +343,9 @@ impl Updater {
         }
         let denom = mb.units * model.config().n_agents;
         let run = |c: &mut Chunk| {
-            c.result = chunk_gradients(model, params, mb, c, denom, loss, reach, objective);
+            c.result = chunk_gradients(
+                model, params, rollout, mb, c, denom, loss, reach, objective, profile,
+            );
         };
         let t = self.threads.min(self.chunks.len());
         if t > 1 {
@@ -290,14 +376,62 @@ impl Updater {
     }
 }
 
-/// Adds every chunk's branch buffers into the first chunk's, in chunk order.
-fn sum_chunks(chunks: &mut [Chunk]) -> &mut Chunk {
-    let (first, rest) = chunks.split_at_mut(1);
-    for other in rest.iter().filter(|c| !c.units.is_empty()) {
-        first[0].actor.add_assign(&other.actor);
-        first[0].critic.add_assign(&other.critic);
+/// The parameter spans each branch buffer (actor, critic) can hold a non-zero gradient in under
+/// `reach`: the backward fills the rest with zeros, alike in every chunk, so the chunks' sum need
+/// not visit them (adjacent tensors merged into one span).
+fn live_spans(model: &Model, reach: SharedReach) -> [Vec<Range<usize>>; 2] {
+    let mut spans: [Vec<Range<usize>>; 2] = [Vec::new(), Vec::new()];
+    for t in model.layout().tensors() {
+        let live = match t.owner {
+            Owner::Actor => [true, false],
+            Owner::Critic => [false, true],
+            Owner::Shared => [reach.actor, reach.critic],
+        };
+        for (branch, on) in spans.iter_mut().zip(live) {
+            let r = t.range();
+            match branch.last_mut() {
+                Some(last) if on && last.end == r.start => last.end = r.end,
+                _ if on => branch.push(r),
+                _ => {}
+            }
+        }
     }
-    &mut first[0]
+    spans
+}
+
+/// Adds every other non-empty chunk's branch buffers into the first chunk's, in chunk order
+/// (each entry is `((g0 + g1) + g2) + ...`), over the live spans only, a block at a time so
+/// that each entry is read and written once.
+fn sum_chunks<'c>(chunks: &'c mut [Chunk], spans: &[Vec<Range<usize>>; 2]) -> &'c mut Chunk {
+    const BLOCK: usize = 512;
+    let (first, rest) = chunks.split_at_mut(1);
+    let first = &mut first[0];
+    let others = || rest.iter().filter(|c| !c.units.is_empty());
+    if others().next().is_none() {
+        return first;
+    }
+    for (branch, spans) in spans.iter().enumerate() {
+        let dst: &mut [f32] = if branch == 0 {
+            &mut first.actor
+        } else {
+            &mut first.critic
+        };
+        for span in spans {
+            let mut at = span.start;
+            while at < span.end {
+                let end = (at + BLOCK).min(span.end);
+                let acc = &mut dst[at..end];
+                for c in others() {
+                    let src: &[f32] = if branch == 0 { &c.actor } else { &c.critic };
+                    for (a, g) in acc.iter_mut().zip(&src[at..end]) {
+                        *a += g;
+                    }
+                }
+                at = end;
+            }
+        }
+    }
+    first
 }
 
 /// One chunk's share of the minibatch step: forward, the clipped surrogate with its entropy
@@ -308,26 +442,40 @@ fn sum_chunks(chunks: &mut [Chunk]) -> &mut Chunk {
 fn chunk_gradients(
     model: &Model,
     params: &[f32],
+    rollout: &RolloutBuffer,
     mb: &Minibatch,
     c: &mut Chunk,
     denom: usize,
     loss: &LossConfig,
     reach: SharedReach,
     objective: Objective,
+    profile: bool,
 ) -> (PolicyStats, f64) {
+    let mut clock = profile.then(Instant::now);
+    let mut mark = |k: usize, c: &mut Chunk| {
+        if let Some(t) = &mut clock {
+            c.seconds[k] = lap(t);
+        }
+    };
     if c.units.is_empty() {
+        c.seconds = [0.0; 3];
         return (PolicyStats::default(), 0.0);
     }
     let cfg = model.config();
     let (n, dim) = (cfg.n_agents, cfg.obs_dim);
     let (steps, s) = (c.units.len(), c.units.start * n..c.units.end * n);
     let cols = s.len();
-    let obs = &mb.obs[s.start * dim..s.end * dim];
+    let obs = model.obs_input(&mut c.ws, steps);
+    for (to, &u) in obs.chunks_exact_mut(n * dim).zip(&mb.ids[c.units.clone()]) {
+        to.copy_from_slice(&rollout.obs[u * n * dim..(u + 1) * n * dim]);
+    }
     let adj = &mb.adj[c.units.start * n * n..c.units.end * n * n];
     c.dlogits.resize(N_ACTIONS * cols, 0.0);
     c.dvalues.resize(cols, 0.0);
 
-    let out = model.forward(params, &mut c.ws, obs, adj, steps);
+    model.forward_filled(params, &mut c.ws, adj, steps);
+    mark(0, c);
+    let out = model.outputs(&c.ws);
     let dl = MatMut::from_column_major_slice_mut(&mut c.dlogits, N_ACTIONS, cols);
     let mask = (!mb.mask.is_empty()).then(|| &mb.mask[s.start * N_ACTIONS..s.end * N_ACTIONS]);
     let mut stats = policy_loss(
@@ -360,6 +508,7 @@ fn chunk_gradients(
     if !objective.value {
         c.dvalues.fill(0.0);
     }
+    mark(1, c);
     let dl = MatRef::from_column_major_slice(&c.dlogits, N_ACTIONS, cols);
     model.backward(
         params,
@@ -370,6 +519,7 @@ fn chunk_gradients(
         &mut c.actor,
         &mut c.critic,
     );
+    mark(2, c);
     (stats, value_loss)
 }
 
