@@ -1,7 +1,8 @@
 //! Stepping the environment allocates nothing once its lists have grown to the episode's size:
 //! a counting global allocator (counting only on the test's thread) sees zero allocations while
 //! a `VecEnv` replays an episode it has stepped once (step, shield, coverage, rewards,
-//! observations and adjacency), in every connectivity and reward mode.
+//! observations and adjacency), in every connectivity and reward mode, with the connectivity
+//! cost's attribution on and off.
 
 mod common;
 
@@ -50,13 +51,24 @@ fn replaying_an_episode_allocates_nothing() {
             ..base
         },
     ];
+    let mut charged = 0;
     for cfg in configs {
-        let mut env = VecEnv::new(cfg.clone(), 3).unwrap();
-        episode_allocations(&mut env, 3);
-        assert_eq!(
-            episode_allocations(&mut env, 3),
-            0,
-            "allocations while replaying an episode of {cfg:?}"
-        );
+        for cost in [false, true] {
+            let mut env = VecEnv::new(cfg.clone(), 3).unwrap();
+            env.set_cost_tracking(cost);
+            episode_allocations(&mut env, 3);
+            assert_eq!(
+                episode_allocations(&mut env, 3),
+                0,
+                "allocations while replaying an episode of {cfg:?} (cost tracking {cost})"
+            );
+            charged += env
+                .scenarios()
+                .iter()
+                .map(|s| s.episode_metrics().charged)
+                .sum::<usize>();
+        }
     }
+    // The attribution's rebuilds ran: some replayed step broke the swarm.
+    assert!(charged > 0);
 }
