@@ -29,10 +29,10 @@ use sbppo::env::{
 use sbppo::experiment::{self, Ablation, Outcome, Shard};
 use sbppo::nn::Arch;
 use sbppo::policy::{self, Baseline, Policy};
-use sbppo::ppo::{Checkpoint, ConnectivityCost, Learned, Routing, TrainConfig};
+use sbppo::ppo::{Checkpoint, ConnectivityCost, Learned, Routing, TrainConfig, WarmStart};
 use sbppo::report::{self, XAxis};
 use sbppo::runs::config::Setting;
-use sbppo::runs::metrics::{Metric, Table};
+use sbppo::runs::metrics::{Metric, Table, Warm};
 use sbppo::runs::{self, RunFiles, RunStatus};
 use sbppo::trace::{Recorder, Trace, TraceMeta};
 use sbppo::{Error, Result, render};
@@ -302,6 +302,11 @@ struct TrainArgs {
     /// Value normalisation (§3) [default: on].
     #[arg(long, value_name = "on|off", value_parser = parse::on_off)]
     value_norm: Option<bool>,
+    /// Warm start (§3.2): `heuristic` clones the heuristic, then warms up the critic, then
+    /// runs PPO with a fading cross-entropy to it (schedule: --set warm_start.bc_iterations=N,
+    /// ...; `sbppo show RUN` lists the keys) [default: off].
+    #[arg(long, value_parser = named::<WarmStart>())]
+    warm_start: Option<WarmStart>,
     /// Write a checkpoint every K iterations (and at the end, and on Ctrl-C).
     #[arg(long, value_name = "K", default_value_t = 10, value_parser = parse::checkpoint_every)]
     checkpoint_every: u64,
@@ -343,6 +348,9 @@ impl TrainArgs {
         }
         if let Some(v) = self.value_norm {
             out.push(Given::new("--value-norm", "ppo.value_norm", v));
+        }
+        if let Some(w) = self.warm_start {
+            out.push(Given::new("--warm-start", "warm_start", w.name()));
         }
         if let Some(k) = self.chunks {
             out.push(Given::new("--chunks", "ppo.chunks", k));
@@ -655,6 +663,37 @@ fn train_start(args: &TrainArgs) -> Result<Option<Start>> {
     }))
 }
 
+/// The phases of a warm start as iteration ranges, for the start of a run.
+fn warm_plan(w: &WarmStart) -> Option<String> {
+    let WarmStart::Heuristic {
+        bc_iterations,
+        dagger_iterations,
+        critic_warmup_iterations,
+        ce_fade_iterations,
+        ..
+    } = *w
+    else {
+        return None;
+    };
+    let mut parts = Vec::new();
+    let mut at = 0;
+    for (name, k) in [
+        ("clone", bc_iterations),
+        ("dagger", dagger_iterations),
+        ("critic-warmup", critic_warmup_iterations),
+    ] {
+        if k > 0 {
+            parts.push(format!("{name} {}-{}", at + 1, at + k));
+            at += k;
+        }
+    }
+    parts.push(format!(
+        "then ppo with the cross-entropy to the heuristic fading over {ce_fade_iterations} \
+         iterations"
+    ));
+    Some(format!("warm start (heuristic): {}", parts.join(", ")))
+}
+
 fn train(args: TrainArgs) -> Result<()> {
     let Some(Start {
         dir,
@@ -680,6 +719,9 @@ fn train(args: TrainArgs) -> Result<()> {
     } else {
         format!("resumed {} at iteration {from} of {total}", dir.display())
     });
+    if let Some(plan) = warm_plan(&cfg.warm_start) {
+        bar.println(&plan);
+    }
     progress::catch_interrupts();
     let resumed_to = start.is_none().then_some(cfg.ppo.iterations);
     let t = runs::train_in(
@@ -729,8 +771,24 @@ fn train(args: TrainArgs) -> Result<()> {
             tail.iter().sum::<f64>() / last.max(1) as f64
         );
     }
+    if t.config().warm_start.is_on() {
+        let warm = Table::<Warm>::read(&files.warm_start())?;
+        if warm.rows() > 0 {
+            let at = warm.rows() - 1;
+            let phase = warm.column(Warm::Phase)[at] as usize;
+            out!(
+                "last.phase: {}",
+                sbppo::ppo::Phase::ALL.get(phase).map_or("?", |p| p.name())
+            );
+            out!("last.ce_loss: {:.4}", warm.column(Warm::CeLoss)[at]);
+            out!("last.agreement: {:.4}", warm.column(Warm::Agreement)[at]);
+        }
+    }
     out!("config: {}", files.config().display());
     out!("metrics: {}", files.metrics().display());
+    if t.config().warm_start.is_on() {
+        out!("warm_start: {}", files.warm_start().display());
+    }
     out!("curves: {}", files.curves().display());
     out!("checkpoint: {}", files.checkpoint().display());
     out!("next: sbppo eval --checkpoint {}", dir.display());

@@ -5,6 +5,7 @@
 //! same bits (docs/scenario.md §4).
 
 use super::ValueNorm;
+use super::warm::{Labeler, Teacher};
 use crate::env::{EpisodeMetrics, MaskScratch, Scenario, VecEnv};
 use crate::error::Result;
 use crate::nn::{Model, N_ACTIONS, Params, Workspace, masked_mass, sample};
@@ -22,8 +23,11 @@ pub struct RolloutBuffer {
     pub adj: Vec<f32>,
     /// With the action mask on: the allowed actions, 17 per sample; empty otherwise.
     pub mask: Vec<u8>,
-    /// Sampled actions.
+    /// Sampled actions (the heuristic's while it acts, see [`Teacher`]).
     pub actions: Vec<usize>,
+    /// With a warm start: the heuristic's action per sample, the cloning target; empty
+    /// otherwise.
+    pub labels: Vec<usize>,
     /// Their log-probabilities under the rollout policy.
     pub logp: Vec<f32>,
     /// V(s_t) (denormalised when value normalisation is on).
@@ -66,6 +70,16 @@ pub struct RolloutPolicy<'a> {
     pub rngs: &'a mut [ChaCha8Rng],
     /// The value normalisation, if on.
     pub value_norm: Option<&'a ValueNorm>,
+    /// With a warm start: the heuristic that labels (and may take) every action.
+    pub teacher: Option<&'a mut Teacher>,
+}
+
+/// One scenario's labeller and its share of the labels, with a warm start.
+struct Teach<'b> {
+    labeler: &'b mut Labeler,
+    labels: &'b mut [usize],
+    /// Whether the labels are the actions taken.
+    acts: bool,
 }
 
 /// One scenario's share of the rollout buffer.
@@ -81,6 +95,7 @@ struct Slot<'b> {
     bootstrap: &'b mut [f64],
     /// The probability mass the mask removed, summed over the episode's samples.
     removed: &'b mut f64,
+    teach: Option<Teach<'b>>,
 }
 
 /// Runs one episode in every scenario of `env` on `lanes.len()` threads (scenario `s` on lane
@@ -100,6 +115,7 @@ pub fn collect(
         params,
         rngs,
         value_norm,
+        teacher,
     } = policy;
     let c = env.config().clone();
     let (n, dim, s, steps) = (c.n_uavs, c.obs_dim(), c.scenarios, c.episode_length);
@@ -124,6 +140,28 @@ pub fn collect(
     } else {
         (0..s).map(|_| <&mut [u8]>::default()).collect()
     };
+    let mut teach: Vec<Option<Teach<'_>>> = match teacher {
+        Some(teacher) => {
+            buf.labels.resize(samples, 0);
+            let acts = teacher.acts;
+            teacher
+                .start(s)
+                .iter_mut()
+                .zip(buf.labels.chunks_mut(per))
+                .map(|(labeler, labels)| {
+                    Some(Teach {
+                        labeler,
+                        labels,
+                        acts,
+                    })
+                })
+                .collect()
+        }
+        None => {
+            buf.labels.clear();
+            (0..s).map(|_| None).collect()
+        }
+    };
     // Per scenario, summed in scenario order below (the same bits on any number of lanes).
     let mut removed = vec![0.0f64; s];
     let slots = buf
@@ -138,10 +176,17 @@ pub fn collect(
         .zip(buf.costs.chunks_mut(per))
         .zip(buf.bootstrap.chunks_mut(n))
         .zip(removed.iter_mut())
+        .zip(teach.drain(..))
         .map(
             |(
-                ((((((((obs, adj), mask), actions), logp), values), rewards), costs), bootstrap),
-                removed,
+                (
+                    (
+                        (((((((obs, adj), mask), actions), logp), values), rewards), costs),
+                        bootstrap,
+                    ),
+                    removed,
+                ),
+                teach,
             )| Slot {
                 obs,
                 adj,
@@ -153,6 +198,7 @@ pub fn collect(
                 costs,
                 bootstrap,
                 removed,
+                teach,
             },
         );
     // Scenario s goes to lane s % lanes: a fixed assignment, though any would give the same bits.
@@ -208,7 +254,7 @@ fn episode(
     value_norm: Option<&ValueNorm>,
     sc: &mut Scenario,
     rng: &mut ChaCha8Rng,
-    slot: Slot<'_>,
+    mut slot: Slot<'_>,
     lane: &mut Lane,
 ) -> Result<()> {
     // The critic's outputs, mapped back to returns.
@@ -239,6 +285,18 @@ fn episode(
             &mut slot.actions[at.clone()],
             &mut slot.logp[at.clone()],
         );
+        if let Some(teach) = slot.teach.as_mut() {
+            teach.labeler.label(
+                sc,
+                obs,
+                mask,
+                out.logits,
+                &mut teach.labels[at.clone()],
+                &mut slot.actions[at.clone()],
+                &mut slot.logp[at.clone()],
+                teach.acts,
+            );
+        }
         for (v, &o) in slot.values[at.clone()].iter_mut().zip(out.values) {
             *v = denormalize(o);
         }

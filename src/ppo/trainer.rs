@@ -2,11 +2,12 @@
 //! rollout -> GAE -> value targets -> epochs of minibatch updates -> log.
 
 use super::rollout::{Lane, RolloutBuffer, RolloutPolicy, collect};
-use super::update::Updater;
+use super::update::{Objective, Updater};
+use super::warm::{Phase, Teacher, WarmLog, WarmStart};
 use super::{PidLagrangian, TrainConfig, ValueNorm, gae, shaped};
 use crate::env::{EpisodeMetrics, VecEnv};
 use crate::error::{Error, Result};
-use crate::nn::{Adam, Model, ModelConfig, Params};
+use crate::nn::{Adam, Model, ModelConfig, Owner, Params};
 use crate::rng::{self, Stream};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -132,6 +133,8 @@ pub struct IterationLog {
     pub rollout_seconds: f64,
     /// Seconds spent in the update (not deterministic; goes to `timing.csv`).
     pub update_seconds: f64,
+    /// With a warm start: its phase, cross-entropy and agreement (`warm_start.csv`).
+    pub warm: Option<WarmLog>,
 }
 
 /// The training state of one run.
@@ -150,6 +153,8 @@ pub struct Trainer {
     rollout: RolloutBuffer,
     lanes: Vec<Lane>,
     updater: Updater,
+    /// With a warm start: the heuristic that labels the rollouts.
+    teacher: Option<Teacher>,
 }
 
 impl std::fmt::Debug for Trainer {
@@ -193,7 +198,12 @@ impl Trainer {
         env.set_rngs(ck.scenario_rngs)?;
         env.set_cost_tracking(ck.config.ppo.connectivity_cost.is_on());
         let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let teacher = match ck.config.warm_start {
+            WarmStart::Off => None,
+            WarmStart::Heuristic { teacher, .. } => Some(Teacher::new(teacher)),
+        };
         Ok(Trainer {
+            teacher,
             updater: Updater::new(&model, ck.config.ppo.chunks, threads),
             rollout: RolloutBuffer::default(),
             lanes: vec![Lane::default(); threads.min(ck.config.env.scenarios)],
@@ -294,6 +304,11 @@ impl Trainer {
     /// A non-finite loss, gradient or parameter ends it with [`Error::Diverged`] naming the
     /// tensor; the trainer must then be rebuilt from its last checkpoint.
     pub fn iterate(&mut self) -> Result<IterationLog> {
+        let warm = self.cfg.warm_start;
+        let phase = warm.phase(self.iteration);
+        if let Some(t) = self.teacher.as_mut() {
+            t.acts = phase == Phase::Clone;
+        }
         let t0 = Instant::now();
         let per_scenario = collect(
             &mut self.rollout,
@@ -303,6 +318,7 @@ impl Trainer {
                 params: &self.params,
                 rngs: &mut self.action_rngs,
                 value_norm: self.cfg.ppo.value_norm.then_some(&self.value_norm),
+                teacher: self.teacher.as_mut(),
             },
             &mut self.lanes,
         )?;
@@ -310,10 +326,33 @@ impl Trainer {
         let (cost_rate, lambda) = self.charge_connectivity_cost();
         let explained_variance = self.advantages_and_targets();
         let t1 = Instant::now();
+        let number = self.iteration + 1;
         let at = |e: Error| match e {
-            Error::Diverged(m) => Error::Diverged(format!("iteration {}: {m}", self.iteration + 1)),
+            Error::Diverged(m) => Error::Diverged(format!("iteration {number}: {m}")),
             other => other,
         };
+        let objective = match phase {
+            _ if !warm.is_on() => Objective::ppo(&self.cfg.ppo),
+            Phase::Clone | Phase::Dagger => Objective {
+                epochs: warm.epochs(self.iteration, self.cfg.ppo.epochs),
+                surrogate: false,
+                value: false,
+                ce_weight: warm.ce_weight(self.iteration),
+            },
+            Phase::CriticWarmup => Objective {
+                value: true,
+                surrogate: false,
+                ..Objective::ppo(&self.cfg.ppo)
+            },
+            Phase::Ppo => Objective {
+                ce_weight: warm.ce_weight(self.iteration),
+                ..Objective::ppo(&self.cfg.ppo)
+            },
+        };
+        // The critic warm-up freezes the actor: its gradients are zero, but Adam's moments
+        // from the cloning phases would still move it, so its parameters and moments are put
+        // back after the update (the critic's gradients do not depend on them).
+        let frozen = (phase == Phase::CriticWarmup && warm.is_on()).then(|| self.actor_state());
         let stats = self
             .updater
             .update(
@@ -323,8 +362,12 @@ impl Trainer {
                 &mut self.adam,
                 &self.rollout,
                 &mut self.minibatch_rng,
+                objective,
             )
             .map_err(at)?;
+        if let Some(saved) = frozen {
+            self.restore_actor_state(&saved);
+        }
         if let Some(t) = first_non_finite(&self.model, &self.params) {
             return Err(at(Error::Diverged(format!(
                 "non-finite parameters in {t} after the update"
@@ -349,6 +392,15 @@ impl Trainer {
             mask_hit: self.rollout.mask_hit,
             rollout_seconds,
             update_seconds,
+            warm: self.teacher.as_ref().map(|t| {
+                let (ce_loss, agreement) = t.scores();
+                WarmLog {
+                    phase,
+                    ce_weight: objective.ce_weight,
+                    ce_loss,
+                    agreement,
+                }
+            }),
         })
     }
 
@@ -366,6 +418,32 @@ impl Trainer {
             *reward = shaped(*reward, c, lambda);
         }
         (rate, lambda)
+    }
+
+    /// The actor-owned parameters with their Adam moments, in layout order.
+    fn actor_state(&self) -> Vec<[f32; 3]> {
+        let mut out = Vec::new();
+        for t in self.model.layout().tensors() {
+            if t.owner == Owner::Actor {
+                for k in t.range() {
+                    out.push([self.params[k], self.adam.m[k], self.adam.v[k]]);
+                }
+            }
+        }
+        out
+    }
+
+    /// Puts back what [`Trainer::actor_state`] saved.
+    fn restore_actor_state(&mut self, saved: &[[f32; 3]]) {
+        let mut it = saved.iter();
+        for t in self.model.layout().tensors() {
+            if t.owner == Owner::Actor {
+                for k in t.range() {
+                    let [p, m, v] = *it.next().expect("the same layout");
+                    (self.params[k], self.adam.m[k], self.adam.v[k]) = (p, m, v);
+                }
+            }
+        }
     }
 
     /// GAE and returns, the value-normalisation update (once per iteration), and the critic's

@@ -1,8 +1,9 @@
 //! A training run in an output directory ([`RunFiles`]): `config.json` (the configuration,
 //! readable), `metrics.csv` (one deterministic row per iteration), `timing.csv` (wall seconds),
 //! `cost.csv` (with the connectivity cost on: its rate and multiplier per iteration),
-//! `checkpoint.bin` (atomic), `curves.svg`. This module sits above [`crate::ppo`]: training
-//! knows nothing of files.
+//! `warm_start.csv` (only with a warm start: its phase, cross-entropy and agreement per
+//! iteration), `checkpoint.bin` (atomic), `curves.svg`. This module sits above [`crate::ppo`]:
+//! training knows nothing of files.
 //!
 //! The checkpoint is the authority. A run starts by writing the checkpoint of iteration 0,
 //! then the log headers, so a directory killed at any instant either holds no checkpoint (and
@@ -23,7 +24,7 @@ use crate::error::{Error, Result};
 use crate::fsutil;
 use crate::ppo::{Checkpoint, IterationLog, TrainConfig, Trainer};
 use crate::render::{Chart, Series, grid_svg, moving_average};
-use metrics::{CostLog, Metric, Table, Timing};
+use metrics::{CostLog, Metric, Table, Timing, Warm};
 use std::path::{Path, PathBuf};
 
 /// The files of a run directory.
@@ -59,6 +60,10 @@ impl RunFiles {
     /// `cost.csv` (runs with the connectivity cost on).
     pub fn cost(&self) -> PathBuf {
         self.dir.join("cost.csv")
+    }
+    /// `warm_start.csv` (written by a warm-started run only).
+    pub fn warm_start(&self) -> PathBuf {
+        self.dir.join("warm_start.csv")
     }
     /// `curves.svg`.
     pub fn curves(&self) -> PathBuf {
@@ -361,6 +366,9 @@ pub fn train_locked(
             if t.config().ppo.connectivity_cost.is_on() {
                 metrics::create::<CostLog>(&files.cost())?;
             }
+            if t.config().warm_start.is_on() {
+                metrics::create::<Warm>(&files.warm_start())?;
+            }
             t
         }
         (Some(_), status) => return Err(occupied(dir, &status)),
@@ -392,6 +400,9 @@ pub fn train_locked(
             if t.config().ppo.connectivity_cost.is_on() {
                 metrics::truncate::<CostLog>(&files.cost(), t.iteration())?;
             }
+            if t.config().warm_start.is_on() {
+                metrics::truncate::<Warm>(&files.warm_start(), t.iteration())?;
+            }
             t
         }
     };
@@ -410,6 +421,9 @@ pub fn train_locked(
         metrics::append::<Timing>(&files.timing(), &log, 0)?;
         if trainer.config().ppo.connectivity_cost.is_on() {
             metrics::append::<CostLog>(&files.cost(), &log, 0)?;
+        }
+        if log.warm.is_some() {
+            metrics::append::<Warm>(&files.warm_start(), &log, 0)?;
         }
         let saved = log.iteration % every == 0 || trainer.finished();
         if saved {
