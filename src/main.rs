@@ -60,7 +60,7 @@ enum Command {
     /// Train an architecture with PPO into a run folder (config.json, metrics.csv, timing.csv,
     /// checkpoint.bin, curves.svg), or continue one.
     #[command(arg_required_else_help = true)]
-    Train(TrainArgs),
+    Train(Box<TrainArgs>),
     /// Evaluate a checkpoint beside the heuristic, hover and random baselines on the same maps:
     /// in the checkpoint's scenario, actions sampled from the learned policy; mean and
     /// standard deviation over episodes, the share of moves the shield undid, the mask-hit
@@ -1195,7 +1195,7 @@ fn bench(args: BenchArgs) -> Result<()> {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Rollout(args) => rollout(args),
-        Command::Train(args) => train(args),
+        Command::Train(args) => train(*args),
         Command::Eval(args) => eval(args),
         Command::Show(args) => show(args),
         Command::Experiment(args) => experiment(args),
