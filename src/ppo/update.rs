@@ -326,6 +326,7 @@ impl Updater {
     /// Forward, losses and backward of every chunk of the minibatch, chunk `k` on thread
     /// `k % threads`; returns the minibatch's policy statistics and value loss, summed in chunk
     /// order.
+    #[allow(clippy::too_many_arguments)]
     fn gradients(
         &mut self,
         model: &Model,
