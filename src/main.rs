@@ -137,12 +137,26 @@ struct EnvArgs {
     /// The preemptive connectivity mask on the actions: on or off [default: off].
     #[arg(long, value_parser = parse::on_off)]
     action_mask: Option<bool>,
+    /// A swarm of N UAVs at the paper's densities (docs/scenario.md §1.7): 12 N terminals on a
+    /// map of side 200 sqrt(N / 10), at most 9 neighbour slots, max(1, 50 / N) scenarios
+    /// [default: the paper's 10].
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=4096))]
+    swarm: Option<u64>,
 }
 
 impl EnvArgs {
     /// The options as the settings they stand for.
     fn settings(&self) -> Vec<Given> {
         let mut out = Vec::new();
+        if let Some(n) = self.swarm {
+            let c = EnvConfig::scaled(n as usize);
+            out.push(Given::new("--swarm", "env.n_uavs", c.n_uavs));
+            out.push(Given::new("--swarm", "env.n_terminals", c.n_terminals));
+            out.push(Given::new("--swarm", "env.map_size", c.map_size));
+            out.push(Given::new("--swarm", "env.scenarios", c.scenarios));
+            let slots = c.uav_slots.map_or("none".to_string(), |k| k.to_string());
+            out.push(Given::new("--swarm", "env.uav_slots", slots));
+        }
         if let Some(c) = self.connectivity {
             out.push(Given::new("--connectivity", "env.connectivity", c.name()));
         }

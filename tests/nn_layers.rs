@@ -10,8 +10,9 @@ use faer::{Mat, MatMut, MatRef};
 use sbppo::nn::init::init_layout;
 use sbppo::nn::scalar::tanh_f32_rational;
 use sbppo::nn::{
-    Act, AggWs, GlobalEncoder, GlobalWs, GraphAggregator, Linear, Mlp, MlpWs, Owner, ParamLayout,
-    Relu, Tanh, mix_backward, mix_forward, mixing_matrices,
+    Act, Adjacency, AggWs, GlobalEncoder, GlobalWs, GraphAggregator, Linear, Mlp, MlpWs, Owner,
+    ParamLayout, Relu, Tanh, mix_backward, mix_backward_lists, mix_forward, mix_forward_lists,
+    mixing_lists, mixing_matrices,
 };
 use sbppo::rng::{Stream, stream};
 
@@ -327,19 +328,47 @@ fn aggregate_reference(x: MatRef<'_, f64>, adj: &[f64], n: usize, alpha: f64) ->
     h
 }
 
+/// The neighbour lists of dense adjacency (`steps n n`, unit diagonal): row `t n + i` lists the
+/// `j != i` with `A_ij != 0`; `start` offset by `base` (a subslice of a larger store).
+fn to_lists(adj: &[f64], n: usize, base: u32) -> (Vec<u32>, Vec<u32>) {
+    let (mut start, mut nbrs) = (vec![base], vec![0; base as usize]);
+    for row in adj.chunks_exact(n).enumerate() {
+        let i = row.0 % n;
+        nbrs.extend((0..n).filter(|&j| j != i && row.1[j] != 0.0).map(|j| j as u32));
+        start.push(nbrs.len() as u32);
+    }
+    (start, nbrs)
+}
+
+/// Checks the aggregator with dense adjacency, then with the same graph as neighbour lists.
 fn check_aggregator(name: &str, obs: &[f64], adj: &[f64], alpha: f64) {
+    check_aggregator_with(name, obs, adj, alpha, false);
+    check_aggregator_with(&format!("{name}, lists"), obs, adj, alpha, true);
+}
+
+fn check_aggregator_with(name: &str, obs: &[f64], adj: &[f64], alpha: f64, lists: bool) {
     // Forward against the dense formula: max abs difference <= 1e-12.
     // Backward: every encoder tensor, 150 coordinates each; h = 1e-4, floor 1e-8, tol 1e-6.
     // The mixing's own backward (transpose product) w.r.t. the encoder output x: all
     // coordinates; it is linear, so h = 1e-2, floor 1e-8, tolerance 1e-8.
+    // With lists the same tolerances hold: only the summation order differs.
     let (n, d) = common::env_dims();
     let b = obs.len() / d;
+    let (start, nbrs) = to_lists(adj, n, 7);
+    let a = if lists {
+        Adjacency::Lists {
+            start: &start,
+            nbrs: &nbrs,
+        }
+    } else {
+        Adjacency::Dense(adj)
+    };
     let mut layout = ParamLayout::new();
     let agg = GraphAggregator::new(&mut layout, "agg", d, 128, n, alpha, Owner::Shared);
     let mut p = random_params(&layout, 50);
     let x = MatRef::from_column_major_slice(obs, d, b);
     let mut ws = AggWs::new();
-    agg.forward(&p, x, adj, &mut ws);
+    agg.forward(&p, x, a, &mut ws);
     let mut enc_ws = MlpWs::new();
     agg.encoder.forward(&p, x, &mut enc_ws);
     let reference = aggregate_reference(agg.encoder.output(&enc_ws), adj, n, alpha);
@@ -366,7 +395,7 @@ fn check_aggregator(name: &str, obs: &[f64], adj: &[f64], alpha: f64) {
     );
     let mut f = |p: &[f64]| {
         let mut ws = AggWs::new();
-        agg.forward(p, MatRef::from_column_major_slice(obs, d, b), adj, &mut ws);
+        agg.forward(p, MatRef::from_column_major_slice(obs, d, b), a, &mut ws);
         dot(agg.output(&ws), &g)
     };
     fd::check_tensors(
@@ -377,23 +406,25 @@ fn check_aggregator(name: &str, obs: &[f64], adj: &[f64], alpha: f64) {
     let steps = b / n;
     let mut mix = vec![0.0; steps * n * n];
     mixing_matrices(adj, n, steps, alpha, &mut mix);
+    let (mut sw, mut ew, mut cols) = (Vec::new(), Vec::new(), Vec::new());
+    mixing_lists(&start, &nbrs, n, alpha, &mut sw, &mut ew, &mut cols);
     let mut xs = flat(agg.encoder.output(&enc_ws));
     let mut dx = Mat::<f64>::zeros(128, b);
-    mix_backward(
-        &mix,
-        MatRef::from_column_major_slice(&g, 128, b),
-        n,
-        dx.as_mut(),
-    );
+    let gm = MatRef::from_column_major_slice(&g, 128, b);
+    if lists {
+        mix_backward_lists(&start, &sw, &ew, &cols, gm, dx.as_mut());
+    } else {
+        mix_backward(&mix, gm, n, dx.as_mut());
+    }
     let dxf = flat(dx.as_ref());
     let mut hm = Mat::<f64>::zeros(128, b);
     let mut fx = |x: &[f64]| {
-        mix_forward(
-            &mix,
-            MatRef::from_column_major_slice(x, 128, b),
-            n,
-            hm.as_mut(),
-        );
+        let xm = MatRef::from_column_major_slice(x, 128, b);
+        if lists {
+            mix_forward_lists(&start, &sw, &ew, &cols, xm, hm.as_mut());
+        } else {
+            mix_forward(&mix, xm, n, hm.as_mut());
+        }
         dot(hm.as_ref(), &g)
     };
     let mut w = Worst::default();
@@ -438,6 +469,127 @@ fn aggregator_fd_fully_connected() {
     let (obs, adj) = common::fully_connected_batch(22, 2);
     check_aggregator("fully connected alpha 0.5", &obs, &adj, 0.5);
     check_aggregator("fully connected alpha 0", &obs, &adj, 0.0);
+}
+
+#[test]
+fn sparse_mixing_weights_equal_the_dense_ones_and_its_backward_is_the_transpose() {
+    // Per-edge weights: bit-identical to the dense P entries (same f64 formula). The per-edge
+    // backward against central differences of the per-edge forward (linear: h = 1e-2, floor
+    // 1e-8, tolerance 1e-8) on lists made asymmetric by dropping one direction of some links,
+    // where "the same as the forward" would be wrong.
+    let (_, adj) = common::env_batch(23, 2);
+    let n = common::env_dims().0;
+    let (start, nbrs) = to_lists(&adj, n, 0);
+    let (mut sw, mut ew, mut cols) = (Vec::new(), Vec::new(), Vec::new());
+    mixing_lists(&start, &nbrs, n, 0.3, &mut sw, &mut ew, &mut cols);
+    let mut mix = vec![0.0; adj.len()];
+    mixing_matrices(&adj, n, 2, 0.3, &mut mix);
+    for c in 0..2 * n {
+        let (t, i) = (c / n, c % n);
+        assert_eq!(sw[c], mix[t * n * n + i * n + i]);
+        for e in start[c] as usize..start[c + 1] as usize {
+            let j = cols[e] as usize - t * n;
+            assert_eq!(ew[e], mix[t * n * n + i * n + j], "edge ({c}, {j})");
+        }
+    }
+    // Drop every link (i, j) with i > j and (i + j) odd: asymmetric lists.
+    let (mut s2, mut n2) = (vec![0u32], Vec::new());
+    for c in 0..2 * n {
+        let i = c % n;
+        for &j in &nbrs[start[c] as usize..start[c + 1] as usize] {
+            if !(i > j as usize && (i + j as usize) % 2 == 1) {
+                n2.push(j);
+            }
+        }
+        s2.push(n2.len() as u32);
+    }
+    assert!(n2.len() < nbrs.len(), "the test graph should lose links");
+    mixing_lists(&s2, &n2, n, 0.3, &mut sw, &mut ew, &mut cols);
+    let (rows, b) = (5, 2 * n);
+    let g = fd::uniform(24, rows * b, -1.0, 1.0);
+    let mut dx = Mat::<f64>::zeros(rows, b);
+    let gm = MatRef::from_column_major_slice(&g, rows, b);
+    mix_backward_lists(&s2, &sw, &ew, &cols, gm, dx.as_mut());
+    let dxf = flat(dx.as_ref());
+    let mut hm = Mat::<f64>::zeros(rows, b);
+    let mut fx = |x: &[f64]| {
+        let xm = MatRef::from_column_major_slice(x, rows, b);
+        mix_forward_lists(&s2, &sw, &ew, &cols, xm, hm.as_mut());
+        dot(hm.as_ref(), &g)
+    };
+    let mut xs = fd::uniform(25, rows * b, -1.0, 1.0);
+    let mut w = Worst::default();
+    for (i, &a) in dxf.iter().enumerate() {
+        let num = fd::central(&mut fx, &mut xs, i, H_AFFINE);
+        w.add(|| format!("x[{i}]"), a, num, 1e-8);
+    }
+    w.assert_below("asymmetric lists: mixing input", 1e-8);
+}
+
+#[test]
+fn aggregator_lists_match_dense_on_a_large_swarm() {
+    // 100 UAVs at the paper's density (the size where the environment switches to lists), 2
+    // steps, alpha 0.5: f64 outputs within 1e-12 of the dense form, and the encoder gradients
+    // within 1e-12 relative (max |a - b| / max |b|); in f32 within 1e-5 relative.
+    let cfg = sbppo::env::EnvConfig::scaled(100);
+    let (obs, adj) = common::batch_with(&cfg, 26, 2);
+    let (n, d) = (cfg.n_uavs, cfg.obs_dim());
+    let b = 2 * n;
+    let (start, nbrs) = to_lists(&adj, n, 0);
+    let mut layout = ParamLayout::new();
+    let agg = GraphAggregator::new(&mut layout, "agg", d, 64, n, 0.5, Owner::Shared);
+    let p = random_params(&layout, 27);
+    let g = fd::uniform(28, 64 * b, -1.0, 1.0);
+    let run = |a: Adjacency<'_, f64>| {
+        let mut ws = AggWs::new();
+        let x = MatRef::from_column_major_slice(&obs, d, b);
+        agg.forward(&p, x, a, &mut ws);
+        let h = flat(agg.output(&ws));
+        let mut grads = vec![0.0; layout.len()];
+        let gm = MatRef::from_column_major_slice(&g, 64, b);
+        agg.backward(&p, x, &mut ws, gm, &mut grads);
+        (h, grads)
+    };
+    let (hd, gd) = run(Adjacency::Dense(&adj));
+    let lists = Adjacency::Lists {
+        start: &start,
+        nbrs: &nbrs,
+    };
+    let (hl, gl) = run(lists);
+    let rel = |a: &[f64], b: &[f64]| {
+        let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs())) / scale
+    };
+    assert!(rel(&hl, &hd) <= 1e-12, "forward {:e}", rel(&hl, &hd));
+    assert!(rel(&gl, &gd) <= 1e-12, "gradients {:e}", rel(&gl, &gd));
+
+    let (p32, obs32, adj32, g32) = (
+        sbppo::nn::cast_slice::<f64, f32>(&p),
+        sbppo::nn::cast_slice::<f64, f32>(&obs),
+        sbppo::nn::cast_slice::<f64, f32>(&adj),
+        sbppo::nn::cast_slice::<f64, f32>(&g),
+    );
+    let run32 = |a: Adjacency<'_, f32>| {
+        let mut ws = AggWs::new();
+        let x = MatRef::from_column_major_slice(&obs32, d, b);
+        agg.forward(&p32, x, a, &mut ws);
+        let h = agg.output(&ws);
+        let hv: Vec<f64> = (0..b)
+            .flat_map(|j| (0..64).map(move |i| (i, j)))
+            .map(|(i, j)| f64::from(h[(i, j)]))
+            .collect();
+        let mut grads = vec![0.0f32; layout.len()];
+        let gm = MatRef::from_column_major_slice(&g32, 64, b);
+        agg.backward(&p32, x, &mut ws, gm, &mut grads);
+        (hv, grads.iter().map(|&v| f64::from(v)).collect::<Vec<_>>())
+    };
+    let (hd, gd) = run32(Adjacency::Dense(&adj32));
+    let (hl, gl) = run32(Adjacency::Lists {
+        start: &start,
+        nbrs: &nbrs,
+    });
+    assert!(rel(&hl, &hd) <= 1e-5, "f32 forward {:e}", rel(&hl, &hd));
+    assert!(rel(&gl, &gd) <= 1e-5, "f32 gradients {:e}", rel(&gl, &gd));
 }
 
 #[test]

@@ -439,8 +439,11 @@ impl VecEnv {
     #[pyo3(signature = (seed=0, config=None))]
     fn new(seed: u64, config: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
         let env = sbppo::env::VecEnv::new(config::from_dict(config)?, seed).py()?;
-        let buf = env.buffers();
+        let mut buf = env.buffers();
         let agents = env.config().scenarios * env.config().n_uavs;
+        // `adj` is a numpy view of (scenarios, n, n): keep it dense at every swarm size (the
+        // core leaves it empty above DENSE_MAX_UAVS and writes it whenever it has room).
+        buf.adj.resize(agents * env.config().n_uavs, 0.0);
         Ok(VecEnv {
             env,
             buf,

@@ -6,6 +6,53 @@
 use super::config::EnvConfig;
 use super::{Grid, dist2};
 
+/// The neighbour lists of many swarms' UAVs, one row per UAV, in compressed rows: row `r`'s
+/// neighbours (ids within its swarm, without itself) are `nbrs[start[r]..start[r + 1]]`. The
+/// sparse form of the adjacency (docs/scenario.md §1.6), whose size grows with the links, not
+/// with `n^2`; [`CommGraph::append_lists`] appends one swarm's rows.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Neighbors {
+    /// Row offsets into `nbrs`: one more than the rows, starting at 0.
+    pub start: Vec<u32>,
+    /// Neighbour ids, row after row.
+    pub nbrs: Vec<u32>,
+}
+
+impl Default for Neighbors {
+    fn default() -> Self {
+        Neighbors {
+            start: vec![0],
+            nbrs: Vec::new(),
+        }
+    }
+}
+
+impl Neighbors {
+    /// Removes every row (keeps the capacity).
+    pub fn clear(&mut self) {
+        self.start.truncate(1);
+        self.nbrs.clear();
+    }
+
+    /// Number of rows.
+    pub fn rows(&self) -> usize {
+        self.start.len() - 1
+    }
+
+    /// Appends rows `rows` of `other`, in order.
+    pub fn extend_rows(&mut self, other: &Neighbors, rows: std::ops::Range<usize>) {
+        let (a, b) = (other.start[rows.start], other.start[rows.end]);
+        let base = self.nbrs.len() as u32;
+        self.nbrs
+            .extend_from_slice(&other.nbrs[a as usize..b as usize]);
+        self.start.extend(
+            other.start[rows.start + 1..=rows.end]
+                .iter()
+                .map(|&s| s - a + base),
+        );
+    }
+}
+
 /// Neighbour lists of a swarm (compressed rows, without self loops, in a fixed order) and its
 /// connected components, numbered in order of their lowest member id.
 ///
@@ -116,6 +163,14 @@ impl CommGraph {
     /// UAVs linked to UAV `i` (excluding itself), in a fixed order.
     pub fn neighbors(&self, i: usize) -> &[u32] {
         &self.nbrs[self.nbr_start[i] as usize..self.nbr_start[i + 1] as usize]
+    }
+
+    /// Appends the swarm's neighbour lists to `out`, one row per UAV by id.
+    pub fn append_lists(&self, out: &mut Neighbors) {
+        let base = out.nbrs.len() as u32;
+        out.nbrs.extend_from_slice(&self.nbrs);
+        out.start
+            .extend(self.nbr_start[1..].iter().map(|&s| s + base));
     }
 
     /// Every link once, as `(i, j)` with `i < j`, by increasing `i`.

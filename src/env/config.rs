@@ -203,6 +203,33 @@ impl Default for EnvConfig {
     }
 }
 
+impl EnvConfig {
+    /// The paper's scenario scaled to `n` UAVs at its densities (docs/scenario.md §1.7): 12
+    /// terminals per UAV on a map of side `200 sqrt(n / 10)` (the paper's 120 terminals and 10
+    /// UAVs per 200 x 200), at most 9 neighbour slots (the paper's n - 1), and
+    /// `max(1, 50 / n)` parallel scenarios (about the paper's 50 agents per step); every other
+    /// field is the paper's. `scaled(10)` is the default configuration.
+    ///
+    /// ```
+    /// use sbppo::env::EnvConfig;
+    ///
+    /// assert_eq!(EnvConfig::scaled(10), EnvConfig::default());
+    /// let c = EnvConfig::scaled(1000);
+    /// assert_eq!((c.n_terminals, c.map_size, c.scenarios, c.uav_slots), (12_000, 2000.0, 1, Some(9)));
+    /// ```
+    pub fn scaled(n: usize) -> EnvConfig {
+        let d = EnvConfig::default();
+        EnvConfig {
+            n_uavs: n,
+            n_terminals: d.n_terminals * n / d.n_uavs,
+            map_size: d.map_size * (n as f64 / d.n_uavs as f64).sqrt(),
+            scenarios: (d.scenarios * d.n_uavs / n.max(1)).max(1),
+            uav_slots: (n > d.n_uavs).then_some(d.n_uavs - 1),
+            ..d
+        }
+    }
+}
+
 /// Bounds that keep every buffer of a scenario allocatable.
 const MAX_UAVS: usize = 4_096;
 const MAX_TERMINALS: usize = 10_000_000;
@@ -298,6 +325,8 @@ impl EnvConfig {
 
     /// Each field is bounded, but their products are what the buffers and an episode's work
     /// grow with: bound those too, so that a crafted config is refused, not run out of memory.
+    /// The adjacency term is `n` values per agent whether it is dense (up to 32 UAVs) or
+    /// neighbour lists (their worst case, a swarm packed within comm range).
     fn validate_implied_sizes(&self) -> Result<()> {
         let (s, n) = (self.scenarios as u128, self.n_uavs as u128);
         implied(

@@ -37,7 +37,7 @@ mod scenario;
 mod state;
 mod vec_env;
 
-pub use comm_graph::CommGraph;
+pub use comm_graph::{CommGraph, Neighbors};
 pub use config::{
     Connectivity, EnvConfig, GroupReward, IndividualReward, POSITION_BITS, TerminalLayout,
 };
@@ -45,7 +45,7 @@ pub use coverage::Coverage;
 use grid::Grid;
 pub use safety::{MaskScratch, write_action_mask};
 pub use scenario::{EpisodeMetrics, Scenario, StepInfo};
-pub use vec_env::{VecEnv, VecStep};
+pub use vec_env::{DENSE_MAX_UAVS, VecEnv, VecStep};
 
 /// Number of discrete actions (§3.1.2): hover, then 8 directions at two magnitudes.
 pub const N_ACTIONS: usize = 17;

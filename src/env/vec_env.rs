@@ -1,9 +1,14 @@
 //! The parallel scenarios of one PPO update (§4.3: five), stepped together.
 
-use super::{EnvConfig, MaskScratch, N_ACTIONS, Scenario, StepInfo};
+use super::{EnvConfig, MaskScratch, N_ACTIONS, Neighbors, Scenario, StepInfo};
 use crate::error::{Error, Result};
 use crate::rng::{self, Stream};
 use rand_chacha::ChaCha8Rng;
+
+/// The largest swarm whose adjacency [`VecEnv::buffers`] keeps dense (the graph aggregator's
+/// limit for its dense form, docs/scenario.md §2.1): `n x n` floats per scenario and step cost
+/// `n` per agent-step, which above a few dozen UAVs outweighs the rest of the step.
+pub const DENSE_MAX_UAVS: usize = 32;
 
 /// Caller-owned buffers for [`VecEnv`], laid out scenario-major: agent i of scenario s is
 /// sample `s * n + i`. Sized once by [`VecEnv::buffers`]; stepping allocates nothing.
@@ -11,8 +16,13 @@ use rand_chacha::ChaCha8Rng;
 pub struct VecStep {
     /// Observations, `obs_dim` values per sample.
     pub obs: Vec<f32>,
-    /// Adjacency, one n x n row-major matrix per scenario.
+    /// Adjacency, one n x n row-major matrix per scenario, written only when it has room for
+    /// them: [`VecEnv::buffers`] sizes it for swarms of up to [`DENSE_MAX_UAVS`] UAVs and leaves
+    /// it empty above (resize it to `scenarios n n` to have it anyway).
     pub adj: Vec<f32>,
+    /// The same graphs as neighbour lists, one row per sample (ids within the scenario),
+    /// always written.
+    pub nbrs: Neighbors,
     /// With [`EnvConfig::action_mask`]: the allowed actions, 17 per sample (see
     /// [`Scenario::write_action_mask`]); empty otherwise.
     pub mask: Vec<u8>,
@@ -56,7 +66,8 @@ impl VecEnv {
         let (s, n) = (self.cfg.scenarios, self.cfg.n_uavs);
         VecStep {
             obs: vec![0.0; s * n * self.cfg.obs_dim()],
-            adj: vec![0.0; s * n * n],
+            adj: vec![0.0; if n <= DENSE_MAX_UAVS { s * n * n } else { 0 }],
+            nbrs: Neighbors::default(),
             mask: if self.cfg.action_mask {
                 vec![1; s * n * N_ACTIONS]
             } else {
@@ -130,10 +141,15 @@ impl VecEnv {
 
     fn observe(&mut self, out: &mut VecStep) {
         let (n, dim) = (self.cfg.n_uavs, self.cfg.obs_dim());
+        let dense = out.adj.len() == self.scenarios.len() * n * n;
+        out.nbrs.clear();
         for (k, s) in self.scenarios.iter_mut().enumerate() {
             s.write_observations(&mut out.obs[k * n * dim..(k + 1) * n * dim]);
-            s.graph()
-                .write_adjacency(&mut out.adj[k * n * n..(k + 1) * n * n]);
+            if dense {
+                s.graph()
+                    .write_adjacency(&mut out.adj[k * n * n..(k + 1) * n * n]);
+            }
+            s.graph().append_lists(&mut out.nbrs);
             if self.cfg.action_mask {
                 let w = n * N_ACTIONS;
                 s.write_action_mask(&mut self.mask, &mut out.mask[k * w..(k + 1) * w]);

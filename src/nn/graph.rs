@@ -7,15 +7,168 @@
 //! `H_t = X_t P^T`, one faer product per step; the backward pass is the transpose product
 //! `dX_t = dH_t P`. `P^T` is stored per step in the workspace: its column `i` is row `i` of `P`,
 //! so it has the same index pattern as the adjacency slice (`i n + j`).
+//!
+//! A large swarm's adjacency is mostly zeros (a UAV links to the handful within comm range), and
+//! the dense `n x n` per step grows as `n^2` in memory and time. [`Adjacency::Lists`] gives the
+//! same graph as neighbour lists; the aggregator then stores `P` per edge (one weight per link
+//! and one per self loop) and applies it per edge: `h_i = P_ii x_i + sum_{j in N(i)} P_ij x_j`,
+//! `dx_j += P_ij dh_i`. Both forms give the same result up to the summation order of the sum
+//! (the dense form's order is faer's); which one a caller uses is its choice (the environment's
+//! and PPO's is [`crate::env::DENSE_MAX_UAVS`]).
 
 use faer::linalg::matmul::matmul;
 use faer::prelude::ReborrowMut;
 use faer::{Accum, MatMut, MatRef, Par};
 use serde::{Deserialize, Serialize};
 
+use super::kernels::{col_mut, col_ref};
 use super::layers::{Buf, Mlp, MlpWs};
 use super::params::{Owner, ParamLayout};
 use super::scalar::Scalar;
+
+/// The adjacency of `steps` time steps of `n` agents, as the aggregator reads it.
+#[derive(Debug, Clone, Copy)]
+pub enum Adjacency<'a, T> {
+    /// `steps n n` values, step `t`'s entry `(i, j)` at `t n n + i n + j` (symmetric 0/1, unit
+    /// diagonal; docs/scenario.md §1.6).
+    Dense(&'a [T]),
+    /// Neighbour lists in compressed rows: the neighbours of sample `c = t n + i` are the agents
+    /// `nbrs[start[c]..start[c + 1]]` of step `t` (numbered `0..n`, without `i` itself: the self
+    /// loop is implied). `start` holds `steps n + 1` offsets into `nbrs`, which need not begin at
+    /// 0, so a range of steps is a subslice of `start` over the same `nbrs`.
+    Lists {
+        /// Row offsets into `nbrs`, `steps n + 1` of them, non-decreasing.
+        start: &'a [u32],
+        /// Neighbour ids within their step.
+        nbrs: &'a [u32],
+    },
+}
+
+impl<'a, T> From<&'a [T]> for Adjacency<'a, T> {
+    fn from(a: &'a [T]) -> Self {
+        Adjacency::Dense(a)
+    }
+}
+
+impl<'a, T> From<&'a Vec<T>> for Adjacency<'a, T> {
+    fn from(a: &'a Vec<T>) -> Self {
+        Adjacency::Dense(a)
+    }
+}
+
+impl<'a, T, const N: usize> From<&'a [T; N]> for Adjacency<'a, T> {
+    fn from(a: &'a [T; N]) -> Self {
+        Adjacency::Dense(a)
+    }
+}
+
+impl<T> Adjacency<'_, T> {
+    /// Whether this holds `steps` steps of `n` agents (values or offsets in range).
+    pub fn fits(&self, n: usize, steps: usize) -> bool {
+        match *self {
+            Adjacency::Dense(a) => a.len() == steps * n * n,
+            Adjacency::Lists { start, nbrs } => {
+                start.len() == steps * n + 1
+                    && start.windows(2).all(|w| w[0] <= w[1])
+                    && start[steps * n] as usize <= nbrs.len()
+            }
+        }
+    }
+}
+
+/// The per-edge mixing weights of [`Adjacency::Lists`]: for every sample `c` its self weight
+/// `P_cc = alpha + (1 - alpha) / d_c` in `self_w[c]`, and for its `e`-th listed neighbour `j`
+/// the weight `P_cj = (1 - alpha) d_c^-1/2 d_j^-1/2` in `edge_w[e]` and the neighbour's column
+/// `t n + j` in `cols[e]` (`e` counted from `start[0]`), with `d_c` = listed neighbours + 1
+/// (the self loop). The formulas are [`mixing_matrices`]'s with `A_ij = 1` (a product by 1 is
+/// exact, so each weight has the dense form's bits), in f64, then rounded to `T`.
+///
+/// # Panics
+/// If a neighbour id is not below `n`.
+pub fn mixing_lists<T: Scalar>(
+    start: &[u32],
+    nbrs: &[u32],
+    n: usize,
+    alpha: f64,
+    self_w: &mut Vec<T>,
+    edge_w: &mut Vec<T>,
+    cols: &mut Vec<u32>,
+) {
+    let b = start.len() - 1;
+    let base = start[0] as usize;
+    let deg = |c: usize| (start[c + 1] - start[c]) as f64 + 1.0;
+    self_w.clear();
+    edge_w.clear();
+    cols.clear();
+    for c in 0..b {
+        let t0 = c - c % n;
+        let inv_c = 1.0 / deg(c).sqrt();
+        self_w.push(T::from_f64(alpha + (1.0 - alpha) * inv_c * inv_c));
+        for &j in &nbrs[start[c] as usize..start[c + 1] as usize] {
+            let j = j as usize;
+            assert!(j < n, "nn: neighbour id {j} of a swarm of {n}");
+            let inv_j = 1.0 / deg(t0 + j).sqrt();
+            edge_w.push(T::from_f64((1.0 - alpha) * inv_c * inv_j));
+            cols.push((t0 + j) as u32);
+        }
+    }
+    debug_assert_eq!(cols.len(), start[b] as usize - base);
+}
+
+/// `h_c = P_cc x_c + sum_e P_ce x_cols[e]` for every column, with the weights of
+/// [`mixing_lists`] (`start` as given to it).
+pub fn mix_forward_lists<T: Scalar>(
+    start: &[u32],
+    self_w: &[T],
+    edge_w: &[T],
+    cols: &[u32],
+    x: MatRef<'_, T>,
+    mut h: MatMut<'_, T>,
+) {
+    let base = start[0] as usize;
+    for c in 0..start.len() - 1 {
+        let hc = col_mut(&mut h, c);
+        let w = self_w[c];
+        for (o, &v) in hc.iter_mut().zip(col_ref(x, c)) {
+            *o = w * v;
+        }
+        for e in start[c] as usize - base..start[c + 1] as usize - base {
+            let w = edge_w[e];
+            for (o, &v) in hc.iter_mut().zip(col_ref(x, cols[e] as usize)) {
+                *o = *o + w * v;
+            }
+        }
+    }
+}
+
+/// The transpose of [`mix_forward_lists`]: `dx_c = P_cc dh_c`, then `dx_cols[e] += P_ce dh_c`
+/// in edge order (exact for any lists, symmetric or not).
+pub fn mix_backward_lists<T: Scalar>(
+    start: &[u32],
+    self_w: &[T],
+    edge_w: &[T],
+    cols: &[u32],
+    dh: MatRef<'_, T>,
+    mut dx: MatMut<'_, T>,
+) {
+    let base = start[0] as usize;
+    let b = start.len() - 1;
+    for c in 0..b {
+        let w = self_w[c];
+        for (o, &v) in col_mut(&mut dx, c).iter_mut().zip(col_ref(dh, c)) {
+            *o = w * v;
+        }
+    }
+    for c in 0..b {
+        let g = col_ref(dh, c);
+        for e in start[c] as usize - base..start[c + 1] as usize - base {
+            let w = edge_w[e];
+            for (o, &v) in col_mut(&mut dx, cols[e] as usize).iter_mut().zip(g) {
+                *o = *o + w * v;
+            }
+        }
+    }
+}
 
 /// Writes `P^T` of every step into `out` (`steps * n * n` entries, step `t` at `t n n`, entry
 /// `P_ij` at `t n n + i n + j`). `adj` is laid out the same way (docs/scenario.md §1.6: symmetric
@@ -138,6 +291,13 @@ pub struct AggWs<T> {
     h: Buf<T>,
     dx: Buf<T>,
     cols: usize,
+    /// Whether the last forward read [`Adjacency::Lists`]; then the `lists_*` fields hold its
+    /// weights and structure (the backward pass is given no adjacency).
+    lists: bool,
+    lists_start: Vec<u32>,
+    lists_self: Vec<T>,
+    lists_edge: Vec<T>,
+    lists_cols: Vec<u32>,
 }
 
 impl<T: Scalar> AggWs<T> {
@@ -149,6 +309,11 @@ impl<T: Scalar> AggWs<T> {
             h: Buf::default(),
             dx: Buf::default(),
             cols: 0,
+            lists: false,
+            lists_start: Vec::new(),
+            lists_self: Vec::new(),
+            lists_edge: Vec::new(),
+            lists_cols: Vec::new(),
         }
     }
     pub(crate) fn footprint(&self, out: &mut Vec<(usize, usize)>) {
@@ -156,6 +321,10 @@ impl<T: Scalar> AggWs<T> {
         out.push(self.mix.footprint());
         out.push(self.h.footprint());
         out.push(self.dx.footprint());
+        out.push((self.lists_start.as_ptr() as usize, self.lists_start.capacity()));
+        out.push((self.lists_self.as_ptr() as usize, self.lists_self.capacity()));
+        out.push((self.lists_edge.as_ptr() as usize, self.lists_edge.capacity()));
+        out.push((self.lists_cols.as_ptr() as usize, self.lists_cols.capacity()));
     }
 }
 
@@ -178,30 +347,75 @@ impl GraphAggregator {
         }
     }
 
-    /// Forward on `obs` (`obs_dim x steps n`) with `adj` (`steps n n`); caches in `ws`.
-    pub fn forward<T: Scalar>(
+    /// Forward on `obs` (`obs_dim x steps n`) with the adjacency of its `steps` steps (dense
+    /// `steps n n` values or neighbour lists); caches in `ws`.
+    ///
+    /// # Panics
+    /// If the adjacency does not hold `steps` steps of `n_agents` agents.
+    pub fn forward<'a, T: Scalar>(
         &self,
         params: &[T],
         obs: MatRef<'_, T>,
-        adj: &[T],
+        adj: impl Into<Adjacency<'a, T>>,
         ws: &mut AggWs<T>,
     ) {
+        let adj = adj.into();
         let n = self.n_agents;
         let b = obs.ncols();
         let steps = b / n;
         assert_eq!(b, steps * n, "nn: batch is not whole time steps");
+        assert!(
+            adj.fits(n, steps),
+            "nn: adjacency must hold steps * n * n values or steps * n + 1 row offsets"
+        );
         self.encoder.forward(params, obs, &mut ws.enc);
-        let mix = ws.mix.slice_mut(steps * n * n);
-        mixing_matrices(adj, n, steps, self.alpha, mix);
         let hidden = self.encoder.out_dim();
         ws.cols = b;
-        let AggWs { enc, mix, h, .. } = ws;
-        mix_forward(
-            mix.slice(steps * n * n),
-            self.encoder.output(enc),
-            n,
-            h.mat_mut(hidden, b),
-        );
+        match adj {
+            Adjacency::Dense(adj) => {
+                ws.lists = false;
+                let mix = ws.mix.slice_mut(steps * n * n);
+                mixing_matrices(adj, n, steps, self.alpha, mix);
+                let AggWs { enc, mix, h, .. } = ws;
+                mix_forward(
+                    mix.slice(steps * n * n),
+                    self.encoder.output(enc),
+                    n,
+                    h.mat_mut(hidden, b),
+                );
+            }
+            Adjacency::Lists { start, nbrs } => {
+                ws.lists = true;
+                ws.lists_start.clear();
+                ws.lists_start.extend_from_slice(start);
+                mixing_lists(
+                    start,
+                    nbrs,
+                    n,
+                    self.alpha,
+                    &mut ws.lists_self,
+                    &mut ws.lists_edge,
+                    &mut ws.lists_cols,
+                );
+                let AggWs {
+                    enc,
+                    h,
+                    lists_start,
+                    lists_self,
+                    lists_edge,
+                    lists_cols,
+                    ..
+                } = ws;
+                mix_forward_lists(
+                    lists_start,
+                    lists_self,
+                    lists_edge,
+                    lists_cols,
+                    self.encoder.output(enc),
+                    h.mat_mut(hidden, b),
+                );
+            }
+        }
     }
 
     /// The output `h` of the last forward, `(hidden x B)`.
@@ -222,9 +436,23 @@ impl GraphAggregator {
         let b = ws.cols;
         let steps = b / n;
         let hidden = self.encoder.out_dim();
-        let AggWs { enc, mix, dx, .. } = ws;
+        let AggWs {
+            enc,
+            mix,
+            dx,
+            lists,
+            lists_start,
+            lists_self,
+            lists_edge,
+            lists_cols,
+            ..
+        } = ws;
         let mut dxm = dx.mat_mut(hidden, b);
-        mix_backward(mix.slice(steps * n * n), dh, n, dxm.rb_mut());
+        if *lists {
+            mix_backward_lists(lists_start, lists_self, lists_edge, lists_cols, dh, dxm.rb_mut());
+        } else {
+            mix_backward(mix.slice(steps * n * n), dh, n, dxm.rb_mut());
+        }
         let dxr = dx.mat(hidden, b);
         self.encoder.backward(params, obs, enc, dxr, grads, None);
     }

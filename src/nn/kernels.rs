@@ -23,7 +23,7 @@ pub enum Act {
 }
 
 #[inline(always)]
-fn col_mut<'a, T: Scalar>(m: &'a mut MatMut<'_, T>, j: usize) -> &'a mut [T] {
+pub(crate) fn col_mut<'a, T: Scalar>(m: &'a mut MatMut<'_, T>, j: usize) -> &'a mut [T] {
     m.rb_mut()
         .col_mut(j)
         .try_as_col_major_mut()
@@ -32,7 +32,7 @@ fn col_mut<'a, T: Scalar>(m: &'a mut MatMut<'_, T>, j: usize) -> &'a mut [T] {
 }
 
 #[inline(always)]
-fn col_ref<'a, T: Scalar>(m: MatRef<'a, T>, j: usize) -> &'a [T] {
+pub(crate) fn col_ref<'a, T: Scalar>(m: MatRef<'a, T>, j: usize) -> &'a [T] {
     m.col(j)
         .try_as_col_major()
         .expect("nn: activations must have unit row stride")

@@ -6,7 +6,7 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use super::global::{GlobalEncoder, GlobalWs};
-use super::graph::{AggWs, GraphAggregator};
+use super::graph::{AggWs, Adjacency, GraphAggregator};
 use super::heads::N_ACTIONS;
 use super::kernels::Act;
 use super::layers::{Buf, Mlp, MlpWs};
@@ -135,7 +135,7 @@ impl Trunk {
         params: &[T],
         obs: &[T],
         obs_dim: usize,
-        adj: &[T],
+        adj: Adjacency<'_, T>,
         steps: usize,
         ws: &mut TrunkWs<T>,
     ) {
@@ -450,19 +450,21 @@ impl Model {
 
     /// Forward on `steps` time steps of `n_agents` agents (`B = steps n` columns, step-major).
     /// `obs` is sample-major (`obs_dim` values per sample, `B` samples), `adj` holds `steps`
-    /// row-major `n x n` adjacency matrices (ignored, and may be empty, for `mlp-*`). The
-    /// observations are copied into the workspace for the backward pass.
+    /// row-major `n x n` adjacency matrices or the neighbour lists of [`Adjacency::Lists`]
+    /// (ignored, and may be empty, for `mlp-*`). The observations are copied into the workspace
+    /// for the backward pass.
     ///
     /// # Panics
     /// If a slice length does not match.
-    pub fn forward<'w, T: Scalar>(
+    pub fn forward<'w, 'a, T: Scalar>(
         &self,
         params: &[T],
         ws: &'w mut Workspace<T>,
         obs: &[T],
-        adj: &[T],
+        adj: impl Into<Adjacency<'a, T>>,
         steps: usize,
     ) -> Outputs<'w, T> {
+        let adj = adj.into();
         let c = &self.config;
         let b = steps * c.n_agents;
         assert_eq!(
@@ -476,10 +478,9 @@ impl Model {
             "nn: observation slice must hold obs_dim * steps * n_agents values"
         );
         if c.arch.uses_graph() {
-            assert_eq!(
-                adj.len(),
-                steps * c.n_agents * c.n_agents,
-                "nn: adjacency slice must hold steps * n * n values"
+            assert!(
+                adj.fits(c.n_agents, steps),
+                "nn: adjacency slice must hold steps * n * n values or steps * n + 1 row offsets"
             );
         }
         ws.cols = b;

@@ -2,9 +2,9 @@
 //! scenario, with one batched forward per step for all agents of all scenarios.
 
 use super::ValueNorm;
-use crate::env::{EpisodeMetrics, VecEnv, VecStep};
+use crate::env::{EpisodeMetrics, Neighbors, VecEnv, VecStep};
 use crate::error::Result;
-use crate::nn::{Model, N_ACTIONS, Params, Workspace, sample};
+use crate::nn::{Adjacency, Model, N_ACTIONS, Params, Workspace, sample};
 use rand_chacha::ChaCha8Rng;
 
 /// The rollout buffer of one iteration. The time steps of all scenarios are "units" of `n`
@@ -14,8 +14,11 @@ use rand_chacha::ChaCha8Rng;
 pub struct RolloutBuffer {
     /// Observations, `obs_dim` per sample.
     pub obs: Vec<f32>,
-    /// Adjacency, `n * n` per unit.
+    /// Adjacency, `n * n` per unit, when the environment writes it dense (swarms of up to
+    /// [`crate::env::DENSE_MAX_UAVS`]); empty otherwise.
     pub adj: Vec<f32>,
+    /// Otherwise the neighbour lists, one row per sample (empty when `adj` is dense).
+    pub nbrs: Neighbors,
     /// With the action mask on: the allowed actions, 17 per sample; empty otherwise.
     pub mask: Vec<u8>,
     /// Sampled actions.
@@ -34,6 +37,24 @@ pub struct RolloutBuffer {
     pub returns: Vec<f64>,
     /// The critic's regression targets (the returns, normalised when value norm is on).
     pub targets: Vec<f32>,
+}
+
+/// The adjacency of `units` (consecutive units of `n` agents) from a unit-major store: the dense
+/// `n * n` values per unit when `dense` holds any, else rows of `lists`.
+pub(crate) fn unit_adjacency<'a>(
+    dense: &'a [f32],
+    lists: &'a Neighbors,
+    n: usize,
+    units: std::ops::Range<usize>,
+) -> Adjacency<'a, f32> {
+    if dense.is_empty() {
+        Adjacency::Lists {
+            start: &lists.start[units.start * n..=units.end * n],
+            nbrs: &lists.nbrs,
+        }
+    } else {
+        Adjacency::Dense(&dense[units.start * n * n..units.end * n * n])
+    }
 }
 
 /// The scenario interface of a rollout: the parallel environment and its step buffers.
@@ -80,7 +101,9 @@ pub fn collect(
     let (n, dim, s, steps) = (c.n_uavs, c.obs_dim(), c.scenarios, c.episode_length);
     let width = s * n;
     buf.obs.resize(steps * width * dim, 0.0);
-    buf.adj.resize(steps * s * n * n, 0.0);
+    let dense = !step.adj.is_empty();
+    buf.adj.resize(if dense { steps * s * n * n } else { 0 }, 0.0);
+    buf.nbrs.clear();
     let (k, masked) = (N_ACTIONS, c.action_mask);
     buf.mask
         .resize(if masked { steps * width * k } else { 0 }, 1);
@@ -93,12 +116,16 @@ pub fn collect(
     for t in 0..steps {
         let at = t * width;
         buf.obs[at * dim..(at + width) * dim].copy_from_slice(&step.obs);
-        buf.adj[t * s * n * n..(t + 1) * s * n * n].copy_from_slice(&step.adj);
+        if dense {
+            buf.adj[t * s * n * n..(t + 1) * s * n * n].copy_from_slice(&step.adj);
+        } else {
+            buf.nbrs.extend_rows(&step.nbrs, 0..width);
+        }
         let mask = masked.then(|| {
             buf.mask[at * k..(at + width) * k].copy_from_slice(&step.mask);
             &step.mask[..]
         });
-        let out = model.forward(params, ws, &step.obs, &step.adj, s);
+        let out = model.forward(params, ws, &step.obs, unit_adjacency(&step.adj, &step.nbrs, n, 0..s), s);
         sample(
             out.logits,
             mask,
@@ -113,7 +140,7 @@ pub fn collect(
         buf.rewards[at..at + width].copy_from_slice(&step.rewards);
     }
     // The episode ends by its time limit: bootstrap the last state with V (docs/scenario.md §3).
-    let out = model.forward(params, ws, &step.obs, &step.adj, s);
+    let out = model.forward(params, ws, &step.obs, unit_adjacency(&step.adj, &step.nbrs, n, 0..s), s);
     for (v, &o) in buf.bootstrap.iter_mut().zip(out.values) {
         *v = denormalize(o);
     }

@@ -9,10 +9,11 @@
 //! are summed in chunk order, so the update's bits do not depend on the threads.
 
 use super::loss::{LossConfig, PolicyStats, policy_loss, value_loss};
-use super::rollout::RolloutBuffer;
+use super::rollout::{RolloutBuffer, unit_adjacency};
 use super::routing::{GradNorms, Routing, clip_and_combine};
 use super::trainer::first_non_finite;
 use super::{PpoConfig, TrainConfig};
+use crate::env::Neighbors;
 use crate::error::{Error, Result};
 use crate::nn::{Adam, Grads, Model, N_ACTIONS, Params, SharedReach, Workspace};
 use faer::{MatMut, MatRef};
@@ -40,6 +41,7 @@ struct Minibatch {
     units: usize,
     obs: Vec<f32>,
     adj: Vec<f32>,
+    nbrs: Neighbors,
     mask: Vec<u8>,
     actions: Vec<usize>,
     logp: Vec<f32>,
@@ -54,6 +56,7 @@ impl Minibatch {
         self.units = units.len();
         self.obs.clear();
         self.adj.clear();
+        self.nbrs.clear();
         self.mask.clear();
         self.actions.clear();
         self.logp.clear();
@@ -63,8 +66,12 @@ impl Minibatch {
             let agents = u * n..(u + 1) * n;
             self.obs
                 .extend_from_slice(&r.obs[u * n * dim..(u + 1) * n * dim]);
-            self.adj
-                .extend_from_slice(&r.adj[u * n * n..(u + 1) * n * n]);
+            if r.adj.is_empty() {
+                self.nbrs.extend_rows(&r.nbrs, agents.clone());
+            } else {
+                self.adj
+                    .extend_from_slice(&r.adj[u * n * n..(u + 1) * n * n]);
+            }
             if !r.mask.is_empty() {
                 let k = N_ACTIONS;
                 self.mask
@@ -267,7 +274,7 @@ fn chunk_gradients(
     let (steps, s) = (c.units.len(), c.units.start * n..c.units.end * n);
     let cols = s.len();
     let obs = &mb.obs[s.start * dim..s.end * dim];
-    let adj = &mb.adj[c.units.start * n * n..c.units.end * n * n];
+    let adj = unit_adjacency(&mb.adj, &mb.nbrs, n, c.units.clone());
     c.dlogits.resize(N_ACTIONS * cols, 0.0);
     c.dvalues.resize(cols, 0.0);
 
