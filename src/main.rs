@@ -106,6 +106,9 @@ enum BenchTarget {
     Nn,
     /// Seconds per training iteration (rollout and update) of every architecture.
     Train,
+    /// Environment and gcn-shared training cost per agent at 10, 100 and 1,000 UAVs
+    /// (docs/scenario.md §1.7), and peak memory.
+    Scale,
 }
 
 /// Scenario options shared by the commands that run episodes (docs/scenario.md §1); unset
@@ -410,7 +413,7 @@ struct BenchArgs {
     /// What to measure.
     #[arg(value_enum)]
     what: BenchTarget,
-    /// Seconds per measurement (for `train`: per architecture).
+    /// Seconds per measurement (for `train`: per architecture; for `scale`: per size and part).
     #[arg(long, default_value_t = 2.0, value_parser = parse::positive_f64)]
     seconds: f64,
     /// Update threads for `train`: 1 or 2 (see `train --help`).
@@ -980,6 +983,12 @@ fn bench(args: BenchArgs) -> Result<()> {
         BenchTarget::Train => {
             sbppo::bench::train_report(args.seconds, args.threads as usize, &mut line)
         }
+        BenchTarget::Scale => sbppo::bench::scale_report(
+            &[10, 100, 1000],
+            args.seconds,
+            args.threads as usize,
+            &mut line,
+        ),
     }
 }
 

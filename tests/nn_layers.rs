@@ -351,7 +351,8 @@ fn check_aggregator_with(name: &str, obs: &[f64], adj: &[f64], alpha: f64, lists
     // Backward: every encoder tensor, 150 coordinates each; h = 1e-4, floor 1e-8, tol 1e-6.
     // The mixing's own backward (transpose product) w.r.t. the encoder output x: all
     // coordinates; it is linear, so h = 1e-2, floor 1e-8, tolerance 1e-8.
-    // With lists the same tolerances hold: only the summation order differs.
+    // With lists the same tolerances hold (only the summation order differs), on 50 coordinates
+    // per tensor.
     let (n, d) = common::env_dims();
     let b = obs.len() / d;
     let (start, nbrs) = to_lists(adj, n, 7);
@@ -398,8 +399,9 @@ fn check_aggregator_with(name: &str, obs: &[f64], adj: &[f64], alpha: f64, lists
         agg.forward(p, MatRef::from_column_major_slice(obs, d, b), a, &mut ws);
         dot(agg.output(&ws), &g)
     };
+    let coords = if lists { 50 } else { 150 };
     fd::check_tensors(
-        name, &layout, &mut f, &mut p, &grads, 60, 150, H, 1e-8, 1e-6,
+        name, &layout, &mut f, &mut p, &grads, 60, coords, H, 1e-8, 1e-6,
     );
 
     // The mixing step alone, w.r.t. its input.

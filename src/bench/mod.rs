@@ -155,6 +155,118 @@ pub fn env_report(seconds: f64, out: &mut dyn FnMut(String)) -> Result<()> {
     Ok(())
 }
 
+/// Seconds of CPU time this process has used, all threads (utime + stime of /proc/self/stat, in
+/// Linux's 100 ticks per second); `None` where that file is missing. CPU time, unlike wall
+/// time, does not count the time other processes on a shared machine take.
+pub fn process_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name (which may hold spaces): state is field 3,
+    // utime and stime fields 14 and 15.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
+/// The peak resident set size of this process so far in bytes (VmHWM of /proc/self/status);
+/// `None` where that file is missing.
+pub fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// One size of the `sbppo bench scale` report.
+#[derive(Debug, Clone, Copy)]
+pub struct ScalePoint {
+    /// UAVs.
+    pub n_uavs: usize,
+    /// Environment: wall-clock nanoseconds per agent-step.
+    pub env_ns: f64,
+    /// Environment: CPU nanoseconds per agent-step (`None` without /proc).
+    pub env_cpu_ns: Option<f64>,
+    /// A full `gcn-shared` iteration: wall-clock seconds per 1,000 agent-samples.
+    pub train_s: f64,
+    /// The same in CPU seconds (all threads; `None` without /proc).
+    pub train_cpu_s: Option<f64>,
+    /// Iterations measured.
+    pub iterations: usize,
+    /// Peak resident set size of the process after this size (bytes; `None` without /proc).
+    pub peak_rss: Option<u64>,
+}
+
+/// Measures `sbppo bench scale` at `n` UAVs: the environment of [`EnvConfig::scaled`] for at
+/// least `seconds`, then full `gcn-shared` iterations (rollout and update, paper PPO settings)
+/// until at least `seconds` have passed and at least one was timed, after one warm-up iteration.
+pub fn scale_point(n: usize, seconds: f64, threads: usize) -> Result<ScalePoint> {
+    let env = EnvConfig::scaled(n);
+    let cpu0 = process_cpu_seconds();
+    let t0 = Instant::now();
+    let rate = env_agent_steps_per_second(&env, seconds)?;
+    let wall = t0.elapsed().as_secs_f64();
+    // The CPU rate: the same agent-steps over CPU instead of wall time.
+    let env_cpu_ns = cpu0
+        .zip(process_cpu_seconds())
+        .map(|(a, b)| 1e9 / rate * (b - a) / wall);
+    let mut t = Trainer::new(TrainConfig {
+        env,
+        ..TrainConfig::default()
+    })?;
+    t.set_threads(threads);
+    t.iterate()?;
+    let cpu0 = process_cpu_seconds();
+    let (start, mut k) = (Instant::now(), 0usize);
+    while k < 1 || start.elapsed().as_secs_f64() < seconds {
+        t.iterate()?;
+        k += 1;
+    }
+    let wall = start.elapsed().as_secs_f64();
+    let cpu = cpu0.zip(process_cpu_seconds()).map(|(a, b)| b - a);
+    let c = &t.config().env;
+    let thousands = (k * c.episode_length * c.scenarios * c.n_uavs) as f64 / 1000.0;
+    Ok(ScalePoint {
+        n_uavs: n,
+        env_ns: 1e9 / rate,
+        env_cpu_ns,
+        train_s: wall / thousands,
+        train_cpu_s: cpu.map(|c| c / thousands),
+        iterations: k,
+        peak_rss: peak_rss_bytes(),
+    })
+}
+
+/// The `sbppo bench scale` report: [`scale_point`] at 10, 100 and 1,000 UAVs (the paper's
+/// scenario and [`EnvConfig::scaled`]), one line each as soon as it is measured, with the ratios
+/// to the paper's size.
+pub fn scale_report(
+    sizes: &[usize],
+    seconds: f64,
+    threads: usize,
+    out: &mut dyn FnMut(String),
+) -> Result<()> {
+    let mut paper: Option<ScalePoint> = None;
+    let opt = |v: Option<f64>, f: &dyn Fn(f64) -> String| v.map_or("n/a".to_string(), f);
+    for &n in sizes {
+        let p = scale_point(n, seconds, threads)?;
+        let base = *paper.get_or_insert(p);
+        let ratio = |a: Option<f64>, b: Option<f64>| a.zip(b).map(|(a, b)| a / b);
+        out(format!(
+            "{n} UAVs: env {:.0} ns per agent-step ({} CPU, {}x paper); gcn-shared iteration {:.3} s per 1,000 agent-samples ({} CPU, {}x paper, {} iterations, {threads} threads); peak RSS {}",
+            p.env_ns,
+            opt(p.env_cpu_ns, &|v| format!("{v:.0} ns")),
+            opt(ratio(p.env_cpu_ns, base.env_cpu_ns), &|v| format!("{v:.2}")),
+            p.train_s,
+            opt(p.train_cpu_s, &|v| format!("{v:.3} s")),
+            opt(ratio(p.train_cpu_s, base.train_cpu_s), &|v| format!("{v:.2}")),
+            p.iterations,
+            p.peak_rss
+                .map_or("n/a".to_string(), |b| format!("{:.0} MiB", b as f64 / (1 << 20) as f64)),
+        ));
+    }
+    Ok(())
+}
+
 /// The `sbppo bench train` report: for every architecture at paper size, seconds per
 /// iteration (one episode in each of 5 scenarios, then 10 epochs x 4 minibatches) split into
 /// rollout and update, and agent-samples per second; each measured for at least `seconds`
