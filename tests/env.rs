@@ -558,6 +558,43 @@ fn grid_queries_match_all_pairs_on_a_large_swarm() {
 }
 
 #[test]
+fn neighbour_lists_are_the_adjacency_and_replace_it_above_the_dense_limit() {
+    // Paper size: the lists of VecStep are the off-diagonal ones of the dense matrices. Above
+    // DENSE_MAX_UAVS the dense buffer is empty (not written) and the lists are the graph's.
+    for (cfg, dense) in [
+        (EnvConfig::default(), true),
+        (EnvConfig::scaled(100), false),
+    ] {
+        let n = cfg.n_uavs;
+        let mut env = VecEnv::new(cfg.clone(), 8).unwrap();
+        let mut buf = env.buffers();
+        assert_eq!(buf.adj.is_empty(), !dense);
+        env.reset(None, &mut buf).unwrap();
+        let actions: Vec<usize> = (0..n * cfg.scenarios).map(|i| (i * 5) % 17).collect();
+        for _ in 0..3 {
+            env.step(&actions, &mut buf).unwrap();
+            assert_eq!(buf.nbrs.rows(), n * cfg.scenarios);
+            for r in 0..n * cfg.scenarios {
+                let (k, i) = (r / n, r % n);
+                let row =
+                    &buf.nbrs.nbrs[buf.nbrs.start[r] as usize..buf.nbrs.start[r + 1] as usize];
+                assert_eq!(row, env.scenarios()[k].graph().neighbors(i));
+                if dense {
+                    let a = &buf.adj[k * n * n + i * n..k * n * n + (i + 1) * n];
+                    let mut from_dense: Vec<u32> = (0..n as u32)
+                        .filter(|&j| j as usize != i && a[j as usize] == 1.0)
+                        .collect();
+                    let mut got = row.to_vec();
+                    from_dense.sort();
+                    got.sort();
+                    assert_eq!(got, from_dense);
+                }
+            }
+        }
+    }
+}
+
+#[test]
 fn invalid_configs_name_the_field() {
     let bad = |f: fn(&mut EnvConfig)| {
         let mut c = EnvConfig::default();

@@ -334,7 +334,11 @@ fn to_lists(adj: &[f64], n: usize, base: u32) -> (Vec<u32>, Vec<u32>) {
     let (mut start, mut nbrs) = (vec![base], vec![0; base as usize]);
     for row in adj.chunks_exact(n).enumerate() {
         let i = row.0 % n;
-        nbrs.extend((0..n).filter(|&j| j != i && row.1[j] != 0.0).map(|j| j as u32));
+        nbrs.extend(
+            (0..n)
+                .filter(|&j| j != i && row.1[j] != 0.0)
+                .map(|j| j as u32),
+        );
         start.push(nbrs.len() as u32);
     }
     (start, nbrs)
@@ -560,7 +564,10 @@ fn aggregator_lists_match_dense_on_a_large_swarm() {
     let (hl, gl) = run(lists);
     let rel = |a: &[f64], b: &[f64]| {
         let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-        a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs())) / scale
+        a.iter()
+            .zip(b)
+            .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
+            / scale
     };
     assert!(rel(&hl, &hd) <= 1e-12, "forward {:e}", rel(&hl, &hd));
     assert!(rel(&gl, &gd) <= 1e-12, "gradients {:e}", rel(&gl, &gd));
@@ -592,6 +599,69 @@ fn aggregator_lists_match_dense_on_a_large_swarm() {
     });
     assert!(rel(&hl, &hd) <= 1e-5, "f32 forward {:e}", rel(&hl, &hd));
     assert!(rel(&gl, &gd) <= 1e-5, "f32 gradients {:e}", rel(&gl, &gd));
+}
+
+#[test]
+fn one_hot_first_layer_matches_the_product_and_finite_differences() {
+    // An encoder on 40 UAVs' observations (id one-hot in rows 0..40), 2 steps. The gathered
+    // first layer against the plain product: outputs and gradients within 1e-12 relative (f64);
+    // its gradients against central differences, 80 coordinates per tensor, h = 1e-4, floor
+    // 1e-8, tolerance 1e-6. Inputs that are not one-hot take the plain path bit for bit.
+    let cfg = sbppo::env::EnvConfig::scaled(40);
+    let (obs, _) = common::batch_with(&cfg, 29, 2);
+    let (n, d) = (cfg.n_uavs, cfg.obs_dim());
+    let b = 2 * n;
+    let mut layout = ParamLayout::new();
+    let enc = Mlp::encoder(&mut layout, "enc", d, 32, Owner::Shared);
+    let mut p = random_params(&layout, 30);
+    let g = fd::uniform(31, 32 * b, -1.0, 1.0);
+    let run = |p: &[f64], obs: &[f64], rows: usize| {
+        let x = MatRef::from_column_major_slice(obs, d, b);
+        let mut ws = MlpWs::new();
+        enc.forward_one_hot(p, x, rows, &mut ws);
+        let y = flat(enc.output(&ws));
+        let mut grads = vec![0.0; layout.len()];
+        let gm = MatRef::from_column_major_slice(&g, 32, b);
+        enc.backward(p, x, &mut ws, gm, &mut grads, None);
+        (y, grads)
+    };
+    let (yp, gp) = run(&p, &obs, 0);
+    let (yo, go) = run(&p, &obs, n);
+    let rel = |a: &[f64], b: &[f64]| {
+        let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        a.iter()
+            .zip(b)
+            .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
+            / scale
+    };
+    assert!(rel(&yo, &yp) <= 1e-12, "forward {:e}", rel(&yo, &yp));
+    assert!(rel(&go, &gp) <= 1e-12, "gradients {:e}", rel(&go, &gp));
+    assert_ne!(
+        yo, yp,
+        "the one-hot path should have been taken (other summation order)"
+    );
+    let mut f = |p: &[f64]| {
+        let mut ws = MlpWs::new();
+        let x = MatRef::from_column_major_slice(&obs, d, b);
+        enc.forward_one_hot(p, x, n, &mut ws);
+        dot(enc.output(&ws), &g)
+    };
+    fd::check_tensors(
+        "one-hot encoder",
+        &layout,
+        &mut f,
+        &mut p,
+        &go,
+        61,
+        80,
+        H,
+        1e-8,
+        1e-6,
+    );
+    // Column 3 gets a second 1 in its id block: not one-hot, so the plain path, same bits.
+    let mut bad = obs.clone();
+    bad[3 * d + (3 + 1) % n] = 1.0;
+    assert_eq!(run(&p, &bad, n), run(&p, &bad, 0));
 }
 
 #[test]

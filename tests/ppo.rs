@@ -251,6 +251,36 @@ fn the_thread_count_does_not_change_a_bit() {
 }
 
 #[test]
+fn a_large_swarm_trains_on_neighbour_lists_whatever_the_thread_count() {
+    // 40 UAVs at the paper's density (EnvConfig::scaled): above DENSE_MAX_UAVS, so the rollout
+    // and the minibatches hold neighbour lists, not n x n matrices, and the encoder gathers
+    // the id one-hot. Two iterations on 1 and on 2 threads: finite, and the same bytes.
+    assert!(40 > sbppo::env::DENSE_MAX_UAVS);
+    let cfg = |seed| TrainConfig {
+        seed,
+        env: EnvConfig {
+            episode_length: 8,
+            ..EnvConfig::scaled(40)
+        },
+        ppo: PpoConfig {
+            iterations: 2,
+            epochs: 2,
+            minibatches: 2,
+            ..PpoConfig::default()
+        },
+        ..TrainConfig::default()
+    };
+    let (one, two) = (tmp("swarm40-t1"), tmp("swarm40-t2"));
+    train(&one, Some(cfg(4)), None, 1);
+    train(&two, Some(cfg(4)), None, 2);
+    assert_eq!(bytes(&one, "checkpoint.bin"), bytes(&two, "checkpoint.bin"));
+    assert_eq!(bytes(&one, "metrics.csv"), bytes(&two, "metrics.csv"));
+    let mut t = Trainer::new(cfg(4)).unwrap();
+    let log = t.iterate().unwrap();
+    assert!(log.policy_loss.is_finite() && log.value_loss.is_finite());
+}
+
+#[test]
 fn a_masked_run_resumes_bit_exactly_and_never_needs_the_shield() {
     let masked = |iterations| {
         let mut c = tiny(6, Arch::GcnShared, iterations);

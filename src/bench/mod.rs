@@ -258,10 +258,14 @@ pub fn scale_report(
             opt(ratio(p.env_cpu_ns, base.env_cpu_ns), &|v| format!("{v:.2}")),
             p.train_s,
             opt(p.train_cpu_s, &|v| format!("{v:.3} s")),
-            opt(ratio(p.train_cpu_s, base.train_cpu_s), &|v| format!("{v:.2}")),
+            opt(ratio(p.train_cpu_s, base.train_cpu_s), &|v| format!(
+                "{v:.2}"
+            )),
             p.iterations,
-            p.peak_rss
-                .map_or("n/a".to_string(), |b| format!("{:.0} MiB", b as f64 / (1 << 20) as f64)),
+            p.peak_rss.map_or("n/a".to_string(), |b| format!(
+                "{:.0} MiB",
+                b as f64 / (1 << 20) as f64
+            )),
         ));
     }
     Ok(())

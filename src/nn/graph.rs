@@ -26,6 +26,18 @@ use super::layers::{Buf, Mlp, MlpWs};
 use super::params::{Owner, ParamLayout};
 use super::scalar::Scalar;
 
+/// The rows of an observation's id one-hot block (docs/scenario.md §1.6) that an encoder of a
+/// swarm of `n` may gather instead of multiplying ([`Mlp::forward_one_hot`]): all `n` above
+/// [`crate::env::DENSE_MAX_UAVS`] UAVs, none up to it (the paper's size keeps the plain product's
+/// bits).
+pub(crate) fn id_rows(n: usize, obs_dim: usize) -> usize {
+    if n > crate::env::DENSE_MAX_UAVS && n <= obs_dim {
+        n
+    } else {
+        0
+    }
+}
+
 /// The adjacency of `steps` time steps of `n` agents, as the aggregator reads it.
 #[derive(Debug, Clone, Copy)]
 pub enum Adjacency<'a, T> {
@@ -321,10 +333,22 @@ impl<T: Scalar> AggWs<T> {
         out.push(self.mix.footprint());
         out.push(self.h.footprint());
         out.push(self.dx.footprint());
-        out.push((self.lists_start.as_ptr() as usize, self.lists_start.capacity()));
-        out.push((self.lists_self.as_ptr() as usize, self.lists_self.capacity()));
-        out.push((self.lists_edge.as_ptr() as usize, self.lists_edge.capacity()));
-        out.push((self.lists_cols.as_ptr() as usize, self.lists_cols.capacity()));
+        out.push((
+            self.lists_start.as_ptr() as usize,
+            self.lists_start.capacity(),
+        ));
+        out.push((
+            self.lists_self.as_ptr() as usize,
+            self.lists_self.capacity(),
+        ));
+        out.push((
+            self.lists_edge.as_ptr() as usize,
+            self.lists_edge.capacity(),
+        ));
+        out.push((
+            self.lists_cols.as_ptr() as usize,
+            self.lists_cols.capacity(),
+        ));
     }
 }
 
@@ -368,7 +392,8 @@ impl GraphAggregator {
             adj.fits(n, steps),
             "nn: adjacency must hold steps * n * n values or steps * n + 1 row offsets"
         );
-        self.encoder.forward(params, obs, &mut ws.enc);
+        self.encoder
+            .forward_one_hot(params, obs, id_rows(n, obs.nrows()), &mut ws.enc);
         let hidden = self.encoder.out_dim();
         ws.cols = b;
         match adj {
@@ -449,7 +474,14 @@ impl GraphAggregator {
         } = ws;
         let mut dxm = dx.mat_mut(hidden, b);
         if *lists {
-            mix_backward_lists(lists_start, lists_self, lists_edge, lists_cols, dh, dxm.rb_mut());
+            mix_backward_lists(
+                lists_start,
+                lists_self,
+                lists_edge,
+                lists_cols,
+                dh,
+                dxm.rb_mut(),
+            );
         } else {
             mix_backward(mix.slice(steps * n * n), dh, n, dxm.rb_mut());
         }

@@ -172,6 +172,77 @@ impl Linear {
         self.backward_weights_input(params, x, dz, dw, dx);
     }
 
+    /// [`Linear::forward`] when the first `rows` input rows are one-hot with the 1 of column `c`
+    /// at row `ids[c]` (see [`Mlp::forward_one_hot`]).
+    fn forward_one_hot<T: Scalar>(
+        &self,
+        params: &[T],
+        x: MatRef<'_, T>,
+        rows: usize,
+        ids: &[u32],
+        mut y: MatMut<'_, T>,
+        act: Act,
+    ) {
+        let (w, rest) = (self.w(params), self.in_dim - rows);
+        matmul(
+            y.rb_mut(),
+            Accum::Replace,
+            w.subcols(rows, rest),
+            x.subrows(rows, rest),
+            T::ONE,
+            Par::Seq,
+        );
+        for (c, &id) in ids.iter().enumerate() {
+            let wc = kernels::col_ref(w, id as usize);
+            for (o, &v) in kernels::col_mut(&mut y, c).iter_mut().zip(wc) {
+                *o = *o + v;
+            }
+        }
+        kernels::bias_act(y, self.b(params), act);
+    }
+
+    /// The backward products of [`Linear::forward_one_hot`]: `dW[:, rows..] = dz x[rows..]^T`,
+    /// `dW[:, id] = sum of dz[:, c]` over the columns `c` with that id (in column order), and
+    /// `dx = W^T dz` if asked.
+    #[allow(clippy::too_many_arguments)]
+    fn backward_one_hot<T: Scalar>(
+        &self,
+        params: &[T],
+        x: MatRef<'_, T>,
+        rows: usize,
+        ids: &[u32],
+        dz: MatRef<'_, T>,
+        mut dw: MatMut<'_, T>,
+        dx: Option<MatMut<'_, T>>,
+    ) {
+        let rest = self.in_dim - rows;
+        matmul(
+            dw.rb_mut().subcols_mut(rows, rest),
+            Accum::Replace,
+            dz,
+            x.subrows(rows, rest).transpose(),
+            T::ONE,
+            Par::Seq,
+        );
+        dw.rb_mut().subcols_mut(0, rows).fill(T::ZERO);
+        for (c, &id) in ids.iter().enumerate() {
+            let g = kernels::col_ref(dz, c);
+            for (o, &v) in kernels::col_mut(&mut dw, id as usize).iter_mut().zip(g) {
+                *o = *o + v;
+            }
+        }
+        if let Some(dx) = dx {
+            matmul(
+                dx,
+                Accum::Replace,
+                self.w(params).transpose(),
+                dz,
+                T::ONE,
+                Par::Seq,
+            );
+        }
+    }
+
     /// `dW = dz x^T`, `dx = W^T dz`: the two products of the backward pass.
     pub(crate) fn backward_weights_input<T: Scalar>(
         &self,
@@ -304,6 +375,10 @@ pub struct MlpWs<T> {
     outs: Vec<Buf<T>>,
     g: [Buf<T>; 2],
     cols: usize,
+    /// After [`Mlp::forward_one_hot`] took the one-hot path: per column, the row of its 1 among
+    /// the first `one_hot_rows` input rows (`one_hot_rows` is 0 after a plain forward).
+    one_hot: Vec<u32>,
+    one_hot_rows: usize,
 }
 
 impl<T: Scalar> MlpWs<T> {
@@ -313,12 +388,38 @@ impl<T: Scalar> MlpWs<T> {
             outs: Vec::new(),
             g: [Buf::default(), Buf::default()],
             cols: 0,
+            one_hot: Vec::new(),
+            one_hot_rows: 0,
         }
     }
     pub(crate) fn footprint(&self, out: &mut Vec<(usize, usize)>) {
         out.extend(self.outs.iter().map(Buf::footprint));
         out.extend(self.g.iter().map(Buf::footprint));
+        out.push((self.one_hot.as_ptr() as usize, self.one_hot.capacity()));
     }
+}
+
+/// Whether every column of `x` has, in its first `rows` rows, a single 1 and zeros elsewhere;
+/// if so `ids` holds the row of each column's 1.
+fn one_hot_rows<T: Scalar>(x: MatRef<'_, T>, rows: usize, ids: &mut Vec<u32>) -> bool {
+    ids.clear();
+    for c in 0..x.ncols() {
+        let (mut id, mut ones) = (0, 0);
+        for r in 0..rows {
+            let v = x[(r, c)];
+            if v == T::ONE {
+                id = r;
+                ones += 1;
+            } else if v != T::ZERO {
+                return false;
+            }
+        }
+        if ones != 1 {
+            return false;
+        }
+        ids.push(id as u32);
+    }
+    true
 }
 
 impl Mlp {
@@ -382,6 +483,23 @@ impl Mlp {
 
     /// Forward on the `B = x.ncols()` columns of `x`, caching every layer's output in `ws`.
     pub fn forward<T: Scalar>(&self, params: &[T], x: MatRef<'_, T>, ws: &mut MlpWs<T>) {
+        self.forward_one_hot(params, x, 0, ws);
+    }
+
+    /// [`Mlp::forward`] for inputs whose first `rows` rows are a one-hot code, such as the id
+    /// block of an observation (docs/scenario.md §1.6): when every column's first `rows` values
+    /// are all 0 but a single 1, the first layer computes `W[:, rows..] x[rows..] + W[:, id]`
+    /// (a column gather instead of `rows` multiply-adds per output) and its backward scatters
+    /// `dz` into the id columns of `dW`. The result is the plain forward's up to the summation
+    /// order; any other input (or `rows` 0) takes the plain forward exactly. At 1,000 UAVs the
+    /// id block is 1,000 of an observation's 1,085 values.
+    pub fn forward_one_hot<T: Scalar>(
+        &self,
+        params: &[T],
+        x: MatRef<'_, T>,
+        rows: usize,
+        ws: &mut MlpWs<T>,
+    ) {
         assert_eq!(
             x.nrows(),
             self.in_dim(),
@@ -392,10 +510,24 @@ impl Mlp {
             ws.outs.resize_with(self.layers.len(), Buf::default);
         }
         ws.cols = b;
+        ws.one_hot_rows = if rows > 0 && one_hot_rows(x, rows, &mut ws.one_hot) {
+            rows
+        } else {
+            0
+        };
         let mut prev: Option<&Buf<T>> = None;
         for ((layer, &act), out) in self.layers.iter().zip(&self.acts).zip(ws.outs.iter_mut()) {
-            let input = prev.map_or(x, |p| p.mat(layer.in_dim, b));
-            layer.forward(params, input, out.mat_mut(layer.out_dim, b), act);
+            match prev {
+                Some(p) => {
+                    let input = p.mat(layer.in_dim, b);
+                    layer.forward(params, input, out.mat_mut(layer.out_dim, b), act);
+                }
+                None if ws.one_hot_rows > 0 => {
+                    let y = out.mat_mut(layer.out_dim, b);
+                    layer.forward_one_hot(params, x, ws.one_hot_rows, &ws.one_hot, y, act);
+                }
+                None => layer.forward(params, x, out.mat_mut(layer.out_dim, b), act),
+            }
             prev = Some(out);
         }
     }
@@ -429,7 +561,13 @@ impl Mlp {
             b,
             "nn: Mlp output gradient has the wrong columns"
         );
-        let MlpWs { outs, g, .. } = ws;
+        let MlpWs {
+            outs,
+            g,
+            one_hot,
+            one_hot_rows,
+            ..
+        } = ws;
         let [g0, g1] = g;
         let (mut cur, mut other) = (g0, g1);
         // dz of the last layer: dout itself for an identity output, else dout * act'(y).
@@ -456,7 +594,11 @@ impl Mlp {
             };
             let (dw, _) = layer.split_grads(grads);
             if l == 0 {
-                layer.backward_weights_input(params, x, dz, dw, dx.take());
+                if *one_hot_rows > 0 {
+                    layer.backward_one_hot(params, x, *one_hot_rows, one_hot, dz, dw, dx.take());
+                } else {
+                    layer.backward_weights_input(params, x, dz, dw, dx.take());
+                }
                 break;
             }
             // The previous layer's dz: W^T dz through its activation, with its bias gradient.

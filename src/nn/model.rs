@@ -6,7 +6,7 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use super::global::{GlobalEncoder, GlobalWs};
-use super::graph::{AggWs, Adjacency, GraphAggregator};
+use super::graph::{Adjacency, AggWs, GraphAggregator, id_rows};
 use super::heads::N_ACTIONS;
 use super::kernels::Act;
 use super::layers::{Buf, Mlp, MlpWs};
@@ -141,7 +141,10 @@ impl Trunk {
     ) {
         let x = MatRef::from_column_major_slice(obs, obs_dim, obs.len() / obs_dim);
         match self {
-            Trunk::Mlp(m) => m.forward(params, x, &mut ws.mlp),
+            Trunk::Mlp(m) => {
+                let n = x.ncols() / steps.max(1);
+                m.forward_one_hot(params, x, id_rows(n, obs_dim), &mut ws.mlp)
+            }
             Trunk::Global(g) => g.forward(params, obs, steps, &mut ws.global),
             Trunk::Graph(g) => g.forward(params, x, adj, &mut ws.graph),
         }

@@ -102,7 +102,8 @@ pub fn collect(
     let width = s * n;
     buf.obs.resize(steps * width * dim, 0.0);
     let dense = !step.adj.is_empty();
-    buf.adj.resize(if dense { steps * s * n * n } else { 0 }, 0.0);
+    buf.adj
+        .resize(if dense { steps * s * n * n } else { 0 }, 0.0);
     buf.nbrs.clear();
     let (k, masked) = (N_ACTIONS, c.action_mask);
     buf.mask
@@ -125,7 +126,13 @@ pub fn collect(
             buf.mask[at * k..(at + width) * k].copy_from_slice(&step.mask);
             &step.mask[..]
         });
-        let out = model.forward(params, ws, &step.obs, unit_adjacency(&step.adj, &step.nbrs, n, 0..s), s);
+        let out = model.forward(
+            params,
+            ws,
+            &step.obs,
+            unit_adjacency(&step.adj, &step.nbrs, n, 0..s),
+            s,
+        );
         sample(
             out.logits,
             mask,
@@ -140,7 +147,13 @@ pub fn collect(
         buf.rewards[at..at + width].copy_from_slice(&step.rewards);
     }
     // The episode ends by its time limit: bootstrap the last state with V (docs/scenario.md §3).
-    let out = model.forward(params, ws, &step.obs, unit_adjacency(&step.adj, &step.nbrs, n, 0..s), s);
+    let out = model.forward(
+        params,
+        ws,
+        &step.obs,
+        unit_adjacency(&step.adj, &step.nbrs, n, 0..s),
+        s,
+    );
     for (v, &o) in buf.bootstrap.iter_mut().zip(out.values) {
         *v = denormalize(o);
     }
