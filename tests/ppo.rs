@@ -255,7 +255,7 @@ fn a_large_swarm_trains_on_neighbour_lists_whatever_the_thread_count() {
     // 40 UAVs at the paper's density (EnvConfig::scaled): above DENSE_MAX_UAVS, so the rollout
     // and the minibatches hold neighbour lists, not n x n matrices, and the encoder gathers
     // the id one-hot. Two iterations on 1 and on 2 threads: finite, and the same bytes.
-    assert!(40 > sbppo::env::DENSE_MAX_UAVS);
+    const { assert!(40 > sbppo::env::DENSE_MAX_UAVS) };
     let cfg = |seed| TrainConfig {
         seed,
         env: EnvConfig {

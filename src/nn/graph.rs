@@ -147,7 +147,7 @@ pub fn mix_forward_lists<T: Scalar>(
         for e in start[c] as usize - base..start[c + 1] as usize - base {
             let w = edge_w[e];
             for (o, &v) in hc.iter_mut().zip(col_ref(x, cols[e] as usize)) {
-                *o = *o + w * v;
+                *o += w * v;
             }
         }
     }
@@ -165,8 +165,7 @@ pub fn mix_backward_lists<T: Scalar>(
 ) {
     let base = start[0] as usize;
     let b = start.len() - 1;
-    for c in 0..b {
-        let w = self_w[c];
+    for (c, &w) in self_w[..b].iter().enumerate() {
         for (o, &v) in col_mut(&mut dx, c).iter_mut().zip(col_ref(dh, c)) {
             *o = w * v;
         }
@@ -176,7 +175,7 @@ pub fn mix_backward_lists<T: Scalar>(
         for e in start[c] as usize - base..start[c + 1] as usize - base {
             let w = edge_w[e];
             for (o, &v) in col_mut(&mut dx, cols[e] as usize).iter_mut().zip(g) {
-                *o = *o + w * v;
+                *o += w * v;
             }
         }
     }

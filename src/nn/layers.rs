@@ -195,7 +195,7 @@ impl Linear {
         for (c, &id) in ids.iter().enumerate() {
             let wc = kernels::col_ref(w, id as usize);
             for (o, &v) in kernels::col_mut(&mut y, c).iter_mut().zip(wc) {
-                *o = *o + v;
+                *o += v;
             }
         }
         kernels::bias_act(y, self.b(params), act);
@@ -228,7 +228,7 @@ impl Linear {
         for (c, &id) in ids.iter().enumerate() {
             let g = kernels::col_ref(dz, c);
             for (o, &v) in kernels::col_mut(&mut dw, id as usize).iter_mut().zip(g) {
-                *o = *o + v;
+                *o += v;
             }
         }
         if let Some(dx) = dx {
