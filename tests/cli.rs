@@ -1003,3 +1003,21 @@ fn experiment_counts_resumed_runs_and_names_a_changed_setting() {
     assert_eq!(value(&out, "finished"), 2.0);
     assert_eq!(value(&out, "missing"), 0.0);
 }
+
+#[test]
+fn swarm_scales_the_scenario_and_set_still_overrides_it() {
+    // --swarm 40: 480 terminals on a 200 sqrt(4) map, 9 neighbour slots; TINY's --set
+    // env.scenarios=2 comes after it and wins over its max(1, 50 / 40) = 1.
+    let d = tmp("swarm");
+    stdout(&train_tiny(&d, &["--swarm", "40", "--iterations", "1"]));
+    let text = std::fs::read_to_string(d.join("config.json")).unwrap();
+    let json: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let env = &json["env"];
+    assert_eq!(env["n_uavs"], 40);
+    assert_eq!(env["n_terminals"], 480);
+    assert_eq!(env["map_size"], 400.0);
+    assert_eq!(env["uav_slots"], 9);
+    assert_eq!(env["scenarios"], 2);
+    let err = stderr(&sbppo(&["train", "--swarm", "0", "--out", "x"]));
+    assert!(err.contains("--swarm"), "{err}");
+}

@@ -413,7 +413,16 @@ fn check_aggregator_with(name: &str, obs: &[f64], adj: &[f64], alpha: f64, lists
     let mut mix = vec![0.0; steps * n * n];
     mixing_matrices(adj, n, steps, alpha, &mut mix);
     let (mut sw, mut ew, mut cols) = (Vec::new(), Vec::new(), Vec::new());
-    mixing_lists(&start, &nbrs, n, alpha, &mut sw, &mut ew, &mut cols);
+    mixing_lists(
+        &start,
+        &nbrs,
+        n,
+        alpha,
+        &mut sw,
+        &mut ew,
+        &mut cols,
+        &mut Vec::new(),
+    );
     let mut xs = flat(agg.encoder.output(&enc_ws));
     let mut dx = Mat::<f64>::zeros(128, b);
     let gm = MatRef::from_column_major_slice(&g, 128, b);
@@ -487,7 +496,16 @@ fn sparse_mixing_weights_equal_the_dense_ones_and_its_backward_is_the_transpose(
     let n = common::env_dims().0;
     let (start, nbrs) = to_lists(&adj, n, 0);
     let (mut sw, mut ew, mut cols) = (Vec::new(), Vec::new(), Vec::new());
-    mixing_lists(&start, &nbrs, n, 0.3, &mut sw, &mut ew, &mut cols);
+    mixing_lists(
+        &start,
+        &nbrs,
+        n,
+        0.3,
+        &mut sw,
+        &mut ew,
+        &mut cols,
+        &mut Vec::new(),
+    );
     let mut mix = vec![0.0; adj.len()];
     mixing_matrices(&adj, n, 2, 0.3, &mut mix);
     for c in 0..2 * n {
@@ -510,7 +528,16 @@ fn sparse_mixing_weights_equal_the_dense_ones_and_its_backward_is_the_transpose(
         s2.push(n2.len() as u32);
     }
     assert!(n2.len() < nbrs.len(), "the test graph should lose links");
-    mixing_lists(&s2, &n2, n, 0.3, &mut sw, &mut ew, &mut cols);
+    mixing_lists(
+        &s2,
+        &n2,
+        n,
+        0.3,
+        &mut sw,
+        &mut ew,
+        &mut cols,
+        &mut Vec::new(),
+    );
     let (rows, b) = (5, 2 * n);
     let g = fd::uniform(24, rows * b, -1.0, 1.0);
     let mut dx = Mat::<f64>::zeros(rows, b);

@@ -137,6 +137,20 @@ def test_vec_env_buffers_are_written_in_place():
     assert np.array_equal(rewards, want)
 
 
+def test_vec_env_adjacency_stays_dense_above_the_cores_dense_limit():
+    # Above 32 UAVs the core steps on neighbour lists alone; the bindings keep `adj` a dense
+    # (scenarios, n, n) view, written every step: symmetric 0/1, unit diagonal, links within 30.
+    env = sbppo.VecEnv(seed=2, scenarios=1, n_uavs=40, n_terminals=480, map_size=400.0,
+                       uav_slots=9, episode_length=3)
+    _, adj = env.reset()
+    assert adj.shape == (1, 40, 40)
+    for _ in range(2):
+        env.step(env.heuristic_actions())
+        p = env.positions()[0]
+        d2 = ((p[:, None, :] - p[None, :, :]) ** 2).sum(-1)
+        assert np.array_equal(adj[0], (d2 <= 900.0).astype(np.float32))
+
+
 def test_vec_env_metrics_and_info_are_per_scenario():
     env = sbppo.VecEnv(seed=0, scenarios=4, episode_length=10)
     env.reset()

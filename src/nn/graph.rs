@@ -92,7 +92,7 @@ impl<T> Adjacency<'_, T> {
 /// `P_cc = alpha + (1 - alpha) / d_c` in `self_w[c]`, and for its `e`-th listed neighbour `j`
 /// the weight `P_cj = (1 - alpha) d_c^-1/2 d_j^-1/2` in `edge_w[e]` and the neighbour's column
 /// `t n + j` in `cols[e]` (`e` counted from `start[0]`), with `d_c` = listed neighbours + 1
-/// (the self loop). The formulas are [`mixing_matrices`]'s with `A_ij = 1` (a product by 1 is
+/// (the self loop); `inv` is scratch (each `d^-1/2`). The formulas are [`mixing_matrices`]'s with `A_ij = 1` (a product by 1 is
 /// exact, so each weight has the dense form's bits), in f64, then rounded to `T`.
 ///
 /// # Panics
@@ -105,26 +105,46 @@ pub fn mixing_lists<T: Scalar>(
     self_w: &mut Vec<T>,
     edge_w: &mut Vec<T>,
     cols: &mut Vec<u32>,
+    inv: &mut Vec<f64>,
 ) {
     let b = start.len() - 1;
     let base = start[0] as usize;
-    let deg = |c: usize| (start[c + 1] - start[c]) as f64 + 1.0;
+    // d^-1/2 per sample first (one square root each, not one per edge): the same f64
+    // expression as the dense form's.
+    inv.clear();
+    inv.extend((0..b).map(|c| 1.0 / ((start[c + 1] - start[c]) as f64 + 1.0).sqrt()));
     self_w.clear();
     edge_w.clear();
     cols.clear();
     for c in 0..b {
         let t0 = c - c % n;
-        let inv_c = 1.0 / deg(c).sqrt();
+        let inv_c = inv[c];
         self_w.push(T::from_f64(alpha + (1.0 - alpha) * inv_c * inv_c));
         for &j in &nbrs[start[c] as usize..start[c + 1] as usize] {
             let j = j as usize;
             assert!(j < n, "nn: neighbour id {j} of a swarm of {n}");
-            let inv_j = 1.0 / deg(t0 + j).sqrt();
-            edge_w.push(T::from_f64((1.0 - alpha) * inv_c * inv_j));
+            edge_w.push(T::from_f64((1.0 - alpha) * inv_c * inv[t0 + j]));
             cols.push((t0 + j) as u32);
         }
     }
     debug_assert_eq!(cols.len(), start[b] as usize - base);
+}
+
+/// `o += w x`, element by element in order, in blocks of 8 that the compiler vectorises (the
+/// plain zip of two slices of unrelated length does not).
+#[inline(always)]
+fn axpy<T: Scalar>(o: &mut [T], w: T, x: &[T]) {
+    let len = o.len();
+    let (o, x) = (o, &x[..len]);
+    let (mut oc, mut xc) = (o.chunks_exact_mut(8), x.chunks_exact(8));
+    for (a, b) in (&mut oc).zip(&mut xc) {
+        for k in 0..8 {
+            a[k] += w * b[k];
+        }
+    }
+    for (a, &b) in oc.into_remainder().iter_mut().zip(xc.remainder()) {
+        *a += w * b;
+    }
 }
 
 /// `h_c = P_cc x_c + sum_e P_ce x_cols[e]` for every column, with the weights of
@@ -145,10 +165,7 @@ pub fn mix_forward_lists<T: Scalar>(
             *o = w * v;
         }
         for e in start[c] as usize - base..start[c + 1] as usize - base {
-            let w = edge_w[e];
-            for (o, &v) in hc.iter_mut().zip(col_ref(x, cols[e] as usize)) {
-                *o += w * v;
-            }
+            axpy(hc, edge_w[e], col_ref(x, cols[e] as usize));
         }
     }
 }
@@ -173,10 +190,7 @@ pub fn mix_backward_lists<T: Scalar>(
     for c in 0..b {
         let g = col_ref(dh, c);
         for e in start[c] as usize - base..start[c + 1] as usize - base {
-            let w = edge_w[e];
-            for (o, &v) in col_mut(&mut dx, cols[e] as usize).iter_mut().zip(g) {
-                *o += w * v;
-            }
+            axpy(col_mut(&mut dx, cols[e] as usize), edge_w[e], g);
         }
     }
 }
@@ -309,6 +323,7 @@ pub struct AggWs<T> {
     lists_self: Vec<T>,
     lists_edge: Vec<T>,
     lists_cols: Vec<u32>,
+    lists_inv: Vec<f64>,
 }
 
 impl<T: Scalar> AggWs<T> {
@@ -325,6 +340,7 @@ impl<T: Scalar> AggWs<T> {
             lists_self: Vec::new(),
             lists_edge: Vec::new(),
             lists_cols: Vec::new(),
+            lists_inv: Vec::new(),
         }
     }
     pub(crate) fn footprint(&self, out: &mut Vec<(usize, usize)>) {
@@ -420,6 +436,7 @@ impl GraphAggregator {
                     &mut ws.lists_self,
                     &mut ws.lists_edge,
                     &mut ws.lists_cols,
+                    &mut ws.lists_inv,
                 );
                 let AggWs {
                     enc,
