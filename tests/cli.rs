@@ -1005,11 +1005,22 @@ fn experiment_counts_resumed_runs_and_names_a_changed_setting() {
 }
 
 #[test]
-fn swarm_scales_the_scenario_and_set_still_overrides_it() {
-    // --swarm 40: 480 terminals on a 200 sqrt(4) map, 9 neighbour slots; TINY's --set
-    // env.scenarios=2 comes after it and wins over its max(1, 50 / 40) = 1.
+fn swarm_scales_the_scenario_and_refuses_a_second_value_of_its_keys() {
+    // --swarm 40: 480 terminals on a 200 sqrt(4) map, 9 neighbour slots, max(1, 50 / 40) = 1
+    // scenario. A key it sets given again with --set is the usual "set twice" error.
     let d = tmp("swarm");
-    stdout(&train_tiny(&d, &["--swarm", "40", "--iterations", "1"]));
+    let s = d.to_str().unwrap();
+    let tiny = [
+        "--set",
+        "env.episode_length=4",
+        "--set",
+        "ppo.epochs=1",
+        "--set",
+        "ppo.minibatches=2",
+    ];
+    let mut args = vec!["train", "--out", s, "--swarm", "40", "--iterations", "1"];
+    args.extend_from_slice(&tiny);
+    stdout(&sbppo(&args));
     let text = std::fs::read_to_string(d.join("config.json")).unwrap();
     let json: serde_json::Value = serde_json::from_str(&text).unwrap();
     let env = &json["env"];
@@ -1017,7 +1028,12 @@ fn swarm_scales_the_scenario_and_set_still_overrides_it() {
     assert_eq!(env["n_terminals"], 480);
     assert_eq!(env["map_size"], 400.0);
     assert_eq!(env["uav_slots"], 9);
-    assert_eq!(env["scenarios"], 2);
+    assert_eq!(env["scenarios"], 1);
+    let twice = stderr(&train_tiny(&d.join("again"), &["--swarm", "40"]));
+    assert!(
+        twice.contains("env.scenarios is set twice: --swarm"),
+        "{twice}"
+    );
     let err = stderr(&sbppo(&["train", "--swarm", "0", "--out", "x"]));
     assert!(err.contains("--swarm"), "{err}");
 }
