@@ -278,6 +278,10 @@ fn a_large_swarm_trains_on_neighbour_lists_whatever_the_thread_count() {
     let mut t = Trainer::new(cfg(4)).unwrap();
     let log = t.iterate().unwrap();
     assert!(log.policy_loss.is_finite() && log.value_loss.is_finite());
+    // The trained policy acts on neighbour lists too.
+    let mut learned = Learned::from_checkpoint(&t.checkpoint(), 1).unwrap();
+    let m = evaluate(&cfg(4).env, 1, 1, &mut learned, |_, _| {}, |_| {}).unwrap();
+    assert!(m[0].coverage.is_finite());
 }
 
 #[test]

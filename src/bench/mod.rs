@@ -3,7 +3,7 @@
 
 pub mod nn;
 
-use crate::env::{EnvConfig, N_ACTIONS, Scenario, VecEnv};
+use crate::env::{DENSE_MAX_UAVS, EnvConfig, N_ACTIONS, Neighbors, Scenario, VecEnv};
 use crate::error::Result;
 use crate::nn::Arch;
 use crate::ppo::{TrainConfig, Trainer};
@@ -103,7 +103,10 @@ pub fn env_lattice_agent_steps_per_second(cfg: &EnvConfig, seconds: f64) -> Resu
     let rest = vec![[0.0; 2]; n];
     let table = action_table(n);
     let mut obs = vec![0.0f32; n * cfg.obs_dim()];
-    let (mut adj, mut rewards) = (vec![0.0f32; n * n], vec![0.0f64; n]);
+    // The adjacency as VecEnv writes it: dense up to DENSE_MAX_UAVS, neighbour lists above.
+    let dense = n <= DENSE_MAX_UAVS;
+    let mut adj = vec![0.0f32; if dense { n * n } else { 0 }];
+    let (mut lists, mut rewards) = (Neighbors::default(), vec![0.0f64; n]);
     sc.reset_to(&terminals, &lattice, &rest)?;
     agent_steps_per_second(seconds, n, |k| {
         if sc.steps() == cfg.episode_length {
@@ -112,7 +115,12 @@ pub fn env_lattice_agent_steps_per_second(cfg: &EnvConfig, seconds: f64) -> Resu
         let at = (k % 97) * n;
         sc.step(&table[at..at + n], &mut rewards)?;
         sc.write_observations(&mut obs);
-        sc.graph().write_adjacency(&mut adj);
+        if dense {
+            sc.graph().write_adjacency(&mut adj);
+        } else {
+            lists.clear();
+            sc.graph().append_lists(&mut lists);
+        }
         Ok(())
     })
 }
@@ -129,30 +137,49 @@ pub fn mean_start_degree(cfg: &EnvConfig) -> Result<f64> {
 /// The `sbppo bench env` report: one line per measurement, handed to `out` as soon as it is
 /// measured.
 pub fn env_report(seconds: f64, out: &mut dyn FnMut(String)) -> Result<()> {
-    let mut paper_ns = 0.0;
+    let mut paper = (0.0, None);
+    let cpu = |c: Option<f64>, base: Option<f64>| {
+        c.map_or(String::new(), |c| {
+            let ratio = base.map_or(String::new(), |b| format!(", {:.2}x paper", c / b));
+            format!("; CPU {c:.0} ns per agent-step{ratio}")
+        })
+    };
     for (k, (name, cfg)) in env_sizes().into_iter().enumerate() {
-        let rate = env_agent_steps_per_second(&cfg, seconds)?;
-        let ns = 1e9 / rate;
+        let (ns, cpu_ns) = ns_per_agent_step(|| env_agent_steps_per_second(&cfg, seconds))?;
         if k == 0 {
-            paper_ns = ns;
+            paper = (ns, cpu_ns);
         }
         let degree = mean_start_degree(&cfg)?;
         out(format!(
-            "{name}: {:.3} M agent-steps/s, {ns:.0} ns per agent-step ({:.1}x paper), mean start degree {degree:.1}",
-            rate / 1e6,
-            ns / paper_ns
+            "{name}: {:.3} M agent-steps/s, {ns:.0} ns per agent-step ({:.1}x paper){}, mean start degree {degree:.1}",
+            1e3 / ns,
+            ns / paper.0,
+            cpu(cpu_ns, paper.1),
         ));
         if cfg.n_uavs > 10 {
-            let rate = env_lattice_agent_steps_per_second(&cfg, seconds)?;
-            let ns = 1e9 / rate;
+            let (ns, cpu_ns) =
+                ns_per_agent_step(|| env_lattice_agent_steps_per_second(&cfg, seconds))?;
             out(format!(
-                "{name}, lattice start (degree 4): {:.3} M agent-steps/s, {ns:.0} ns per agent-step ({:.1}x paper)",
-                rate / 1e6,
-                ns / paper_ns
+                "{name}, lattice start (degree 4): {:.3} M agent-steps/s, {ns:.0} ns per agent-step ({:.1}x paper){}",
+                1e3 / ns,
+                ns / paper.0,
+                cpu(cpu_ns, paper.1),
             ));
         }
     }
     Ok(())
+}
+
+/// Wall-clock and CPU nanoseconds per agent-step of a measurement returning agent-steps per
+/// second (CPU: the same steps over the process's CPU time, `None` without /proc).
+fn ns_per_agent_step(measure: impl FnOnce() -> Result<f64>) -> Result<(f64, Option<f64>)> {
+    let (cpu0, t0) = (process_cpu_seconds(), Instant::now());
+    let rate = measure()?;
+    let wall = t0.elapsed().as_secs_f64();
+    let cpu = cpu0
+        .zip(process_cpu_seconds())
+        .map(|(a, b)| 1e9 / rate * (b - a) / wall);
+    Ok((1e9 / rate, cpu))
 }
 
 /// Seconds of CPU time this process has used, all threads (utime + stime of /proc/self/stat, in
@@ -201,14 +228,7 @@ pub struct ScalePoint {
 /// until at least `seconds` have passed and at least one was timed, after one warm-up iteration.
 pub fn scale_point(n: usize, seconds: f64, threads: usize) -> Result<ScalePoint> {
     let env = EnvConfig::scaled(n);
-    let cpu0 = process_cpu_seconds();
-    let t0 = Instant::now();
-    let rate = env_agent_steps_per_second(&env, seconds)?;
-    let wall = t0.elapsed().as_secs_f64();
-    // The CPU rate: the same agent-steps over CPU instead of wall time.
-    let env_cpu_ns = cpu0
-        .zip(process_cpu_seconds())
-        .map(|(a, b)| 1e9 / rate * (b - a) / wall);
+    let (env_ns, env_cpu_ns) = ns_per_agent_step(|| env_agent_steps_per_second(&env, seconds))?;
     let mut t = Trainer::new(TrainConfig {
         env,
         ..TrainConfig::default()
@@ -227,7 +247,7 @@ pub fn scale_point(n: usize, seconds: f64, threads: usize) -> Result<ScalePoint>
     let thousands = (k * c.episode_length * c.scenarios * c.n_uavs) as f64 / 1000.0;
     Ok(ScalePoint {
         n_uavs: n,
-        env_ns: 1e9 / rate,
+        env_ns,
         env_cpu_ns,
         train_s: wall / thousands,
         train_cpu_s: cpu.map(|c| c / thousands),

@@ -1,8 +1,9 @@
 //! The trained actor as a [`Policy`]: actions sampled from its categorical head.
 
+use super::rollout::unit_adjacency;
 use super::trainer::model_for;
 use super::{Checkpoint, TrainConfig};
-use crate::env::{MaskScratch, N_ACTIONS, Scenario};
+use crate::env::{DENSE_MAX_UAVS, MaskScratch, N_ACTIONS, Neighbors, Scenario};
 use crate::error::{Error, Result};
 use crate::nn::{Model, Workspace, greedy as greedy_actions, sample};
 use crate::policy::Policy;
@@ -27,7 +28,9 @@ pub struct Learned {
     params: Vec<f32>,
     ws: Workspace<f32>,
     rng: ChaCha8Rng,
+    /// The adjacency as training saw it: dense up to `DENSE_MAX_UAVS` UAVs, else `lists`.
     adj: Vec<f32>,
+    lists: Neighbors,
     logp: Vec<f32>,
     acting: Acting,
     mask: Vec<u8>,
@@ -107,7 +110,8 @@ impl Learned {
             params,
             ws: Workspace::new(),
             rng: rng::stream(seed, Stream::Actions),
-            adj: vec![0.0; n * n],
+            adj: vec![0.0; if n <= DENSE_MAX_UAVS { n * n } else { 0 }],
+            lists: Neighbors::default(),
             logp: vec![0.0; n],
             acting: Acting::default(),
             mask: vec![1; n * N_ACTIONS],
@@ -118,15 +122,20 @@ impl Learned {
 
 impl Policy for Learned {
     fn act(&mut self, scenario: &Scenario, obs: &[f32], actions: &mut [usize]) {
-        scenario.graph().write_adjacency(&mut self.adj);
+        if self.adj.is_empty() {
+            self.lists.clear();
+            scenario.graph().append_lists(&mut self.lists);
+        } else {
+            scenario.graph().write_adjacency(&mut self.adj);
+        }
         let masked = scenario.config().action_mask && !self.acting.no_mask;
         if masked {
             scenario.write_action_mask(&mut self.scratch, &mut self.mask);
         }
         let mask = masked.then_some(&self.mask[..]);
-        let out = self
-            .model
-            .forward(&self.params, &mut self.ws, obs, &self.adj, 1);
+        let n = self.model.config().n_agents;
+        let adj = unit_adjacency(&self.adj, &self.lists, n, 0..1);
+        let out = self.model.forward(&self.params, &mut self.ws, obs, adj, 1);
         if self.acting.greedy {
             greedy_actions(out.logits, mask, actions);
         } else {
