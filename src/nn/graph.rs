@@ -97,6 +97,7 @@ impl<T> Adjacency<'_, T> {
 ///
 /// # Panics
 /// If a neighbour id is not below `n`.
+#[allow(clippy::too_many_arguments)]
 pub fn mixing_lists<T: Scalar>(
     start: &[u32],
     nbrs: &[u32],
