@@ -21,7 +21,7 @@ use faer::prelude::ReborrowMut;
 use faer::{Accum, MatMut, MatRef, Par};
 use serde::{Deserialize, Serialize};
 
-use super::kernels::{col_mut, col_ref};
+use super::kernels::{col_mut, col_ref, multiversion};
 use super::layers::{Buf, Mlp, MlpWs};
 use super::params::{Owner, ParamLayout};
 use super::scalar::Scalar;
@@ -148,9 +148,36 @@ fn axpy<T: Scalar>(o: &mut [T], w: T, x: &[T]) {
     }
 }
 
-/// `h_c = P_cc x_c + sum_e P_ce x_cols[e]` for every column, with the weights of
-/// [`mixing_lists`] (`start` as given to it).
-pub fn mix_forward_lists<T: Scalar>(
+multiversion!(
+    /// `h_c = P_cc x_c + sum_e P_ce x_cols[e]` for every column, with the weights of
+    /// [`mixing_lists`] (`start` as given to it).
+    pub fn mix_forward_lists / mix_forward_lists_impl(
+        start: &[u32],
+        self_w: &[T],
+        edge_w: &[T],
+        cols: &[u32],
+        x: MatRef<'_, T>,
+        h: MatMut<'_, T>,
+    )
+);
+
+multiversion!(
+    /// The transpose of [`mix_forward_lists`]: `dx_c = P_cc dh_c`, then `dx_cols[e] += P_ce
+    /// dh_c` in edge order (exact for any lists, symmetric or not).
+    pub fn mix_backward_lists / mix_backward_lists_impl(
+        start: &[u32],
+        self_w: &[T],
+        edge_w: &[T],
+        cols: &[u32],
+        dh: MatRef<'_, T>,
+        dx: MatMut<'_, T>,
+    )
+);
+
+// The element-wise products and sums above are the same IEEE operations at every vector width
+// (no fused multiply-add), so the instruction set the CPU offers does not change a bit.
+#[inline(always)]
+fn mix_forward_lists_impl<T: Scalar>(
     start: &[u32],
     self_w: &[T],
     edge_w: &[T],
@@ -171,9 +198,8 @@ pub fn mix_forward_lists<T: Scalar>(
     }
 }
 
-/// The transpose of [`mix_forward_lists`]: `dx_c = P_cc dh_c`, then `dx_cols[e] += P_ce dh_c`
-/// in edge order (exact for any lists, symmetric or not).
-pub fn mix_backward_lists<T: Scalar>(
+#[inline(always)]
+fn mix_backward_lists_impl<T: Scalar>(
     start: &[u32],
     self_w: &[T],
     edge_w: &[T],

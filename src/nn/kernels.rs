@@ -233,6 +233,8 @@ macro_rules! multiversion {
     };
 }
 
+pub(crate) use multiversion;
+
 multiversion!(
     /// `y = act(y + b)` column by column (the bias broadcast over columns).
     pub(crate) fn bias_act / bias_act_impl(y: MatMut<'_, T>, bias: &[T], act: Act)
