@@ -404,17 +404,12 @@ impl<T: Scalar> MlpWs<T> {
 fn one_hot_rows<T: Scalar>(x: MatRef<'_, T>, rows: usize, ids: &mut Vec<u32>) -> bool {
     ids.clear();
     for c in 0..x.ncols() {
-        let (mut id, mut ones) = (0, 0);
-        for r in 0..rows {
-            let v = x[(r, c)];
-            if v == T::ONE {
-                id = r;
-                ones += 1;
-            } else if v != T::ZERO {
-                return false;
-            }
-        }
-        if ones != 1 {
+        let col = &kernels::col_ref(x, c)[..rows];
+        // The first nonzero must be a 1 with only zeros after it.
+        let Some(id) = col.iter().position(|&v| v != T::ZERO) else {
+            return false;
+        };
+        if col[id] != T::ONE || col[id + 1..].iter().any(|&v| v != T::ZERO) {
             return false;
         }
         ids.push(id as u32);
