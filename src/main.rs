@@ -107,6 +107,9 @@ enum BenchTarget {
     Nn,
     /// Seconds per training iteration (rollout and update) of every architecture.
     Train,
+    /// Environment and gcn-shared training cost per agent at 10, 100 and 1,000 UAVs
+    /// (docs/scenario.md §1.7), and peak memory.
+    Scale,
 }
 
 /// Scenario options shared by the commands that run episodes (docs/scenario.md §1); unset
@@ -138,12 +141,26 @@ struct EnvArgs {
     /// The preemptive connectivity mask on the actions: on or off [default: off].
     #[arg(long, value_parser = parse::on_off)]
     action_mask: Option<bool>,
+    /// A swarm of N UAVs at the paper's densities (docs/scenario.md §1.7): 12 N terminals on a
+    /// map of side 200 sqrt(N / 10), at most 9 neighbour slots, max(1, 50 / N) scenarios
+    /// [default: the paper's 10].
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=4096))]
+    swarm: Option<u64>,
 }
 
 impl EnvArgs {
     /// The options as the settings they stand for.
     fn settings(&self) -> Vec<Given> {
         let mut out = Vec::new();
+        if let Some(n) = self.swarm {
+            let c = EnvConfig::scaled(n as usize);
+            out.push(Given::new("--swarm", "env.n_uavs", c.n_uavs));
+            out.push(Given::new("--swarm", "env.n_terminals", c.n_terminals));
+            out.push(Given::new("--swarm", "env.map_size", c.map_size));
+            out.push(Given::new("--swarm", "env.scenarios", c.scenarios));
+            let slots = c.uav_slots.map_or("none".to_string(), |k| k.to_string());
+            out.push(Given::new("--swarm", "env.uav_slots", slots));
+        }
         if let Some(c) = self.connectivity {
             out.push(Given::new("--connectivity", "env.connectivity", c.name()));
         }
@@ -479,7 +496,7 @@ struct BenchArgs {
     /// What to measure.
     #[arg(value_enum)]
     what: BenchTarget,
-    /// Seconds per measurement (for `train`: per architecture).
+    /// Seconds per measurement (for `train`: per architecture; for `scale`: per size and part).
     #[arg(long, default_value_t = 2.0, value_parser = parse::positive_f64)]
     seconds: f64,
     /// Threads for `train` (rollout and update; see `train --help`).
@@ -1218,6 +1235,12 @@ fn bench(args: BenchArgs) -> Result<()> {
         BenchTarget::Train => {
             sbppo::bench::train_report(args.seconds, args.threads as usize, &mut line)
         }
+        BenchTarget::Scale => sbppo::bench::scale_report(
+            &[10, 100, 1000],
+            args.seconds,
+            args.threads as usize,
+            &mut line,
+        ),
     }
 }
 

@@ -6,9 +6,9 @@
 
 use super::ValueNorm;
 use super::warm::{Labeler, Teacher};
-use crate::env::{EpisodeMetrics, MaskScratch, Scenario, VecEnv};
+use crate::env::{DENSE_MAX_UAVS, EpisodeMetrics, MaskScratch, Neighbors, Scenario, VecEnv};
 use crate::error::Result;
-use crate::nn::{Model, N_ACTIONS, Params, Workspace, masked_mass, sample};
+use crate::nn::{Adjacency, Model, N_ACTIONS, Params, Workspace, masked_mass, sample};
 use rand_chacha::ChaCha8Rng;
 
 /// The rollout buffer of one iteration. The time steps of all scenarios are "units" of `n`
@@ -19,8 +19,14 @@ use rand_chacha::ChaCha8Rng;
 pub struct RolloutBuffer {
     /// Observations, `obs_dim` per sample.
     pub obs: Vec<f32>,
-    /// Adjacency, `n * n` per unit.
+    /// Adjacency, `n * n` per unit, for swarms of up to [`crate::env::DENSE_MAX_UAVS`] UAVs;
+    /// empty otherwise.
     pub adj: Vec<f32>,
+    /// Otherwise the neighbour lists, one row per sample in sample order (empty when `adj` is
+    /// dense).
+    pub nbrs: Neighbors,
+    /// Each scenario's lists of the episode, before they are joined into `nbrs`.
+    parts: Vec<Neighbors>,
     /// With the action mask on: the allowed actions, 17 per sample; empty otherwise.
     pub mask: Vec<u8>,
     /// Sampled actions (the heuristic's while it acts, see [`Teacher`]).
@@ -57,6 +63,25 @@ pub struct Lane {
     mask: MaskScratch,
     last_obs: Vec<f32>,
     last_adj: Vec<f32>,
+    last_nbrs: Neighbors,
+}
+
+/// The adjacency of `units` (consecutive units of `n` agents) from a unit-major store: the dense
+/// `n * n` values per unit when `dense` holds any, else rows of `lists`.
+pub(crate) fn unit_adjacency<'a>(
+    dense: &'a [f32],
+    lists: &'a Neighbors,
+    n: usize,
+    units: std::ops::Range<usize>,
+) -> Adjacency<'a, f32> {
+    if dense.is_empty() {
+        Adjacency::Lists {
+            start: &lists.start[units.start * n..=units.end * n],
+            nbrs: &lists.nbrs,
+        }
+    } else {
+        Adjacency::Dense(&dense[units.start * n * n..units.end * n * n])
+    }
 }
 
 /// The policy of a rollout: network, parameters, one action-sampling stream per scenario and
@@ -85,7 +110,10 @@ struct Teach<'b> {
 /// One scenario's share of the rollout buffer.
 struct Slot<'b> {
     obs: &'b mut [f32],
+    /// The dense adjacency (empty above [`DENSE_MAX_UAVS`] UAVs) ...
     adj: &'b mut [f32],
+    /// ... or the scenario's neighbour lists, one row per sample.
+    nbrs: &'b mut Neighbors,
     mask: &'b mut [u8],
     actions: &'b mut [usize],
     logp: &'b mut [f32],
@@ -124,7 +152,10 @@ pub fn collect(
     let samples = steps * s * n;
     let k = N_ACTIONS;
     buf.obs.resize(samples * dim, 0.0);
-    buf.adj.resize(steps * s * n * n, 0.0);
+    let dense = n <= DENSE_MAX_UAVS;
+    buf.adj
+        .resize(if dense { steps * s * n * n } else { 0 }, 0.0);
+    buf.parts.resize_with(s, Neighbors::default);
     buf.mask
         .resize(if c.action_mask { samples * k } else { 0 }, 1);
     buf.actions.resize(samples, 0);
@@ -164,10 +195,16 @@ pub fn collect(
     };
     // Per scenario, summed in scenario order below (the same bits on any number of lanes).
     let mut removed = vec![0.0f64; s];
+    let adj_chunks: Vec<&mut [f32]> = if dense {
+        buf.adj.chunks_mut(steps * n * n).collect()
+    } else {
+        (0..s).map(|_| <&mut [f32]>::default()).collect()
+    };
     let slots = buf
         .obs
         .chunks_mut(per * dim)
-        .zip(buf.adj.chunks_mut(steps * n * n))
+        .zip(adj_chunks)
+        .zip(buf.parts.iter_mut())
         .zip(mask_chunks.drain(..))
         .zip(buf.actions.chunks_mut(per))
         .zip(buf.logp.chunks_mut(per))
@@ -181,7 +218,7 @@ pub fn collect(
             |(
                 (
                     (
-                        (((((((obs, adj), mask), actions), logp), values), rewards), costs),
+                        ((((((((obs, adj), nbrs), mask), actions), logp), values), rewards), costs),
                         bootstrap,
                     ),
                     removed,
@@ -190,6 +227,7 @@ pub fn collect(
             )| Slot {
                 obs,
                 adj,
+                nbrs,
                 mask,
                 actions,
                 logp,
@@ -240,6 +278,13 @@ pub fn collect(
     }
     results.into_iter().collect::<Result<()>>()?;
     buf.mask_hit = removed.iter().sum::<f64>() / samples as f64;
+    // Scenario-major, as every other per-sample field.
+    buf.nbrs.clear();
+    if !dense {
+        for part in &buf.parts {
+            buf.nbrs.extend_rows(part, 0..per);
+        }
+    }
     Ok(env
         .scenarios()
         .iter()
@@ -262,14 +307,20 @@ fn episode(
     let c = sc.config();
     let (n, dim, k, masked) = (c.n_uavs, c.obs_dim(), N_ACTIONS, c.action_mask);
     let steps = c.episode_length;
+    let dense = !slot.adj.is_empty();
     sc.reset()?;
+    slot.nbrs.clear();
     for t in 0..steps {
-        let (obs, adj) = (
-            &mut slot.obs[t * n * dim..(t + 1) * n * dim],
-            &mut slot.adj[t * n * n..(t + 1) * n * n],
-        );
+        let obs = &mut slot.obs[t * n * dim..(t + 1) * n * dim];
         sc.write_observations(obs);
-        sc.graph().write_adjacency(adj);
+        let adj = if dense {
+            let adj = &mut slot.adj[t * n * n..(t + 1) * n * n];
+            sc.graph().write_adjacency(adj);
+            Adjacency::Dense(&adj[..])
+        } else {
+            sc.graph().append_lists(slot.nbrs);
+            unit_adjacency(&[], slot.nbrs, n, t..t + 1)
+        };
         let mask = masked.then(|| {
             let m = &mut slot.mask[t * n * k..(t + 1) * n * k];
             sc.write_action_mask(&mut lane.mask, m);
@@ -305,10 +356,17 @@ fn episode(
     }
     // The episode ends by its time limit: bootstrap the last state with V (docs/scenario.md §3).
     lane.last_obs.resize(n * dim, 0.0);
-    lane.last_adj.resize(n * n, 0.0);
     sc.write_observations(&mut lane.last_obs);
-    sc.graph().write_adjacency(&mut lane.last_adj);
-    let out = model.forward(params, &mut lane.ws, &lane.last_obs, &lane.last_adj, 1);
+    let adj = if dense {
+        lane.last_adj.resize(n * n, 0.0);
+        sc.graph().write_adjacency(&mut lane.last_adj);
+        Adjacency::Dense(&lane.last_adj[..])
+    } else {
+        lane.last_nbrs.clear();
+        sc.graph().append_lists(&mut lane.last_nbrs);
+        unit_adjacency(&[], &lane.last_nbrs, n, 0..1)
+    };
+    let out = model.forward(params, &mut lane.ws, &lane.last_obs, adj, 1);
     for (v, &o) in slot.bootstrap.iter_mut().zip(out.values) {
         *v = denormalize(o);
     }

@@ -10,10 +10,11 @@
 //! chunk order, so the update's bits do not depend on the threads.
 
 use super::loss::{LossConfig, PolicyStats, cross_entropy, policy_loss, value_loss};
-use super::rollout::RolloutBuffer;
+use super::rollout::{RolloutBuffer, unit_adjacency};
 use super::routing::{GradNorms, Routing, clip_and_combine};
 use super::trainer::first_non_finite;
 use super::{PpoConfig, TrainConfig};
+use crate::env::Neighbors;
 use crate::error::{Error, Result};
 use crate::nn::{Adam, Grads, Model, N_ACTIONS, Owner, Params, SharedReach, Workspace};
 use faer::{MatMut, MatRef};
@@ -109,6 +110,7 @@ struct Minibatch {
     units: usize,
     ids: Vec<usize>,
     adj: Vec<f32>,
+    nbrs: Neighbors,
     mask: Vec<u8>,
     actions: Vec<usize>,
     labels: Vec<usize>,
@@ -125,6 +127,7 @@ impl Minibatch {
         self.ids.clear();
         self.ids.extend_from_slice(units);
         self.adj.clear();
+        self.nbrs.clear();
         self.mask.clear();
         self.actions.clear();
         self.labels.clear();
@@ -133,8 +136,12 @@ impl Minibatch {
         self.targets.clear();
         for &u in units {
             let agents = u * n..(u + 1) * n;
-            self.adj
-                .extend_from_slice(&r.adj[u * n * n..(u + 1) * n * n]);
+            if r.adj.is_empty() {
+                self.nbrs.extend_rows(&r.nbrs, agents.clone());
+            } else {
+                self.adj
+                    .extend_from_slice(&r.adj[u * n * n..(u + 1) * n * n]);
+            }
             if !r.mask.is_empty() {
                 let k = N_ACTIONS;
                 self.mask
@@ -470,7 +477,7 @@ fn chunk_gradients(
     for (to, &u) in obs.chunks_exact_mut(n * dim).zip(&mb.ids[c.units.clone()]) {
         to.copy_from_slice(&rollout.obs[u * n * dim..(u + 1) * n * dim]);
     }
-    let adj = &mb.adj[c.units.start * n * n..c.units.end * n * n];
+    let adj = unit_adjacency(&mb.adj, &mb.nbrs, n, c.units.clone());
     c.dlogits.resize(N_ACTIONS * cols, 0.0);
     c.dvalues.resize(cols, 0.0);
 
