@@ -6,7 +6,9 @@ mod heuristic;
 
 pub use heuristic::{Heuristic, HeuristicParams};
 
-use crate::env::{EnvConfig, EpisodeMetrics, N_ACTIONS, Scenario, StepInfo};
+use crate::env::{
+    EnvConfig, EpisodeMetrics, MaskScratch, N_ACTIONS, Scenario, StepInfo, nearest_allowed,
+};
 use crate::error::Result;
 use crate::rng::{self, Stream};
 use rand::RngExt;
@@ -49,6 +51,57 @@ pub struct Hover;
 impl Policy for Hover {
     fn act(&mut self, _: &Scenario, _: &[f32], actions: &mut [usize]) {
         actions.iter_mut().for_each(|a| *a = 0);
+    }
+}
+
+/// Another policy held to the scenario's action mask (docs/scenario.md §1.5): each action the
+/// mask removes becomes the allowed action nearest to it ([`nearest_allowed`]), the rule the
+/// warm start labels with. With the mask off it acts as the inner policy. This puts a baseline
+/// under the same safety layer as a masked learned policy, so that the two compare on what
+/// the mask lets them do (`report` evaluates `heuristic masked` beside a masked sweep).
+#[derive(Debug, Clone)]
+pub struct Masked<P> {
+    inner: P,
+    scratch: MaskScratch,
+    mask: Vec<u8>,
+    removed: usize,
+    decisions: usize,
+}
+
+impl<P: Policy> Masked<P> {
+    /// `inner`, held to the mask.
+    pub fn new(inner: P) -> Self {
+        Masked {
+            inner,
+            scratch: MaskScratch::default(),
+            mask: Vec::new(),
+            removed: 0,
+            decisions: 0,
+        }
+    }
+
+    /// The share of decisions whose action the mask removed (the deterministic counterpart of
+    /// the mask-hit rate); `None` before any masked decision.
+    pub fn mask_hit(&self) -> Option<f64> {
+        (self.decisions > 0).then(|| self.removed as f64 / self.decisions as f64)
+    }
+}
+
+impl<P: Policy> Policy for Masked<P> {
+    fn act(&mut self, scenario: &Scenario, obs: &[f32], actions: &mut [usize]) {
+        self.inner.act(scenario, obs, actions);
+        let cfg = scenario.config();
+        if !cfg.action_mask {
+            return;
+        }
+        self.mask.resize(actions.len() * N_ACTIONS, 0);
+        scenario.write_action_mask(&mut self.scratch, &mut self.mask);
+        for (a, m) in actions.iter_mut().zip(self.mask.chunks_exact(N_ACTIONS)) {
+            let allowed = nearest_allowed(cfg, *a, m);
+            self.removed += usize::from(allowed != *a);
+            self.decisions += 1;
+            *a = allowed;
+        }
     }
 }
 

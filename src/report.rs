@@ -40,7 +40,7 @@ use crate::error::{Error, Result};
 use crate::experiment::{PLAN_HEADER, plan_path};
 use crate::fsutil;
 use crate::nn::Arch;
-use crate::policy::{Baseline, Policy, evaluate};
+use crate::policy::{Baseline, Heuristic, Masked, Policy, evaluate};
 use crate::ppo::{Acting, Checkpoint, Learned, TrainConfig};
 use crate::render::{self, Chart, Reference, Series};
 use crate::rng::{self, Stream};
@@ -415,7 +415,8 @@ pub fn report_dir(dir: &Path) -> PathBuf {
 struct Evaluated {
     name: String,
     /// How a learned policy acted, when not as trained (sampling under its safety layer):
-    /// `greedy`, or `raw` (no mask, no shield). Such rows are not training curves.
+    /// `greedy`, or `raw` (no mask, no shield); `masked` for the heuristic held to the action
+    /// mask. Such rows are not training curves.
     acting: Option<&'static str>,
     per_seed: Vec<(u64, Vec<EpisodeMetrics>)>,
     /// Per seed, the mask-hit rate of its decisions ([`Learned::mask_hit`]), when masked.
@@ -665,6 +666,22 @@ fn evaluate_variant<'a>(
         }
         v.evaluated.push(row);
     }
+    if cfg.env.action_mask {
+        // The heuristic under the same mask as the learned policies: what the mask leaves of it.
+        progress(&format!("{name}: evaluating heuristic masked"));
+        let mut row = Evaluated {
+            name: format!("{} masked", Baseline::Heuristic),
+            acting: Some("masked"),
+            ..Evaluated::default()
+        };
+        for &s in &seeds {
+            let mut p = Masked::new(Heuristic::default());
+            row.per_seed
+                .push((s, eval_episodes(&cfg.env, s, episodes, &mut p)?));
+            row.mask_hit.extend(p.mask_hit());
+        }
+        v.evaluated.push(row);
+    }
     v.config = Some(cfg);
     Ok(v)
 }
@@ -691,9 +708,10 @@ fn variant_tables(v: &Variant, episodes: usize, md: &mut String) -> Option<Strin
     let _ = writeln!(
         md,
         "\n### Evaluation ({episodes} held-out episodes per run seed s, maps of seed {EVAL_SEED} + s; mean ± 95% CI over seeds)\n\n\
-`greedy`: the most probable action; `raw`: the network alone (no action mask, no shield). \
-Undone: share of moves the shield undid; mask hit: probability mass the action mask removed \
-(greedy: share of decisions whose unmasked choice it removed). Paired columns: per seed the \
+`greedy`: the most probable action; `raw`: the network alone (no action mask, no shield); \
+`heuristic masked` (with the action mask on): the heuristic held to the same mask, each removed \
+action replaced by the nearest allowed one. Undone: share of moves the shield undid; mask hit: probability mass the action mask removed \
+(greedy and heuristic masked: share of decisions whose unmasked choice it removed). Paired columns: per seed the \
 difference on the same maps.\n\n\
 | policy | seeds | reward | coverage | energy | connectivity | undone | mask hit | coverage - hover (paired) | more than hover? | coverage - heuristic (paired) | more than heuristic? |\n\
 |---|---|---|---|---|---|---|---|---|---|---|---|"
@@ -723,6 +741,30 @@ difference on the same maps.\n\n\
                 fmt_ci(diff, 4)
             ));
         }
+    }
+    let masked_name = format!("{} masked", Baseline::Heuristic);
+    if let Some(masked) = v.evaluated(&masked_name) {
+        // Under the mask, the fair reference is the heuristic held to the same mask.
+        let reference: BTreeMap<u64, f64> = masked
+            .per_seed
+            .iter()
+            .map(|(s, m)| (*s, EpisodeMetrics::mean(m).coverage))
+            .collect();
+        let _ = writeln!(
+            md,
+            "\nCoverage against the heuristic held to the same mask (paired, mean ± 95% CI over \
+             seeds): {}.",
+            v.evaluated
+                .iter()
+                .filter(|r| matches!(r.acting, None | Some("greedy"))
+                    && !Baseline::ALL.iter().any(|b| b.name() == r.name))
+                .map(|r| {
+                    let (diff, verdict) = r.against(&reference);
+                    format!("{} {} ({verdict})", r.name, fmt_ci(diff, 4))
+                })
+                .collect::<Vec<_>>()
+                .join("; ")
+        );
     }
     let _ = writeln!(
         md,

@@ -132,6 +132,60 @@ fn figures_name_their_lines_bands_and_reference_lines_and_none_is_empty() {
 }
 
 #[test]
+fn a_masked_sweep_reports_the_raw_network_and_the_heuristic_held_to_the_mask() {
+    let d = common::tmp_dir("figures", "masked");
+    let mut cfg = base();
+    cfg.env.action_mask = true;
+    cfg.env.connectivity = sbppo::env::Connectivity::SHIELD;
+    let runs = plan(&cfg, &[Arch::GcnShared], 2, &[]);
+    write_plan(&d, &runs).unwrap();
+    run_sweep(&d, &runs, 2, 4, &|_, _| true);
+    let options = Options {
+        episodes: 2,
+        x_axis: XAxis::Iterations,
+        marl_eval: Some(d.join("marl.json")),
+    };
+    write_report(&d, &options, &mut |_| {}).unwrap();
+    let summary = std::fs::read_to_string(d.join("report/summary.md")).unwrap();
+    let row = |name: &str| -> Vec<String> {
+        let line = summary
+            .lines()
+            .find(|l| l.starts_with(&format!("| {name} | 2 |")) && l.matches('|').count() == 13)
+            .unwrap_or_else(|| panic!("no evaluation row {name}: {summary}"));
+        line.split('|').map(|c| c.trim().to_string()).collect()
+    };
+    // Cells: 1 name, 2 seeds, 3 reward, 4 coverage, 5 energy, 6 connectivity, 7 undone,
+    // 8 mask hit, then the paired columns.
+    for name in ["gcn-shared", "gcn-shared greedy", "heuristic masked"] {
+        let r = row(name);
+        assert_eq!(r[6], "1.000 ± 0.000", "{name}: {r:?}");
+        assert_eq!(
+            r[7], "0.000 ± 0.000",
+            "{name}: nothing to undo under the mask: {r:?}"
+        );
+        assert_ne!(
+            r[8], "-",
+            "{name}: a masked policy has a mask-hit rate: {r:?}"
+        );
+    }
+    // The raw network and the plain heuristic act without the mask.
+    assert_eq!(row("gcn-shared raw")[8], "-");
+    assert_eq!(row("heuristic")[8], "-");
+    let paired = summary
+        .lines()
+        .find(|l| l.starts_with("Coverage against the heuristic held to the same mask"))
+        .unwrap_or_else(|| panic!("{summary}"));
+    assert!(
+        paired.contains("gcn-shared ") && paired.contains("gcn-shared greedy "),
+        "{paired}"
+    );
+    assert!(!paired.contains("raw"), "{paired}");
+    // The masked heuristic is not a training curve: not in marl-eval.
+    let marl = std::fs::read_to_string(d.join("marl.json")).unwrap();
+    assert!(!marl.contains("masked"), "{marl}");
+}
+
+#[test]
 fn ablations_plot_their_variants_and_absent_architectures_draw_nothing() {
     let d = reported(
         "ablations",

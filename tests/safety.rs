@@ -110,3 +110,60 @@ fn the_mask_needs_a_swarm_that_can_brake() {
     let e = cfg.validate().unwrap_err().to_string();
     assert!(e.contains("env.action_mask") && e.contains("drag"), "{e}");
 }
+
+#[test]
+fn the_heuristic_held_to_the_mask_takes_only_allowed_actions_and_the_nearest_one() {
+    use sbppo::env::nearest_allowed;
+    use sbppo::policy::{Heuristic, Masked, Policy};
+    let cfg = EnvConfig {
+        action_mask: true,
+        connectivity: Connectivity::SHIELD,
+        ..EnvConfig::default()
+    };
+    let n = cfg.n_uavs;
+    let (mut mask, mut scratch) = (vec![0u8; n * N_ACTIONS], MaskScratch::default());
+    let mut obs = vec![0.0f32; n * cfg.obs_dim()];
+    let (mut plain, mut held) = (vec![0usize; n], vec![0usize; n]);
+    let mut rewards = vec![0.0; n];
+    let mut masked = Masked::new(Heuristic::default());
+    let (mut removed, mut decisions) = (0usize, 0usize);
+    for seed in 0..20 {
+        let mut sc = Scenario::new(cfg.clone(), stream(seed, Stream::Scenario(0))).unwrap();
+        sc.reset().unwrap();
+        loop {
+            sc.write_observations(&mut obs);
+            sc.write_action_mask(&mut scratch, &mut mask);
+            Heuristic::default().act(&sc, &obs, &mut plain);
+            masked.act(&sc, &obs, &mut held);
+            for i in 0..n {
+                let row = &mask[i * N_ACTIONS..(i + 1) * N_ACTIONS];
+                assert_eq!(row[held[i]], 1, "seed {seed}: UAV {i} took a masked action");
+                assert_eq!(held[i], nearest_allowed(&cfg, plain[i], row));
+                removed += usize::from(held[i] != plain[i]);
+                decisions += 1;
+            }
+            let info = sc.step(&held, &mut rewards).unwrap();
+            assert!(info.connected && info.interventions == 0, "seed {seed}");
+            if info.truncated {
+                break;
+            }
+        }
+    }
+    // The mask does bind on the heuristic (its links sit near the comm range), and the
+    // wrapper's rate counts exactly the replaced decisions.
+    assert!(removed > 0, "the mask never removed a heuristic action");
+    assert_eq!(masked.mask_hit(), Some(removed as f64 / decisions as f64));
+    // With the mask off it is the heuristic itself.
+    let free = EnvConfig {
+        action_mask: false,
+        ..cfg.clone()
+    };
+    let mut sc = Scenario::new(free, stream(0, Stream::Scenario(0))).unwrap();
+    sc.reset().unwrap();
+    sc.write_observations(&mut obs);
+    let mut masked = Masked::new(Heuristic::default());
+    Heuristic::default().act(&sc, &obs, &mut plain);
+    masked.act(&sc, &obs, &mut held);
+    assert_eq!(plain, held);
+    assert_eq!(masked.mask_hit(), None);
+}

@@ -47,7 +47,7 @@ pub use coverage::Coverage;
 use grid::Grid;
 pub use pivotal::spanning_tree_lengths;
 pub use reward::RewardTerms;
-pub use safety::{MaskScratch, write_action_mask};
+pub use safety::{MaskScratch, nearest_allowed, write_action_mask};
 pub use scenario::{EpisodeMetrics, Scenario, StepInfo};
 pub use vec_env::{DENSE_MAX_UAVS, VecEnv, VecStep};
 

@@ -37,7 +37,7 @@
 
 use super::config::EnvConfig;
 use super::dynamics::move_uav;
-use super::{N_ACTIONS, dist2};
+use super::{ACTIONS, N_ACTIONS, Thrust, dist2};
 
 /// Rounding margin: the width graph uses `comm_range (1 - MARGIN)` so that the few ulps by
 /// which a recomputed stopping point can differ never push a link past the comm range.
@@ -169,4 +169,51 @@ fn containing_ball(a: [f64; 2], ra: f64, b: [f64; 2], rb: f64) -> ([f64; 2], f64
         [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])],
         (d + ra + rb) / 2.0,
     )
+}
+
+/// `action` if the mask column `m` allows it, else the allowed action whose acceleration is
+/// nearest to `action`'s (Euclidean; ties to the lowest index). Braking (action 0) is always
+/// allowed (docs/scenario.md §1.5), so there is one.
+pub fn nearest_allowed(cfg: &EnvConfig, action: usize, m: &[u8]) -> usize {
+    if m[action] != 0 {
+        return action;
+    }
+    let accel = |a: usize| {
+        let (thrust, dir) = ACTIONS[a];
+        let mag = match thrust {
+            Thrust::Zero => 0.0,
+            Thrust::Low => cfg.accel_low,
+            Thrust::High => cfg.accel_high,
+        };
+        [mag * dir[0], mag * dir[1]]
+    };
+    let want = accel(action);
+    let mut best = (f64::INFINITY, 0);
+    for c in (0..N_ACTIONS).filter(|&c| m[c] != 0) {
+        let a = accel(c);
+        let d = (a[0] - want[0]).powi(2) + (a[1] - want[1]).powi(2);
+        if d < best.0 {
+            best = (d, c);
+        }
+    }
+    best.1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_masked_label_becomes_the_nearest_allowed_action() {
+        let cfg = EnvConfig::default();
+        let mut m = [0u8; N_ACTIONS];
+        m[0] = 1;
+        // Only braking allowed: every label becomes 0.
+        assert_eq!(nearest_allowed(&cfg, 9, &m), 0);
+        // Action 9 (high east) masked, 1 (low east) allowed: the low thrust the same way.
+        m[1] = 1;
+        assert_eq!(nearest_allowed(&cfg, 9, &m), 1);
+        m[9] = 1;
+        assert_eq!(nearest_allowed(&cfg, 9, &m), 9);
+    }
 }

@@ -19,7 +19,7 @@
 //! ([`Teacher`]); the rollout also measures the cross-entropy and the greedy agreement with
 //! those labels under the rollout policy ([`WarmLog`]).
 
-use crate::env::{ACTIONS, EnvConfig, N_ACTIONS, Scenario, Thrust};
+use crate::env::{N_ACTIONS, Scenario, nearest_allowed};
 use crate::error::check::{count, non_negative};
 use crate::error::{Error, Result};
 use crate::nn::{Scalar, greedy, logp_entropy_col};
@@ -346,34 +346,6 @@ impl Labeler {
     }
 }
 
-/// `action` if the mask column `m` allows it, else the allowed action whose acceleration is
-/// nearest to `action`'s (Euclidean; ties to the lowest index). Braking (action 0) is always
-/// allowed (docs/scenario.md §1.5), so there is one.
-pub fn nearest_allowed(cfg: &EnvConfig, action: usize, m: &[u8]) -> usize {
-    if m[action] != 0 {
-        return action;
-    }
-    let accel = |a: usize| {
-        let (thrust, dir) = ACTIONS[a];
-        let mag = match thrust {
-            Thrust::Zero => 0.0,
-            Thrust::Low => cfg.accel_low,
-            Thrust::High => cfg.accel_high,
-        };
-        [mag * dir[0], mag * dir[1]]
-    };
-    let want = accel(action);
-    let mut best = (f64::INFINITY, 0);
-    for c in (0..N_ACTIONS).filter(|&c| m[c] != 0) {
-        let a = accel(c);
-        let d = (a[0] - want[0]).powi(2) + (a[1] - want[1]).powi(2);
-        if d < best.0 {
-            best = (d, c);
-        }
-    }
-    best.1
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -413,19 +385,5 @@ mod tests {
             assert_eq!(*name, field);
             assert_eq!(*key, format!("warm_start.teacher.{field}"));
         }
-    }
-
-    #[test]
-    fn a_masked_label_becomes_the_nearest_allowed_action() {
-        let cfg = EnvConfig::default();
-        let mut m = [0u8; N_ACTIONS];
-        m[0] = 1;
-        // Only braking allowed: every label becomes 0.
-        assert_eq!(nearest_allowed(&cfg, 9, &m), 0);
-        // Action 9 (high east) masked, 1 (low east) allowed: the low thrust the same way.
-        m[1] = 1;
-        assert_eq!(nearest_allowed(&cfg, 9, &m), 1);
-        m[9] = 1;
-        assert_eq!(nearest_allowed(&cfg, 9, &m), 9);
     }
 }
