@@ -4,6 +4,7 @@
 //! aggregator.
 
 use super::config::EnvConfig;
+use super::grid::keep_within;
 use super::{Grid, dist2};
 
 /// The neighbour lists of many swarms' UAVs, one row per UAV, in compressed rows: row `r`'s
@@ -64,6 +65,7 @@ pub struct CommGraph {
     range2: f64,
     grid: Grid,
     nbr_start: Vec<u32>,
+    /// The neighbour lists, row after row, up to `nbr_start[n]`; scratch beyond.
     nbrs: Vec<u32>,
     comp: Vec<u32>,
     comp_size: Vec<u32>,
@@ -108,17 +110,16 @@ impl CommGraph {
         let n = self.comp.len();
         assert_eq!(pos.len(), n, "one position per UAV of the graph");
         self.grid.rebuild(pos);
-        self.nbrs.clear();
+        // `nbrs` is scratch past `nbr_start[n]` (see `keep_within`).
+        let mut end = 0;
         for (i, &p) in pos.iter().enumerate() {
-            self.nbr_start[i] = self.nbrs.len() as u32;
-            let (r2, nbrs) = (self.range2, &mut self.nbrs);
-            self.grid.for_each_near(p, |j| {
-                if j != i && dist2(p, pos[j]) <= r2 {
-                    nbrs.push(j as u32);
-                }
+            self.nbr_start[i] = end as u32;
+            let r2 = self.range2;
+            end = keep_within(self.grid.near_rows(p), &mut self.nbrs, end, |j| {
+                ((j != i) & (dist2(p, pos[j]) <= r2), j as u32)
             });
         }
-        self.nbr_start[n] = self.nbrs.len() as u32;
+        self.nbr_start[n] = end as u32;
     }
 
     /// Components by breadth-first search from the lowest unvisited id, and the largest one.
@@ -168,7 +169,9 @@ impl CommGraph {
     /// Appends the swarm's neighbour lists to `out`, one row per UAV by id.
     pub fn append_lists(&self, out: &mut Neighbors) {
         let base = out.nbrs.len() as u32;
-        out.nbrs.extend_from_slice(&self.nbrs);
+        let n = self.comp.len();
+        out.nbrs
+            .extend_from_slice(&self.nbrs[..self.nbr_start[n] as usize]);
         out.start
             .extend(self.nbr_start[1..].iter().map(|&s| s + base));
     }

@@ -4,6 +4,7 @@
 
 use super::comm_graph::CommGraph;
 use super::config::EnvConfig;
+use super::grid::keep_within;
 use super::{Grid, dist2};
 
 /// Which UAVs cover which terminals, for one set of positions.
@@ -16,7 +17,7 @@ pub struct Coverage {
     radius2: f64,
     /// Per terminal, the number of UAVs covering it.
     counts: Vec<u32>,
-    /// Per UAV, the terminals it covers (compressed rows).
+    /// Per UAV, the terminals it covers (compressed rows; `list` is scratch past `start[n]`).
     start: Vec<u32>,
     list: Vec<u32>,
     covered: usize,
@@ -66,20 +67,20 @@ impl Coverage {
         let n = self.start.len() - 1;
         assert_eq!(positions.len(), n, "one position per UAV of the coverage");
         self.counts.iter_mut().for_each(|c| *c = 0);
-        self.list.clear();
-        let mut total = 0;
+        let (mut total, mut end) = (0, 0);
         for (i, &p) in positions.iter().enumerate() {
-            self.start[i] = self.list.len() as u32;
-            let (r2, counts, list) = (self.radius2, &mut self.counts, &mut self.list);
-            grid.for_each_near(p, |k| {
-                if dist2(p, terminals[k]) <= r2 {
-                    list.push(k as u32);
-                    total += usize::from(counts[k] == 0);
-                    counts[k] += 1;
-                }
+            self.start[i] = end as u32;
+            let (r2, counts) = (self.radius2, &mut self.counts);
+            // Branch-free, like the list itself: the count of a terminal outside the radius
+            // grows by 0.
+            end = keep_within(grid.near_rows(p), &mut self.list, end, |k| {
+                let inside = dist2(p, terminals[k]) <= r2;
+                total += usize::from(inside & (counts[k] == 0));
+                counts[k] += u32::from(inside);
+                (inside, k as u32)
             });
         }
-        self.start[n] = self.list.len() as u32;
+        self.start[n] = end as u32;
         self.covered = total;
         total
     }

@@ -63,17 +63,62 @@ impl Grid {
     /// within one cell width of `p`; callers test the exact distance).
     #[inline]
     pub fn for_each_near(&self, p: [f64; 2], mut f: impl FnMut(usize)) {
-        let m = self.cells_per_axis;
-        let (cx, cy) = (self.axis_cell(p[0]), self.axis_cell(p[1]));
-        for y in cy.saturating_sub(1)..=(cy + 1).min(m - 1) {
-            let row = y * m;
-            let (lo, hi) = (row + cx.saturating_sub(1), row + (cx + 1).min(m - 1));
-            let (a, b) = (self.start[lo] as usize, self.start[hi + 1] as usize);
-            for &i in &self.items[a..b] {
+        for row in self.near_rows(p) {
+            for &i in row {
                 f(i as usize);
             }
         }
     }
+
+    /// The points of [`Grid::for_each_near`] as up to three runs of consecutive cells, one per
+    /// row of the 3 x 3 block, in the same order (rows past the map's edge are empty). Knowing
+    /// the number of candidates up front lets a caller reserve room for all of them and keep
+    /// those within the radius without a branch (see [`keep_within`]).
+    #[inline(always)]
+    pub fn near_rows(&self, p: [f64; 2]) -> [&[u32]; 3] {
+        let m = self.cells_per_axis;
+        let (cx, cy) = (self.axis_cell(p[0]), self.axis_cell(p[1]));
+        let (x0, x1) = (cx.saturating_sub(1), (cx + 1).min(m - 1));
+        let row = |y: usize| {
+            let (a, b) = (self.start[y * m + x0], self.start[y * m + x1 + 1]);
+            &self.items[a as usize..b as usize]
+        };
+        let mid = row(cy);
+        [
+            if cy > 0 { row(cy - 1) } else { &[] },
+            mid,
+            if cy + 1 < m { row(cy + 1) } else { &[] },
+        ]
+    }
+}
+
+/// Writes to `out[at..]`, in order, the item of every candidate `i` of `rows` for which
+/// `test(i)` returns `(true, item)`, and returns the end of what it wrote. The radius tests of
+/// the step are coin flips to the branch predictor (about half the candidates of a 3 x 3 block
+/// lie outside the disc), so instead of a branch per candidate every candidate is written to
+/// the next free slot and the end advances by the test's outcome. `out` is scratch beyond the
+/// returned end: it grows (zero-filled) only when a block holds more candidates than any
+/// before, and is never shrunk, so that a step neither allocates nor clears it.
+#[inline]
+pub fn keep_within<T: Copy + Default>(
+    rows: [&[u32]; 3],
+    out: &mut Vec<T>,
+    at: usize,
+    mut test: impl FnMut(usize) -> (bool, T),
+) -> usize {
+    let candidates: usize = rows.iter().map(|r| r.len()).sum();
+    if out.len() < at + candidates {
+        out.resize(at + candidates, T::default());
+    }
+    let mut end = at;
+    for row in rows {
+        for &i in row {
+            let (kept, item) = test(i as usize);
+            out[end] = item;
+            end += usize::from(kept);
+        }
+    }
+    end
 }
 
 #[cfg(test)]

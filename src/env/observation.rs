@@ -5,18 +5,20 @@
 use super::comm_graph::CommGraph;
 use super::config::{EnvConfig, POSITION_BITS};
 use super::dist2;
+use super::grid::keep_within;
 use super::state::{Swarm, Terminals};
 
 /// Writes observations; holds the scratch of the nearest-first selection.
 #[derive(Debug, Clone)]
 pub(super) struct ObservationWriter {
-    nearest: Vec<(f64, u32)>,
+    /// The candidates of one block as [`key`]s (scratch: only a prefix is live).
+    keys: Vec<u128>,
 }
 
 impl ObservationWriter {
     pub fn new(cfg: &EnvConfig) -> Self {
         ObservationWriter {
-            nearest: Vec::with_capacity(cfg.sensed_terminals.max(cfg.n_uavs)),
+            keys: vec![0; cfg.sensed_terminals.max(cfg.n_uavs)],
         }
     }
 
@@ -36,49 +38,37 @@ impl ObservationWriter {
             n * dim,
             "observation buffer must hold n * obs_dim values"
         );
-        let (kt, ku) = (cfg.sensed_terminals, cfg.uav_slot_count());
+        // Every zero at once (the one-hot, the empty slots): one large fill is cheaper than
+        // a small one per block; below, only the other values are written.
+        out.fill(0.0);
+        let kt = cfg.sensed_terminals;
+        let rs2 = cfg.sensing_radius * cfg.sensing_radius;
         for (i, o) in out.chunks_exact_mut(dim).enumerate() {
             let p = swarm.pos[i];
             let (id, rest) = o.split_at_mut(n);
-            write_one_hot(id, i);
+            id[i] = 1.0;
             let (bits, rest) = rest.split_at_mut(2 * POSITION_BITS);
             write_position_bits(bits, p, cfg.map_size);
             let (vel, rest) = rest.split_at_mut(2);
             vel[0] = (swarm.vel[i][0] / cfg.v_max).clamp(-1.0, 1.0) as f32;
             vel[1] = (swarm.vel[i][1] / cfg.v_max).clamp(-1.0, 1.0) as f32;
             let (terms, uavs) = rest.split_at_mut(3 * kt);
-            self.sensed_terminals(cfg, terminals, p, kt);
-            write_slots(terms, &self.nearest, &terminals.pos, p, cfg.sensing_radius);
-            self.linked_uavs(graph, &swarm.pos, i, ku);
-            write_slots(uavs, &self.nearest, &swarm.pos, p, cfg.comm_range);
-        }
-    }
-
-    /// Selects the `k` nearest terminals within the sensing radius of `p`.
-    fn sensed_terminals(&mut self, cfg: &EnvConfig, terminals: &Terminals, p: [f64; 2], k: usize) {
-        let rs2 = cfg.sensing_radius * cfg.sensing_radius;
-        self.nearest.clear();
-        let (tp, nearest) = (&terminals.pos, &mut self.nearest);
-        terminals.grid.for_each_near(p, |t| {
-            let d2 = dist2(p, tp[t]);
-            if d2 <= rs2 {
-                insert_nearest(nearest, k, (d2, t as u32));
+            // The sensed terminals: those of the 3 x 3 block within the sensing radius.
+            let tp = &terminals.pos;
+            let len = keep_within(terminals.grid.near_rows(p), &mut self.keys, 0, |t| {
+                let d2 = dist2(p, tp[t]);
+                (d2 <= rs2, key(d2, t))
+            });
+            write_nearest(terms, &mut self.keys[..len], tp, p, cfg.sensing_radius);
+            // The linked UAVs.
+            let nbrs = graph.neighbors(i);
+            for (k, &j) in self.keys.iter_mut().zip(nbrs) {
+                *k = key(dist2(p, swarm.pos[j as usize]), j as usize);
             }
-        });
-    }
-
-    /// Selects the `k` nearest UAVs linked to UAV `i`.
-    fn linked_uavs(&mut self, graph: &CommGraph, pos: &[[f64; 2]], i: usize, k: usize) {
-        self.nearest.clear();
-        for &j in graph.neighbors(i) {
-            insert_nearest(&mut self.nearest, k, (dist2(pos[i], pos[j as usize]), j));
+            let len = nbrs.len();
+            write_nearest(uavs, &mut self.keys[..len], &swarm.pos, p, cfg.comm_range);
         }
     }
-}
-
-fn write_one_hot(out: &mut [f32], i: usize) {
-    out.iter_mut().for_each(|v| *v = 0.0);
-    out[i] = 1.0;
 }
 
 /// Each axis quantised to floor((x / map) * 1023), 10 bits LSB first, x then y (the paper's
@@ -86,43 +76,89 @@ fn write_one_hot(out: &mut [f32], i: usize) {
 fn write_position_bits(out: &mut [f32], p: [f64; 2], map: f64) {
     let levels = ((1usize << POSITION_BITS) - 1) as f64;
     for (axis, b) in out.chunks_exact_mut(POSITION_BITS).enumerate() {
-        let q = ((p[axis] / map) * levels).floor() as u32;
-        for (k, v) in b.iter_mut().enumerate() {
-            *v = ((q >> k) & 1) as f32;
-        }
+        // The paper's floor; `as u32` truncates, which is the same for every input (floor and
+        // truncation agree on x >= 0, and `as u32` saturates any negative value to 0 either
+        // way), without a libm call.
+        let q = ((p[axis] / map) * levels) as usize;
+        // Two table rows of half the bits each instead of a conversion per bit.
+        let (lo, hi) = b.split_at_mut(HALF);
+        lo.copy_from_slice(&HALF_BITS[q & HALF_MASK]);
+        hi.copy_from_slice(&HALF_BITS[(q >> HALF) & HALF_MASK]);
     }
 }
 
-/// Keeps `buf` as the `k` smallest `(d2, index)` seen so far, in increasing order (ties by
-/// index).
+/// Half the bits of an axis, and the mask of a value of that many bits.
+const HALF: usize = POSITION_BITS / 2;
+const HALF_MASK: usize = (1 << HALF) - 1;
+const _: () = assert!(POSITION_BITS % 2 == 0, "the bits are written in two halves");
+
+/// `HALF_BITS[v]`: the `HALF` bits of `v` as 0.0 / 1.0, LSB first.
+const HALF_BITS: [[f32; HALF]; 1 << HALF] = {
+    let mut t = [[0.0; HALF]; 1 << HALF];
+    let mut v = 0;
+    while v < 1 << HALF {
+        let mut k = 0;
+        while k < HALF {
+            t[v][k] = ((v >> k) & 1) as f32;
+            k += 1;
+        }
+        v += 1;
+    }
+    t
+};
+
+/// The selection's order, "nearer": by squared distance, ties by index, as one integer. A
+/// squared distance is a sum of squares, never NaN or -0, and the bits of a non-negative f64
+/// order like its value; the index in the low bits breaks ties. Keys are distinct, so the `k`
+/// nearest and their order do not depend on how they are found.
 #[inline]
-fn insert_nearest(buf: &mut Vec<(f64, u32)>, k: usize, item: (f64, u32)) {
-    let less = |a: &(f64, u32), b: &(f64, u32)| a.0 < b.0 || (a.0 == b.0 && a.1 < b.1);
-    if buf.len() < k {
-        buf.push(item);
-    } else if k > 0 && less(&item, &buf[k - 1]) {
-        buf[k - 1] = item;
+fn key(d2: f64, index: usize) -> u128 {
+    (u128::from(d2.to_bits()) << 32) | index as u128
+}
+
+/// The index of a [`key`].
+#[inline]
+fn index_of(key: u128) -> usize {
+    key as u32 as usize
+}
+
+/// Up to this many candidates, [`write_nearest`] ranks them by counting; above, it sorts.
+const RANK_MAX: usize = 32;
+
+/// Writes the slots of `out` (`out.len() / 3` of them, all zero) for the nearest of the
+/// candidates `keys` ([`key`]s of points of `pts`), nearest first; the remaining slots stay
+/// zero.
+///
+/// A block holds a handful of candidates (at paper size about 3 sensed terminals and 6 linked
+/// UAVs), so instead of sorting them, each one's slot is its rank, the number of candidates
+/// nearer than it: branch-free integer comparisons, and every value is written straight to
+/// its slot. A crowded block (more than [`RANK_MAX`]) is partially selected and sorted instead.
+fn write_nearest(out: &mut [f32], keys: &mut [u128], pts: &[[f64; 2]], p: [f64; 2], r: f64) {
+    let k = out.len() / 3;
+    if keys.len() <= RANK_MAX {
+        for &a in keys.iter() {
+            let rank: usize = keys.iter().map(|&b| usize::from(b < a)).sum();
+            if rank < k {
+                write_slot(&mut out[3 * rank..3 * rank + 3], pts[index_of(a)], p, r);
+            }
+        }
     } else {
-        return;
-    }
-    let mut p = buf.len() - 1;
-    while p > 0 && less(&buf[p], &buf[p - 1]) {
-        buf.swap(p, p - 1);
-        p -= 1;
+        let kept = k.min(keys.len());
+        if k < keys.len() {
+            keys.select_nth_unstable(k);
+        }
+        let nearest = &mut keys[..kept];
+        nearest.sort_unstable();
+        for (o, &a) in out.chunks_exact_mut(3).zip(nearest.iter()) {
+            write_slot(o, pts[index_of(a)], p, r);
+        }
     }
 }
 
-/// Writes (present, dx/r, dy/r) with d = other - self for the selected points, zero-padding
-/// the remaining slots.
-fn write_slots(out: &mut [f32], sel: &[(f64, u32)], pts: &[[f64; 2]], p: [f64; 2], r: f64) {
-    for (slot, o) in out.chunks_exact_mut(3).enumerate() {
-        if let Some(&(_, k)) = sel.get(slot) {
-            let q = pts[k as usize];
-            o[0] = 1.0;
-            o[1] = ((q[0] - p[0]) / r).clamp(-1.0, 1.0) as f32;
-            o[2] = ((q[1] - p[1]) / r).clamp(-1.0, 1.0) as f32;
-        } else {
-            o.iter_mut().for_each(|v| *v = 0.0);
-        }
-    }
+/// Writes (present, dx/r, dy/r) with d = q - p.
+#[inline]
+fn write_slot(o: &mut [f32], q: [f64; 2], p: [f64; 2], r: f64) {
+    o[0] = 1.0;
+    o[1] = ((q[0] - p[0]) / r).clamp(-1.0, 1.0) as f32;
+    o[2] = ((q[1] - p[1]) / r).clamp(-1.0, 1.0) as f32;
 }
