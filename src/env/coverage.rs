@@ -4,7 +4,8 @@
 
 use super::comm_graph::CommGraph;
 use super::config::EnvConfig;
-use super::grid::keep_within;
+use super::grid::{candidates, make_room};
+use super::observation::key;
 use super::{Grid, dist2};
 
 /// Which UAVs cover which terminals, for one set of positions.
@@ -25,12 +26,23 @@ pub struct Coverage {
     /// the last component that counted it.
     comp_total: Vec<u32>,
     stamp: Vec<u32>,
+    /// The squared sensing radius (docs/scenario.md §1.6), or `None` when not recorded.
+    sense2: Option<f64>,
+    /// Per UAV, the [`key`]s of the terminals within the sensing radius, for the observation
+    /// (compressed rows; `sensed` is scratch past `sensed_start[n]`). Recorded here because
+    /// the sensing and the coverage test the same candidates of the same grid block from the
+    /// same positions: one pass and one distance per candidate serve both.
+    sensed_start: Vec<u32>,
+    sensed: Vec<u128>,
 }
 
 impl Coverage {
     /// Empty coverage sized for `n` UAVs over `m` terminals.
-    fn sized(n: usize, m: usize, cfg: &EnvConfig) -> Self {
+    fn sized(n: usize, m: usize, cfg: &EnvConfig, sense: bool) -> Self {
         Coverage {
+            sense2: sense.then_some(cfg.sensing_radius * cfg.sensing_radius),
+            sensed_start: vec![0; if sense { n + 1 } else { 1 }],
+            sensed: Vec::new(),
             radius2: cfg.coverage_radius * cfg.coverage_radius,
             counts: vec![0; m],
             start: vec![0; n + 1],
@@ -41,9 +53,11 @@ impl Coverage {
         }
     }
 
-    /// Empty coverage for the scenario of `cfg`; [`Coverage::update`] fills it.
+    /// Empty coverage for the scenario of `cfg`, recording the sensed terminals too (the
+    /// grid of [`Coverage::update`] must then have cells at least the sensing radius wide);
+    /// [`Coverage::update`] fills it.
     pub(super) fn new(cfg: &EnvConfig) -> Self {
-        Coverage::sized(cfg.n_uavs, cfg.n_terminals, cfg)
+        Coverage::sized(cfg.n_uavs, cfg.n_terminals, cfg, true)
     }
 
     /// The coverage of `terminals` by UAVs at `positions`, with `cfg.coverage_radius` (all
@@ -51,13 +65,14 @@ impl Coverage {
     pub fn of(cfg: &EnvConfig, terminals: &[[f64; 2]], positions: &[[f64; 2]]) -> Self {
         let mut grid = Grid::new(cfg.map_size, cfg.coverage_radius);
         grid.rebuild(terminals);
-        let mut c = Coverage::sized(positions.len(), terminals.len(), cfg);
+        let mut c = Coverage::sized(positions.len(), terminals.len(), cfg, false);
         c.update(terminals, &grid, positions);
         c
     }
 
     /// Recounts the coverage of `terminals` (indexed by `grid`, whose cells are at least the
-    /// coverage radius wide) by UAVs at `positions`; returns the distinct terminals covered.
+    /// coverage radius wide, and the sensing radius if this coverage records the sensed
+    /// terminals) by UAVs at `positions`; returns the distinct terminals covered.
     pub(super) fn update(
         &mut self,
         terminals: &[[f64; 2]],
@@ -67,22 +82,54 @@ impl Coverage {
         let n = self.start.len() - 1;
         assert_eq!(positions.len(), n, "one position per UAV of the coverage");
         self.counts.iter_mut().for_each(|c| *c = 0);
-        let (mut total, mut end) = (0, 0);
+        let (mut total, mut end, mut sensed_end) = (0, 0, 0);
         for (i, &p) in positions.iter().enumerate() {
             self.start[i] = end as u32;
-            let (r2, counts) = (self.radius2, &mut self.counts);
-            // Branch-free, like the list itself: the count of a terminal outside the radius
-            // grows by 0.
-            end = keep_within(grid.near_rows(p), &mut self.list, end, |k| {
-                let inside = dist2(p, terminals[k]) <= r2;
-                total += usize::from(inside & (counts[k] == 0));
-                counts[k] += u32::from(inside);
-                (inside, k as u32)
-            });
+            let rows = grid.near_rows(p);
+            let c = candidates(rows);
+            make_room(&mut self.list, end + c);
+            // Branch-free (see `keep_within`): every candidate is written, the ends advance by
+            // the tests, and the count of a terminal outside the radius grows by 0.
+            if let Some(s2) = self.sense2 {
+                self.sensed_start[i] = sensed_end as u32;
+                make_room(&mut self.sensed, sensed_end + c);
+                for &k in rows.iter().copied().flatten() {
+                    let d2 = dist2(p, terminals[k as usize]);
+                    total += self.count(k, d2 <= self.radius2, &mut end);
+                    self.sensed[sensed_end] = key(d2, k as usize);
+                    sensed_end += usize::from(d2 <= s2);
+                }
+            } else {
+                for &k in rows.iter().copied().flatten() {
+                    let d2 = dist2(p, terminals[k as usize]);
+                    total += self.count(k, d2 <= self.radius2, &mut end);
+                }
+            }
+        }
+        if self.sense2.is_some() {
+            self.sensed_start[n] = sensed_end as u32;
         }
         self.start[n] = end as u32;
         self.covered = total;
         total
+    }
+
+    /// Counts terminal `k` for the UAV whose list ends at `end` if `inside`, branch-free;
+    /// returns 1 if it was covered by no UAV before.
+    #[inline]
+    fn count(&mut self, k: u32, inside: bool, end: &mut usize) -> usize {
+        let c = &mut self.counts[k as usize];
+        let first = usize::from(inside & (*c == 0));
+        *c += u32::from(inside);
+        self.list[*end] = k;
+        *end += usize::from(inside);
+        first
+    }
+
+    /// The [`key`]s of the terminals within the sensing radius of UAV `i` (recorded by a
+    /// scenario's coverage only), in grid order.
+    pub(super) fn sensed_by(&self, i: usize) -> &[u128] {
+        &self.sensed[self.sensed_start[i] as usize..self.sensed_start[i + 1] as usize]
     }
 
     /// Per terminal, how many UAVs cover it.

@@ -47,8 +47,12 @@ impl Grid {
             self.cell_of.push(c as u32);
             self.start[c + 1] += 1;
         }
-        for c in 0..m * m {
-            self.start[c + 1] += self.start[c];
+        // The running sum in a register: each cell's start does not wait for the store of the
+        // previous one.
+        let mut sum = 0;
+        for s in &mut self.start[1..] {
+            sum += *s;
+            *s = sum;
         }
         self.items.resize(points.len(), 0);
         // Fill back to front with a decrementing cursor, so each cell ends up in index order.
@@ -92,6 +96,20 @@ impl Grid {
     }
 }
 
+/// The number of points in `rows`.
+#[inline]
+pub fn candidates(rows: [&[u32]; 3]) -> usize {
+    rows.iter().map(|r| r.len()).sum()
+}
+
+/// Grows the scratch `out` (zero-filled) to at least `len` entries; never shrinks it.
+#[inline]
+pub fn make_room<T: Copy + Default>(out: &mut Vec<T>, len: usize) {
+    if out.len() < len {
+        out.resize(len, T::default());
+    }
+}
+
 /// Writes to `out[at..]`, in order, the item of every candidate `i` of `rows` for which
 /// `test(i)` returns `(true, item)`, and returns the end of what it wrote. The radius tests of
 /// the step are coin flips to the branch predictor (about half the candidates of a 3 x 3 block
@@ -106,10 +124,7 @@ pub fn keep_within<T: Copy + Default>(
     at: usize,
     mut test: impl FnMut(usize) -> (bool, T),
 ) -> usize {
-    let candidates: usize = rows.iter().map(|r| r.len()).sum();
-    if out.len() < at + candidates {
-        out.resize(at + candidates, T::default());
-    }
+    make_room(out, at + candidates(rows));
     let mut end = at;
     for row in rows {
         for &i in row {

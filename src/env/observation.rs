@@ -4,9 +4,10 @@
 
 use super::comm_graph::CommGraph;
 use super::config::{EnvConfig, POSITION_BITS};
+use super::coverage::Coverage;
 use super::dist2;
-use super::grid::keep_within;
-use super::state::{Swarm, Terminals};
+use super::grid::make_room;
+use super::state::Swarm;
 
 /// Writes observations; holds the scratch of the nearest-first selection.
 #[derive(Debug, Clone)]
@@ -28,8 +29,9 @@ impl ObservationWriter {
         &mut self,
         cfg: &EnvConfig,
         swarm: &Swarm,
-        terminals: &Terminals,
+        terminals: &[[f64; 2]],
         graph: &CommGraph,
+        coverage: &Coverage,
         out: &mut [f32],
     ) {
         let (n, dim) = (cfg.n_uavs, cfg.obs_dim());
@@ -42,7 +44,6 @@ impl ObservationWriter {
         // a small one per block; below, only the other values are written.
         out.fill(0.0);
         let kt = cfg.sensed_terminals;
-        let rs2 = cfg.sensing_radius * cfg.sensing_radius;
         for (i, o) in out.chunks_exact_mut(dim).enumerate() {
             let p = swarm.pos[i];
             let (id, rest) = o.split_at_mut(n);
@@ -53,13 +54,12 @@ impl ObservationWriter {
             vel[0] = (swarm.vel[i][0] / cfg.v_max).clamp(-1.0, 1.0) as f32;
             vel[1] = (swarm.vel[i][1] / cfg.v_max).clamp(-1.0, 1.0) as f32;
             let (terms, uavs) = rest.split_at_mut(3 * kt);
-            // The sensed terminals: those of the 3 x 3 block within the sensing radius.
-            let tp = &terminals.pos;
-            let len = keep_within(terminals.grid.near_rows(p), &mut self.keys, 0, |t| {
-                let d2 = dist2(p, tp[t]);
-                (d2 <= rs2, key(d2, t))
-            });
-            write_nearest(terms, &mut self.keys[..len], tp, p, cfg.sensing_radius);
+            // The sensed terminals, found by the coverage's pass over the same positions.
+            let sensed = coverage.sensed_by(i);
+            make_room(&mut self.keys, sensed.len());
+            let keys = &mut self.keys[..sensed.len()];
+            keys.copy_from_slice(sensed);
+            write_nearest(terms, keys, terminals, p, cfg.sensing_radius);
             // The linked UAVs.
             let nbrs = graph.neighbors(i);
             for (k, &j) in self.keys.iter_mut().zip(nbrs) {
@@ -112,7 +112,7 @@ const HALF_BITS: [[f32; HALF]; 1 << HALF] = {
 /// order like its value; the index in the low bits breaks ties. Keys are distinct, so the `k`
 /// nearest and their order do not depend on how they are found.
 #[inline]
-fn key(d2: f64, index: usize) -> u128 {
+pub(super) fn key(d2: f64, index: usize) -> u128 {
     (u128::from(d2.to_bits()) << 32) | index as u128
 }
 

@@ -389,8 +389,14 @@ impl Scenario {
     /// Writes the observations of all UAVs (docs/scenario.md §1.6), agent-major: agent i's
     /// `obs_dim` values at `[i * obs_dim ..]`, every value in [-1, 1].
     pub fn write_observations(&mut self, out: &mut [f32]) {
-        self.observer
-            .write(&self.cfg, &self.swarm, &self.terminals, &self.graph, out);
+        self.observer.write(
+            &self.cfg,
+            &self.swarm,
+            &self.terminals.pos,
+            &self.graph,
+            &self.coverage,
+            out,
+        );
     }
 
     /// Writes the preemptive connectivity mask of the current state: `out[i * 17 + a]` is 1 if
