@@ -41,7 +41,7 @@ impl Coverage {
     fn sized(n: usize, m: usize, cfg: &EnvConfig, sense: bool) -> Self {
         Coverage {
             sense2: sense.then_some(cfg.sensing_radius * cfg.sensing_radius),
-            sensed_start: vec![0; if sense { n + 1 } else { 1 }],
+            sensed_start: vec![0; n + 1],
             sensed: Vec::new(),
             radius2: cfg.coverage_radius * cfg.coverage_radius,
             counts: vec![0; m],
@@ -82,48 +82,39 @@ impl Coverage {
         let n = self.start.len() - 1;
         assert_eq!(positions.len(), n, "one position per UAV of the coverage");
         self.counts.iter_mut().for_each(|c| *c = 0);
+        // Without a sensing radius, -1: no squared distance is within it.
+        let (r2, s2) = (self.radius2, self.sense2.unwrap_or(-1.0));
         let (mut total, mut end, mut sensed_end) = (0, 0, 0);
         for (i, &p) in positions.iter().enumerate() {
             self.start[i] = end as u32;
+            self.sensed_start[i] = sensed_end as u32;
             let rows = grid.near_rows(p);
             let c = candidates(rows);
             make_room(&mut self.list, end + c);
+            make_room(&mut self.sensed, sensed_end + c);
+            let (counts, list, sensed) = (
+                &mut self.counts[..],
+                &mut self.list[..],
+                &mut self.sensed[..],
+            );
             // Branch-free (see `keep_within`): every candidate is written, the ends advance by
             // the tests, and the count of a terminal outside the radius grows by 0.
-            if let Some(s2) = self.sense2 {
-                self.sensed_start[i] = sensed_end as u32;
-                make_room(&mut self.sensed, sensed_end + c);
-                for &k in rows.iter().copied().flatten() {
-                    let d2 = dist2(p, terminals[k as usize]);
-                    total += self.count(k, d2 <= self.radius2, &mut end);
-                    self.sensed[sensed_end] = key(d2, k as usize);
-                    sensed_end += usize::from(d2 <= s2);
-                }
-            } else {
-                for &k in rows.iter().copied().flatten() {
-                    let d2 = dist2(p, terminals[k as usize]);
-                    total += self.count(k, d2 <= self.radius2, &mut end);
-                }
+            for &k in rows.iter().copied().flatten() {
+                let k = k as usize;
+                let d2 = dist2(p, terminals[k]);
+                let (covers, senses) = (d2 <= r2, d2 <= s2);
+                total += usize::from(covers & (counts[k] == 0));
+                counts[k] += u32::from(covers);
+                list[end] = k as u32;
+                end += usize::from(covers);
+                sensed[sensed_end] = key(d2, k);
+                sensed_end += usize::from(senses);
             }
         }
-        if self.sense2.is_some() {
-            self.sensed_start[n] = sensed_end as u32;
-        }
         self.start[n] = end as u32;
+        self.sensed_start[n] = sensed_end as u32;
         self.covered = total;
         total
-    }
-
-    /// Counts terminal `k` for the UAV whose list ends at `end` if `inside`, branch-free;
-    /// returns 1 if it was covered by no UAV before.
-    #[inline]
-    fn count(&mut self, k: u32, inside: bool, end: &mut usize) -> usize {
-        let c = &mut self.counts[k as usize];
-        let first = usize::from(inside & (*c == 0));
-        *c += u32::from(inside);
-        self.list[*end] = k;
-        *end += usize::from(inside);
-        first
     }
 
     /// The [`key`]s of the terminals within the sensing radius of UAV `i` (recorded by a

@@ -125,11 +125,11 @@ pub fn keep_within<T: Copy + Default>(
     mut test: impl FnMut(usize) -> (bool, T),
 ) -> usize {
     make_room(out, at + candidates(rows));
-    let mut end = at;
+    let (slots, mut end) = (&mut out[..], at);
     for row in rows {
         for &i in row {
             let (kept, item) = test(i as usize);
-            out[end] = item;
+            slots[end] = item;
             end += usize::from(kept);
         }
     }

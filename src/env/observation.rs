@@ -79,7 +79,7 @@ fn write_position_bits(out: &mut [f32], p: [f64; 2], map: f64) {
         // The paper's floor; `as u32` truncates, which is the same for every input (floor and
         // truncation agree on x >= 0, and `as u32` saturates any negative value to 0 either
         // way), without a libm call.
-        let q = ((p[axis] / map) * levels) as usize;
+        let q = ((p[axis] / map) * levels) as u32 as usize;
         // Two table rows of half the bits each instead of a conversion per bit.
         let (lo, hi) = b.split_at_mut(HALF);
         lo.copy_from_slice(&HALF_BITS[q & HALF_MASK]);
@@ -136,8 +136,16 @@ const RANK_MAX: usize = 32;
 fn write_nearest(out: &mut [f32], keys: &mut [u128], pts: &[[f64; 2]], p: [f64; 2], r: f64) {
     let k = out.len() / 3;
     if keys.len() <= RANK_MAX {
-        for &a in keys.iter() {
-            let rank: usize = keys.iter().map(|&b| usize::from(b < a)).sum();
+        // Each pair compared once: the farther of the two moves one slot back.
+        let mut rank = [0usize; RANK_MAX];
+        for (a, &ka) in keys.iter().enumerate() {
+            for (b, &kb) in keys.iter().enumerate().skip(a + 1) {
+                let b_nearer = kb < ka;
+                rank[a] += usize::from(b_nearer);
+                rank[b] += usize::from(!b_nearer);
+            }
+        }
+        for (&a, &rank) in keys.iter().zip(&rank) {
             if rank < k {
                 write_slot(&mut out[3 * rank..3 * rank + 3], pts[index_of(a)], p, r);
             }
