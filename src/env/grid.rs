@@ -33,8 +33,10 @@ impl Grid {
     }
 
     fn axis_cell(&self, x: f64) -> usize {
-        // Positions lie in [0, map]; x = map falls into the last cell.
-        ((x * self.inv_cell) as usize).min(self.cells_per_axis - 1)
+        // Positions lie in [0, map]; x = map falls into the last cell. Through u32, whose
+        // saturating conversion is shorter than usize's on x86-64: the same cell for every x,
+        // since the cell count is far below u32::MAX.
+        ((x * self.inv_cell) as u32 as usize).min(self.cells_per_axis - 1)
     }
 
     /// Rebuilds the buckets for `points`; allocates only when the point count grows.
