@@ -139,11 +139,14 @@ fn write_nearest(out: &mut [f32], keys: &mut [u128], pts: &[[f64; 2]], p: [f64; 
         // Each pair compared once: the farther of the two moves one slot back.
         let mut rank = [0usize; RANK_MAX];
         for (a, &ka) in keys.iter().enumerate() {
+            // In a register: `rank[a] +=` in the loop would wait on its own store each time.
+            let mut nearer = 0;
             for (b, &kb) in keys.iter().enumerate().skip(a + 1) {
                 let b_nearer = kb < ka;
-                rank[a] += usize::from(b_nearer);
+                nearer += usize::from(b_nearer);
                 rank[b] += usize::from(!b_nearer);
             }
+            rank[a] += nearer;
         }
         for (&a, &rank) in keys.iter().zip(&rank) {
             if rank < k {
