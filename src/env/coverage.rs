@@ -99,16 +99,18 @@ impl Coverage {
             );
             // Branch-free (see `keep_within`): every candidate is written, the ends advance by
             // the tests, and the count of a terminal outside the radius grows by 0.
-            for &k in rows.iter().copied().flatten() {
-                let k = k as usize;
-                let d2 = dist2(p, terminals[k]);
-                let (covers, senses) = (d2 <= r2, d2 <= s2);
-                total += usize::from(covers & (counts[k] == 0));
-                counts[k] += u32::from(covers);
-                list[end] = k as u32;
-                end += usize::from(covers);
-                sensed[sensed_end] = key(d2, k);
-                sensed_end += usize::from(senses);
+            for row in rows {
+                for &k in row {
+                    let k = k as usize;
+                    let d2 = dist2(p, terminals[k]);
+                    let (covers, senses) = (d2 <= r2, d2 <= s2);
+                    total += usize::from(covers & (counts[k] == 0));
+                    counts[k] += u32::from(covers);
+                    list[end] = k as u32;
+                    end += usize::from(covers);
+                    sensed[sensed_end] = key(d2, k);
+                    sensed_end += usize::from(senses);
+                }
             }
         }
         self.start[n] = end as u32;
