@@ -125,26 +125,30 @@ impl CommGraph {
     /// Components by breadth-first search from the lowest unvisited id, and the largest one.
     fn find_components(&mut self) {
         let n = self.comp.len();
-        self.comp.iter_mut().for_each(|c| *c = u32::MAX);
         self.comp_size.clear();
+        // Local slices, so that the loop keeps their addresses in registers rather than
+        // reloading them from `self` after every store.
+        let (comp, members) = (&mut self.comp[..], &mut self.members[..]);
+        let (nbr_start, nbrs) = (&self.nbr_start[..], &self.nbrs[..]);
+        comp.fill(u32::MAX);
         let mut filled = 0;
         for root in 0..n {
-            if self.comp[root] != u32::MAX {
+            if comp[root] != u32::MAX {
                 continue;
             }
             let c = self.comp_size.len() as u32;
             let first = filled;
-            self.comp[root] = c;
-            self.members[filled] = root as u32;
+            comp[root] = c;
+            members[filled] = root as u32;
             filled += 1;
             let mut next = first;
             while next < filled {
-                let i = self.members[next] as usize;
+                let i = members[next] as usize;
                 next += 1;
-                for &j in &self.nbrs[self.nbr_start[i] as usize..self.nbr_start[i + 1] as usize] {
-                    if self.comp[j as usize] == u32::MAX {
-                        self.comp[j as usize] = c;
-                        self.members[filled] = j;
+                for &j in &nbrs[nbr_start[i] as usize..nbr_start[i + 1] as usize] {
+                    if comp[j as usize] == u32::MAX {
+                        comp[j as usize] = c;
+                        members[filled] = j;
                         filled += 1;
                     }
                 }

@@ -24,7 +24,8 @@ impl ObservationWriter {
     }
 
     /// Writes every agent's observation, agent-major: agent i's `obs_dim` values at
-    /// `[i * obs_dim ..]`.
+    /// `[i * obs_dim ..]`. `coverage` must be of the swarm's current positions (a scenario
+    /// updates it after every move): its pass recorded the sensed terminals.
     pub fn write(
         &mut self,
         cfg: &EnvConfig,
@@ -62,6 +63,7 @@ impl ObservationWriter {
             write_nearest(terms, keys, terminals, p, cfg.sensing_radius);
             // The linked UAVs.
             let nbrs = graph.neighbors(i);
+            make_room(&mut self.keys, nbrs.len());
             for (k, &j) in self.keys.iter_mut().zip(nbrs) {
                 *k = key(dist2(p, swarm.pos[j as usize]), j as usize);
             }
