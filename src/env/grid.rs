@@ -114,8 +114,8 @@ pub fn make_room<T: Copy + Default>(out: &mut Vec<T>, len: usize) {
 
 /// Writes to `out[at..]`, in order, the item of every candidate `i` of `rows` for which
 /// `test(i)` returns `(true, item)`, and returns the end of what it wrote. The radius tests of
-/// the step are coin flips to the branch predictor (about half the candidates of a 3 x 3 block
-/// lie outside the disc), so instead of a branch per candidate every candidate is written to
+/// the step are coin flips to the branch predictor (most candidates of a 3 x 3 block lie
+/// outside the disc, at paper size 70% of a terminal block's, in no predictable pattern), so instead of a branch per candidate every candidate is written to
 /// the next free slot and the end advances by the test's outcome. `out` is scratch beyond the
 /// returned end: it grows (zero-filled) only when a block holds more candidates than any
 /// before, and is never shrunk, so that a step neither allocates nor clears it.

@@ -92,7 +92,10 @@ fn write_position_bits(out: &mut [f32], p: [f64; 2], map: f64) {
 /// Half the bits of an axis, and the mask of a value of that many bits.
 const HALF: usize = POSITION_BITS / 2;
 const HALF_MASK: usize = (1 << HALF) - 1;
-const _: () = assert!(POSITION_BITS % 2 == 0, "the bits are written in two halves");
+const _: () = assert!(
+    POSITION_BITS.is_multiple_of(2),
+    "the bits are written in two halves"
+);
 
 /// `HALF_BITS[v]`: the `HALF` bits of `v` as 0.0 / 1.0, LSB first.
 const HALF_BITS: [[f32; HALF]; 1 << HALF] = {
