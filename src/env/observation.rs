@@ -12,14 +12,17 @@ use super::state::Swarm;
 /// Writes observations; holds the scratch of the nearest-first selection.
 #[derive(Debug, Clone)]
 pub(super) struct ObservationWriter {
-    /// The candidates of one block as [`key`]s (scratch: only a prefix is live).
+    /// The linked UAVs of one agent as [`key`]s (scratch: only a prefix is live).
     keys: Vec<u128>,
+    /// The selection scratch of a crowded block (see [`write_nearest`]).
+    crowded: Vec<u128>,
 }
 
 impl ObservationWriter {
     pub fn new(cfg: &EnvConfig) -> Self {
         ObservationWriter {
-            keys: vec![0; cfg.sensed_terminals.max(cfg.n_uavs)],
+            keys: vec![0; cfg.n_uavs],
+            crowded: Vec::new(),
         }
     }
 
@@ -57,10 +60,14 @@ impl ObservationWriter {
             let (terms, uavs) = rest.split_at_mut(3 * kt);
             // The sensed terminals, found by the coverage's pass over the same positions.
             let sensed = coverage.sensed_by(i);
-            make_room(&mut self.keys, sensed.len());
-            let keys = &mut self.keys[..sensed.len()];
-            keys.copy_from_slice(sensed);
-            write_nearest(terms, keys, terminals, p, cfg.sensing_radius);
+            write_nearest(
+                terms,
+                sensed,
+                &mut self.crowded,
+                terminals,
+                p,
+                cfg.sensing_radius,
+            );
             // The linked UAVs.
             let nbrs = graph.neighbors(i);
             make_room(&mut self.keys, nbrs.len());
@@ -68,7 +75,8 @@ impl ObservationWriter {
                 *k = key(dist2(p, swarm.pos[j as usize]), j as usize);
             }
             let len = nbrs.len();
-            write_nearest(uavs, &mut self.keys[..len], &swarm.pos, p, cfg.comm_range);
+            let keys = &self.keys[..len];
+            write_nearest(uavs, keys, &mut self.crowded, &swarm.pos, p, cfg.comm_range);
         }
     }
 }
@@ -138,7 +146,14 @@ const RANK_MAX: usize = 32;
 /// UAVs), so instead of sorting them, each one's slot is its rank, the number of candidates
 /// nearer than it: branch-free integer comparisons, and every value is written straight to
 /// its slot. A crowded block (more than [`RANK_MAX`]) is partially selected and sorted instead.
-fn write_nearest(out: &mut [f32], keys: &mut [u128], pts: &[[f64; 2]], p: [f64; 2], r: f64) {
+fn write_nearest(
+    out: &mut [f32],
+    keys: &[u128],
+    crowded: &mut Vec<u128>,
+    pts: &[[f64; 2]],
+    p: [f64; 2],
+    r: f64,
+) {
     let k = out.len() / 3;
     if keys.len() <= RANK_MAX {
         // Each pair compared once: the farther of the two moves one slot back.
@@ -159,11 +174,15 @@ fn write_nearest(out: &mut [f32], keys: &mut [u128], pts: &[[f64; 2]], p: [f64; 
             }
         }
     } else {
-        let kept = k.min(keys.len());
-        if k < keys.len() {
-            keys.select_nth_unstable(k);
+        // Selected in a copy: `keys` belongs to the coverage or to the UAV block.
+        make_room(crowded, keys.len());
+        let all = &mut crowded[..keys.len()];
+        all.copy_from_slice(keys);
+        let kept = k.min(all.len());
+        if k < all.len() {
+            all.select_nth_unstable(k);
         }
-        let nearest = &mut keys[..kept];
+        let nearest = &mut all[..kept];
         nearest.sort_unstable();
         for (o, &a) in out.chunks_exact_mut(3).zip(nearest.iter()) {
             write_slot(o, pts[index_of(a)], p, r);
