@@ -4,6 +4,7 @@
 //! aggregator.
 
 use super::config::EnvConfig;
+use super::grid::keep_within;
 use super::{Grid, dist2};
 
 /// The neighbour lists of many swarms' UAVs, one row per UAV, in compressed rows: row `r`'s
@@ -64,6 +65,7 @@ pub struct CommGraph {
     range2: f64,
     grid: Grid,
     nbr_start: Vec<u32>,
+    /// The neighbour lists, row after row, up to `nbr_start[n]`; scratch beyond.
     nbrs: Vec<u32>,
     comp: Vec<u32>,
     comp_size: Vec<u32>,
@@ -108,42 +110,45 @@ impl CommGraph {
         let n = self.comp.len();
         assert_eq!(pos.len(), n, "one position per UAV of the graph");
         self.grid.rebuild(pos);
-        self.nbrs.clear();
+        // `nbrs` is scratch past `nbr_start[n]` (see `keep_within`).
+        let mut end = 0;
         for (i, &p) in pos.iter().enumerate() {
-            self.nbr_start[i] = self.nbrs.len() as u32;
-            let (r2, nbrs) = (self.range2, &mut self.nbrs);
-            self.grid.for_each_near(p, |j| {
-                if j != i && dist2(p, pos[j]) <= r2 {
-                    nbrs.push(j as u32);
-                }
+            self.nbr_start[i] = end as u32;
+            let r2 = self.range2;
+            end = keep_within(self.grid.near_rows(p), &mut self.nbrs, end, |j| {
+                ((j != i) & (dist2(p, pos[j]) <= r2), j as u32)
             });
         }
-        self.nbr_start[n] = self.nbrs.len() as u32;
+        self.nbr_start[n] = end as u32;
     }
 
     /// Components by breadth-first search from the lowest unvisited id, and the largest one.
     fn find_components(&mut self) {
         let n = self.comp.len();
-        self.comp.iter_mut().for_each(|c| *c = u32::MAX);
         self.comp_size.clear();
+        // Local slices, so that the loop keeps their addresses in registers rather than
+        // reloading them from `self` after every store.
+        let (comp, members) = (&mut self.comp[..], &mut self.members[..]);
+        let (nbr_start, nbrs) = (&self.nbr_start[..], &self.nbrs[..]);
+        comp.fill(u32::MAX);
         let mut filled = 0;
         for root in 0..n {
-            if self.comp[root] != u32::MAX {
+            if comp[root] != u32::MAX {
                 continue;
             }
             let c = self.comp_size.len() as u32;
             let first = filled;
-            self.comp[root] = c;
-            self.members[filled] = root as u32;
+            comp[root] = c;
+            members[filled] = root as u32;
             filled += 1;
             let mut next = first;
             while next < filled {
-                let i = self.members[next] as usize;
+                let i = members[next] as usize;
                 next += 1;
-                for &j in &self.nbrs[self.nbr_start[i] as usize..self.nbr_start[i + 1] as usize] {
-                    if self.comp[j as usize] == u32::MAX {
-                        self.comp[j as usize] = c;
-                        self.members[filled] = j;
+                for &j in &nbrs[nbr_start[i] as usize..nbr_start[i + 1] as usize] {
+                    if comp[j as usize] == u32::MAX {
+                        comp[j as usize] = c;
+                        members[filled] = j;
                         filled += 1;
                     }
                 }
@@ -168,7 +173,9 @@ impl CommGraph {
     /// Appends the swarm's neighbour lists to `out`, one row per UAV by id.
     pub fn append_lists(&self, out: &mut Neighbors) {
         let base = out.nbrs.len() as u32;
-        out.nbrs.extend_from_slice(&self.nbrs);
+        let n = self.comp.len();
+        out.nbrs
+            .extend_from_slice(&self.nbrs[..self.nbr_start[n] as usize]);
         out.start
             .extend(self.nbr_start[1..].iter().map(|&s| s + base));
     }

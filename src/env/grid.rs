@@ -33,8 +33,10 @@ impl Grid {
     }
 
     fn axis_cell(&self, x: f64) -> usize {
-        // Positions lie in [0, map]; x = map falls into the last cell.
-        ((x * self.inv_cell) as usize).min(self.cells_per_axis - 1)
+        // Positions lie in [0, map]; x = map falls into the last cell. Through u32, whose
+        // saturating conversion is shorter than usize's on x86-64: the same cell for every x,
+        // since the cell count is far below u32::MAX.
+        ((x * self.inv_cell) as u32 as usize).min(self.cells_per_axis - 1)
     }
 
     /// Rebuilds the buckets for `points`; allocates only when the point count grows.
@@ -47,8 +49,12 @@ impl Grid {
             self.cell_of.push(c as u32);
             self.start[c + 1] += 1;
         }
-        for c in 0..m * m {
-            self.start[c + 1] += self.start[c];
+        // The running sum in a register: each cell's start does not wait for the store of the
+        // previous one.
+        let mut sum = 0;
+        for s in &mut self.start[1..] {
+            sum += *s;
+            *s = sum;
         }
         self.items.resize(points.len(), 0);
         // Fill back to front with a decrementing cursor, so each cell ends up in index order.
@@ -63,17 +69,73 @@ impl Grid {
     /// within one cell width of `p`; callers test the exact distance).
     #[inline]
     pub fn for_each_near(&self, p: [f64; 2], mut f: impl FnMut(usize)) {
-        let m = self.cells_per_axis;
-        let (cx, cy) = (self.axis_cell(p[0]), self.axis_cell(p[1]));
-        for y in cy.saturating_sub(1)..=(cy + 1).min(m - 1) {
-            let row = y * m;
-            let (lo, hi) = (row + cx.saturating_sub(1), row + (cx + 1).min(m - 1));
-            let (a, b) = (self.start[lo] as usize, self.start[hi + 1] as usize);
-            for &i in &self.items[a..b] {
+        for row in self.near_rows(p) {
+            for &i in row {
                 f(i as usize);
             }
         }
     }
+
+    /// The points of [`Grid::for_each_near`] as up to three runs of consecutive cells, one per
+    /// row of the 3 x 3 block, in the same order (rows past the map's edge are empty). Knowing
+    /// the number of candidates up front lets a caller reserve room for all of them and keep
+    /// those within the radius without a branch (see [`keep_within`]).
+    #[inline(always)]
+    pub fn near_rows(&self, p: [f64; 2]) -> [&[u32]; 3] {
+        let m = self.cells_per_axis;
+        let (cx, cy) = (self.axis_cell(p[0]), self.axis_cell(p[1]));
+        let (x0, x1) = (cx.saturating_sub(1), (cx + 1).min(m - 1));
+        let row = |y: usize| {
+            let (a, b) = (self.start[y * m + x0], self.start[y * m + x1 + 1]);
+            &self.items[a as usize..b as usize]
+        };
+        let mid = row(cy);
+        [
+            if cy > 0 { row(cy - 1) } else { &[] },
+            mid,
+            if cy + 1 < m { row(cy + 1) } else { &[] },
+        ]
+    }
+}
+
+/// The number of points in `rows`.
+#[inline]
+pub fn candidates(rows: [&[u32]; 3]) -> usize {
+    rows.iter().map(|r| r.len()).sum()
+}
+
+/// Grows the scratch `out` (zero-filled) to at least `len` entries; never shrinks it.
+#[inline]
+pub fn make_room<T: Copy + Default>(out: &mut Vec<T>, len: usize) {
+    if out.len() < len {
+        out.resize(len, T::default());
+    }
+}
+
+/// Writes to `out[at..]`, in order, the item of every candidate `i` of `rows` for which
+/// `test(i)` returns `(true, item)`, and returns the end of what it wrote. The radius tests of
+/// the step are coin flips to the branch predictor (most candidates of a 3 x 3 block lie
+/// outside the disc, at paper size 70% of a terminal block's, in no predictable pattern), so instead of a branch per candidate every candidate is written to
+/// the next free slot and the end advances by the test's outcome. `out` is scratch beyond the
+/// returned end: it grows (zero-filled) only when a block holds more candidates than any
+/// before, and is never shrunk, so that a step neither allocates nor clears it.
+#[inline]
+pub fn keep_within<T: Copy + Default>(
+    rows: [&[u32]; 3],
+    out: &mut Vec<T>,
+    at: usize,
+    mut test: impl FnMut(usize) -> (bool, T),
+) -> usize {
+    make_room(out, at + candidates(rows));
+    let (slots, mut end) = (&mut out[..], at);
+    for row in rows {
+        for &i in row {
+            let (kept, item) = test(i as usize);
+            slots[end] = item;
+            end += usize::from(kept);
+        }
+    }
+    end
 }
 
 #[cfg(test)]
