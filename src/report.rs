@@ -405,6 +405,9 @@ fn eval_episodes(
     evaluate(cfg, EVAL_SEED + seed, episodes, p, |_, _| {}, |_| {})
 }
 
+/// The row of the heuristic held to the action mask ([`Masked`]), in a masked sweep's report.
+const HEURISTIC_MASKED: &str = "heuristic masked";
+
 /// `DIR/report/`, where the report of the sweep in `dir` goes.
 pub fn report_dir(dir: &Path) -> PathBuf {
     dir.join("report")
@@ -670,7 +673,7 @@ fn evaluate_variant<'a>(
         // The heuristic under the same mask as the learned policies: what the mask leaves of it.
         progress(&format!("{name}: evaluating heuristic masked"));
         let mut row = Evaluated {
-            name: format!("{} masked", Baseline::Heuristic),
+            name: HEURISTIC_MASKED.to_string(),
             acting: Some("masked"),
             ..Evaluated::default()
         };
@@ -717,8 +720,8 @@ difference on the same maps.\n\n\
 |---|---|---|---|---|---|---|---|---|---|---|---|"
     );
     let moves = (cfg.env.episode_length * cfg.env.n_uavs) as f64;
-    let reference = |b: Baseline| -> BTreeMap<u64, f64> {
-        v.evaluated(b.name())
+    let reference = |name: &str| -> BTreeMap<u64, f64> {
+        v.evaluated(name)
             .map(|r| {
                 r.per_seed
                     .iter()
@@ -727,7 +730,10 @@ difference on the same maps.\n\n\
             })
             .unwrap_or_default()
     };
-    let (hover, heuristic) = (reference(Baseline::Hover), reference(Baseline::Heuristic));
+    let (hover, heuristic) = (
+        reference(Baseline::Hover.name()),
+        reference(Baseline::Heuristic.name()),
+    );
     let mut variant_row = None;
     for row in &v.evaluated {
         let _ = writeln!(md, "{}", row.table_row(&hover, &heuristic, moves));
@@ -742,14 +748,9 @@ difference on the same maps.\n\n\
             ));
         }
     }
-    let masked_name = format!("{} masked", Baseline::Heuristic);
-    if let Some(masked) = v.evaluated(&masked_name) {
+    if v.evaluated(HEURISTIC_MASKED).is_some() {
         // Under the mask, the fair reference is the heuristic held to the same mask.
-        let reference: BTreeMap<u64, f64> = masked
-            .per_seed
-            .iter()
-            .map(|(s, m)| (*s, EpisodeMetrics::mean(m).coverage))
-            .collect();
+        let reference = reference(HEURISTIC_MASKED);
         let _ = writeln!(
             md,
             "\nCoverage against the heuristic held to the same mask (paired, mean ± 95% CI over \
