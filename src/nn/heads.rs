@@ -11,16 +11,18 @@ use super::scalar::Scalar;
 /// Number of actions (docs/scenario.md §1.2).
 pub const N_ACTIONS: usize = 17;
 
+/// Column `j` of a column-major matrix (logits, their gradient) as a slice.
 #[inline]
-fn col<'a, T: Scalar>(m: MatRef<'a, T>, j: usize) -> &'a [T] {
+pub(crate) fn col<'a, T: Scalar>(m: MatRef<'a, T>, j: usize) -> &'a [T] {
     m.col(j)
         .try_as_col_major()
         .expect("nn: logits must have unit row stride")
         .as_slice()
 }
 
+/// Column `j` of a column-major matrix as a mutable slice.
 #[inline]
-fn col_mut<'a, T: Scalar>(m: MatMut<'a, T>, j: usize) -> &'a mut [T] {
+pub(crate) fn col_mut<'a, T: Scalar>(m: MatMut<'a, T>, j: usize) -> &'a mut [T] {
     m.col_mut(j)
         .try_as_col_major_mut()
         .expect("nn: unit row stride")

@@ -12,6 +12,7 @@ use faer::prelude::ReborrowMut;
 use faer::{MatMut, MatRef};
 use serde::{Deserialize, Serialize};
 
+use crate::nn::heads::{col, col_mut};
 use crate::nn::{Mask, Scalar, logp_entropy_col};
 
 /// The loss hyper-parameters, as [`super::PpoConfig`] sets them ([`super::PpoConfig::loss`]).
@@ -110,11 +111,7 @@ pub fn policy_loss<T: Scalar>(
     let mut st = PolicyStats::default();
     let mut lp = [T::ZERO; 256];
     for j in 0..b {
-        let z = logits
-            .col(j)
-            .try_as_col_major()
-            .expect("ppo: unit row stride")
-            .as_slice();
+        let z = col(logits, j);
         let lp = &mut lp[..k];
         let a = actions[j];
         let m = mask.map(|m| &m[j * k..(j + 1) * k]);
@@ -135,12 +132,7 @@ pub fn policy_loss<T: Scalar>(
         // d loss / d logp, then through the log-softmax; entropy term: -c dH/dz.
         let g_logp = if unclipped { -s1 * inv } else { T::ZERO };
         let g_ent = -coef * inv;
-        let d = dlogits
-            .rb_mut()
-            .col_mut(j)
-            .try_as_col_major_mut()
-            .expect("ppo: unit row stride")
-            .as_slice_mut();
+        let d = col_mut(dlogits.rb_mut(), j);
         for (c, (o, l)) in d.iter_mut().zip(lp.iter()).enumerate() {
             *o = if m.is_none_or(|m| m[c] != 0) {
                 let p = l.exp();
@@ -204,22 +196,13 @@ pub fn cross_entropy<T: Scalar>(
     let mut lp = [T::ZERO; 256];
     let mut sum = 0.0;
     for j in 0..b {
-        let z = logits
-            .col(j)
-            .try_as_col_major()
-            .expect("ppo: unit row stride")
-            .as_slice();
+        let z = col(logits, j);
         let lp = &mut lp[..k];
         let a = labels[j];
         let m = mask.map(|m| &m[j * k..(j + 1) * k]);
         let (logp, _) = logp_entropy_col(z, a, m, lp);
         sum -= logp.to_f64();
-        let d = dlogits
-            .rb_mut()
-            .col_mut(j)
-            .try_as_col_major_mut()
-            .expect("ppo: unit row stride")
-            .as_slice_mut();
+        let d = col_mut(dlogits.rb_mut(), j);
         for (c, (o, l)) in d.iter_mut().zip(lp.iter()).enumerate() {
             if m.is_none_or(|m| m[c] != 0) {
                 let onehot = if c == a { T::ONE } else { T::ZERO };

@@ -22,6 +22,7 @@
 use crate::env::{N_ACTIONS, Scenario, nearest_allowed};
 use crate::error::check::{count, non_negative};
 use crate::error::{Error, Result};
+use crate::nn::heads::col;
 use crate::nn::{Scalar, greedy, logp_entropy_col};
 use crate::policy::{Heuristic, HeuristicParams, Policy};
 use faer::MatRef;
@@ -329,11 +330,7 @@ impl Labeler {
             if let Some(m) = m {
                 *label = nearest_allowed(cfg, *label, m);
             }
-            let z = logits
-                .col(j)
-                .try_as_col_major()
-                .expect("ppo: unit row stride")
-                .as_slice();
+            let z = col(logits, j);
             let (l, _) = logp_entropy_col(z, *label, m, &mut lp);
             self.ce_sum -= l.to_f64();
             self.agree += u64::from(self.greedy[j] == *label);
