@@ -176,24 +176,43 @@ pub struct RunSpec {
     pub config: TrainConfig,
 }
 
-/// The run list: base runs (architecture-major, then seed), then each ablation's variants.
-/// Seeds are 0..seeds; a name listed twice is planned once.
+/// The run list, seed-major: for each seed 0..seeds, the base runs (in `archs` order), then
+/// each ablation's variants. A sweep stopped at any point has the same seeds finished for every
+/// architecture and variant (give or take the runs in flight), so its partial report compares
+/// like with like. A name listed twice is planned once.
 pub fn plan(
     base: &TrainConfig,
     archs: &[Arch],
     seeds: u64,
     ablations: &[Ablation],
 ) -> Vec<RunSpec> {
-    let mut runs: Vec<RunSpec> = Vec::new();
-    let mut push = |variant: &str, cfg: &TrainConfig| {
-        // A name listed twice is planned once: two workers must never share a run directory.
-        if runs
+    let mut settings: Vec<(String, TrainConfig)> = Vec::new();
+    let mut add = |variant: String, cfg: TrainConfig| {
+        // Two workers must never share a run directory.
+        if !settings
             .iter()
-            .any(|r| r.variant == variant && r.config.arch == cfg.arch)
+            .any(|(v, c)| *v == variant && c.arch == cfg.arch)
         {
-            return;
+            settings.push((variant, cfg));
         }
-        for seed in 0..seeds {
+    };
+    for &arch in archs {
+        add(
+            "base".into(),
+            TrainConfig {
+                arch,
+                ..base.clone()
+            },
+        );
+    }
+    for a in ablations {
+        for (label, cfg) in a.variants(base) {
+            add(label, cfg);
+        }
+    }
+    let mut runs = Vec::new();
+    for seed in 0..seeds {
+        for (variant, cfg) in &settings {
             let config = TrainConfig {
                 seed,
                 ..cfg.clone()
@@ -205,24 +224,10 @@ pub fn plan(
             dir.push(config.arch.to_string());
             dir.push(format!("seed-{seed}"));
             runs.push(RunSpec {
-                variant: variant.to_string(),
+                variant: variant.clone(),
                 dir,
                 config,
             });
-        }
-    };
-    for &arch in archs {
-        push(
-            "base",
-            &TrainConfig {
-                arch,
-                ..base.clone()
-            },
-        );
-    }
-    for a in ablations {
-        for (label, cfg) in a.variants(base) {
-            push(&label, &cfg);
         }
     }
     runs
@@ -251,9 +256,16 @@ pub fn write_plan(dir: &Path, runs: &[RunSpec]) -> Result<()> {
         ));
     }
     let path = plan_path(dir);
-    // Shards of one sweep write identical plans; a different one means mixed sweeps.
+    // Shards of one sweep write identical plans; other runs mean mixed sweeps. The same runs in
+    // another order are a sweep planned by an earlier build (architecture-major): it goes on
+    // in this order, its finished runs kept.
+    let sorted = |t: &str| {
+        let mut l: Vec<String> = t.lines().map(String::from).collect();
+        l.sort();
+        l
+    };
     if let Ok(old) = std::fs::read_to_string(&path)
-        && old != s
+        && sorted(&old) != sorted(&s)
     {
         return Err(Error::Run(format!(
             "{} was planned with other settings ({}); repeat the planned settings or use \
@@ -301,7 +313,7 @@ fn plan_difference(old: &str, new: &str) -> String {
     ];
     match named.iter().find(|(_, a, b)| a != b) {
         Some((option, a, b)) => format!("{option}: planned {a}, asked {b}"),
-        None => "the runs' order or directories".into(),
+        None => "the runs' directories".into(),
     }
 }
 
@@ -365,6 +377,20 @@ pub fn run_sweep(
     outcomes.into_inner().unwrap_or_else(|p| p.into_inner())
 }
 
+/// A run of other settings is never skipped nor continued as this sweep's.
+fn check_same(dir: &Path, theirs: &TrainConfig, run: &RunSpec) -> Result<()> {
+    let mut theirs = theirs.clone();
+    theirs.ppo.iterations = run.config.ppo.iterations;
+    match config::diff(&theirs, &run.config).first() {
+        Some((key, was, asked)) => Err(Error::Run(format!(
+            "{} holds a run with other settings than this sweep's ({key}: the run has {was}, \
+             the sweep asks {asked})",
+            dir.display()
+        ))),
+        None => Ok(()),
+    }
+}
+
 fn one_run(
     dir: &Path,
     run: &RunSpec,
@@ -378,20 +404,24 @@ fn one_run(
         Err(Error::Busy(_)) => return Ok(Outcome::Busy),
         Err(e) => return Err(e),
     };
+    if let Some(eval) = crate::report::archived(dir)? {
+        // Kept without its checkpoint (report::RunEvaluation): finished, or nothing to go on.
+        check_same(dir, &eval.config, run)?;
+        if eval.iteration >= target as u64 {
+            return Ok(Outcome::Skipped);
+        }
+        return Err(Error::Run(format!(
+            "{} holds a run kept without its checkpoint after {} of {target} iterations \
+             (evaluation.bin only); it cannot be trained further",
+            dir.display(),
+            eval.iteration
+        )));
+    }
     let (start, from) = match run_status(dir)? {
         RunStatus::Empty => (Some(run.config.clone()), None),
         status => {
-            // A run of other settings is never skipped nor continued as this sweep's.
             let ck: Checkpoint = crate::checkpoint::load(&RunFiles::new(dir).checkpoint())?;
-            let mut theirs = ck.config.clone();
-            theirs.ppo.iterations = target;
-            if let Some((key, was, asked)) = config::diff(&theirs, &run.config).first() {
-                return Err(Error::Run(format!(
-                    "{} holds a run with other settings than this sweep's ({key}: the run has \
-                     {was}, the sweep asks {asked})",
-                    dir.display()
-                )));
-            }
+            check_same(dir, &ck.config, run)?;
             if matches!(status, RunStatus::Finished { iteration } if iteration >= target as u64) {
                 return Ok(Outcome::Skipped);
             }

@@ -1093,11 +1093,18 @@ fn experiment(args: ExperimentArgs) -> Result<()> {
     // right after a restart.
     let done: u64 = shard
         .iter()
-        .map(|r| match runs::run_status(&args.out.join(&r.dir)) {
-            Ok(RunStatus::Stopped { iteration, .. } | RunStatus::Finished { iteration }) => {
-                iteration.min(r.config.ppo.iterations as u64)
-            }
-            _ => 0,
+        .map(|r| {
+            let dir = args.out.join(&r.dir);
+            let done = match runs::run_status(&dir) {
+                Ok(RunStatus::Stopped { iteration, .. } | RunStatus::Finished { iteration }) => {
+                    iteration
+                }
+                _ => sbppo::report::archived(&dir)
+                    .ok()
+                    .flatten()
+                    .map_or(0, |e| e.iteration),
+            };
+            done.min(r.config.ppo.iterations as u64)
         })
         .sum();
     let total: u64 = shard.iter().map(|r| r.config.ppo.iterations as u64).sum();

@@ -48,7 +48,7 @@ use crate::runs::RunFiles;
 use crate::runs::metrics::{Metric, Table, Timing};
 use crate::trace::record_episode;
 use rand::RngExt;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt::Write;
 use std::path::{Path, PathBuf};
@@ -250,11 +250,130 @@ struct Run {
 enum RunState {
     Missing,
     Damaged(String),
-    Partial { done: u64, ck: Box<Checkpoint> },
-    Finished { ck: Box<Checkpoint> },
+    Partial {
+        done: u64,
+        ck: Box<Checkpoint>,
+    },
+    Finished {
+        ck: Box<Checkpoint>,
+    },
+    /// Finished and kept without its checkpoint: its `evaluation.bin` stands for the policy.
+    Archived {
+        eval: Box<RunEvaluation>,
+    },
 }
 
-fn read_plan(dir: &Path) -> Result<Vec<Run>> {
+/// A finished run's held-out evaluation, as `report` computed it from the run's checkpoint,
+/// kept in the run's `evaluation.bin` (in the checkpoint container: versioned, checksummed,
+/// read with a size limit). A finished run that holds it needs no `checkpoint.bin` for
+/// `report` (which then reads the evaluation instead of recomputing it) nor for `experiment`
+/// (which skips it), so a sweep can be kept, committed or moved between machines without its
+/// checkpoints (a tenth of its size), and still be reported and continued. With its checkpoint
+/// present a run is always evaluated afresh and this file rewritten.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunEvaluation {
+    /// The run's configuration.
+    pub config: TrainConfig,
+    /// Iterations the evaluated policy was trained for.
+    pub iteration: u64,
+    /// Each way of acting evaluated (sampled, greedy, and with a safety layer raw), in the
+    /// report's order.
+    pub ways: Vec<WayEvaluated>,
+}
+
+/// One way of acting of a [`RunEvaluation`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WayEvaluated {
+    /// `None` for sampling as trained; `greedy`; `raw` (no mask, no shield).
+    pub acting: Option<String>,
+    /// Every held-out episode's metrics (maps of seed [`EVAL_SEED`] + the run's seed).
+    pub episodes: Vec<EpisodeMetrics>,
+    /// The mask-hit rate of its decisions ([`Learned::mask_hit`]), when masked.
+    pub mask_hit: Option<f64>,
+}
+
+/// The evaluation of the finished run in `dir` when the run is kept without its checkpoint
+/// (see [`RunEvaluation`]); `None` when it has a checkpoint or no evaluation.
+pub fn archived(dir: &Path) -> Result<Option<RunEvaluation>> {
+    let files = RunFiles::new(dir);
+    if files.checkpoint().exists() || !files.evaluation().exists() {
+        return Ok(None);
+    }
+    checkpoint::load(&files.evaluation()).map(Some)
+}
+
+/// The ways a learned policy of configuration `cfg` is evaluated: sampling as trained, greedy,
+/// and (with a safety layer) the raw network, in the environment each acts in.
+fn ways(cfg: &TrainConfig) -> Vec<(Option<&'static str>, Acting, EnvConfig)> {
+    let safety = cfg.env.action_mask || matches!(cfg.env.connectivity, Connectivity::Shield { .. });
+    let mut raw_env = cfg.env.clone();
+    raw_env.action_mask = false;
+    if let Connectivity::Shield { .. } = raw_env.connectivity {
+        raw_env.connectivity = Connectivity::None;
+    }
+    let mut ways = vec![
+        (None, Acting::default(), cfg.env.clone()),
+        (
+            Some("greedy"),
+            Acting {
+                greedy: true,
+                no_mask: false,
+            },
+            cfg.env.clone(),
+        ),
+    ];
+    if safety {
+        ways.push((
+            Some("raw"),
+            Acting {
+                greedy: false,
+                no_mask: true,
+            },
+            raw_env,
+        ));
+    }
+    ways
+}
+
+/// The state of a run kept without its checkpoint, from its `evaluation.bin`: archived if it
+/// is the evaluation of the planned run with `episodes` episodes for each way of acting.
+fn archived_state(run: &Run, files: &RunFiles, episodes: usize) -> Result<RunState> {
+    let path = files.evaluation();
+    let eval: RunEvaluation = checkpoint::load(&path)?;
+    let c = &eval.config;
+    if c.arch != run.arch || c.seed != run.seed || eval.iteration < run.iterations {
+        return Err(Error::Run(format!(
+            "{}: the evaluation of another run ({} seed {} after {} iterations)",
+            path.display(),
+            c.arch,
+            c.seed,
+            eval.iteration
+        )));
+    }
+    c.validate()
+        .map_err(|e| Error::Run(format!("{}: holds an invalid config: {e}", path.display())))?;
+    let wanted: Vec<Option<&str>> = ways(c).iter().map(|w| w.0).collect();
+    let held: Vec<Option<&str>> = eval.ways.iter().map(|w| w.acting.as_deref()).collect();
+    if wanted != held {
+        return Err(Error::Run(format!(
+            "{}: evaluates other ways of acting than a report does",
+            path.display()
+        )));
+    }
+    if let Some(w) = eval.ways.iter().find(|w| w.episodes.len() != episodes) {
+        return Err(Error::Run(format!(
+            "{}: {} held-out episodes per policy, the report asks {episodes}; without \
+             checkpoint.bin no others can be evaluated",
+            path.display(),
+            w.episodes.len()
+        )));
+    }
+    Ok(RunState::Archived {
+        eval: Box::new(eval),
+    })
+}
+
+fn read_plan(dir: &Path, episodes: usize) -> Result<Vec<Run>> {
     let path = plan_path(dir);
     if !path.exists() {
         return Err(Error::Run(format!(
@@ -297,31 +416,36 @@ fn read_plan(dir: &Path) -> Result<Vec<Run>> {
         };
         let files = RunFiles::new(&run.dir);
         let ckp = files.checkpoint();
+        // Paths relative to the sweep, so that the report does not depend on its place.
+        let damaged =
+            |e: Error| RunState::Damaged(e.to_string().replace(&format!("{}/", dir.display()), ""));
         if ckp.exists() {
             run.state = match checkpoint::load::<Checkpoint>(&ckp)
                 .and_then(|ck| ck.model().map(|_| ck))
             {
-                // Paths relative to the sweep, so that the report does not depend on its place.
-                Err(e) => {
-                    RunState::Damaged(e.to_string().replace(&format!("{}/", dir.display()), ""))
-                }
+                Err(e) => damaged(e),
                 Ok(ck) if ck.iteration >= run.iterations => RunState::Finished { ck: Box::new(ck) },
                 Ok(ck) => RunState::Partial {
                     done: ck.iteration,
                     ck: Box::new(ck),
                 },
             };
-            if let Some(done) = run.checkpoint().map(|c| c.iteration as usize) {
-                match Table::<Metric>::read(&files.metrics()) {
-                    Ok(mut table) => {
-                        table.truncate(done);
-                        run.metrics = Some(table);
-                    }
-                    Err(e) => {
-                        let e = e.to_string().replace(&format!("{}/", dir.display()), "");
-                        run.state = RunState::Damaged(e);
-                    }
+        } else if files.evaluation().exists() {
+            run.state = archived_state(&run, &files, episodes).unwrap_or_else(damaged);
+        }
+        if let Some(done) = run.done() {
+            match Table::<Metric>::read(&files.metrics()) {
+                Ok(mut table) if table.column(Metric::Iteration).len() as u64 >= done => {
+                    table.truncate(done as usize);
+                    run.metrics = Some(table);
                 }
+                Ok(_) => {
+                    run.state = damaged(Error::Run(format!(
+                        "{}: fewer rows than the run's {done} iterations",
+                        files.metrics().display()
+                    )))
+                }
+                Err(e) => run.state = damaged(e),
             }
         }
         runs.push(run);
@@ -338,6 +462,29 @@ impl Run {
             RunState::Partial { ck, .. } | RunState::Finished { ck } => Some(ck),
             _ => None,
         }
+    }
+
+    /// Its configuration, if the run is usable (partial, finished or archived).
+    fn config(&self) -> Option<&TrainConfig> {
+        match &self.state {
+            RunState::Archived { eval } => Some(&eval.config),
+            _ => self.checkpoint().map(|ck| &ck.config),
+        }
+    }
+
+    /// Iterations done, if the run is usable.
+    fn done(&self) -> Option<u64> {
+        match &self.state {
+            RunState::Archived { eval } => Some(eval.iteration),
+            _ => self.checkpoint().map(|ck| ck.iteration),
+        }
+    }
+
+    fn finished(&self) -> bool {
+        matches!(
+            self.state,
+            RunState::Finished { .. } | RunState::Archived { .. }
+        )
     }
 
     /// A metrics column, empty if the run has none.
@@ -438,7 +585,7 @@ struct Variant<'a> {
 
 impl Variant<'_> {
     fn usable(&self) -> impl Iterator<Item = &&Run> {
-        self.runs.iter().filter(|r| r.checkpoint().is_some())
+        self.runs.iter().filter(|r| r.config().is_some())
     }
 
     fn archs(&self) -> Vec<Arch> {
@@ -472,7 +619,7 @@ pub fn write_report(
             "a report evaluates at least one episode per policy and seed".into(),
         ));
     }
-    let runs = read_plan(dir)?;
+    let runs = read_plan(dir, options.episodes)?;
     let out = report_dir(dir);
     std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
     let counts = count(&runs);
@@ -552,7 +699,7 @@ fn count(runs: &[Run]) -> RunCounts {
             RunState::Missing => c.missing += 1,
             RunState::Damaged(_) => c.damaged += 1,
             RunState::Partial { .. } => c.partial += 1,
-            RunState::Finished { .. } => c.finished += 1,
+            RunState::Finished { .. } | RunState::Archived { .. } => c.finished += 1,
         }
     }
     c
@@ -570,7 +717,7 @@ fn gaps(runs: &[Run], md: &mut String) {
                     "- {name}: partial ({done} of {} iterations, shown as is)",
                     r.iterations
                 )),
-                RunState::Finished { .. } => None,
+                RunState::Finished { .. } | RunState::Archived { .. } => None,
             }
         })
         .collect();
@@ -603,54 +750,53 @@ fn evaluate_variant<'a>(
     let Some(first) = v.usable().next() else {
         return Ok(v);
     };
-    let cfg = first.checkpoint().expect("usable").config.clone();
-    let safety = cfg.env.action_mask || matches!(cfg.env.connectivity, Connectivity::Shield { .. });
-    let mut raw_env = cfg.env.clone();
-    raw_env.action_mask = false;
-    if let Connectivity::Shield { .. } = raw_env.connectivity {
-        raw_env.connectivity = Connectivity::None;
-    }
-    // Sampling as trained, greedy, and (with a safety layer) the raw network.
-    let mut ways = vec![
-        (None, Acting::default()),
-        (
-            Some("greedy"),
-            Acting {
-                greedy: true,
-                no_mask: false,
-            },
-        ),
-    ];
-    if safety {
-        ways.push((
-            Some("raw"),
-            Acting {
-                greedy: false,
-                no_mask: true,
-            },
-        ));
-    }
+    let cfg = first.config().expect("usable").clone();
+    // What each finished run with a checkpoint will keep in its evaluation.bin.
+    let mut kept: BTreeMap<PathBuf, Vec<WayEvaluated>> = BTreeMap::new();
     for arch in v.archs() {
-        for &(acting, how) in &ways {
-            let env = if acting == Some("raw") {
-                &raw_env
-            } else {
-                &cfg.env
-            };
+        for (acting, how, env) in ways(&cfg) {
             let mut row = Evaluated {
                 name: acting.map_or(arch.to_string(), |a| format!("{arch} {a}")),
                 acting,
                 ..Evaluated::default()
             };
             for r in v.of_arch(arch) {
-                progress(&format!("{name}: evaluating {} seed {}", row.name, r.seed));
-                let ck = r.checkpoint().expect("usable");
-                let mut p = Learned::from_checkpoint(ck, EVAL_SEED + r.seed)?.with(how);
-                row.per_seed
-                    .push((r.seed, eval_episodes(env, r.seed, episodes, &mut p)?));
-                row.mask_hit.extend(p.mask_hit());
+                let way = match (&r.state, r.checkpoint()) {
+                    (RunState::Archived { eval }, _) => eval
+                        .ways
+                        .iter()
+                        .find(|w| w.acting.as_deref() == acting)
+                        .expect("checked when read")
+                        .clone(),
+                    (_, ck) => {
+                        progress(&format!("{name}: evaluating {} seed {}", row.name, r.seed));
+                        let ck = ck.expect("usable");
+                        let mut p = Learned::from_checkpoint(ck, EVAL_SEED + r.seed)?.with(how);
+                        let way = WayEvaluated {
+                            acting: acting.map(String::from),
+                            episodes: eval_episodes(&env, r.seed, episodes, &mut p)?,
+                            mask_hit: p.mask_hit(),
+                        };
+                        if r.finished() {
+                            kept.entry(r.dir.clone()).or_default().push(way.clone());
+                        }
+                        way
+                    }
+                };
+                row.per_seed.push((r.seed, way.episodes));
+                row.mask_hit.extend(way.mask_hit);
             }
             v.evaluated.push(row);
+        }
+    }
+    for r in v.usable() {
+        if let (Some(ways), Some(ck)) = (kept.remove(&r.dir), r.checkpoint()) {
+            let eval = RunEvaluation {
+                config: ck.config.clone(),
+                iteration: ck.iteration,
+                ways,
+            };
+            checkpoint::save(&RunFiles::new(&r.dir).evaluation(), &eval)?;
         }
     }
     let mut seeds: Vec<u64> = v.usable().map(|r| r.seed).collect();
@@ -1118,8 +1264,12 @@ fn ablation_figures(variants: &[Variant], x: XAxis, out: &Path, md: &mut String)
 /// Figs 10-11: one evaluation episode of the paper's method before and after training.
 /// Returns the scenes written.
 fn scenes(base: &Variant, out: &Path, md: &mut String) -> Result<usize> {
-    let Some(run) = base.of_arch(Arch::GcnShared).into_iter().next() else {
-        let _ = writeln!(md, "No gcn-shared run: no scenes.\n");
+    let Some(run) = base
+        .of_arch(Arch::GcnShared)
+        .into_iter()
+        .find(|r| r.checkpoint().is_some())
+    else {
+        let _ = writeln!(md, "No gcn-shared run with a checkpoint: no scenes.\n");
         return Ok(0);
     };
     let ck = run.checkpoint().expect("usable");
@@ -1192,7 +1342,7 @@ fn marl_task(v: &Variant, names: &[&str]) -> Option<Ordered<Ordered<MarlRun>>> {
     let finished = |arch: &str| -> Vec<&Run> {
         v.usable()
             .copied()
-            .filter(|r| r.arch.name() == arch && matches!(r.state, RunState::Finished { .. }))
+            .filter(|r| r.arch.name() == arch && r.finished())
             .collect()
     };
     let learned: Vec<&str> = names
@@ -1297,7 +1447,7 @@ fn wall_times(runs: &[Run], md: &mut String) {
         md,
         "## Wall time\n\n| run | iterations | seconds |\n|---|---|---|"
     );
-    for r in runs.iter().filter(|r| r.checkpoint().is_some()) {
+    for r in runs.iter().filter(|r| r.config().is_some()) {
         let secs = Table::<Timing>::read(&RunFiles::new(&r.dir).timing())
             .ok()
             .map(|t| {
@@ -1306,7 +1456,7 @@ fn wall_times(runs: &[Run], md: &mut String) {
                     .map(|&c| t.column(c).iter().sum::<f64>())
                     .sum::<f64>()
             });
-        let done = r.checkpoint().map_or(0, |c| c.iteration);
+        let done = r.done().unwrap_or(0);
         let _ = writeln!(
             md,
             "| {}/{}/seed-{} | {done} | {} |",

@@ -124,6 +124,40 @@ fn two_shards_then_report_give_the_summary_of_one_process() {
 }
 
 #[test]
+fn the_plan_is_seed_major_so_a_stopped_sweep_has_the_same_seeds_everywhere() {
+    let runs = plan(&base(), &ARCHS, 3, &[Ablation::Routing]);
+    let dirs: Vec<String> = runs.iter().map(|r| r.dir.display().to_string()).collect();
+    assert_eq!(
+        dirs[..4],
+        [
+            "gcn-shared/seed-0",
+            "mlp-individual/seed-0",
+            "routing-both/gcn-shared/seed-0",
+            "routing-actor/gcn-shared/seed-0"
+        ]
+    );
+    for (k, r) in runs.iter().enumerate() {
+        assert_eq!(r.config.seed, k as u64 / 4, "{}", dirs[k]);
+    }
+}
+
+#[test]
+fn a_plan_of_the_same_runs_in_another_order_goes_on_in_this_order() {
+    let d = tmp("reordered");
+    let runs = plan(&base(), &ARCHS, 2, &[]);
+    write_plan(&d, &runs).unwrap();
+    let ours = std::fs::read_to_string(d.join("plan.csv")).unwrap();
+    // An earlier build planned architecture-major.
+    let mut lines: Vec<&str> = ours.lines().collect();
+    lines[1..].sort_by_key(|l| l.split(',').nth(1).unwrap().to_string());
+    let theirs = lines.join("\n") + "\n";
+    assert_ne!(theirs, ours);
+    std::fs::write(d.join("plan.csv"), &theirs).unwrap();
+    write_plan(&d, &runs).unwrap();
+    assert_eq!(std::fs::read_to_string(d.join("plan.csv")).unwrap(), ours);
+}
+
+#[test]
 fn names_listed_twice_are_planned_once() {
     let runs = plan(
         &base(),
@@ -162,12 +196,13 @@ fn a_partial_or_damaged_sweep_is_reported_with_its_gaps() {
     let d = tmp("partial");
     let runs = plan(&base(), &ARCHS, 2, &[Ablation::Routing]);
     assert_eq!(runs.len(), 8);
-    assert!(runs[4].dir.starts_with("routing-both"));
+    assert!(runs[2].dir.starts_with("routing-both"));
     write_plan(&d, &runs).unwrap();
-    // Only the first run and one ablation run, and a damaged checkpoint for the second.
+    // Only the first run and one ablation run, and a damaged checkpoint for gcn-shared seed 1.
     run_sweep(&d, &runs[..1], 1, 2, &|_, _| true);
-    run_sweep(&d, &runs[4..5], 1, 2, &|_, _| true);
-    let second = d.join(&runs[1].dir);
+    run_sweep(&d, &runs[2..3], 1, 2, &|_, _| true);
+    let second = d.join(&runs[4].dir);
+    assert_eq!(second, d.join("gcn-shared/seed-1"));
     std::fs::create_dir_all(&second).unwrap();
     std::fs::write(second.join("checkpoint.bin"), b"not a checkpoint").unwrap();
     let text = std::fs::read_to_string(report(&d, 1).summary).unwrap();
@@ -237,4 +272,90 @@ fn probability_of_improvement_counts_wins_and_half_ties() {
     assert!(poi_ci(&[1.0], &y).0.is_nan());
     // Disjoint samples always win: the interval collapses to 1.
     assert_eq!(poi_ci(&[5.0, 6.0], &[1.0, 2.0]), (1.0, 1.0));
+}
+
+/// Copies the sweep `from` to `to` without `checkpoint.bin`, except in the directories `keep`.
+fn copy_without_checkpoints(from: &Path, to: &Path, keep: &[&str]) {
+    let mut stack = vec![PathBuf::new()];
+    while let Some(rel) = stack.pop() {
+        std::fs::create_dir_all(to.join(&rel)).unwrap();
+        for e in std::fs::read_dir(from.join(&rel)).unwrap() {
+            let name = e.unwrap().file_name();
+            let r = rel.join(&name);
+            if from.join(&r).is_dir() {
+                stack.push(r);
+            } else if name != "checkpoint.bin" || keep.iter().any(|k| rel == Path::new(k)) {
+                std::fs::copy(from.join(&r), to.join(&r)).unwrap();
+            }
+        }
+    }
+}
+
+#[test]
+fn a_sweep_kept_without_its_checkpoints_reports_the_same_and_is_not_retrained() {
+    let (whole, kept) = (tmp("with-checkpoints"), tmp("kept"));
+    // The action-mask variant evaluates the raw network too and has a mask-hit rate.
+    let runs = plan(&base(), &ARCHS, 2, &[Ablation::ActionMask]);
+    write_plan(&whole, &runs).unwrap();
+    run_sweep(&whole, &runs, 2, 2, &|_, _| true);
+    let reference = summary(&whole);
+    assert!(reference.contains("gcn-shared raw"), "{reference}");
+    for r in &runs {
+        assert!(
+            whole.join(&r.dir).join("evaluation.bin").is_file(),
+            "{:?}",
+            r.dir
+        );
+    }
+    // One checkpoint kept for the scenes (Figs 10-11).
+    copy_without_checkpoints(&whole, &kept, &["gcn-shared/seed-0"]);
+    assert_eq!(summary(&kept), reference);
+    assert!(
+        run_sweep(&kept, &runs, 2, 2, &|_, _| true)
+            .iter()
+            .all(|o| *o == Outcome::Skipped)
+    );
+    assert!(!kept.join("mlp-individual/seed-0/checkpoint.bin").exists());
+    // Nor does a fresh run start over a kept result.
+    let fresh = sbppo::runs::check_fresh(&kept.join("mlp-individual/seed-0"));
+    assert!(
+        fresh
+            .unwrap_err()
+            .to_string()
+            .contains("kept without its checkpoint"),
+    );
+    // Other episode counts cannot be evaluated without the checkpoints.
+    let text = std::fs::read_to_string(report(&kept, 3).summary).unwrap();
+    assert!(
+        text.contains(
+            "base/mlp-individual/seed-1: damaged (run: mlp-individual/seed-1/evaluation.bin: 2 \
+             held-out episodes per policy, the report asks 3"
+        ),
+        "{text}"
+    );
+    // A run planned for more iterations is not continued from an evaluation.
+    let longer = plan(
+        &TrainConfig {
+            ppo: PpoConfig {
+                iterations: 6,
+                ..base().ppo
+            },
+            ..base()
+        },
+        &ARCHS,
+        2,
+        &[],
+    );
+    let out = run_sweep(&kept, &longer[1..2], 1, 2, &|_, _| true);
+    assert!(
+        matches!(&out[0], Outcome::Failed(e) if e.contains("cannot be trained further")),
+        "{out:?}"
+    );
+    // Without any checkpoint: the same tables, no scenes.
+    let bare = tmp("bare");
+    copy_without_checkpoints(&whole, &bare, &[]);
+    let text = summary(&bare);
+    assert!(text.contains("No gcn-shared run with a checkpoint: no scenes."));
+    let tables = |t: &str| t[..t.find("## Figures").unwrap()].to_string();
+    assert_eq!(tables(&text), tables(&reference));
 }

@@ -40,7 +40,7 @@ pub struct StepInfo {
 }
 
 /// Per-episode metrics (docs/scenario.md §1.4).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct EpisodeMetrics {
     /// Sum over steps of the reward, averaged over agents.
     pub reward: f64,

@@ -65,6 +65,11 @@ impl RunFiles {
     pub fn warm_start(&self) -> PathBuf {
         self.dir.join("warm_start.csv")
     }
+    /// `evaluation.bin`: the held-out evaluation of the finished run, written by `report`
+    /// ([`crate::report::RunEvaluation`]).
+    pub fn evaluation(&self) -> PathBuf {
+        self.dir.join("evaluation.bin")
+    }
     /// `curves.svg`.
     pub fn curves(&self) -> PathBuf {
         self.dir.join("curves.svg")
@@ -183,7 +188,9 @@ fn nothing_to_resume(dir: &Path) -> Option<Error> {
             )),
         })
     } else if !files.checkpoint().exists() {
-        let hint = if files.metrics().exists() {
+        let hint = if files.evaluation().exists() {
+            " (a finished run kept without its checkpoint: it can be reported, not trained)"
+        } else if files.metrics().exists() {
             " (it stopped before its first checkpoint: start it again)"
         } else {
             ""
@@ -224,11 +231,20 @@ pub enum RunStatus {
     },
 }
 
-/// Reads what `dir` holds; a damaged checkpoint is an error naming it. Without a checkpoint a
+/// Reads what `dir` holds; a damaged checkpoint is an error naming it, and so is a finished run
+/// kept without its checkpoint (its `evaluation.bin` only). Otherwise, without a checkpoint a
 /// directory holds no run, whatever a start that never checkpointed left in it.
 pub fn run_status(dir: &Path) -> Result<RunStatus> {
     let f = RunFiles::new(dir);
     if !f.checkpoint().exists() {
+        if f.evaluation().exists() {
+            // Never start afresh over a kept result (crate::report::RunEvaluation).
+            return Err(Error::Run(format!(
+                "{} holds a finished run kept without its checkpoint (evaluation.bin): it can \
+                 be reported, not trained; choose another directory",
+                dir.display()
+            )));
+        }
         return Ok(RunStatus::Empty);
     }
     let ck: Checkpoint = checkpoint::load(&f.checkpoint())?;
