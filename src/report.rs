@@ -15,6 +15,9 @@
 //!
 //! A figure without data is not written.
 //!
+//! Into each finished run's directory it writes `evaluation.bin`, the run's held-out evaluation
+//! ([`RunEvaluation`]), which stands for the run once its checkpoint is gone.
+//!
 //! # The marl-eval export
 //!
 //! [`Options::marl_eval`] also writes the results in marl-eval's raw-data JSON layout
@@ -762,12 +765,20 @@ fn evaluate_variant<'a>(
             };
             for r in v.of_arch(arch) {
                 let way = match (&r.state, r.checkpoint()) {
+                    // Another way than its own config's only in a sweep of mixed settings.
                     (RunState::Archived { eval }, _) => eval
                         .ways
                         .iter()
                         .find(|w| w.acting.as_deref() == acting)
-                        .expect("checked when read")
-                        .clone(),
+                        .cloned()
+                        .ok_or_else(|| {
+                            Error::Run(format!(
+                                "{}: no `{}` evaluation, which the other runs of variant \
+                                 {name} have",
+                                RunFiles::new(&r.dir).evaluation().display(),
+                                acting.unwrap_or("sampled")
+                            ))
+                        })?,
                     (_, ck) => {
                         progress(&format!("{name}: evaluating {} seed {}", row.name, r.seed));
                         let ck = ck.expect("usable");

@@ -105,3 +105,49 @@ fn shipped_policies_evaluate_roll_out_replay_and_render() {
         );
     }
 }
+
+/// Copies the tree `from` to `to`, leaving out its `report/`.
+fn copy_sweep(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let p = e.unwrap().path();
+        let name = p.file_name().unwrap();
+        if p.is_dir() {
+            if name != "report" {
+                copy_sweep(&p, &to.join(name));
+            }
+        } else {
+            std::fs::copy(&p, to.join(name)).unwrap();
+        }
+    }
+}
+
+/// The sweeps of docs/results.md kept in `docs/results/sweeps/` (finished runs without their
+/// checkpoints, see `report::RunEvaluation`): each committed `report/summary.md` regenerates,
+/// byte for byte, from the committed runs.
+#[test]
+fn kept_sweeps_regenerate_their_committed_summaries() {
+    use sbppo::report::{Options, write_report};
+    let sweeps = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("docs/results/sweeps");
+    let mut seen = 0;
+    for e in std::fs::read_dir(&sweeps).unwrap() {
+        let kept = e.unwrap().path();
+        let name = kept.file_name().unwrap().to_str().unwrap().to_string();
+        let committed = std::fs::read_to_string(kept.join("report/summary.md")).unwrap();
+        let d = common::tmp_dir("kept-sweep", &name);
+        copy_sweep(&kept, &d);
+        let options = Options {
+            episodes: 20,
+            ..Options::default()
+        };
+        let w = write_report(&d, &options, &mut |_| {}).unwrap();
+        assert_eq!(w.runs.damaged, 0, "{name}");
+        assert_eq!(
+            std::fs::read_to_string(&w.summary).unwrap(),
+            committed,
+            "{name}"
+        );
+        seen += 1;
+    }
+    assert!(seen > 0);
+}
