@@ -276,19 +276,10 @@ fn probability_of_improvement_counts_wins_and_half_ties() {
 
 /// Copies the sweep `from` to `to` without `checkpoint.bin`, except in the directories `keep`.
 fn copy_without_checkpoints(from: &Path, to: &Path, keep: &[&str]) {
-    let mut stack = vec![PathBuf::new()];
-    while let Some(rel) = stack.pop() {
-        std::fs::create_dir_all(to.join(&rel)).unwrap();
-        for e in std::fs::read_dir(from.join(&rel)).unwrap() {
-            let name = e.unwrap().file_name();
-            let r = rel.join(&name);
-            if from.join(&r).is_dir() {
-                stack.push(r);
-            } else if name != "checkpoint.bin" || keep.iter().any(|k| rel == Path::new(k)) {
-                std::fs::copy(from.join(&r), to.join(&r)).unwrap();
-            }
-        }
-    }
+    common::copy_tree(from, to, &|r| {
+        r.file_name().is_some_and(|n| n == "checkpoint.bin")
+            && !keep.iter().any(|k| r.parent() == Some(Path::new(k)))
+    });
 }
 
 #[test]

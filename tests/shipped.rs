@@ -106,22 +106,6 @@ fn shipped_policies_evaluate_roll_out_replay_and_render() {
     }
 }
 
-/// Copies the tree `from` to `to`, leaving out its `report/`.
-fn copy_sweep(from: &std::path::Path, to: &std::path::Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap() {
-        let p = e.unwrap().path();
-        let name = p.file_name().unwrap();
-        if p.is_dir() {
-            if name != "report" {
-                copy_sweep(&p, &to.join(name));
-            }
-        } else {
-            std::fs::copy(&p, to.join(name)).unwrap();
-        }
-    }
-}
-
 /// The sweeps of docs/results.md kept in `docs/results/sweeps/` (finished runs without their
 /// checkpoints, see `report::RunEvaluation`): each committed `report/summary.md` regenerates,
 /// byte for byte, from the committed runs.
@@ -135,7 +119,7 @@ fn kept_sweeps_regenerate_their_committed_summaries() {
         let name = kept.file_name().unwrap().to_str().unwrap().to_string();
         let committed = std::fs::read_to_string(kept.join("report/summary.md")).unwrap();
         let d = common::tmp_dir("kept-sweep", &name);
-        copy_sweep(&kept, &d);
+        common::copy_tree(&kept, &d, &|r| r == std::path::Path::new("report"));
         let options = Options {
             episodes: 20,
             ..Options::default()

@@ -108,6 +108,30 @@ pub fn env_dims() -> (usize, usize) {
     (cfg.n_uavs, cfg.obs_dim())
 }
 
+/// Copies the tree `from` into `to`, leaving out each file or directory whose path relative to
+/// `from` `skip` names.
+pub fn copy_tree(
+    from: &std::path::Path,
+    to: &std::path::Path,
+    skip: &dyn Fn(&std::path::Path) -> bool,
+) {
+    let mut stack = vec![std::path::PathBuf::new()];
+    while let Some(rel) = stack.pop() {
+        std::fs::create_dir_all(to.join(&rel)).unwrap();
+        for e in std::fs::read_dir(from.join(&rel)).unwrap() {
+            let r = rel.join(e.unwrap().file_name());
+            if skip(&r) {
+                continue;
+            }
+            if from.join(&r).is_dir() {
+                stack.push(r);
+            } else {
+                std::fs::copy(from.join(&r), to.join(&r)).unwrap();
+            }
+        }
+    }
+}
+
 /// A path under the temp dir unique to this test process, `sbppo-{tag}-{pid}-{name}`, with
 /// whatever an earlier run left there removed.
 pub fn tmp_dir(tag: &str, name: &str) -> std::path::PathBuf {
