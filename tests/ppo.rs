@@ -99,19 +99,14 @@ fn one_update(
     routing: Routing,
 ) -> Vec<f32> {
     let n = params.len();
-    let (mut p, mut a, mut c, mut combined) = (
-        params.to_vec(),
-        actor.to_vec(),
-        critic.to_vec(),
-        vec![0f32; n],
-    );
+    let (mut p, mut combined) = (params.to_vec(), vec![0f32; n]);
     let mut adam = Adam::new(n, AdamConfig::default());
     apply_update(
         model,
         routing,
         0.5,
-        &mut a,
-        &mut c,
+        actor,
+        critic,
         &mut combined,
         &mut adam,
         &mut p,

@@ -2,6 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::kernels::multiversion;
 use super::scalar::Scalar;
 
 /// Adam hyper-parameters (docs/scenario.md §3 defaults: lr 5e-4, betas 0.9 / 0.999, eps 1e-5).
@@ -82,24 +83,65 @@ impl<T: Scalar> Adam<T> {
         let t = i32::try_from(self.t).unwrap_or(i32::MAX);
         let bc1 = 1.0 - c.beta1.powi(t);
         let bc2 = 1.0 - c.beta2.powi(t);
-        let step = T::from_f64(c.lr / bc1);
-        let bc2_sqrt = T::from_f64(bc2.sqrt());
-        let b1 = T::from_f64(c.beta1);
-        let b2 = T::from_f64(c.beta2);
-        let one_b1 = T::from_f64(1.0 - c.beta1);
-        let one_b2 = T::from_f64(1.0 - c.beta2);
-        let eps = T::from_f64(c.eps);
-        for (((p, g), m), v) in params
-            .iter_mut()
-            .zip(grad)
-            .zip(&mut self.m)
-            .zip(&mut self.v)
-        {
-            let g = *g;
-            *m = b1 * *m + one_b1 * g;
-            *v = b2 * *v + one_b2 * g * g;
-            let denom = v.sqrt() / bc2_sqrt + eps;
-            *p -= step * (*m / denom);
-        }
+        let coefficients = Coefficients {
+            step: T::from_f64(c.lr / bc1),
+            bc2_sqrt: T::from_f64(bc2.sqrt()),
+            b1: T::from_f64(c.beta1),
+            b2: T::from_f64(c.beta2),
+            one_b1: T::from_f64(1.0 - c.beta1),
+            one_b2: T::from_f64(1.0 - c.beta2),
+            eps: T::from_f64(c.eps),
+        };
+        adam_apply(&coefficients, params, grad, &mut self.m, &mut self.v);
     }
 }
+
+/// The coefficients of one step, in `T`.
+#[derive(Debug, Clone, Copy)]
+struct Coefficients<T> {
+    step: T,
+    bc2_sqrt: T,
+    b1: T,
+    b2: T,
+    one_b1: T,
+    one_b2: T,
+    eps: T,
+}
+
+#[inline(always)]
+fn adam_apply_impl<T: Scalar>(
+    s: &Coefficients<T>,
+    params: &mut [T],
+    grad: &[T],
+    m: &mut [T],
+    v: &mut [T],
+) {
+    let Coefficients {
+        step,
+        bc2_sqrt,
+        b1,
+        b2,
+        one_b1,
+        one_b2,
+        eps,
+    } = *s;
+    for (((p, g), m), v) in params.iter_mut().zip(grad).zip(m).zip(v) {
+        let g = *g;
+        *m = b1 * *m + one_b1 * g;
+        *v = b2 * *v + one_b2 * g * g;
+        let denom = v.sqrt() / bc2_sqrt + eps;
+        *p -= step * (*m / denom);
+    }
+}
+
+multiversion!(
+    /// [`Adam::step`]'s loop: IEEE `+ - * /` and a correctly rounded square root, no fused
+    /// multiply-add, so every version gives the same bits.
+    fn adam_apply / adam_apply_impl(
+        s: &Coefficients<T>,
+        params: &mut [T],
+        grad: &[T],
+        m: &mut [T],
+        v: &mut [T],
+    )
+);

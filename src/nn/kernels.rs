@@ -205,6 +205,27 @@ fn group_sums_impl<T: Scalar>(dz: MatRef<'_, T>, n: usize, mut dc: MatMut<'_, T>
     }
 }
 
+#[inline(always)]
+fn add_into_impl<T: Scalar>(acc: &mut [T], src: &[T]) {
+    for (a, g) in acc.iter_mut().zip(src) {
+        *a += *g;
+    }
+}
+
+#[inline(always)]
+fn scale_into_impl<T: Scalar>(out: &mut [T], x: &[T], s: T) {
+    for (o, x) in out.iter_mut().zip(x) {
+        *o = *x * s;
+    }
+}
+
+#[inline(always)]
+fn scale_add_into_impl<T: Scalar>(out: &mut [T], x: &[T], sx: T, y: &[T], sy: T) {
+    for ((o, x), y) in out.iter_mut().zip(x).zip(y) {
+        *o = *x * sx + *y * sy;
+    }
+}
+
 macro_rules! multiversion {
     ($(#[$doc:meta])* $vis:vis fn $name:ident / $imp:ident ( $($arg:ident : $ty:ty),* $(,)? )) => {
         $(#[$doc])*
@@ -275,4 +296,22 @@ multiversion!(
 multiversion!(
     /// `dc[:, t] = sum_{i < n} dz[:, t n + i]`.
     pub(crate) fn group_sums / group_sums_impl(dz: MatRef<'_, T>, n: usize, dc: MatMut<'_, T>)
+);
+multiversion!(
+    /// `acc += src`, entry by entry (over the shorter of the two).
+    pub(crate) fn add_into / add_into_impl(acc: &mut [T], src: &[T])
+);
+multiversion!(
+    /// `out = x s`, entry by entry.
+    pub(crate) fn scale_into / scale_into_impl(out: &mut [T], x: &[T], s: T)
+);
+multiversion!(
+    /// `out = x sx + y sy`, entry by entry (two products, then the sum: no fused multiply-add).
+    pub(crate) fn scale_add_into / scale_add_into_impl(
+        out: &mut [T],
+        x: &[T],
+        sx: T,
+        y: &[T],
+        sy: T,
+    )
 );

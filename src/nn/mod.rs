@@ -78,7 +78,7 @@ pub mod global;
 pub mod graph;
 pub mod heads;
 pub mod init;
-mod kernels;
+pub(crate) mod kernels;
 pub mod layers;
 pub mod model;
 pub mod params;

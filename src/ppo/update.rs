@@ -11,12 +11,18 @@
 
 use super::loss::{LossConfig, PolicyStats, cross_entropy, policy_loss, value_loss};
 use super::rollout::{RolloutBuffer, unit_adjacency};
-use super::routing::{GradNorms, Routing, clip_and_combine};
+use super::routing::{GradNorms, Routing};
+#[cfg(doc)]
+use super::routing::{clip_and_combine, combine};
 use super::trainer::first_non_finite;
 use super::{PpoConfig, TrainConfig};
 use crate::env::Neighbors;
 use crate::error::{Error, Result};
-use crate::nn::{Adam, Grads, Model, N_ACTIONS, Owner, Params, SharedReach, Workspace};
+use crate::nn::kernels::{add_into, scale_add_into, scale_into};
+use crate::nn::{
+    Adam, Grads, Model, N_ACTIONS, Owner, ParamLayout, Params, Scalar, SharedReach, Workspace,
+    grad_norm,
+};
 use faer::{MatMut, MatRef};
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
@@ -291,7 +297,7 @@ impl Updater {
                         p.backward += c.seconds[2];
                     }
                 }
-                let first = sum_chunks(&mut self.chunks, &spans);
+                sum_chunks(&mut self.chunks, &spans);
                 if profile {
                     p.reduce += lap(&mut clock);
                 }
@@ -299,8 +305,8 @@ impl Updater {
                     model,
                     cfg.routing,
                     max_grad_norm,
-                    &mut first.actor,
-                    &mut first.critic,
+                    &self.chunks[0].actor,
+                    &self.chunks[0].critic,
                     &mut self.combined,
                     adam,
                     params,
@@ -357,22 +363,11 @@ impl Updater {
         };
         let t = self.threads.min(self.chunks.len());
         if t > 1 {
-            let run = &run;
             let mut work: Vec<Vec<&mut Chunk>> = (0..t).map(|_| Vec::new()).collect();
             for (k, c) in self.chunks.iter_mut().enumerate() {
                 work[k % t].push(c);
             }
-            std::thread::scope(|scope| {
-                let mut work = work.into_iter();
-                let first = work.next().expect("a worker");
-                let handles: Vec<_> = work
-                    .map(|w| scope.spawn(move || w.into_iter().for_each(run)))
-                    .collect();
-                first.into_iter().for_each(run);
-                for h in handles {
-                    h.join().unwrap_or_else(|p| std::panic::resume_unwind(p));
-                }
-            });
+            on_threads(work, |w| w.into_iter().for_each(&run));
         } else {
             self.chunks.iter_mut().for_each(run);
         }
@@ -407,17 +402,30 @@ fn live_spans(model: &Model, reach: SharedReach) -> [Vec<Range<usize>>; 2] {
     spans
 }
 
+/// Runs `work` on every part, each on its own thread (the first on this one), and returns when
+/// all are done; a panic in a part is resumed here.
+fn on_threads<P: Send>(parts: Vec<P>, work: impl Fn(P) + Sync) {
+    let work = &work;
+    std::thread::scope(|scope| {
+        let mut parts = parts.into_iter();
+        let first = parts.next();
+        let handles: Vec<_> = parts.map(|p| scope.spawn(move || work(p))).collect();
+        if let Some(p) = first {
+            work(p);
+        }
+        for h in handles {
+            h.join().unwrap_or_else(|p| std::panic::resume_unwind(p));
+        }
+    });
+}
+
 /// Adds every other non-empty chunk's branch buffers into the first chunk's, in chunk order
 /// (each entry is `((g0 + g1) + g2) + ...`), over the live spans only, a block at a time so
 /// that each entry is read and written once.
-fn sum_chunks<'c>(chunks: &'c mut [Chunk], spans: &[Vec<Range<usize>>; 2]) -> &'c mut Chunk {
+fn sum_chunks(chunks: &mut [Chunk], spans: &[Vec<Range<usize>>; 2]) {
     const BLOCK: usize = 512;
     let (first, rest) = chunks.split_at_mut(1);
     let first = &mut first[0];
-    let others = || rest.iter().filter(|c| !c.units.is_empty());
-    if others().next().is_none() {
-        return first;
-    }
     for (branch, spans) in spans.iter().enumerate() {
         let dst: &mut [f32] = if branch == 0 {
             &mut first.actor
@@ -428,18 +436,14 @@ fn sum_chunks<'c>(chunks: &'c mut [Chunk], spans: &[Vec<Range<usize>>; 2]) -> &'
             let mut at = span.start;
             while at < span.end {
                 let end = (at + BLOCK).min(span.end);
-                let acc = &mut dst[at..end];
-                for c in others() {
+                for c in rest.iter().filter(|c| !c.units.is_empty()) {
                     let src: &[f32] = if branch == 0 { &c.actor } else { &c.critic };
-                    for (a, g) in acc.iter_mut().zip(&src[at..end]) {
-                        *a += g;
-                    }
+                    add_into(&mut dst[at..end], &src[at..end]);
                 }
                 at = end;
             }
         }
     }
-    first
 }
 
 /// One chunk's share of the minibatch step: forward, the clipped surrogate with its entropy
@@ -531,26 +535,33 @@ fn chunk_gradients(
     (stats, value_loss)
 }
 
-/// The optimiser step of docs/scenario.md §3 from the two branch buffers of a minibatch: each is
-/// clipped to `max_norm` over the parameters it updates under `routing`, the routing picks which
-/// buffer (or the sum) updates the shared parameters, and Adam applies the result. The actor buffer
-/// never reaches the shared parameters under `Routing::Critic`. A non-finite gradient (seen as a
-/// non-finite norm) is an error naming its first tensor, and nothing is applied.
+/// The optimiser step of docs/scenario.md §3 from the two branch buffers of a minibatch: each
+/// buffer is clipped to `max_norm` over the parameters it updates under `routing`, the routing
+/// picks which buffer (or the sum) updates the shared parameters, and Adam applies the result.
+/// Bit for bit [`clip_and_combine`] followed by [`Adam::step`] (the reference, in tests), in two
+/// passes instead of four: the clipping factors are applied while routing into `combined`, the
+/// branch buffers are read, not clipped in place. The actor buffer never reaches the shared
+/// parameters under `Routing::Critic`. A non-finite gradient (seen as a non-finite norm) is an
+/// error naming its first tensor, and nothing is applied.
 #[allow(clippy::too_many_arguments)]
 pub fn apply_update(
     model: &Model,
     routing: Routing,
     max_norm: f64,
-    actor: &mut [f32],
-    critic: &mut [f32],
+    actor: &[f32],
+    critic: &[f32],
     combined: &mut [f32],
     adam: &mut Adam<f32>,
     params: &mut [f32],
 ) -> Result<GradNorms> {
-    let norms = clip_and_combine(model.layout(), routing, max_norm, actor, critic, combined);
+    let layout = model.layout();
+    let norms = GradNorms {
+        actor: grad_norm(layout, actor, routing.actor_owners()),
+        critic: grad_norm(layout, critic, routing.critic_owners()),
+    };
     for (branch, norm, grads) in [
-        ("actor", norms.actor, &*actor),
-        ("critic", norms.critic, &*critic),
+        ("actor", norms.actor, actor),
+        ("critic", norms.critic, critic),
     ] {
         if !norm.is_finite() {
             let t = first_non_finite(model, grads).unwrap_or("a tensor");
@@ -559,6 +570,173 @@ pub fn apply_update(
             )));
         }
     }
+    // clip_grad_norm's factor where it binds, else 1: x * 1 is x, bit for bit, for every
+    // value that gets here (the norms are finite, so are the entries they cover).
+    let factor = |norm: f64| {
+        let coef = max_norm / (norm + 1e-6);
+        if coef < 1.0 { f32::from_f64(coef) } else { 1.0 }
+    };
+    let scales = [factor(norms.actor), factor(norms.critic)];
+    clip_combine(layout, routing, actor, critic, scales, combined);
     adam.step(params, combined);
     Ok(norms)
+}
+
+/// Writes into `out` what [`clip_and_combine`] writes there: each branch's entry times its
+/// clipping factor (`scales`, actor then critic; 1 where the clip does not bind), routed as
+/// [`combine`] routes.
+fn clip_combine(
+    layout: &ParamLayout,
+    routing: Routing,
+    actor: &[f32],
+    critic: &[f32],
+    [sa, sc]: [f32; 2],
+    out: &mut [f32],
+) {
+    assert!(
+        [actor.len(), critic.len(), out.len()] == [layout.len(); 3],
+        "ppo: gradient buffers do not match the layout"
+    );
+    for t in layout.tensors() {
+        let r = t.range();
+        let (a, c, out) = (&actor[r.clone()], &critic[r.clone()], &mut out[r]);
+        match (t.owner, routing) {
+            (Owner::Actor, _) | (Owner::Shared, Routing::Actor) => scale_into(out, a, sa),
+            (Owner::Critic, _) | (Owner::Shared, Routing::Critic) => scale_into(out, c, sc),
+            (Owner::Shared, Routing::Both) => scale_add_into(out, a, sa, c, sc),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::{AdamConfig, Arch, ModelConfig};
+    use crate::ppo::clip_and_combine;
+    use rand::{RngExt, SeedableRng};
+
+    /// Chunk buffers as a backward leaves them: values on the live spans (of magnitude
+    /// `scale`), zeros elsewhere; chunk `stale` holds garbage everywhere and no units, as a
+    /// chunk of a short minibatch does.
+    fn chunks(m: &Model, reach: SharedReach, scale: f32, stale: usize, seed: u64) -> Vec<Chunk> {
+        let spans = live_spans(m, reach);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut up = Updater::new(m, 5, 1);
+        for (k, c) in up.chunks.iter_mut().enumerate() {
+            c.units = if k == stale { 0..0 } else { k..k + 1 };
+            for (branch, buf) in [&mut c.actor, &mut c.critic].into_iter().enumerate() {
+                for (i, g) in buf.iter_mut().enumerate() {
+                    let live = spans[branch].iter().any(|s| s.contains(&i));
+                    *g = if live || k == stale {
+                        scale * (rng.random::<f32>() - 0.5)
+                    } else {
+                        0.0
+                    };
+                }
+            }
+        }
+        up.chunks
+    }
+
+    fn bits(x: &[f32]) -> Vec<u32> {
+        x.iter().map(|v| v.to_bits()).collect()
+    }
+
+    // The chunk sum, clipping, routing and Adam step of a minibatch against the plain
+    // composition of their definitions (each entry summed in chunk order, `clip_and_combine`,
+    // `Adam::step`): the same bits for every routing, with the clip binding or not, over two
+    // steps (so that Adam's moments are not zero).
+    #[test]
+    fn the_minibatch_step_is_the_reference_bit_for_bit() {
+        for arch in [Arch::GcnShared, Arch::MlpGlobal] {
+            let m = Model::new(ModelConfig {
+                arch,
+                ..ModelConfig::default()
+            })
+            .unwrap();
+            let n = m.layout().len();
+            let params = m
+                .init_params::<f32, _>(&mut ChaCha8Rng::seed_from_u64(1))
+                .values;
+            for routing in [Routing::Critic, Routing::Both, Routing::Actor] {
+                for scale in [1e-4, 30.0] {
+                    let what = format!("{arch} {routing} x{scale}");
+                    let spans = live_spans(&m, routing.reach());
+                    let (mut p_ref, mut adam_ref) =
+                        (params.clone(), Adam::new(n, AdamConfig::default()));
+                    let (mut p, mut adam) = (params.clone(), Adam::new(n, AdamConfig::default()));
+                    let mut combined = vec![0.0f32; n];
+                    for (stale, seed) in [(3, 7), (4, 8)] {
+                        let mut step = chunks(&m, routing.reach(), scale, stale, seed);
+                        let (mut a, mut c) = (vec![0.0f32; n], vec![0.0f32; n]);
+                        for ch in step.iter().filter(|c| !c.units.is_empty()) {
+                            for i in 0..n {
+                                a[i] += ch.actor[i];
+                                c[i] += ch.critic[i];
+                            }
+                        }
+                        let mut out = vec![0.0f32; n];
+                        let want =
+                            clip_and_combine(m.layout(), routing, 0.5, &mut a, &mut c, &mut out);
+                        adam_ref.step(&mut p_ref, &out);
+
+                        sum_chunks(&mut step, &spans);
+                        let got = apply_update(
+                            &m,
+                            routing,
+                            0.5,
+                            &step[0].actor,
+                            &step[0].critic,
+                            &mut combined,
+                            &mut adam,
+                            &mut p,
+                        )
+                        .unwrap();
+                        assert_eq!(got, want, "{what}: norms");
+                        assert!(
+                            bits(&combined) == bits(&out),
+                            "{what}: applied gradients differ"
+                        );
+                    }
+                    assert!(bits(&p) == bits(&p_ref), "{what}: parameters differ");
+                    assert!(
+                        bits(&adam.m) == bits(&adam_ref.m),
+                        "{what}: first moments differ"
+                    );
+                    assert!(
+                        bits(&adam.v) == bits(&adam_ref.v),
+                        "{what}: second moments differ"
+                    );
+                    assert_eq!(adam.t, 2);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_non_finite_gradient_applies_nothing() {
+        let m = Model::new(ModelConfig::default()).unwrap();
+        let n = m.layout().len();
+        let p0 = m
+            .init_params::<f32, _>(&mut ChaCha8Rng::seed_from_u64(1))
+            .values;
+        let (a, mut c) = (vec![0.1f32; n], vec![0.1f32; n]);
+        c[n - 1] = f32::NAN;
+        let (mut p, mut adam) = (p0.clone(), Adam::new(n, AdamConfig::default()));
+        let mut combined = vec![0.0f32; n];
+        let err = apply_update(
+            &m,
+            Routing::Critic,
+            0.5,
+            &a,
+            &c,
+            &mut combined,
+            &mut adam,
+            &mut p,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(err.contains("critic"), "{err}");
+        assert_eq!((p == p0, adam.t), (true, 0));
+    }
 }
