@@ -108,7 +108,7 @@ enum BenchTarget {
     /// Seconds per training iteration (rollout and update) of every architecture.
     Train,
     /// Environment and gcn-shared training cost per agent at 10, 100 and 1,000 UAVs
-    /// (docs/scenario.md §1.7), and peak memory.
+    /// (docs/scenario.md §1.8), and peak memory.
     Scale,
 }
 
@@ -141,7 +141,7 @@ struct EnvArgs {
     /// The preemptive connectivity mask on the actions: on or off [default: off].
     #[arg(long, value_parser = parse::on_off)]
     action_mask: Option<bool>,
-    /// A swarm of N UAVs at the paper's densities (docs/scenario.md §1.7): 12 N terminals on a
+    /// A swarm of N UAVs at the paper's densities (docs/scenario.md §1.8): 12 N terminals on a
     /// map of side 200 sqrt(N / 10), at most 9 neighbour slots, max(1, 50 / N) scenarios
     /// [default: the paper's 10].
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=4096))]

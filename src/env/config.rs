@@ -204,7 +204,7 @@ impl Default for EnvConfig {
 }
 
 impl EnvConfig {
-    /// The paper's scenario scaled to `n` UAVs at its densities (docs/scenario.md §1.7): 12
+    /// The paper's scenario scaled to `n` UAVs at its densities (docs/scenario.md §1.8): 12
     /// terminals per UAV on a map of side `200 sqrt(n / 10)` (the paper's 120 terminals and 10
     /// UAVs per 200 x 200), at most 9 neighbour slots (the paper's n - 1), and
     /// `max(1, 50 / n)` parallel scenarios (about the paper's 50 agents per step); every other
