@@ -404,8 +404,8 @@ fn one_run(
         Err(Error::Busy(_)) => return Ok(Outcome::Busy),
         Err(e) => return Err(e),
     };
-    if let Some(eval) = crate::report::archived(dir)? {
-        // Kept without its checkpoint (report::RunEvaluation): finished, or nothing to go on.
+    if let Some(eval) = crate::runs::archived(dir)? {
+        // Kept without its checkpoint (runs::RunEvaluation): finished, or nothing to go on.
         check_same(dir, &eval.config, run)?;
         if eval.iteration >= target as u64 {
             return Ok(Outcome::Skipped);

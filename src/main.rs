@@ -1099,7 +1099,7 @@ fn experiment(args: ExperimentArgs) -> Result<()> {
                 Ok(RunStatus::Stopped { iteration, .. } | RunStatus::Finished { iteration }) => {
                     iteration
                 }
-                _ => sbppo::report::archived(&dir)
+                _ => sbppo::runs::archived(&dir)
                     .ok()
                     .flatten()
                     .map_or(0, |e| e.iteration),

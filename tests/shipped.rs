@@ -107,7 +107,7 @@ fn shipped_policies_evaluate_roll_out_replay_and_render() {
 }
 
 /// The sweeps of docs/results.md kept in `docs/results/sweeps/` (finished runs without their
-/// checkpoints, see `report::RunEvaluation`): each committed `report/summary.md` regenerates,
+/// checkpoints, see `runs::RunEvaluation`): each committed `report/summary.md` regenerates,
 /// byte for byte, from the committed runs.
 #[test]
 fn kept_sweeps_regenerate_their_committed_summaries() {

@@ -17,7 +17,10 @@
 //! ends, however it ends.
 
 pub mod config;
+mod evaluation;
 pub mod metrics;
+
+pub use evaluation::{RunEvaluation, WayEvaluated, archived};
 
 use crate::checkpoint;
 use crate::error::{Error, Result};
@@ -66,7 +69,7 @@ impl RunFiles {
         self.dir.join("warm_start.csv")
     }
     /// `evaluation.bin`: the held-out evaluation of the finished run, written by `report`
-    /// ([`crate::report::RunEvaluation`]).
+    /// ([`RunEvaluation`]).
     pub fn evaluation(&self) -> PathBuf {
         self.dir.join("evaluation.bin")
     }
@@ -238,7 +241,7 @@ pub fn run_status(dir: &Path) -> Result<RunStatus> {
     let f = RunFiles::new(dir);
     if !f.checkpoint().exists() {
         if f.evaluation().exists() {
-            // Never start afresh over a kept result (crate::report::RunEvaluation).
+            // Never start afresh over a kept result (RunEvaluation).
             return Err(Error::Run(format!(
                 "{} holds a finished run kept without its checkpoint (evaluation.bin): it can \
                  be reported, not trained; choose another directory",
