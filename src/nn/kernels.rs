@@ -1,6 +1,7 @@
 //! Element-wise passes of the hot path (bias + activation, activation backward + bias
-//! gradient), written as plain per-column loops over contiguous columns so that the compiler
-//! vectorises them, and compiled three times (baseline, AVX2, AVX-512F) with a run-time choice.
+//! gradient, and the optimiser step's sums and scalings), written as plain loops over
+//! contiguous slices so that the compiler vectorises them, and compiled three times (baseline,
+//! AVX2, AVX-512F) with a run-time choice (`multiversion!`, also used by Adam's loop).
 //! They use only IEEE `+ - * /` and comparisons, never a fused multiply-add, so the result is the
 //! same bits whichever version runs.
 
