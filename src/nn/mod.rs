@@ -99,7 +99,7 @@ pub use kernels::Act;
 pub use layers::{Linear, Mlp, MlpWs, Relu, Tanh};
 pub use model::{Arch, HIDDEN, Model, ModelConfig, Outputs, SharedReach, Workspace};
 pub use params::{
-    Grads, Owner, ParamLayout, Params, TensorInfo, TensorInit, cast_slice, clip_grad_norm,
-    grad_norm,
+    Grads, Owner, ParamLayout, Params, TensorInfo, TensorInit, cast_slice, clip_factor,
+    clip_grad_norm, grad_norm,
 };
 pub use scalar::Scalar;

@@ -251,6 +251,13 @@ pub fn grad_norm<T: Scalar>(layout: &ParamLayout, grads: &[T], owners: &[Owner])
     s.sqrt()
 }
 
+/// The factor [`clip_grad_norm`] scales by for a gradient of norm `norm`: `max_norm / (norm +
+/// 1e-6)` where that is below 1, `None` where the clip does not bind.
+pub fn clip_factor(norm: f64, max_norm: f64) -> Option<f64> {
+    let coef = max_norm / (norm + 1e-6);
+    (coef < 1.0).then_some(coef)
+}
+
 /// Clips `grads` over the tensors of `owners` to global norm `max_norm`, as PyTorch's
 /// `clip_grad_norm_` does: with `n` the norm, the tensors are scaled by `max_norm / (n + 1e-6)`
 /// when that factor is below 1. Returns the norm before clipping. Entries of other owners are
@@ -262,8 +269,7 @@ pub fn clip_grad_norm<T: Scalar>(
     max_norm: f64,
 ) -> f64 {
     let norm = grad_norm(layout, grads, owners);
-    let coef = max_norm / (norm + 1e-6);
-    if coef < 1.0 {
+    if let Some(coef) = clip_factor(norm, max_norm) {
         let c = T::from_f64(coef);
         for t in layout
             .tensors()

@@ -21,7 +21,7 @@ use crate::error::{Error, Result};
 use crate::nn::kernels::{add_into, scale_add_into, scale_into};
 use crate::nn::{
     Adam, Grads, Model, N_ACTIONS, Owner, ParamLayout, Params, Scalar, SharedReach, Workspace,
-    grad_norm,
+    clip_factor, grad_norm,
 };
 use faer::{MatMut, MatRef};
 use rand::seq::SliceRandom;
@@ -572,10 +572,7 @@ pub fn apply_update(
     }
     // clip_grad_norm's factor where it binds, else 1: x * 1 is x, bit for bit, for every
     // value that gets here (the norms are finite, so are the entries they cover).
-    let factor = |norm: f64| {
-        let coef = max_norm / (norm + 1e-6);
-        if coef < 1.0 { f32::from_f64(coef) } else { 1.0 }
-    };
+    let factor = |norm: f64| clip_factor(norm, max_norm).map_or(1.0, f32::from_f64);
     let scales = [factor(norms.actor), factor(norms.critic)];
     clip_combine(layout, routing, actor, critic, scales, combined);
     adam.step(params, combined);
