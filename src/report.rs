@@ -934,7 +934,171 @@ difference on the same maps.\n\n\
         );
     }
     let _ = writeln!(md);
+    claims_table(v, md);
     variant_row
+}
+
+/// A comparison of architectures the paper's claims make (§4.3): per seed, the sum of
+/// `coefficient x value of the architecture`.
+type Contrast = (&'static str, &'static [(f64, Arch)]);
+
+use Arch::{GcnGlobal, GcnIndividual, GcnShared, MlpGlobal, MlpIndividual, MlpShared};
+
+/// The paper's three claims about its architectures, each as the paired contrasts that test it.
+const CLAIMS: [(&str, &[Contrast]); 3] = [
+    (
+        "1. Shared Backbone PPO with the aggregator (`gcn-shared`) performs best",
+        &[
+            (
+                "gcn-shared - mlp-individual",
+                &[(1.0, GcnShared), (-1.0, MlpIndividual)],
+            ),
+            (
+                "gcn-shared - mlp-global",
+                &[(1.0, GcnShared), (-1.0, MlpGlobal)],
+            ),
+            (
+                "gcn-shared - mlp-shared",
+                &[(1.0, GcnShared), (-1.0, MlpShared)],
+            ),
+            (
+                "gcn-shared - gcn-individual",
+                &[(1.0, GcnShared), (-1.0, GcnIndividual)],
+            ),
+            (
+                "gcn-shared - gcn-global",
+                &[(1.0, GcnShared), (-1.0, GcnGlobal)],
+            ),
+        ],
+    ),
+    (
+        "2. A global critic is better than an individual one",
+        &[
+            (
+                "mlp-global - mlp-individual",
+                &[(1.0, MlpGlobal), (-1.0, MlpIndividual)],
+            ),
+            (
+                "gcn-global - gcn-individual",
+                &[(1.0, GcnGlobal), (-1.0, GcnIndividual)],
+            ),
+        ],
+    ),
+    (
+        "3. The aggregator helps most under the shared backbone",
+        &[
+            (
+                "gain, individual critic: gcn-individual - mlp-individual",
+                &[(1.0, GcnIndividual), (-1.0, MlpIndividual)],
+            ),
+            (
+                "gain, global critic: gcn-global - mlp-global",
+                &[(1.0, GcnGlobal), (-1.0, MlpGlobal)],
+            ),
+            (
+                "gain, shared backbone: gcn-shared - mlp-shared",
+                &[(1.0, GcnShared), (-1.0, MlpShared)],
+            ),
+            (
+                "gain shared - gain individual",
+                &[
+                    (1.0, GcnShared),
+                    (-1.0, MlpShared),
+                    (-1.0, GcnIndividual),
+                    (1.0, MlpIndividual),
+                ],
+            ),
+            (
+                "gain shared - gain global",
+                &[
+                    (1.0, GcnShared),
+                    (-1.0, MlpShared),
+                    (-1.0, GcnGlobal),
+                    (1.0, MlpGlobal),
+                ],
+            ),
+        ],
+    ),
+];
+
+/// The paper's claims as paired contrasts over seeds: for each, the per-seed contrast of the
+/// training means (last 10% of iterations) and of the held-out evaluation (sampled actions,
+/// the same maps for every architecture of a seed), mean ± 95% t interval over the seeds every
+/// architecture of the contrast finished. Written when the variant has two seeds of all six
+/// architectures.
+fn claims_table(v: &Variant, md: &mut String) {
+    // Per architecture and metric, seed -> value; metrics: train reward, train coverage,
+    // eval reward, eval coverage.
+    let of = |arch: Arch| -> [BTreeMap<u64, f64>; 4] {
+        let train = |m: Metric| -> BTreeMap<u64, f64> {
+            v.of_arch(arch)
+                .iter()
+                .map(|r| (r.seed, final_mean(r.column(m))))
+                .collect()
+        };
+        let eval = |f: fn(&EpisodeMetrics) -> f64| -> BTreeMap<u64, f64> {
+            v.evaluated(arch.name())
+                .map(|row| {
+                    row.per_seed
+                        .iter()
+                        .map(|(s, e)| (*s, e.iter().map(f).sum::<f64>() / e.len().max(1) as f64))
+                        .collect()
+                })
+                .unwrap_or_default()
+        };
+        [
+            train(Metric::EpisodeReward),
+            train(Metric::Coverage),
+            eval(|m| m.reward),
+            eval(|m| m.coverage),
+        ]
+    };
+    // Indexed by `Arch as usize`, the order of `Arch::ALL`.
+    debug_assert!(Arch::ALL.iter().enumerate().all(|(i, &a)| a as usize == i));
+    let values: Vec<[BTreeMap<u64, f64>; 4]> = Arch::ALL.into_iter().map(of).collect();
+    if values.iter().any(|m| m[3].len() < 2) {
+        return;
+    }
+    let _ = writeln!(
+        md,
+        "### The paper's claims, paired over seeds\n\n\
+         Per seed the contrast between architectures (a seed gives every architecture the same \
+         training maps and the same held-out maps), then mean ± 95% t interval over the seeds; \
+         `*`: the interval excludes 0. Training: the last 10% of iterations; evaluation: sampled \
+         actions. Each interval is for its own comparison, not adjusted for the number of \
+         comparisons.\n\n\
+         | comparison | seeds | train reward | train coverage | eval reward | eval coverage |\n\
+         |---|---|---|---|---|---|"
+    );
+    for (claim, contrasts) in CLAIMS {
+        let _ = writeln!(md, "| **{claim}** | | | | | |");
+        for (label, terms) in contrasts {
+            let mut cells = Vec::new();
+            let mut seeds = 0;
+            for (k, digits) in [1, 4, 1, 4].into_iter().enumerate() {
+                let first = &values[terms[0].1 as usize][k];
+                let d: Vec<f64> = first
+                    .keys()
+                    .filter_map(|s| {
+                        terms
+                            .iter()
+                            .map(|(c, a)| values[*a as usize][k].get(s).map(|x| c * x))
+                            .sum::<Option<f64>>()
+                    })
+                    .collect();
+                seeds = seeds.max(d.len());
+                let (m, h) = mean_ci(&d);
+                cells.push(if h.is_nan() {
+                    "-".to_string()
+                } else {
+                    let mark = if m - h > 0.0 || m + h < 0.0 { " *" } else { "" };
+                    format!("{m:+.digits$} ± {h:.digits$}{mark}")
+                });
+            }
+            let _ = writeln!(md, "| {label} | {seeds} | {} |", cells.join(" | "));
+        }
+    }
+    let _ = writeln!(md);
 }
 
 /// The settings a variant's runs share.

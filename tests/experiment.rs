@@ -350,3 +350,53 @@ fn a_sweep_kept_without_its_checkpoints_reports_the_same_and_is_not_retrained() 
     let tables = |t: &str| t[..t.find("## Figures").unwrap()].to_string();
     assert_eq!(tables(&text), tables(&reference));
 }
+
+/// Per seed the mean of the last 10% of a run's `metrics.csv` column (at least one row).
+fn final_mean(run: &Path, column: &str) -> f64 {
+    let text = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+    let mut lines = text.lines();
+    let k = lines
+        .next()
+        .unwrap()
+        .split(',')
+        .position(|c| c == column)
+        .unwrap();
+    let col: Vec<f64> = lines
+        .map(|l| l.split(',').nth(k).unwrap().parse().unwrap())
+        .collect();
+    let n = (col.len() / 10).max(1);
+    col[col.len() - n..].iter().sum::<f64>() / n as f64
+}
+
+#[test]
+fn the_claims_table_pairs_the_architectures_by_seed() {
+    let d = tmp("claims");
+    let runs = plan(&base(), &Arch::ALL, 3, &[]);
+    write_plan(&d, &runs).unwrap();
+    run_sweep(&d, &runs, 2, 2, &|_, _| true);
+    let text = std::fs::read_to_string(report(&d, 1).summary).unwrap();
+    let table = &text[text.find("### The paper's claims").expect("a claims table")..];
+    // gcn-shared - mlp-shared in training coverage, by hand from the runs' files.
+    let diffs: Vec<f64> = (0..3)
+        .map(|s| {
+            final_mean(&d.join(format!("gcn-shared/seed-{s}")), "coverage")
+                - final_mean(&d.join(format!("mlp-shared/seed-{s}")), "coverage")
+        })
+        .collect();
+    let (m, h) = mean_ci(&diffs);
+    let row = table
+        .lines()
+        .find(|l| l.starts_with("| gcn-shared - mlp-shared |"))
+        .unwrap();
+    let cells: Vec<&str> = row.split(" | ").collect();
+    assert_eq!(cells[1], "3", "{row}");
+    assert!(cells[3].starts_with(&format!("{m:+.4} ± {h:.4}")), "{row}");
+    // The interaction of claim 3 is a difference of two such differences; the rows are there.
+    for label in ["gain shared - gain individual", "gain shared - gain global"] {
+        assert!(table.contains(&format!("| {label} | 3 |")), "{table}");
+    }
+    // With fewer than six architectures (the other tests' sweeps) there is no claims table.
+    let two = tmp("claims-two");
+    sweep(&two, 2, usize::MAX);
+    assert!(!summary(&two).contains("The paper's claims"));
+}
