@@ -4,8 +4,9 @@
 //! Writes into `DIR/report/`:
 //! - `summary.md`: per variant the training and held-out evaluation tables (mean ± 95% t
 //!   interval over seeds), the robust aggregates rliable recommends for few seeds (interquartile
-//!   mean with a 95% stratified bootstrap interval, [`iqm`], [`bootstrap_ci`]), the ablation
-//!   comparison, the gaps (missing, partial, damaged runs) and the wall times;
+//!   mean with a 95% stratified bootstrap interval, [`iqm`], [`bootstrap_ci`]), with all six
+//!   architectures the paper's three architecture claims as contrasts paired by seed, the
+//!   ablation comparison, the gaps (missing, partial, damaged runs) and the wall times;
 //! - `<metric>-without-aggregator.svg` / `<metric>-with-aggregator.svg` for reward, coverage,
 //!   energy and connectivity (Figs 4-9: the three critic designs as lines, mean over seeds with
 //!   a min-max band over seeds, moving averages as the paper's, against iterations or episodes),
