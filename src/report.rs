@@ -1028,9 +1028,9 @@ const CLAIMS: [(&str, &[Contrast]); 3] = [
 /// architecture of the contrast finished. Written when the variant has two seeds of all six
 /// architectures.
 fn claims_table(v: &Variant, md: &mut String) {
-    // Per architecture and metric, seed -> value; metrics: train reward, train coverage,
-    // eval reward, eval coverage.
-    let of = |arch: Arch| -> [BTreeMap<u64, f64>; 4] {
+    // Per architecture and metric, seed -> value; metrics: reward, coverage and connectivity
+    // in training, then the same in evaluation.
+    let of = |arch: Arch| -> [BTreeMap<u64, f64>; 6] {
         let train = |m: Metric| -> BTreeMap<u64, f64> {
             v.of_arch(arch)
                 .iter()
@@ -1050,14 +1050,16 @@ fn claims_table(v: &Variant, md: &mut String) {
         [
             train(Metric::EpisodeReward),
             train(Metric::Coverage),
+            train(Metric::Connectivity),
             eval(|m| m.reward),
             eval(|m| m.coverage),
+            eval(|m| m.connectivity),
         ]
     };
     // Indexed by `Arch as usize`, the order of `Arch::ALL`.
     debug_assert!(Arch::ALL.iter().enumerate().all(|(i, &a)| a as usize == i));
-    let values: Vec<[BTreeMap<u64, f64>; 4]> = Arch::ALL.into_iter().map(of).collect();
-    if values.iter().any(|m| m[3].len() < 2) {
+    let values: Vec<[BTreeMap<u64, f64>; 6]> = Arch::ALL.into_iter().map(of).collect();
+    if values.iter().any(|m| m[4].len() < 2) {
         return;
     }
     let _ = writeln!(
@@ -1068,15 +1070,16 @@ fn claims_table(v: &Variant, md: &mut String) {
          `*`: the interval excludes 0. Training: the last 10% of iterations; evaluation: sampled \
          actions. Each interval is for its own comparison, not adjusted for the number of \
          comparisons.\n\n\
-         | comparison | seeds | train reward | train coverage | eval reward | eval coverage |\n\
-         |---|---|---|---|---|---|"
+         | comparison | seeds | train reward | train coverage | train connectivity | eval reward \
+         | eval coverage | eval connectivity |\n\
+         |---|---|---|---|---|---|---|---|"
     );
     for (claim, contrasts) in CLAIMS {
-        let _ = writeln!(md, "| **{claim}** | | | | | |");
+        let _ = writeln!(md, "| **{claim}** | | | | | | | |");
         for (label, terms) in contrasts {
             let mut cells = Vec::new();
             let mut seeds = 0;
-            for (k, digits) in [1, 4, 1, 4].into_iter().enumerate() {
+            for (k, digits) in [1, 4, 3, 1, 4, 3].into_iter().enumerate() {
                 let first = &values[terms[0].1 as usize][k];
                 let d: Vec<f64> = first
                     .keys()
