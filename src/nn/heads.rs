@@ -84,14 +84,25 @@ pub fn log_softmax<T: Scalar>(logits: MatRef<'_, T>, mask: Mask<'_>, mut out: Ma
 }
 
 /// Log-probability and entropy of one column: `(log p_a, H = -sum p ln p)` over the allowed
-/// entries, with the log-probabilities left in `lp`.
+/// entries, with the log-probabilities left in `lp` and the probabilities `p = exp(lp)` in `p`
+/// (0 where masked), which the gradients reuse instead of taking each exponential again.
 #[inline]
-pub fn logp_entropy_col<T: Scalar>(z: &[T], a: usize, mask: Option<&[u8]>, lp: &mut [T]) -> (T, T) {
+pub fn logp_entropy_col<T: Scalar>(
+    z: &[T],
+    a: usize,
+    mask: Option<&[u8]>,
+    lp: &mut [T],
+    p: &mut [T],
+) -> (T, T) {
     log_softmax_col(z, mask, lp);
     let mut h = T::ZERO;
-    for (c, l) in lp.iter().enumerate() {
+    for (c, (l, p)) in lp.iter().zip(p.iter_mut()).enumerate() {
+        // A masked entry's ln p is -inf: it adds nothing (not 0 x -inf).
         if allowed(mask, c) {
-            h -= l.exp() * *l;
+            *p = l.exp();
+            h -= *p * *l;
+        } else {
+            *p = T::ZERO;
         }
     }
     (lp[a], h)
@@ -116,10 +127,18 @@ pub fn log_prob<T: Scalar>(
 /// The entropy `-sum_k p_k ln p_k` of every column.
 pub fn entropy<T: Scalar>(logits: MatRef<'_, T>, mask: Mask<'_>, out: &mut [T]) {
     let mut lp = [T::ZERO; 256];
+    let mut p = [T::ZERO; 256];
     let k = logits.nrows();
     assert!(k <= 256, "nn: at most 256 actions");
     for (j, o) in out.iter_mut().take(logits.ncols()).enumerate() {
-        *o = logp_entropy_col(col(logits, j), 0, mask_col(mask, j, k), &mut lp[..k]).1;
+        *o = logp_entropy_col(
+            col(logits, j),
+            0,
+            mask_col(mask, j, k),
+            &mut lp[..k],
+            &mut p[..k],
+        )
+        .1;
     }
 }
 
@@ -135,16 +154,17 @@ pub fn logp_entropy_backward<T: Scalar>(
     mut dlogits: MatMut<'_, T>,
 ) {
     let mut lp = [T::ZERO; 256];
+    let mut p = [T::ZERO; 256];
     let k = logits.nrows();
     assert!(k <= 256, "nn: at most 256 actions");
     for j in 0..logits.ncols() {
         let lp = &mut lp[..k];
         let m = mask_col(mask, j, k);
-        let (_, h) = logp_entropy_col(col(logits, j), actions[j], m, lp);
+        let p = &mut p[..k];
+        let (_, h) = logp_entropy_col(col(logits, j), actions[j], m, lp, p);
         let d = col_mut(dlogits.rb_mut(), j);
-        for (c, (o, l)) in d.iter_mut().zip(lp.iter()).enumerate() {
+        for (c, ((o, l), &p)) in d.iter_mut().zip(lp.iter()).zip(p.iter()).enumerate() {
             *o = if allowed(m, c) {
-                let p = l.exp();
                 let onehot = if c == actions[j] { T::ONE } else { T::ZERO };
                 w_logp[j] * (onehot - p) - w_ent[j] * p * (*l + h)
             } else {

@@ -110,12 +110,14 @@ pub fn policy_loss<T: Scalar>(
     let hi = T::from_f64(1.0 + cfg.clip_eps);
     let mut st = PolicyStats::default();
     let mut lp = [T::ZERO; 256];
+    let mut p = [T::ZERO; 256];
     for j in 0..b {
         let z = col(logits, j);
         let lp = &mut lp[..k];
         let a = actions[j];
         let m = mask.map(|m| &m[j * k..(j + 1) * k]);
-        let (logp, h) = logp_entropy_col(z, a, m, lp);
+        let p = &mut p[..k];
+        let (logp, h) = logp_entropy_col(z, a, m, lp, p);
         let log_ratio = logp - logp_old[j];
         let r = log_ratio.exp();
         let adv = advantages[j];
@@ -133,9 +135,8 @@ pub fn policy_loss<T: Scalar>(
         let g_logp = if unclipped { -s1 * inv } else { T::ZERO };
         let g_ent = -coef * inv;
         let d = col_mut(dlogits.rb_mut(), j);
-        for (c, (o, l)) in d.iter_mut().zip(lp.iter()).enumerate() {
+        for (c, ((o, l), &p)) in d.iter_mut().zip(lp.iter()).zip(p.iter()).enumerate() {
             *o = if m.is_none_or(|m| m[c] != 0) {
-                let p = l.exp();
                 let onehot = if c == a { T::ONE } else { T::ZERO };
                 g_logp * (onehot - p) - g_ent * p * (*l + h)
             } else {
@@ -194,19 +195,21 @@ pub fn cross_entropy<T: Scalar>(
     assert_eq!(dlogits.shape(), logits.shape(), "ppo: dlogits shape");
     let w = T::from_f64(weight / denom as f64);
     let mut lp = [T::ZERO; 256];
+    let mut p = [T::ZERO; 256];
     let mut sum = 0.0;
     for j in 0..b {
         let z = col(logits, j);
         let lp = &mut lp[..k];
         let a = labels[j];
         let m = mask.map(|m| &m[j * k..(j + 1) * k]);
-        let (logp, _) = logp_entropy_col(z, a, m, lp);
+        let p = &mut p[..k];
+        let (logp, _) = logp_entropy_col(z, a, m, lp, p);
         sum -= logp.to_f64();
         let d = col_mut(dlogits.rb_mut(), j);
-        for (c, (o, l)) in d.iter_mut().zip(lp.iter()).enumerate() {
+        for (c, (o, &p)) in d.iter_mut().zip(p.iter()).enumerate() {
             if m.is_none_or(|m| m[c] != 0) {
                 let onehot = if c == a { T::ONE } else { T::ZERO };
-                *o += w * (l.exp() - onehot);
+                *o += w * (p - onehot);
             }
         }
     }

@@ -324,14 +324,14 @@ impl Labeler {
         self.heuristic.act(sc, obs, labels);
         self.greedy.resize(labels.len(), 0);
         greedy(logits, mask, &mut self.greedy);
-        let mut lp = [T::ZERO; N_ACTIONS];
+        let (mut lp, mut p) = ([T::ZERO; N_ACTIONS], [T::ZERO; N_ACTIONS]);
         for (j, label) in labels.iter_mut().enumerate() {
             let m = mask.map(|m| &m[j * k..(j + 1) * k]);
             if let Some(m) = m {
                 *label = nearest_allowed(cfg, *label, m);
             }
             let z = col(logits, j);
-            let (l, _) = logp_entropy_col(z, *label, m, &mut lp);
+            let (l, _) = logp_entropy_col(z, *label, m, &mut lp, &mut p);
             self.ce_sum -= l.to_f64();
             self.agree += u64::from(self.greedy[j] == *label);
             self.samples += 1;
