@@ -841,12 +841,7 @@ difference on the same maps.\n\n\
     let moves = (cfg.env.episode_length * cfg.env.n_uavs) as f64;
     let reference = |name: &str| -> BTreeMap<u64, f64> {
         v.evaluated(name)
-            .map(|r| {
-                r.per_seed
-                    .iter()
-                    .map(|(s, m)| (*s, EpisodeMetrics::mean(m).coverage))
-                    .collect()
-            })
+            .map(|r| r.by_seed(|m| m.coverage))
             .unwrap_or_default()
     };
     let (hover, heuristic) = (
@@ -1039,12 +1034,7 @@ fn claims_table(v: &Variant, md: &mut String) {
         };
         let eval = |f: fn(&EpisodeMetrics) -> f64| -> BTreeMap<u64, f64> {
             v.evaluated(arch.name())
-                .map(|row| {
-                    row.per_seed
-                        .iter()
-                        .map(|(s, e)| (*s, e.iter().map(f).sum::<f64>() / e.len().max(1) as f64))
-                        .collect()
-                })
+                .map(|row| row.by_seed(f))
                 .unwrap_or_default()
         };
         [
@@ -1173,6 +1163,15 @@ impl Evaluated {
         self.per_seed
             .iter()
             .map(|(_, e)| e.iter().map(of).sum::<f64>() / e.len().max(1) as f64)
+            .collect()
+    }
+
+    /// Seed -> the mean over its episodes of `of`.
+    fn by_seed(&self, of: fn(&EpisodeMetrics) -> f64) -> BTreeMap<u64, f64> {
+        self.per_seed
+            .iter()
+            .map(|(s, _)| *s)
+            .zip(self.seed_means(of))
             .collect()
     }
 
