@@ -163,14 +163,30 @@ pub fn logp_entropy_backward<T: Scalar>(
         let p = &mut p[..k];
         let (_, h) = logp_entropy_col(col(logits, j), actions[j], m, lp, p);
         let d = col_mut(dlogits.rb_mut(), j);
-        for (c, ((o, l), &p)) in d.iter_mut().zip(lp.iter()).zip(p.iter()).enumerate() {
-            *o = if allowed(m, c) {
-                let onehot = if c == actions[j] { T::ONE } else { T::ZERO };
-                w_logp[j] * (onehot - p) - w_ent[j] * p * (*l + h)
-            } else {
-                T::ZERO
-            };
-        }
+        logp_entropy_grad_col(d, lp, p, m, actions[j], h, (w_logp[j], w_ent[j]));
+    }
+}
+
+/// One column of [`logp_entropy_backward`], from what [`logp_entropy_col`] left (`lp`, `p`,
+/// the entropy `h`): `d_k = w_logp ([k = a] - p_k) - w_ent p_k (ln p_k + H)`, 0 where masked.
+/// Overwrites `d`.
+#[inline]
+pub fn logp_entropy_grad_col<T: Scalar>(
+    d: &mut [T],
+    lp: &[T],
+    p: &[T],
+    mask: Option<&[u8]>,
+    a: usize,
+    h: T,
+    (w_logp, w_ent): (T, T),
+) {
+    for (c, ((o, l), &p)) in d.iter_mut().zip(lp).zip(p).enumerate() {
+        *o = if allowed(mask, c) {
+            let onehot = if c == a { T::ONE } else { T::ZERO };
+            w_logp * (onehot - p) - w_ent * p * (*l + h)
+        } else {
+            T::ZERO
+        };
     }
 }
 

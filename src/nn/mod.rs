@@ -92,7 +92,7 @@ pub use graph::{
 };
 pub use heads::{
     Mask, N_ACTIONS, entropy, greedy, log_prob, log_softmax, logp_entropy_backward,
-    logp_entropy_col, masked_mass, sample,
+    logp_entropy_col, logp_entropy_grad_col, masked_mass, sample,
 };
 pub use init::orthogonal;
 pub use kernels::Act;

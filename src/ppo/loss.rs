@@ -13,7 +13,7 @@ use faer::{MatMut, MatRef};
 use serde::{Deserialize, Serialize};
 
 use crate::nn::heads::{col, col_mut};
-use crate::nn::{Mask, Scalar, logp_entropy_col};
+use crate::nn::{Mask, Scalar, logp_entropy_col, logp_entropy_grad_col};
 
 /// The loss hyper-parameters, as [`super::PpoConfig`] sets them ([`super::PpoConfig::loss`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -135,14 +135,7 @@ pub fn policy_loss<T: Scalar>(
         let g_logp = if unclipped { -s1 * inv } else { T::ZERO };
         let g_ent = -coef * inv;
         let d = col_mut(dlogits.rb_mut(), j);
-        for (c, ((o, l), &p)) in d.iter_mut().zip(lp.iter()).zip(p.iter()).enumerate() {
-            *o = if m.is_none_or(|m| m[c] != 0) {
-                let onehot = if c == a { T::ONE } else { T::ZERO };
-                g_logp * (onehot - p) - g_ent * p * (*l + h)
-            } else {
-                T::ZERO
-            };
-        }
+        logp_entropy_grad_col(d, lp, p, m, a, h, (g_logp, g_ent));
     }
     let inv = 1.0 / denom as f64;
     st.policy_loss *= inv;
