@@ -11,8 +11,8 @@ use sbppo::nn::init::init_layout;
 use sbppo::nn::scalar::tanh_f32_rational;
 use sbppo::nn::{
     Act, Adjacency, AggWs, GlobalEncoder, GlobalWs, GraphAggregator, Linear, Mlp, MlpWs, Owner,
-    ParamLayout, Relu, Tanh, mix_backward, mix_backward_lists, mix_forward, mix_forward_lists,
-    mixing_lists, mixing_matrices,
+    ParamLayout, Relu, Tanh, mix_backward, mix_forward, mix_forward_lists, mixing_lists,
+    mixing_matrices, transpose_lists,
 };
 use sbppo::rng::{Stream, stream};
 
@@ -345,6 +345,56 @@ fn to_lists(adj: &[f64], n: usize, base: u32) -> (Vec<u32>, Vec<u32>) {
 }
 
 /// Checks the aggregator with dense adjacency, then with the same graph as neighbour lists.
+/// The per-edge mixing's backward pass as the aggregator runs it: the gather of
+/// [`mix_forward_lists`] over the transposed lists.
+fn backward_lists<T: sbppo::nn::scalar::Scalar>(
+    start: &[u32],
+    self_w: &[T],
+    edge_w: &[T],
+    cols: &[u32],
+    dh: MatRef<'_, T>,
+    dx: MatMut<'_, T>,
+) {
+    let (mut ts, mut tw, mut tc) = (Vec::new(), Vec::new(), Vec::new());
+    transpose_lists(start, edge_w, cols, &mut ts, &mut tw, &mut tc);
+    mix_forward_lists(&ts, self_w, &tw, &tc, dh, dx);
+}
+
+/// The per-edge loops written plainly, as a reference for the kernels' bits: `h_c = P_cc x_c`,
+/// then `h_c += P_ce x_cols[e]` edge by edge (forward); `dx_c = P_cc dh_c`, then
+/// `dx_cols[e] += P_ce dh_c` for every column `c` and edge `e` in order (backward).
+fn plain_lists<T: sbppo::nn::scalar::Scalar>(
+    start: &[u32],
+    self_w: &[T],
+    edge_w: &[T],
+    cols: &[u32],
+    x: &[T],
+    rows: usize,
+    backward: bool,
+) -> Vec<T> {
+    let b = start.len() - 1;
+    let base = start[0] as usize;
+    let mut out = vec![T::ZERO; rows * b];
+    for c in 0..b {
+        for k in 0..rows {
+            out[c * rows + k] = self_w[c] * x[c * rows + k];
+        }
+    }
+    for c in 0..b {
+        for e in start[c] as usize - base..start[c + 1] as usize - base {
+            let j = cols[e] as usize;
+            for k in 0..rows {
+                if backward {
+                    out[j * rows + k] += edge_w[e] * x[c * rows + k];
+                } else {
+                    out[c * rows + k] += edge_w[e] * x[j * rows + k];
+                }
+            }
+        }
+    }
+    out
+}
+
 fn check_aggregator(name: &str, obs: &[f64], adj: &[f64], alpha: f64) {
     check_aggregator_with(name, obs, adj, alpha, false);
     check_aggregator_with(&format!("{name}, lists"), obs, adj, alpha, true);
@@ -427,7 +477,7 @@ fn check_aggregator_with(name: &str, obs: &[f64], adj: &[f64], alpha: f64, lists
     let mut dx = Mat::<f64>::zeros(128, b);
     let gm = MatRef::from_column_major_slice(&g, 128, b);
     if lists {
-        mix_backward_lists(&start, &sw, &ew, &cols, gm, dx.as_mut());
+        backward_lists(&start, &sw, &ew, &cols, gm, dx.as_mut());
     } else {
         mix_backward(&mix, gm, n, dx.as_mut());
     }
@@ -542,7 +592,7 @@ fn sparse_mixing_weights_equal_the_dense_ones_and_its_backward_is_the_transpose(
     let g = fd::uniform(24, rows * b, -1.0, 1.0);
     let mut dx = Mat::<f64>::zeros(rows, b);
     let gm = MatRef::from_column_major_slice(&g, rows, b);
-    mix_backward_lists(&s2, &sw, &ew, &cols, gm, dx.as_mut());
+    backward_lists(&s2, &sw, &ew, &cols, gm, dx.as_mut());
     let dxf = flat(dx.as_ref());
     let mut hm = Mat::<f64>::zeros(rows, b);
     let mut fx = |x: &[f64]| {
@@ -557,6 +607,80 @@ fn sparse_mixing_weights_equal_the_dense_ones_and_its_backward_is_the_transpose(
         w.add(|| format!("x[{i}]"), a, num, 1e-8);
     }
     w.assert_below("asymmetric lists: mixing input", 1e-8);
+}
+
+#[test]
+fn sparse_mixing_kernels_are_the_plain_per_edge_loops_bit_for_bit() {
+    // The blocked gather (forward) and the gather over transposed lists (backward) against the
+    // plain loops of `plain_lists`, bit for bit, in f32 and f64, on 150 UAVs at the paper's
+    // density (2 steps of the environment's lists, offsets not starting at 0) made asymmetric
+    // by dropping one direction of some links; rows 128 (whole blocks) and 77 (a partial one).
+    let cfg = sbppo::env::EnvConfig::scaled(150);
+    let (_, adj) = common::batch_with(&cfg, 30, 2);
+    let n = cfg.n_uavs;
+    let (start, nbrs) = to_lists(&adj, n, 5);
+    let (mut s2, mut n2) = (vec![5u32], vec![0u32; 5]);
+    for c in 0..2 * n {
+        let i = c % n;
+        for &j in &nbrs[start[c] as usize..start[c + 1] as usize] {
+            if !(i > j as usize && (i + j as usize) % 3 == 1) {
+                n2.push(j);
+            }
+        }
+        s2.push(n2.len() as u32);
+    }
+    assert!(
+        n2.len() < nbrs.len() && n2.len() > 5 + 4 * n,
+        "{}",
+        n2.len()
+    );
+    fn check<T: sbppo::nn::scalar::Scalar + std::fmt::Debug>(
+        start: &[u32],
+        nbrs: &[u32],
+        n: usize,
+        rows: usize,
+    ) {
+        let (mut sw, mut ew, mut cols) = (Vec::<T>::new(), Vec::new(), Vec::new());
+        mixing_lists(
+            start,
+            nbrs,
+            n,
+            0.3,
+            &mut sw,
+            &mut ew,
+            &mut cols,
+            &mut Vec::new(),
+        );
+        let b = start.len() - 1;
+        let x: Vec<T> = fd::uniform(31, rows * b, -1.0, 1.0)
+            .iter()
+            .map(|&v| T::from_f64(v))
+            .collect();
+        let xm = MatRef::from_column_major_slice(&x, rows, b);
+        let mut h = Mat::<T>::zeros(rows, b);
+        mix_forward_lists(start, &sw, &ew, &cols, xm, h.as_mut());
+        let fwd = plain_lists(start, &sw, &ew, &cols, &x, rows, false);
+        let mut dx = Mat::<T>::zeros(rows, b);
+        backward_lists(start, &sw, &ew, &cols, xm, dx.as_mut());
+        let bwd = plain_lists(start, &sw, &ew, &cols, &x, rows, true);
+        for c in 0..b {
+            for k in 0..rows {
+                let i = c * rows + k;
+                assert!(
+                    h[(k, c)].to_f64().to_bits() == fwd[i].to_f64().to_bits(),
+                    "forward ({k}, {c})"
+                );
+                assert!(
+                    dx[(k, c)].to_f64().to_bits() == bwd[i].to_f64().to_bits(),
+                    "backward ({k}, {c})"
+                );
+            }
+        }
+    }
+    for rows in [128, 77] {
+        check::<f32>(&s2, &n2, n, rows);
+        check::<f64>(&s2, &n2, n, rows);
+    }
 }
 
 #[test]

@@ -12,7 +12,8 @@
 //! the dense `n x n` per step grows as `n^2` in memory and time. [`Adjacency::Lists`] gives the
 //! same graph as neighbour lists; the aggregator then stores `P` per edge (one weight per link
 //! and one per self loop) and applies it per edge: `h_i = P_ii x_i + sum_{j in N(i)} P_ij x_j`,
-//! `dx_j += P_ij dh_i`. Both forms give the same result up to the summation order of the sum
+//! and the backward pass `dx_j = P_jj dh_j + sum_i P_ij dh_i` as the same gather over the
+//! transposed lists. Both forms give the same result up to the summation order of the sum
 //! (the dense form's order is faer's); which one a caller uses is its choice (the environment's
 //! and PPO's is [`crate::env::DENSE_MAX_UAVS`]).
 
@@ -131,26 +132,56 @@ pub fn mixing_lists<T: Scalar>(
     debug_assert_eq!(cols.len(), start[b] as usize - base);
 }
 
-/// `o += w x`, element by element in order, in blocks of 8 that the compiler vectorises (the
-/// plain zip of two slices of unrelated length does not).
-#[inline(always)]
-fn axpy<T: Scalar>(o: &mut [T], w: T, x: &[T]) {
-    let len = o.len();
-    let (o, x) = (o, &x[..len]);
-    let (mut oc, mut xc) = (o.chunks_exact_mut(8), x.chunks_exact(8));
-    for (a, b) in (&mut oc).zip(&mut xc) {
-        for k in 0..8 {
-            a[k] += w * b[k];
+/// The transpose of the per-edge mixing of [`mixing_lists`] in the same compressed-row form:
+/// row `j` of `P^T` lists every `(c, P_cj)` with `j` among the listed neighbours of `c`, in
+/// ascending `(c, e)` order, so that [`mix_forward_lists`] on these lists computes
+/// `dx_j = P_jj dh_j + sum_c P_cj dh_c` with its terms in that order: the backward pass as a
+/// gather, one accumulator per output column, exact for any lists (symmetric or not). `start`
+/// and `cols` as given to and written by [`mixing_lists`] over `b = start.len() - 1` columns;
+/// `t_start` receives `b + 1` offsets from 0.
+pub fn transpose_lists<T: Scalar>(
+    start: &[u32],
+    edge_w: &[T],
+    cols: &[u32],
+    t_start: &mut Vec<u32>,
+    t_w: &mut Vec<T>,
+    t_cols: &mut Vec<u32>,
+) {
+    let b = start.len() - 1;
+    let base = start[0] as usize;
+    // Counting sort by target column: counts, offsets, then a stable fill in source order.
+    t_start.clear();
+    t_start.resize(b + 1, 0);
+    for &j in cols {
+        t_start[j as usize + 1] += 1;
+    }
+    for j in 0..b {
+        t_start[j + 1] += t_start[j];
+    }
+    t_w.clear();
+    t_w.resize(cols.len(), T::ZERO);
+    t_cols.clear();
+    t_cols.resize(cols.len(), 0);
+    // `t_start[j]` walks forward as row `j` fills; shifted back by one row afterwards.
+    for c in 0..b {
+        for e in start[c] as usize - base..start[c + 1] as usize - base {
+            let j = cols[e] as usize;
+            let slot = t_start[j] as usize;
+            t_w[slot] = edge_w[e];
+            t_cols[slot] = c as u32;
+            t_start[j] += 1;
         }
     }
-    for (a, &b) in oc.into_remainder().iter_mut().zip(xc.remainder()) {
-        *a += w * b;
+    for j in (1..=b).rev() {
+        t_start[j] = t_start[j - 1];
     }
+    t_start[0] = 0;
 }
 
 multiversion!(
     /// `h_c = P_cc x_c + sum_e P_ce x_cols[e]` for every column, with the weights of
-    /// [`mixing_lists`] (`start` as given to it).
+    /// [`mixing_lists`] (`start` as given to it), the terms of each sum in edge order. On the
+    /// lists of [`transpose_lists`] it is the backward pass, `dx = P^T dh`.
     pub fn mix_forward_lists / mix_forward_lists_impl(
         start: &[u32],
         self_w: &[T],
@@ -161,23 +192,31 @@ multiversion!(
     )
 );
 
-multiversion!(
-    /// The transpose of [`mix_forward_lists`]: `dx_c = P_cc dh_c`, then `dx_cols[e] += P_ce
-    /// dh_c` in edge order (exact for any lists, symmetric or not).
-    pub fn mix_backward_lists / mix_backward_lists_impl(
-        start: &[u32],
-        self_w: &[T],
-        edge_w: &[T],
-        cols: &[u32],
-        dh: MatRef<'_, T>,
-        dx: MatMut<'_, T>,
-    )
-);
-
-// The element-wise products and sums above are the same IEEE operations at every vector width
-// (no fused multiply-add), so the instruction set the CPU offers does not change a bit.
+// The element-wise products and sums are the same IEEE operations at every vector width (no
+// fused multiply-add), so the instruction set the CPU offers does not change a bit.
 #[inline(always)]
 fn mix_forward_lists_impl<T: Scalar>(
+    start: &[u32],
+    self_w: &[T],
+    edge_w: &[T],
+    cols: &[u32],
+    x: MatRef<'_, T>,
+    h: MatMut<'_, T>,
+) {
+    // 256 bytes of accumulators per block (8 AVX2 or 4 AVX-512 registers).
+    if std::mem::size_of::<T>() <= 4 {
+        gather::<T, 64>(start, self_w, edge_w, cols, x, h)
+    } else {
+        gather::<T, 32>(start, self_w, edge_w, cols, x, h)
+    }
+}
+
+/// [`mix_forward_lists`] in row blocks of `B`: each block of `h_c` is summed in registers over
+/// all of `c`'s edges and stored once (the load and store of the output per edge were half the
+/// memory traffic of a plain per-edge `axpy`); every element sees the same operations in the
+/// same order as the plain loop.
+#[inline(always)]
+fn gather<T: Scalar, const B: usize>(
     start: &[u32],
     self_w: &[T],
     edge_w: &[T],
@@ -186,38 +225,38 @@ fn mix_forward_lists_impl<T: Scalar>(
     mut h: MatMut<'_, T>,
 ) {
     let base = start[0] as usize;
+    let rows = x.nrows();
     for c in 0..start.len() - 1 {
-        let hc = col_mut(&mut h, c);
-        let w = self_w[c];
-        for (o, &v) in hc.iter_mut().zip(col_ref(x, c)) {
-            *o = w * v;
-        }
-        for e in start[c] as usize - base..start[c + 1] as usize - base {
-            axpy(hc, edge_w[e], col_ref(x, cols[e] as usize));
-        }
-    }
-}
-
-#[inline(always)]
-fn mix_backward_lists_impl<T: Scalar>(
-    start: &[u32],
-    self_w: &[T],
-    edge_w: &[T],
-    cols: &[u32],
-    dh: MatRef<'_, T>,
-    mut dx: MatMut<'_, T>,
-) {
-    let base = start[0] as usize;
-    let b = start.len() - 1;
-    for (c, &w) in self_w[..b].iter().enumerate() {
-        for (o, &v) in col_mut(&mut dx, c).iter_mut().zip(col_ref(dh, c)) {
-            *o = w * v;
-        }
-    }
-    for c in 0..b {
-        let g = col_ref(dh, c);
-        for e in start[c] as usize - base..start[c + 1] as usize - base {
-            axpy(col_mut(&mut dx, cols[e] as usize), edge_w[e], g);
+        let edges = start[c] as usize - base..start[c + 1] as usize - base;
+        let (w_c, x_c) = (self_w[c], col_ref(x, c));
+        let h_c = col_mut(&mut h, c);
+        let mut k0 = 0;
+        while k0 < rows {
+            let len = B.min(rows - k0);
+            let mut acc = [T::ZERO; B];
+            if len == B {
+                for (a, &v) in acc.iter_mut().zip(&x_c[k0..k0 + B]) {
+                    *a = w_c * v;
+                }
+                for e in edges.clone() {
+                    let (w, x_e) = (edge_w[e], &col_ref(x, cols[e] as usize)[k0..k0 + B]);
+                    for k in 0..B {
+                        acc[k] += w * x_e[k];
+                    }
+                }
+            } else {
+                for (a, &v) in acc[..len].iter_mut().zip(&x_c[k0..k0 + len]) {
+                    *a = w_c * v;
+                }
+                for e in edges.clone() {
+                    let (w, x_e) = (edge_w[e], &col_ref(x, cols[e] as usize)[k0..k0 + len]);
+                    for (a, &v) in acc[..len].iter_mut().zip(x_e) {
+                        *a += w * v;
+                    }
+                }
+            }
+            h_c[k0..k0 + len].copy_from_slice(&acc[..len]);
+            k0 += len;
         }
     }
 }
@@ -351,6 +390,10 @@ pub struct AggWs<T> {
     lists_edge: Vec<T>,
     lists_cols: Vec<u32>,
     lists_inv: Vec<f64>,
+    /// The transposed lists of the backward pass ([`transpose_lists`]).
+    lists_t_start: Vec<u32>,
+    lists_t_w: Vec<T>,
+    lists_t_cols: Vec<u32>,
 }
 
 impl<T: Scalar> AggWs<T> {
@@ -368,6 +411,9 @@ impl<T: Scalar> AggWs<T> {
             lists_edge: Vec::new(),
             lists_cols: Vec::new(),
             lists_inv: Vec::new(),
+            lists_t_start: Vec::new(),
+            lists_t_w: Vec::new(),
+            lists_t_cols: Vec::new(),
         }
     }
     pub(crate) fn footprint(&self, out: &mut Vec<(usize, usize)>) {
@@ -390,6 +436,15 @@ impl<T: Scalar> AggWs<T> {
         out.push((
             self.lists_cols.as_ptr() as usize,
             self.lists_cols.capacity(),
+        ));
+        out.push((
+            self.lists_t_start.as_ptr() as usize,
+            self.lists_t_start.capacity(),
+        ));
+        out.push((self.lists_t_w.as_ptr() as usize, self.lists_t_w.capacity()));
+        out.push((
+            self.lists_t_cols.as_ptr() as usize,
+            self.lists_t_cols.capacity(),
         ));
     }
 }
@@ -513,15 +568,26 @@ impl GraphAggregator {
             lists_self,
             lists_edge,
             lists_cols,
+            lists_t_start,
+            lists_t_w,
+            lists_t_cols,
             ..
         } = ws;
         let mut dxm = dx.mat_mut(hidden, b);
         if *lists {
-            mix_backward_lists(
+            transpose_lists(
                 lists_start,
-                lists_self,
                 lists_edge,
                 lists_cols,
+                lists_t_start,
+                lists_t_w,
+                lists_t_cols,
+            );
+            mix_forward_lists(
+                lists_t_start,
+                lists_self,
+                lists_t_w,
+                lists_t_cols,
                 dh,
                 dxm.rb_mut(),
             );

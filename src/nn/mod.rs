@@ -87,8 +87,8 @@ pub mod scalar;
 pub use adam::{Adam, AdamConfig};
 pub use global::{GlobalEncoder, GlobalLinear, GlobalWs};
 pub use graph::{
-    Adjacency, AggWs, GraphAggregator, mix_backward, mix_backward_lists, mix_forward,
-    mix_forward_lists, mixing_lists, mixing_matrices,
+    Adjacency, AggWs, GraphAggregator, mix_backward, mix_forward, mix_forward_lists, mixing_lists,
+    mixing_matrices, transpose_lists,
 };
 pub use heads::{
     Mask, N_ACTIONS, entropy, greedy, log_prob, log_softmax, logp_entropy_backward,
