@@ -10,9 +10,9 @@ use faer::{Mat, MatMut, MatRef};
 use sbppo::nn::init::init_layout;
 use sbppo::nn::scalar::tanh_f32_rational;
 use sbppo::nn::{
-    Act, Adjacency, AggWs, GlobalEncoder, GlobalWs, GraphAggregator, Linear, Mlp, MlpWs, Owner,
-    ParamLayout, Relu, Tanh, mix_backward, mix_forward, mix_forward_lists, mixing_lists,
-    mixing_matrices, transpose_lists,
+    Act, Adjacency, AggWs, GlobalEncoder, GlobalWs, GraphAggregator, Linear, ListMixing, Mlp,
+    MlpWs, Owner, ParamLayout, Relu, Tanh, mix_backward, mix_forward, mix_forward_lists,
+    mixing_lists, mixing_matrices, transpose_lists,
 };
 use sbppo::rng::{Stream, stream};
 
@@ -350,13 +350,14 @@ fn to_lists(adj: &[f64], n: usize, base: u32) -> (Vec<u32>, Vec<u32>) {
 fn backward_lists<T: sbppo::nn::scalar::Scalar>(
     start: &[u32],
     self_w: &[T],
-    edge_w: &[T],
     cols: &[u32],
+    inv: &[f64],
+    alpha: f64,
     dh: MatRef<'_, T>,
     dx: MatMut<'_, T>,
 ) {
     let (mut ts, mut tw, mut tc) = (Vec::new(), Vec::new(), Vec::new());
-    transpose_lists(start, edge_w, cols, &mut ts, &mut tw, &mut tc);
+    transpose_lists(start, cols, inv, alpha, &mut ts, &mut tw, &mut tc);
     mix_forward_lists(&ts, self_w, &tw, &tc, dh, dx);
 }
 
@@ -462,22 +463,15 @@ fn check_aggregator_with(name: &str, obs: &[f64], adj: &[f64], alpha: f64, lists
     let steps = b / n;
     let mut mix = vec![0.0; steps * n * n];
     mixing_matrices(adj, n, steps, alpha, &mut mix);
-    let (mut sw, mut ew, mut cols) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut sw, mut ew, mut cols, mut inv) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     mixing_lists(
-        &start,
-        &nbrs,
-        n,
-        alpha,
-        &mut sw,
-        &mut ew,
-        &mut cols,
-        &mut Vec::new(),
+        &start, &nbrs, n, alpha, &mut sw, &mut ew, &mut cols, &mut inv,
     );
     let mut xs = flat(agg.encoder.output(&enc_ws));
     let mut dx = Mat::<f64>::zeros(128, b);
     let gm = MatRef::from_column_major_slice(&g, 128, b);
     if lists {
-        backward_lists(&start, &sw, &ew, &cols, gm, dx.as_mut());
+        backward_lists(&start, &sw, &cols, &inv, alpha, gm, dx.as_mut());
     } else {
         mix_backward(&mix, gm, n, dx.as_mut());
     }
@@ -578,21 +572,13 @@ fn sparse_mixing_weights_equal_the_dense_ones_and_its_backward_is_the_transpose(
         s2.push(n2.len() as u32);
     }
     assert!(n2.len() < nbrs.len(), "the test graph should lose links");
-    mixing_lists(
-        &s2,
-        &n2,
-        n,
-        0.3,
-        &mut sw,
-        &mut ew,
-        &mut cols,
-        &mut Vec::new(),
-    );
+    let mut inv = Vec::new();
+    mixing_lists(&s2, &n2, n, 0.3, &mut sw, &mut ew, &mut cols, &mut inv);
     let (rows, b) = (5, 2 * n);
     let g = fd::uniform(24, rows * b, -1.0, 1.0);
     let mut dx = Mat::<f64>::zeros(rows, b);
     let gm = MatRef::from_column_major_slice(&g, rows, b);
-    backward_lists(&s2, &sw, &ew, &cols, gm, dx.as_mut());
+    backward_lists(&s2, &sw, &cols, &inv, 0.3, gm, dx.as_mut());
     let dxf = flat(dx.as_ref());
     let mut hm = Mat::<f64>::zeros(rows, b);
     let mut fx = |x: &[f64]| {
@@ -640,17 +626,9 @@ fn sparse_mixing_kernels_are_the_plain_per_edge_loops_bit_for_bit() {
         n: usize,
         rows: usize,
     ) {
-        let (mut sw, mut ew, mut cols) = (Vec::<T>::new(), Vec::new(), Vec::new());
-        mixing_lists(
-            start,
-            nbrs,
-            n,
-            0.3,
-            &mut sw,
-            &mut ew,
-            &mut cols,
-            &mut Vec::new(),
-        );
+        let (mut sw, mut ew, mut cols, mut inv) =
+            (Vec::<T>::new(), Vec::new(), Vec::new(), Vec::new());
+        mixing_lists(start, nbrs, n, 0.3, &mut sw, &mut ew, &mut cols, &mut inv);
         let b = start.len() - 1;
         let x: Vec<T> = fd::uniform(31, rows * b, -1.0, 1.0)
             .iter()
@@ -661,7 +639,7 @@ fn sparse_mixing_kernels_are_the_plain_per_edge_loops_bit_for_bit() {
         mix_forward_lists(start, &sw, &ew, &cols, xm, h.as_mut());
         let fwd = plain_lists(start, &sw, &ew, &cols, &x, rows, false);
         let mut dx = Mat::<T>::zeros(rows, b);
-        backward_lists(start, &sw, &ew, &cols, xm, dx.as_mut());
+        backward_lists(start, &sw, &cols, &inv, 0.3, xm, dx.as_mut());
         let bwd = plain_lists(start, &sw, &ew, &cols, &x, rows, true);
         for c in 0..b {
             for k in 0..rows {
@@ -963,4 +941,105 @@ fn mixing_backward_is_the_adjoint_of_the_forward_for_non_symmetric_matrices() {
             .sum();
         assert!((out[(f, t * n + i)] - want).abs() < 1e-12);
     }
+}
+
+#[test]
+fn precomputed_list_mixing_is_the_lists_bit_for_bit() {
+    // 100 UAVs, 3 steps of the environment's graph. `ListMixing` over the 3 steps, read as
+    // `Adjacency::Mixed` for the batch of steps [2, 0, 2] (out of order, one twice), against
+    // `Adjacency::Lists` on those steps' lists joined: the aggregator's output and encoder
+    // gradients bit for bit, in f64 and f32. A mixing computed for another alpha is refused.
+    let cfg = sbppo::env::EnvConfig::scaled(100);
+    let (obs_all, adj_all) = common::batch_with(&cfg, 32, 3);
+    let (n, d) = (cfg.n_uavs, cfg.obs_dim());
+    let (start, nbrs) = to_lists(&adj_all, n, 0);
+    let units = [2usize, 0, 2];
+    let b = units.len() * n;
+    let obs: Vec<f64> = units
+        .iter()
+        .flat_map(|&u| obs_all[u * n * d..(u + 1) * n * d].iter().copied())
+        .collect();
+    let adj: Vec<f64> = units
+        .iter()
+        .flat_map(|&u| adj_all[u * n * n..(u + 1) * n * n].iter().copied())
+        .collect();
+    let (bstart, bnbrs) = to_lists(&adj, n, 0);
+    let mut layout = ParamLayout::new();
+    let agg = GraphAggregator::new(&mut layout, "agg", d, 64, n, 0.5, Owner::Shared);
+    let p = random_params(&layout, 33);
+    let g = fd::uniform(34, 64 * b, -1.0, 1.0);
+    fn run<T: sbppo::nn::scalar::Scalar>(
+        agg: &GraphAggregator,
+        p: &[T],
+        obs: &[T],
+        g: &[T],
+        a: Adjacency<'_, T>,
+        n_params: usize,
+    ) -> (Vec<u64>, Vec<u64>) {
+        let (d, b) = (agg.encoder.in_dim(), obs.len() / agg.encoder.in_dim());
+        let mut ws = AggWs::new();
+        let x = MatRef::from_column_major_slice(obs, d, b);
+        agg.forward(p, x, a, &mut ws);
+        let h = agg.output(&ws);
+        let hv = (0..b)
+            .flat_map(|j| (0..64).map(move |i| h[(i, j)].to_f64().to_bits()))
+            .collect();
+        let mut grads = vec![T::ZERO; n_params];
+        let gm = MatRef::from_column_major_slice(g, 64, b);
+        agg.backward(p, x, &mut ws, gm, &mut grads);
+        (hv, grads.iter().map(|v| v.to_f64().to_bits()).collect())
+    }
+    let mut mixing = ListMixing::<f64>::default();
+    mixing.compute(&start, &nbrs, n, 0.5);
+    let lists = Adjacency::Lists {
+        start: &bstart,
+        nbrs: &bnbrs,
+    };
+    let mixed = Adjacency::Mixed {
+        mixing: &mixing,
+        units: &units,
+    };
+    assert!(mixed.fits(n, 3) && !mixed.fits(n, 2));
+    assert!(
+        !Adjacency::Mixed {
+            mixing: &mixing,
+            units: &[3]
+        }
+        .fits(n, 1)
+    );
+    let l = layout.len();
+    assert_eq!(
+        run(&agg, &p, &obs, &g, lists, l),
+        run(&agg, &p, &obs, &g, mixed, l)
+    );
+    let c = sbppo::nn::cast_slice::<f64, f32>;
+    let (p32, obs32, g32) = (c(&p), c(&obs), c(&g));
+    let mut mixing32 = ListMixing::<f32>::default();
+    mixing32.compute(&start, &nbrs, n, 0.5);
+    let (lists32, mixed32) = (
+        Adjacency::Lists {
+            start: &bstart,
+            nbrs: &bnbrs,
+        },
+        Adjacency::Mixed {
+            mixing: &mixing32,
+            units: &units,
+        },
+    );
+    assert_eq!(
+        run(&agg, &p32, &obs32, &g32, lists32, l),
+        run(&agg, &p32, &obs32, &g32, mixed32, l)
+    );
+    mixing32.compute(&start, &nbrs, n, 0.25);
+    let other = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        let mixed = Adjacency::Mixed {
+            mixing: &mixing32,
+            units: &units,
+        };
+        run(&agg, &p32, &obs32, &g32, mixed, l)
+    }));
+    assert!(
+        other.is_err(),
+        "a mixing for alpha 0.25 read by an alpha-0.5 aggregator"
+    );
 }

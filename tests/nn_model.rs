@@ -763,3 +763,83 @@ fn a_forward_on_gathered_observations_matches_one_that_copies_them() {
         assert!(a.2 == c.2 && a.3 == c.3, "{arch}: gradients differ");
     }
 }
+
+#[test]
+fn a_forward_on_observations_without_their_id_block_matches_the_whole_ones_bit_for_bit() {
+    // 40 UAVs (above the dense size: every encoder gathers the id one-hot), 3 steps of the
+    // environment, after a forward on other data (stale buffers): the outputs and both branch
+    // gradients through `obs_input_ids` (values past the id block, plus the ids) equal those
+    // through `obs_input` bit for bit, for every architecture that takes ids; the global
+    // critics take none.
+    let cfg = sbppo::env::EnvConfig::scaled(40);
+    let (n, d, steps) = (cfg.n_uavs, cfg.obs_dim(), 3);
+    let (obs64, adj64) = common::batch_with(&cfg, 12, steps);
+    let (other64, other_adj64) = common::batch_with(&cfg, 13, 2);
+    let (obs, adj): (Vec<f32>, Vec<f32>) = (cast_slice(&obs64), cast_slice(&adj64));
+    let b = steps * n;
+    let dl: Vec<f32> = (0..N_ACTIONS * b).map(|e| (e % 7) as f32 * 1e-3).collect();
+    let dv: Vec<f32> = (0..b).map(|e| (e % 5) as f32 * 1e-3 - 2e-3).collect();
+    for arch in Arch::ALL {
+        let m = Model::new(ModelConfig {
+            arch,
+            obs_dim: d,
+            n_agents: n,
+            ..ModelConfig::default()
+        })
+        .unwrap();
+        let params: Params<f32> = m.init_params(&mut stream(6, Stream::Init));
+        if arch.has_global_critic() {
+            assert_eq!(m.id_rows(), 0, "{arch}");
+            assert!(
+                m.obs_input_ids(&mut Workspace::<f32>::new(), steps)
+                    .is_none()
+            );
+            continue;
+        }
+        assert_eq!(m.id_rows(), n, "{arch}");
+        let run = |ids: bool| {
+            let mut ws = Workspace::new();
+            m.forward(
+                &params,
+                &mut ws,
+                &cast_slice::<f64, f32>(&other64),
+                &cast_slice::<f64, f32>(&other_adj64),
+                2,
+            );
+            if ids {
+                let (rest, id) = m.obs_input_ids(&mut ws, steps).unwrap();
+                for (c, o) in obs.chunks_exact(d).enumerate() {
+                    rest[c * (d - n)..(c + 1) * (d - n)].copy_from_slice(&o[n..]);
+                    id[c] = sbppo::nn::one_hot_id(&o[..n]).expect("one-hot id block");
+                    assert_eq!(id[c] as usize, c % n, "the id of agent {}", c % n);
+                }
+            } else {
+                m.obs_input(&mut ws, steps).copy_from_slice(&obs);
+            }
+            let out = m.forward_filled(&params, &mut ws, &adj, steps);
+            let (logits, values) = (out.logits.to_owned(), out.values.to_vec());
+            let (mut ga, mut gc): (Grads<f32>, Grads<f32>) = (m.zero_grads(), m.zero_grads());
+            let dlm = MatRef::from_column_major_slice(&dl, N_ACTIONS, b);
+            m.backward(
+                &params,
+                &mut ws,
+                dlm,
+                &dv,
+                SharedReach::BOTH,
+                &mut ga,
+                &mut gc,
+            );
+            (logits, values, ga.values, gc.values)
+        };
+        let (a, c) = (run(true), run(false));
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert!(
+            a.0 == c.0 && bits(&a.1) == bits(&c.1),
+            "{arch}: outputs differ"
+        );
+        assert!(
+            bits(&a.2) == bits(&c.2) && bits(&a.3) == bits(&c.3),
+            "{arch}: gradients differ"
+        );
+    }
+}

@@ -342,6 +342,23 @@ fn a_large_swarm_trains_on_neighbour_lists_whatever_the_thread_count() {
     let mut t = Trainer::new(cfg(4)).unwrap();
     let log = t.iterate().unwrap();
     assert!(log.policy_loss.is_finite() && log.value_loss.is_finite());
+    // The rollout kept every sample's id (agent i's one-hot is row i), so the update copied
+    // the observations without their id block; a global critic reads whole observations.
+    let r = t.rollout();
+    assert_eq!(r.ids.len(), r.actions.len());
+    assert!(
+        r.ids
+            .iter()
+            .enumerate()
+            .all(|(c, &id)| id as usize == c % 40)
+    );
+    let mut g = Trainer::new(TrainConfig {
+        arch: Arch::GcnGlobal,
+        ..cfg(4)
+    })
+    .unwrap();
+    g.iterate().unwrap();
+    assert!(g.rollout().ids.is_empty());
     // The trained policy acts on neighbour lists too.
     let mut learned = Learned::from_checkpoint(&t.checkpoint(), 1).unwrap();
     let m = evaluate(&cfg(4).env, 1, 1, &mut learned, |_, _| {}, |_| {}).unwrap();

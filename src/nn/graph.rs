@@ -55,6 +55,16 @@ pub enum Adjacency<'a, T> {
         /// Neighbour ids within their step.
         nbrs: &'a [u32],
     },
+    /// Steps of a [`ListMixing`], whose per-edge weights (and their transpose) were computed
+    /// once for all the steps a caller will batch again and again (the PPO update's epochs):
+    /// the batch's step `k` is the store's step `units[k]`. The same bits as
+    /// [`Adjacency::Lists`] on those steps' lists.
+    Mixed {
+        /// The weights of every step.
+        mixing: &'a ListMixing<T>,
+        /// The store's step of each batch step.
+        units: &'a [usize],
+    },
 }
 
 impl<'a, T> From<&'a [T]> for Adjacency<'a, T> {
@@ -79,6 +89,9 @@ impl<T> Adjacency<'_, T> {
     /// Whether this holds `steps` steps of `n` agents (values or offsets in range).
     pub fn fits(&self, n: usize, steps: usize) -> bool {
         match *self {
+            Adjacency::Mixed { mixing, units } => {
+                mixing.n == n && units.len() == steps && units.iter().all(|&u| u < mixing.steps)
+            }
             Adjacency::Dense(a) => a.len() == steps * n * n,
             Adjacency::Lists { start, nbrs } => {
                 start.len() == steps * n + 1
@@ -136,20 +149,23 @@ pub fn mixing_lists<T: Scalar>(
 /// row `j` of `P^T` lists every `(c, P_cj)` with `j` among the listed neighbours of `c`, in
 /// ascending `(c, e)` order, so that [`mix_forward_lists`] on these lists computes
 /// `dx_j = P_jj dh_j + sum_c P_cj dh_c` with its terms in that order: the backward pass as a
-/// gather, one accumulator per output column, exact for any lists (symmetric or not). `start`
-/// and `cols` as given to and written by [`mixing_lists`] over `b = start.len() - 1` columns;
-/// `t_start` receives `b + 1` offsets from 0.
+/// gather, one accumulator per output column, exact for any lists (symmetric or not). `start`,
+/// `cols` and `inv` (each column's `d^-1/2`) as given to and written by [`mixing_lists`] with
+/// the same `alpha`, over `b = start.len() - 1` columns; `t_start` receives `b + 1` offsets
+/// from 0. Each weight is [`mixing_lists`]' expression for that edge, so it has the bits of
+/// the forward's.
 pub fn transpose_lists<T: Scalar>(
     start: &[u32],
-    edge_w: &[T],
     cols: &[u32],
+    inv: &[f64],
+    alpha: f64,
     t_start: &mut Vec<u32>,
     t_w: &mut Vec<T>,
     t_cols: &mut Vec<u32>,
 ) {
     let b = start.len() - 1;
     let base = start[0] as usize;
-    // Counting sort by target column: counts, offsets, then a stable fill in source order.
+    // Counting sort by target column: counts, then each row's first slot.
     t_start.clear();
     t_start.resize(b + 1, 0);
     for &j in cols {
@@ -158,24 +174,127 @@ pub fn transpose_lists<T: Scalar>(
     for j in 0..b {
         t_start[j + 1] += t_start[j];
     }
-    t_w.clear();
-    t_w.resize(cols.len(), T::ZERO);
+    // A stable fill in source order, `t_start[j]` walking row `j` (then shifted back by a row);
+    // only the source is written here, the weights follow row by row (one scattered store per
+    // edge instead of two).
     t_cols.clear();
     t_cols.resize(cols.len(), 0);
-    // `t_start[j]` walks forward as row `j` fills; shifted back by one row afterwards.
     for c in 0..b {
-        for e in start[c] as usize - base..start[c + 1] as usize - base {
-            let j = cols[e] as usize;
-            let slot = t_start[j] as usize;
-            t_w[slot] = edge_w[e];
-            t_cols[slot] = c as u32;
-            t_start[j] += 1;
+        for &j in &cols[start[c] as usize - base..start[c + 1] as usize - base] {
+            let slot = &mut t_start[j as usize];
+            t_cols[*slot as usize] = c as u32;
+            *slot += 1;
         }
     }
-    for j in (1..=b).rev() {
-        t_start[j] = t_start[j - 1];
-    }
+    t_start.copy_within(0..b, 1);
     t_start[0] = 0;
+    t_w.clear();
+    t_w.reserve(cols.len());
+    for j in 0..b {
+        let inv_j = inv[j];
+        t_w.extend(
+            t_cols[t_start[j] as usize..t_start[j + 1] as usize]
+                .iter()
+                .map(|&c| T::from_f64((1.0 - alpha) * inv[c as usize] * inv_j)),
+        );
+    }
+}
+
+/// The per-edge mixing weights of every step of a set of neighbour lists, and their transpose
+/// ([`mixing_lists`] and [`transpose_lists`] per step, with step-local columns), computed once
+/// and read by the aggregator as [`Adjacency::Mixed`].
+#[derive(Debug, Clone, Default)]
+pub struct ListMixing<T> {
+    n: usize,
+    steps: usize,
+    alpha: f64,
+    /// The lists' row offsets (`steps n + 1`, from 0) and neighbour ids (step-local).
+    start: Vec<u32>,
+    nbrs: Vec<u32>,
+    self_w: Vec<T>,
+    edge_w: Vec<T>,
+    /// The transposed lists; step `u`'s rows start where its lists' rows do.
+    t_start: Vec<u32>,
+    t_w: Vec<T>,
+    t_cols: Vec<u32>,
+    #[allow(clippy::type_complexity)]
+    scratch: (
+        Vec<T>,
+        Vec<T>,
+        Vec<u32>,
+        Vec<f64>,
+        Vec<u32>,
+        Vec<T>,
+        Vec<u32>,
+    ),
+}
+
+impl<T: Scalar> ListMixing<T> {
+    /// The weights of `start.len() / n` steps of neighbour lists of `n` agents (`start` from 0
+    /// as [`crate::env::Neighbors`] holds them) with self weight `alpha`.
+    ///
+    /// # Panics
+    /// If the lists are not whole steps or a neighbour id is not below `n`.
+    pub fn compute(&mut self, start: &[u32], nbrs: &[u32], n: usize, alpha: f64) {
+        let steps = (start.len() - 1) / n;
+        assert_eq!(start.len(), steps * n + 1, "nn: lists are not whole steps");
+        assert_eq!(start[0], 0, "nn: lists start at offset 0");
+        let ListMixing {
+            start: own_start,
+            nbrs: own_nbrs,
+            self_w,
+            edge_w,
+            t_start,
+            t_w,
+            t_cols,
+            scratch: (sw, ew, cols, inv, ts, tw, tc),
+            ..
+        } = self;
+        own_start.clear();
+        own_start.extend_from_slice(start);
+        own_nbrs.clear();
+        own_nbrs.extend_from_slice(&nbrs[..start[steps * n] as usize]);
+        self_w.clear();
+        edge_w.clear();
+        t_start.clear();
+        t_start.push(0);
+        t_w.clear();
+        t_cols.clear();
+        for u in 0..steps {
+            let rows = &start[u * n..=(u + 1) * n];
+            mixing_lists(rows, nbrs, n, alpha, sw, ew, cols, inv);
+            transpose_lists(rows, cols, inv, alpha, ts, tw, tc);
+            self_w.extend_from_slice(sw);
+            edge_w.extend_from_slice(ew);
+            t_start.extend(ts[1..].iter().map(|&o| o + rows[0]));
+            t_w.extend_from_slice(tw);
+            t_cols.extend_from_slice(tc);
+        }
+        self.n = n;
+        self.steps = steps;
+        self.alpha = alpha;
+    }
+
+    /// Appends step `u` as the batch's step `k` to the lists of a workspace.
+    fn append_step(&self, u: usize, k: usize, ws: &mut AggWs<T>) {
+        let n = self.n;
+        let off = (k * n) as u32;
+        let (e0, e1) = (self.start[u * n] as usize, self.start[(u + 1) * n] as usize);
+        let base = ws.lists_cols.len() as u32;
+        let shift = |o: &u32| o - e0 as u32 + base;
+        ws.lists_start
+            .extend(self.start[u * n + 1..=(u + 1) * n].iter().map(shift));
+        ws.lists_self
+            .extend_from_slice(&self.self_w[u * n..(u + 1) * n]);
+        ws.lists_edge.extend_from_slice(&self.edge_w[e0..e1]);
+        ws.lists_cols
+            .extend(self.nbrs[e0..e1].iter().map(|&j| j + off));
+        ws.lists_t_start
+            .extend(self.t_start[u * n + 1..=(u + 1) * n].iter().map(shift));
+        ws.lists_t_w.extend_from_slice(&self.t_w[e0..e1]);
+        ws.lists_t_cols
+            .extend(self.t_cols[e0..e1].iter().map(|&c| c + off));
+    }
 }
 
 multiversion!(
@@ -385,6 +504,8 @@ pub struct AggWs<T> {
     /// Whether the last forward read [`Adjacency::Lists`]; then the `lists_*` fields hold its
     /// weights and structure (the backward pass is given no adjacency).
     lists: bool,
+    /// Whether the `lists_t_*` fields already hold the transpose (from [`Adjacency::Mixed`]).
+    lists_transposed: bool,
     lists_start: Vec<u32>,
     lists_self: Vec<T>,
     lists_edge: Vec<T>,
@@ -406,6 +527,7 @@ impl<T: Scalar> AggWs<T> {
             dx: Buf::default(),
             cols: 0,
             lists: false,
+            lists_transposed: false,
             lists_start: Vec::new(),
             lists_self: Vec::new(),
             lists_edge: Vec::new(),
@@ -481,16 +603,52 @@ impl GraphAggregator {
         ws: &mut AggWs<T>,
     ) {
         let adj = adj.into();
+        self.check(obs.ncols(), &adj);
+        self.encoder.forward_one_hot(
+            params,
+            obs,
+            id_rows(self.n_agents, obs.nrows()),
+            &mut ws.enc,
+        );
+        self.mix(adj, obs.ncols(), ws);
+    }
+
+    /// [`GraphAggregator::forward`] with the observations' id one-hot given as ids
+    /// ([`Mlp::forward_ids`]: `obs_rest` holds the rows past the first `rows`); the same bits.
+    /// Its backward takes `obs_rest` as the observations.
+    ///
+    /// # Panics
+    /// As [`GraphAggregator::forward`] and [`Mlp::forward_ids`].
+    pub fn forward_ids<'a, T: Scalar>(
+        &self,
+        params: &[T],
+        obs_rest: MatRef<'_, T>,
+        rows: usize,
+        ids: &[u32],
+        adj: impl Into<Adjacency<'a, T>>,
+        ws: &mut AggWs<T>,
+    ) {
+        let adj = adj.into();
+        self.check(obs_rest.ncols(), &adj);
+        self.encoder
+            .forward_ids(params, obs_rest, rows, ids, &mut ws.enc);
+        self.mix(adj, obs_rest.ncols(), ws);
+    }
+
+    fn check<T>(&self, b: usize, adj: &Adjacency<'_, T>) {
         let n = self.n_agents;
-        let b = obs.ncols();
         let steps = b / n;
         assert_eq!(b, steps * n, "nn: batch is not whole time steps");
         assert!(
             adj.fits(n, steps),
             "nn: adjacency must hold steps * n * n values or steps * n + 1 row offsets"
         );
-        self.encoder
-            .forward_one_hot(params, obs, id_rows(n, obs.nrows()), &mut ws.enc);
+    }
+
+    /// `h = P x` on the encoder's output of `b` columns, caching the mixing weights.
+    fn mix<T: Scalar>(&self, adj: Adjacency<'_, T>, b: usize, ws: &mut AggWs<T>) {
+        let n = self.n_agents;
+        let steps = b / n;
         let hidden = self.encoder.out_dim();
         ws.cols = b;
         match adj {
@@ -508,6 +666,7 @@ impl GraphAggregator {
             }
             Adjacency::Lists { start, nbrs } => {
                 ws.lists = true;
+                ws.lists_transposed = false;
                 ws.lists_start.clear();
                 ws.lists_start.extend_from_slice(start);
                 mixing_lists(
@@ -520,25 +679,55 @@ impl GraphAggregator {
                     &mut ws.lists_cols,
                     &mut ws.lists_inv,
                 );
-                let AggWs {
-                    enc,
-                    h,
-                    lists_start,
-                    lists_self,
-                    lists_edge,
-                    lists_cols,
-                    ..
-                } = ws;
-                mix_forward_lists(
-                    lists_start,
-                    lists_self,
-                    lists_edge,
-                    lists_cols,
-                    self.encoder.output(enc),
-                    h.mat_mut(hidden, b),
+                self.mix_lists(ws, b);
+            }
+            Adjacency::Mixed { mixing, units } => {
+                assert!(
+                    mixing.alpha.to_bits() == self.alpha.to_bits(),
+                    "nn: mixing weights computed for another alpha"
                 );
+                ws.lists = true;
+                ws.lists_transposed = true;
+                for v in [
+                    &mut ws.lists_start,
+                    &mut ws.lists_cols,
+                    &mut ws.lists_t_start,
+                    &mut ws.lists_t_cols,
+                ] {
+                    v.clear();
+                }
+                ws.lists_start.push(0);
+                ws.lists_t_start.push(0);
+                for v in [&mut ws.lists_self, &mut ws.lists_edge, &mut ws.lists_t_w] {
+                    v.clear();
+                }
+                for (k, &u) in units.iter().enumerate() {
+                    mixing.append_step(u, k, ws);
+                }
+                self.mix_lists(ws, b);
             }
         }
+    }
+
+    /// `h = P x` per edge with the weights in `ws`.
+    fn mix_lists<T: Scalar>(&self, ws: &mut AggWs<T>, b: usize) {
+        let AggWs {
+            enc,
+            h,
+            lists_start,
+            lists_self,
+            lists_edge,
+            lists_cols,
+            ..
+        } = ws;
+        mix_forward_lists(
+            lists_start,
+            lists_self,
+            lists_edge,
+            lists_cols,
+            self.encoder.output(enc),
+            h.mat_mut(self.encoder.out_dim(), b),
+        );
     }
 
     /// The output `h` of the last forward, `(hidden x B)`.
@@ -547,6 +736,7 @@ impl GraphAggregator {
     }
 
     /// Backward of the last forward given `dh`: writes the encoder's gradients into `grads`.
+    /// `obs` as given to the forward.
     pub fn backward<T: Scalar>(
         &self,
         params: &[T],
@@ -564,10 +754,11 @@ impl GraphAggregator {
             mix,
             dx,
             lists,
+            lists_transposed,
             lists_start,
             lists_self,
-            lists_edge,
             lists_cols,
+            lists_inv,
             lists_t_start,
             lists_t_w,
             lists_t_cols,
@@ -575,14 +766,17 @@ impl GraphAggregator {
         } = ws;
         let mut dxm = dx.mat_mut(hidden, b);
         if *lists {
-            transpose_lists(
-                lists_start,
-                lists_edge,
-                lists_cols,
-                lists_t_start,
-                lists_t_w,
-                lists_t_cols,
-            );
+            if !*lists_transposed {
+                transpose_lists(
+                    lists_start,
+                    lists_cols,
+                    lists_inv,
+                    self.alpha,
+                    lists_t_start,
+                    lists_t_w,
+                    lists_t_cols,
+                );
+            }
             mix_forward_lists(
                 lists_t_start,
                 lists_self,

@@ -173,11 +173,11 @@ impl Linear {
     }
 
     /// [`Linear::forward`] when the first `rows` input rows are one-hot with the 1 of column `c`
-    /// at row `ids[c]` (see [`Mlp::forward_one_hot`]).
+    /// at row `ids[c]` (see [`Mlp::forward_one_hot`]); `x_rest` holds the other input rows.
     fn forward_one_hot<T: Scalar>(
         &self,
         params: &[T],
-        x: MatRef<'_, T>,
+        x_rest: MatRef<'_, T>,
         rows: usize,
         ids: &[u32],
         mut y: MatMut<'_, T>,
@@ -188,7 +188,7 @@ impl Linear {
             y.rb_mut(),
             Accum::Replace,
             w.subcols(rows, rest),
-            x.subrows(rows, rest),
+            x_rest,
             T::ONE,
             Par::Seq,
         );
@@ -201,14 +201,14 @@ impl Linear {
         kernels::bias_act(y, self.b(params), act);
     }
 
-    /// The backward products of [`Linear::forward_one_hot`]: `dW[:, rows..] = dz x[rows..]^T`,
-    /// `dW[:, id] = sum of dz[:, c]` over the columns `c` with that id (in column order), and
-    /// `dx = W^T dz` if asked.
+    /// The backward products of [`Linear::forward_one_hot`]: `dW[:, rows..] = dz x[rows..]^T`
+    /// (`x_rest` holding those rows), `dW[:, id] = sum of dz[:, c]` over the columns `c` with
+    /// that id (in column order), and `dx = W^T dz` if asked.
     #[allow(clippy::too_many_arguments)]
     fn backward_one_hot<T: Scalar>(
         &self,
         params: &[T],
-        x: MatRef<'_, T>,
+        x_rest: MatRef<'_, T>,
         rows: usize,
         ids: &[u32],
         dz: MatRef<'_, T>,
@@ -220,7 +220,7 @@ impl Linear {
             dw.rb_mut().subcols_mut(rows, rest),
             Accum::Replace,
             dz,
-            x.subrows(rows, rest).transpose(),
+            x_rest.transpose(),
             T::ONE,
             Par::Seq,
         );
@@ -399,20 +399,23 @@ impl<T: Scalar> MlpWs<T> {
     }
 }
 
+/// The row of the single 1 of a one-hot `code` (all zeros but one 1), or `None` if it is not
+/// one.
+pub fn one_hot_id<T: Scalar>(code: &[T]) -> Option<u32> {
+    // The first nonzero must be a 1 with only zeros after it.
+    let id = code.iter().position(|&v| v != T::ZERO)?;
+    (code[id] == T::ONE && code[id + 1..].iter().all(|&v| v == T::ZERO)).then_some(id as u32)
+}
+
 /// Whether every column of `x` has, in its first `rows` rows, a single 1 and zeros elsewhere;
 /// if so `ids` holds the row of each column's 1.
 fn one_hot_rows<T: Scalar>(x: MatRef<'_, T>, rows: usize, ids: &mut Vec<u32>) -> bool {
     ids.clear();
     for c in 0..x.ncols() {
-        let col = &kernels::col_ref(x, c)[..rows];
-        // The first nonzero must be a 1 with only zeros after it.
-        let Some(id) = col.iter().position(|&v| v != T::ZERO) else {
+        let Some(id) = one_hot_id(&kernels::col_ref(x, c)[..rows]) else {
             return false;
         };
-        if col[id] != T::ONE || col[id + 1..].iter().any(|&v| v != T::ZERO) {
-            return false;
-        }
-        ids.push(id as u32);
+        ids.push(id);
     }
     true
 }
@@ -500,28 +503,72 @@ impl Mlp {
             self.in_dim(),
             "nn: Mlp input has the wrong number of rows"
         );
-        let b = x.ncols();
-        if ws.outs.len() != self.layers.len() {
-            ws.outs.resize_with(self.layers.len(), Buf::default);
-        }
-        ws.cols = b;
         ws.one_hot_rows = if rows > 0 && one_hot_rows(x, rows, &mut ws.one_hot) {
             rows
         } else {
             0
         };
+        let first = if ws.one_hot_rows > 0 {
+            x.subrows(rows, self.in_dim() - rows)
+        } else {
+            x
+        };
+        self.forward_from(params, first, ws);
+    }
+
+    /// [`Mlp::forward_one_hot`] with the one-hot code given instead of read: `x_rest` holds the
+    /// input rows past the first `rows` (the one-hot block), and `ids[c]` the row of column
+    /// `c`'s 1 in that block. The same bits as [`Mlp::forward_one_hot`] on the whole input,
+    /// without reading (or storing) the `rows` values per column; its backward takes `x_rest`
+    /// as the input.
+    ///
+    /// # Panics
+    /// If `rows` is 0, a shape does not match or an id is not below `rows`.
+    pub fn forward_ids<T: Scalar>(
+        &self,
+        params: &[T],
+        x_rest: MatRef<'_, T>,
+        rows: usize,
+        ids: &[u32],
+        ws: &mut MlpWs<T>,
+    ) {
+        assert!(
+            rows > 0 && rows < self.in_dim(),
+            "nn: one-hot rows out of range"
+        );
+        assert_eq!(
+            x_rest.nrows(),
+            self.in_dim() - rows,
+            "nn: Mlp input has the wrong number of rows"
+        );
+        assert_eq!(ids.len(), x_rest.ncols(), "nn: one id per column");
+        assert!(
+            ids.iter().all(|&i| (i as usize) < rows),
+            "nn: one-hot id out of range"
+        );
+        ws.one_hot.clear();
+        ws.one_hot.extend_from_slice(ids);
+        ws.one_hot_rows = rows;
+        self.forward_from(params, x_rest, ws);
+    }
+
+    /// The layers on `first`: the whole input, or its rows past the one-hot block when
+    /// `ws.one_hot_rows` is set.
+    fn forward_from<T: Scalar>(&self, params: &[T], first: MatRef<'_, T>, ws: &mut MlpWs<T>) {
+        let b = first.ncols();
+        if ws.outs.len() != self.layers.len() {
+            ws.outs.resize_with(self.layers.len(), Buf::default);
+        }
+        ws.cols = b;
         let mut prev: Option<&Buf<T>> = None;
         for ((layer, &act), out) in self.layers.iter().zip(&self.acts).zip(ws.outs.iter_mut()) {
+            let y = out.mat_mut(layer.out_dim, b);
             match prev {
-                Some(p) => {
-                    let input = p.mat(layer.in_dim, b);
-                    layer.forward(params, input, out.mat_mut(layer.out_dim, b), act);
-                }
+                Some(p) => layer.forward(params, p.mat(layer.in_dim, b), y, act),
                 None if ws.one_hot_rows > 0 => {
-                    let y = out.mat_mut(layer.out_dim, b);
-                    layer.forward_one_hot(params, x, ws.one_hot_rows, &ws.one_hot, y, act);
+                    layer.forward_one_hot(params, first, ws.one_hot_rows, &ws.one_hot, y, act)
                 }
-                None => layer.forward(params, x, out.mat_mut(layer.out_dim, b), act),
+                None => layer.forward(params, first, y, act),
             }
             prev = Some(out);
         }
@@ -534,7 +581,7 @@ impl Mlp {
 
     /// Backward of the last forward: `dout` is the gradient w.r.t. the output. Writes every
     /// layer's weight and bias gradient into `grads`, and `dx` (gradient w.r.t. the input) if
-    /// asked. `x` must be the forward's input.
+    /// asked. `x` must be the forward's input (`x_rest` after [`Mlp::forward_ids`]).
     pub fn backward<T: Scalar>(
         &self,
         params: &[T],
@@ -590,7 +637,14 @@ impl Mlp {
             let (dw, _) = layer.split_grads(grads);
             if l == 0 {
                 if *one_hot_rows > 0 {
-                    layer.backward_one_hot(params, x, *one_hot_rows, one_hot, dz, dw, dx.take());
+                    let (rows, rest) = (*one_hot_rows, layer.in_dim - *one_hot_rows);
+                    // The whole input, or its rows past the id block (after `forward_ids`).
+                    let x_rest = if x.nrows() == rest {
+                        x
+                    } else {
+                        x.subrows(rows, rest)
+                    };
+                    layer.backward_one_hot(params, x_rest, rows, one_hot, dz, dw, dx.take());
                 } else {
                     layer.backward_weights_input(params, x, dz, dw, dx.take());
                 }

@@ -87,8 +87,8 @@ pub mod scalar;
 pub use adam::{Adam, AdamConfig};
 pub use global::{GlobalEncoder, GlobalLinear, GlobalWs};
 pub use graph::{
-    Adjacency, AggWs, GraphAggregator, mix_backward, mix_forward, mix_forward_lists, mixing_lists,
-    mixing_matrices, transpose_lists,
+    Adjacency, AggWs, GraphAggregator, ListMixing, mix_backward, mix_forward, mix_forward_lists,
+    mixing_lists, mixing_matrices, transpose_lists,
 };
 pub use heads::{
     Mask, N_ACTIONS, entropy, greedy, log_prob, log_softmax, logp_entropy_backward,
@@ -96,7 +96,7 @@ pub use heads::{
 };
 pub use init::orthogonal;
 pub use kernels::Act;
-pub use layers::{Linear, Mlp, MlpWs, Relu, Tanh};
+pub use layers::{Linear, Mlp, MlpWs, Relu, Tanh, one_hot_id};
 pub use model::{Arch, HIDDEN, Model, ModelConfig, Outputs, SharedReach, Workspace};
 pub use params::{
     Grads, Owner, ParamLayout, Params, TensorInfo, TensorInit, cast_slice, clip_factor,

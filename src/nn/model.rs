@@ -129,24 +129,46 @@ impl<T: Scalar> TrunkWs<T> {
     }
 }
 
+/// A trunk's input: `rows` values per sample, the whole observation (`ids` `None`) or, with
+/// `ids = Some((id_rows, ids))`, its rows past the id one-hot and each sample's id
+/// ([`Model::obs_input_ids`]).
+#[derive(Clone, Copy)]
+struct TrunkInput<'a, T> {
+    obs: &'a [T],
+    rows: usize,
+    ids: Option<(usize, &'a [u32])>,
+}
+
+impl<'a, T: Scalar> TrunkInput<'a, T> {
+    fn mat(&self) -> MatRef<'a, T> {
+        MatRef::from_column_major_slice(self.obs, self.rows, self.obs.len() / self.rows)
+    }
+}
+
 impl Trunk {
     fn forward<T: Scalar>(
         &self,
         params: &[T],
-        obs: &[T],
-        obs_dim: usize,
+        input: TrunkInput<'_, T>,
         adj: Adjacency<'_, T>,
         steps: usize,
         ws: &mut TrunkWs<T>,
     ) {
-        let x = MatRef::from_column_major_slice(obs, obs_dim, obs.len() / obs_dim);
-        match self {
-            Trunk::Mlp(m) => {
+        let x = input.mat();
+        match (self, input.ids) {
+            (Trunk::Mlp(m), Some((rows, ids))) => m.forward_ids(params, x, rows, ids, &mut ws.mlp),
+            (Trunk::Mlp(m), None) => {
                 let n = x.ncols() / steps.max(1);
-                m.forward_one_hot(params, x, id_rows(n, obs_dim), &mut ws.mlp)
+                m.forward_one_hot(params, x, id_rows(n, input.rows), &mut ws.mlp)
             }
-            Trunk::Global(g) => g.forward(params, obs, steps, &mut ws.global),
-            Trunk::Graph(g) => g.forward(params, x, adj, &mut ws.graph),
+            (Trunk::Graph(g), Some((rows, ids))) => {
+                g.forward_ids(params, x, rows, ids, adj, &mut ws.graph)
+            }
+            (Trunk::Graph(g), None) => g.forward(params, x, adj, &mut ws.graph),
+            (Trunk::Global(g), None) => g.forward(params, input.obs, steps, &mut ws.global),
+            (Trunk::Global(_), Some(_)) => {
+                unreachable!("nn: the global critic reads whole observations")
+            }
         }
     }
 
@@ -161,16 +183,15 @@ impl Trunk {
     fn backward<T: Scalar>(
         &self,
         params: &[T],
-        obs: &[T],
-        obs_dim: usize,
+        input: TrunkInput<'_, T>,
         ws: &mut TrunkWs<T>,
         dh: MatRef<'_, T>,
         grads: &mut [T],
     ) {
-        let x = MatRef::from_column_major_slice(obs, obs_dim, obs.len() / obs_dim);
+        let x = input.mat();
         match self {
             Trunk::Mlp(m) => m.backward(params, x, &mut ws.mlp, dh, grads, None),
-            Trunk::Global(g) => g.backward(params, obs, &mut ws.global, dh, grads),
+            Trunk::Global(g) => g.backward(params, input.obs, &mut ws.global, dh, grads),
             Trunk::Graph(g) => g.backward(params, x, &mut ws.graph, dh, grads),
         }
     }
@@ -193,6 +214,22 @@ impl Trunk {
                 (f + mix, b + mix)
             }
         }
+    }
+}
+
+/// The trunks' input from a workspace's observation buffer (see [`Workspace`]).
+fn trunk_input<'a, T: Scalar>(
+    obs: &'a Buf<T>,
+    ids: &'a [u32],
+    id_rows: usize,
+    obs_dim: usize,
+    b: usize,
+) -> TrunkInput<'a, T> {
+    let rows = obs_dim - id_rows;
+    TrunkInput {
+        obs: obs.slice(rows * b),
+        rows,
+        ids: (id_rows > 0).then(|| (id_rows, &ids[..b])),
     }
 }
 
@@ -262,6 +299,10 @@ pub struct Outputs<'a, T> {
 #[derive(Debug, Clone, Default)]
 pub struct Workspace<T> {
     obs: Buf<T>,
+    /// With `id_rows > 0`, `obs` holds each sample's observation past its id one-hot (the first
+    /// `id_rows` values) and `ids` the sample's id ([`Model::obs_input_ids`]).
+    ids: Vec<u32>,
+    id_rows: usize,
     actor: TrunkWs<T>,
     critic: TrunkWs<T>,
     actor_head: MlpWs<T>,
@@ -277,6 +318,8 @@ impl<T: Scalar> Workspace<T> {
     pub fn new() -> Self {
         Workspace {
             obs: Buf::default(),
+            ids: Vec::new(),
+            id_rows: 0,
             actor: TrunkWs::new(),
             critic: TrunkWs::new(),
             actor_head: MlpWs::new(),
@@ -304,6 +347,7 @@ impl<T: Scalar> Workspace<T> {
             self.obs.footprint(),
             self.dh_actor.footprint(),
             self.dh_critic.footprint(),
+            (self.ids.as_ptr() as usize, self.ids.capacity()),
         ];
         self.actor.footprint(&mut v);
         self.critic.footprint(&mut v);
@@ -484,7 +528,43 @@ impl Model {
     /// [`Model::forward`]'s copy.
     pub fn obs_input<'w, T: Scalar>(&self, ws: &'w mut Workspace<T>, steps: usize) -> &'w mut [T] {
         let c = &self.config;
+        ws.id_rows = 0;
         ws.obs.slice_mut(c.obs_dim * steps * c.n_agents)
+    }
+
+    /// The rows of the observation's id one-hot (docs/scenario.md §1.6) that every trunk of
+    /// this network can take as ids instead of values ([`Model::obs_input_ids`]): the swarm's
+    /// `n` above [`crate::env::DENSE_MAX_UAVS`] UAVs, none at the paper's size or with a
+    /// global critic (which reads whole observations).
+    pub fn id_rows(&self) -> usize {
+        let c = &self.config;
+        if c.arch.has_global_critic() {
+            0
+        } else {
+            id_rows(c.n_agents, c.obs_dim)
+        }
+    }
+
+    /// [`Model::obs_input`] without the id one-hot: `obs_dim - id_rows` values per sample (the
+    /// observation's values past its first [`Model::id_rows`]) and one id per sample (the row
+    /// of its 1 in the id block, below `id_rows`), for a caller that knows the ids (the PPO
+    /// update, from the rollout buffer). [`Model::forward_filled`] then gives the bits of the
+    /// whole observations without reading or copying the id block (at 1,000 UAVs 1,000 of an
+    /// observation's 1,085 values). `None` where [`Model::id_rows`] is 0.
+    pub fn obs_input_ids<'w, T: Scalar>(
+        &self,
+        ws: &'w mut Workspace<T>,
+        steps: usize,
+    ) -> Option<(&'w mut [T], &'w mut [u32])> {
+        let rows = self.id_rows();
+        if rows == 0 {
+            return None;
+        }
+        let c = &self.config;
+        let b = steps * c.n_agents;
+        ws.id_rows = rows;
+        ws.ids.resize(b, 0);
+        Some((ws.obs.slice_mut((c.obs_dim - rows) * b), &mut ws.ids[..b]))
     }
 
     /// [`Model::forward`] on the observations written into [`Model::obs_input`] of `ws`: the
@@ -517,17 +597,18 @@ impl Model {
         ws.steps = steps;
         let Workspace {
             obs: wobs,
+            ids,
+            id_rows,
             actor,
             critic,
             actor_head,
             critic_head,
             ..
         } = ws;
-        let obs = wobs.slice(c.obs_dim * b);
-        self.actor_trunk
-            .forward(params, obs, c.obs_dim, adj, steps, actor);
+        let input = trunk_input(wobs, ids, *id_rows, c.obs_dim, b);
+        self.actor_trunk.forward(params, input, adj, steps, actor);
         if let Some(t) = &self.critic_trunk {
-            t.forward(params, obs, c.obs_dim, adj, steps, critic);
+            t.forward(params, input, adj, steps, critic);
         }
         let ha = self.actor_trunk.output(actor);
         self.actor_head.forward(params, ha, actor_head);
@@ -592,6 +673,8 @@ impl Model {
         let hidden = c.hidden;
         let Workspace {
             obs: wobs,
+            ids,
+            id_rows,
             actor,
             critic,
             actor_head,
@@ -600,7 +683,7 @@ impl Model {
             dh_critic,
             ..
         } = ws;
-        let obs = wobs.slice(c.obs_dim * b);
+        let input = trunk_input(wobs, ids, *id_rows, c.obs_dim, b);
         {
             let ha = self.actor_trunk.output(actor);
             self.actor_head.backward(
@@ -627,7 +710,7 @@ impl Model {
         if actor_into_trunk {
             let dha = dh_actor.mat(hidden, b);
             self.actor_trunk
-                .backward(params, obs, c.obs_dim, actor, dha, actor_grads);
+                .backward(params, input, actor, dha, actor_grads);
         }
         if critic_into_trunk {
             let dhc = dh_critic.mat(hidden, b);
@@ -635,7 +718,7 @@ impl Model {
                 Some(t) => (t, critic),
                 None => (&self.actor_trunk, actor),
             };
-            trunk.backward(params, obs, c.obs_dim, tws, dhc, critic_grads);
+            trunk.backward(params, input, tws, dhc, critic_grads);
         }
         for t in self.layout.tensors() {
             let r = t.range();

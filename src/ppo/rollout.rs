@@ -8,7 +8,7 @@ use super::ValueNorm;
 use super::warm::{Labeler, Teacher};
 use crate::env::{DENSE_MAX_UAVS, EpisodeMetrics, MaskScratch, Neighbors, Scenario, VecEnv};
 use crate::error::Result;
-use crate::nn::{Adjacency, Model, N_ACTIONS, Params, Workspace, masked_mass, sample};
+use crate::nn::{Adjacency, Model, N_ACTIONS, Params, Workspace, masked_mass, one_hot_id, sample};
 use rand_chacha::ChaCha8Rng;
 
 /// The rollout buffer of one iteration. The time steps of all scenarios are "units" of `n`
@@ -19,6 +19,10 @@ use rand_chacha::ChaCha8Rng;
 pub struct RolloutBuffer {
     /// Observations, `obs_dim` per sample.
     pub obs: Vec<f32>,
+    /// Where the model takes the id one-hot as ids ([`Model::id_rows`] above 0) and every
+    /// sample's id block is one-hot: the row of each sample's 1 in it, which lets the update
+    /// copy the observations without that block ([`Model::obs_input_ids`]); empty otherwise.
+    pub ids: Vec<u32>,
     /// Adjacency, `n * n` per unit, for swarms of up to [`crate::env::DENSE_MAX_UAVS`] UAVs;
     /// empty otherwise.
     pub adj: Vec<f32>,
@@ -283,6 +287,18 @@ pub fn collect(
     if !dense {
         for part in &buf.parts {
             buf.nbrs.extend_rows(part, 0..per);
+        }
+    }
+    buf.ids.clear();
+    let rows = model.id_rows();
+    if rows > 0 {
+        let ids = buf
+            .obs
+            .chunks_exact(dim)
+            .map_while(|o| one_hot_id(&o[..rows]));
+        buf.ids.extend(ids);
+        if buf.ids.len() != samples {
+            buf.ids.clear();
         }
     }
     Ok(env

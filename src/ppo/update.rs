@@ -10,18 +10,17 @@
 //! chunk order, so the update's bits do not depend on the threads.
 
 use super::loss::{LossConfig, PolicyStats, cross_entropy, policy_loss, value_loss};
-use super::rollout::{RolloutBuffer, unit_adjacency};
+use super::rollout::RolloutBuffer;
 use super::routing::{GradNorms, Routing};
 #[cfg(doc)]
 use super::routing::{clip_and_combine, combine};
 use super::trainer::first_non_finite;
 use super::{PpoConfig, TrainConfig};
-use crate::env::Neighbors;
 use crate::error::{Error, Result};
 use crate::nn::kernels::{add_into, scale_add_into, scale_into};
 use crate::nn::{
-    Adam, Grads, Model, N_ACTIONS, Owner, ParamLayout, Params, Scalar, SharedReach, Workspace,
-    clip_factor, grad_norm,
+    Adam, Adjacency, Grads, ListMixing, Model, N_ACTIONS, Owner, ParamLayout, Params, Scalar,
+    SharedReach, Workspace, clip_factor, grad_norm,
 };
 use faer::{MatMut, MatRef};
 use rand::seq::SliceRandom;
@@ -116,7 +115,6 @@ struct Minibatch {
     units: usize,
     ids: Vec<usize>,
     adj: Vec<f32>,
-    nbrs: Neighbors,
     mask: Vec<u8>,
     actions: Vec<usize>,
     labels: Vec<usize>,
@@ -133,7 +131,6 @@ impl Minibatch {
         self.ids.clear();
         self.ids.extend_from_slice(units);
         self.adj.clear();
-        self.nbrs.clear();
         self.mask.clear();
         self.actions.clear();
         self.labels.clear();
@@ -142,9 +139,8 @@ impl Minibatch {
         self.targets.clear();
         for &u in units {
             let agents = u * n..(u + 1) * n;
-            if r.adj.is_empty() {
-                self.nbrs.extend_rows(&r.nbrs, agents.clone());
-            } else {
+            // Neighbour lists are read through the update's `ListMixing`, per unit.
+            if !r.adj.is_empty() {
                 self.adj
                     .extend_from_slice(&r.adj[u * n * n..(u + 1) * n * n]);
             }
@@ -197,6 +193,9 @@ struct Chunk {
 #[derive(Debug, Clone)]
 pub struct Updater {
     mb: Minibatch,
+    /// With neighbour lists: every unit's mixing weights, once per update (they are the same
+    /// in every epoch).
+    mixing: ListMixing<f32>,
     chunks: Vec<Chunk>,
     combined: Grads<f32>,
     order: Vec<usize>,
@@ -220,6 +219,7 @@ impl Updater {
         };
         Updater {
             mb: Minibatch::default(),
+            mixing: ListMixing::default(),
             chunks: vec![chunk; chunks.max(1)],
             combined: model.zero_grads(),
             order: Vec::new(),
@@ -265,6 +265,14 @@ impl Updater {
         let spans = live_spans(model, cfg.routing.reach());
         let mut clock = Instant::now();
         let mut p = Phases::default();
+        if rollout.adj.is_empty() && model.arch().uses_graph() {
+            let lists = &rollout.nbrs;
+            self.mixing
+                .compute(&lists.start, &lists.nbrs, n, model.config().alpha);
+            if profile {
+                p.gather += lap(&mut clock);
+            }
+        }
         for _ in 0..epochs {
             order.shuffle(minibatch_rng);
             let mut start = 0;
@@ -350,7 +358,7 @@ impl Updater {
         objective: Objective,
         profile: bool,
     ) -> (PolicyStats, f64) {
-        let mb = &self.mb;
+        let (mb, mixing) = (&self.mb, &self.mixing);
         let per_chunk = mb.units.div_ceil(self.chunks.len());
         for (k, c) in self.chunks.iter_mut().enumerate() {
             c.units = (k * per_chunk).min(mb.units)..((k + 1) * per_chunk).min(mb.units);
@@ -358,7 +366,7 @@ impl Updater {
         let denom = mb.units * model.config().n_agents;
         let run = |c: &mut Chunk| {
             c.result = chunk_gradients(
-                model, params, rollout, mb, c, denom, loss, reach, objective, profile,
+                model, params, rollout, mb, mixing, c, denom, loss, reach, objective, profile,
             );
         };
         let t = self.threads.min(self.chunks.len());
@@ -456,6 +464,7 @@ fn chunk_gradients(
     params: &[f32],
     rollout: &RolloutBuffer,
     mb: &Minibatch,
+    mixing: &ListMixing<f32>,
     c: &mut Chunk,
     denom: usize,
     loss: &LossConfig,
@@ -477,11 +486,37 @@ fn chunk_gradients(
     let (n, dim) = (cfg.n_agents, cfg.obs_dim);
     let (steps, s) = (c.units.len(), c.units.start * n..c.units.end * n);
     let cols = s.len();
-    let obs = model.obs_input(&mut c.ws, steps);
-    for (to, &u) in obs.chunks_exact_mut(n * dim).zip(&mb.ids[c.units.clone()]) {
-        to.copy_from_slice(&rollout.obs[u * n * dim..(u + 1) * n * dim]);
+    let units = &mb.ids[c.units.clone()];
+    let rows = model.id_rows();
+    if rows > 0 && !rollout.ids.is_empty() {
+        // The observations past their id one-hot, and the ids (at 1,000 UAVs 85 of 1,085
+        // values per sample to copy).
+        let (obs, ids) = model
+            .obs_input_ids(&mut c.ws, steps)
+            .expect("nn: id rows without an id input");
+        let rest = dim - rows;
+        for ((to, to_ids), &u) in obs
+            .chunks_exact_mut(n * rest)
+            .zip(ids.chunks_exact_mut(n))
+            .zip(units)
+        {
+            let from = rollout.obs[u * n * dim..(u + 1) * n * dim].chunks_exact(dim);
+            for (t, f) in to.chunks_exact_mut(rest).zip(from) {
+                t.copy_from_slice(&f[rows..]);
+            }
+            to_ids.copy_from_slice(&rollout.ids[u * n..(u + 1) * n]);
+        }
+    } else {
+        let obs = model.obs_input(&mut c.ws, steps);
+        for (to, &u) in obs.chunks_exact_mut(n * dim).zip(units) {
+            to.copy_from_slice(&rollout.obs[u * n * dim..(u + 1) * n * dim]);
+        }
     }
-    let adj = unit_adjacency(&mb.adj, &mb.nbrs, n, c.units.clone());
+    let adj = if mb.adj.is_empty() {
+        Adjacency::Mixed { mixing, units }
+    } else {
+        Adjacency::Dense(&mb.adj[c.units.start * n * n..c.units.end * n * n])
+    };
     c.dlogits.resize(N_ACTIONS * cols, 0.0);
     c.dvalues.resize(cols, 0.0);
 
