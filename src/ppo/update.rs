@@ -25,7 +25,11 @@ use crate::nn::{
 use faer::{MatMut, MatRef};
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
-use std::ops::Range;
+use std::any::Any;
+use std::ops::{DerefMut, Range};
+use std::panic::AssertUnwindSafe;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Mutex, MutexGuard, PoisonError, RwLock, RwLockReadGuard, RwLockWriteGuard};
 use std::time::Instant;
 
 /// The most chunks a minibatch may be split into (`ppo.chunks`): each holds two gradient
@@ -273,65 +277,105 @@ impl Updater {
                 p.gather += lap(&mut clock);
             }
         }
-        for _ in 0..epochs {
-            order.shuffle(minibatch_rng);
-            let mut start = 0;
-            for m in 0..minibatches {
-                // Minibatch sizes differ by at most one unit when they do not divide evenly.
-                let len = units / minibatches + usize::from(m < units % minibatches);
-                self.mb.gather(rollout, &order[start..start + len], n);
-                start += len;
-                normalize_advantages(&self.mb.raw_advantages, &mut self.mb.advantages);
-                if profile {
-                    p.gather += lap(&mut clock);
-                }
-                let (policy, value_loss) = self.gradients(
-                    model,
-                    params,
-                    rollout,
-                    &loss,
-                    cfg.routing.reach(),
-                    objective,
+        // The minibatch, the parameters and the chunks are shared with the crew for the whole
+        // update; the phases take turns (this thread writes between the chunk sections, the
+        // crew reads or works on its own chunks during them), so no lock is ever contended.
+        let t = self.threads.min(self.chunks.len());
+        let chunks: Vec<Mutex<Chunk>> = std::mem::take(&mut self.chunks)
+            .into_iter()
+            .map(Mutex::new)
+            .collect();
+        let mb = RwLock::new(std::mem::take(&mut self.mb));
+        let params = RwLock::new(params);
+        let (mixing, reach) = (&self.mixing, cfg.routing.reach());
+        // Thread `j`'s share of a chunk section: chunks `j`, `j + t`, ...
+        let work = |j: usize| {
+            let (mb, params) = (read(&mb), read(&params));
+            let denom = mb.units * model.config().n_agents;
+            for c in chunks.iter().skip(j).step_by(t) {
+                let c = &mut *lock(c);
+                c.result = chunk_gradients(
+                    model, &params, rollout, &mb, mixing, c, denom, &loss, reach, objective,
                     profile,
                 );
-                stats.policy += policy;
-                stats.value_loss += value_loss;
-                stats.updates += 1;
-                if profile {
-                    p.chunks += lap(&mut clock);
-                    for c in &self.chunks {
-                        p.forward += c.seconds[0];
-                        p.losses += c.seconds[1];
-                        p.backward += c.seconds[2];
+            }
+        };
+        let combined = &mut self.combined;
+        let result = with_crew(t, &work, |run_chunks| -> Result<()> {
+            for _ in 0..epochs {
+                order.shuffle(minibatch_rng);
+                let mut start = 0;
+                for m in 0..minibatches {
+                    // Minibatch sizes differ by at most one unit when they do not divide evenly.
+                    let len = units / minibatches + usize::from(m < units % minibatches);
+                    {
+                        let mut mb = write(&mb);
+                        let mb = &mut *mb;
+                        mb.gather(rollout, &order[start..start + len], n);
+                        normalize_advantages(&mb.raw_advantages, &mut mb.advantages);
+                        let per_chunk = mb.units.div_ceil(chunks.len());
+                        for (k, c) in chunks.iter().enumerate() {
+                            lock(c).units =
+                                (k * per_chunk).min(mb.units)..((k + 1) * per_chunk).min(mb.units);
+                        }
+                    }
+                    start += len;
+                    if profile {
+                        p.gather += lap(&mut clock);
+                    }
+                    run_chunks();
+                    let mut all: Vec<MutexGuard<'_, Chunk>> = chunks.iter().map(lock).collect();
+                    // The minibatch's policy statistics and value loss, summed in chunk order.
+                    let (policy, value_loss) =
+                        all.iter().fold((PolicyStats::default(), 0.0), |(s, v), c| {
+                            (s + c.result.0, v + c.result.1)
+                        });
+                    stats.policy += policy;
+                    stats.value_loss += value_loss;
+                    stats.updates += 1;
+                    if profile {
+                        p.chunks += lap(&mut clock);
+                        for c in &all {
+                            p.forward += c.seconds[0];
+                            p.losses += c.seconds[1];
+                            p.backward += c.seconds[2];
+                        }
+                    }
+                    sum_chunks(&mut all, &spans);
+                    if profile {
+                        p.reduce += lap(&mut clock);
+                    }
+                    apply_update(
+                        model,
+                        cfg.routing,
+                        max_grad_norm,
+                        &all[0].actor,
+                        &all[0].critic,
+                        combined,
+                        adam,
+                        &mut write(&params),
+                    )?;
+                    if profile {
+                        p.step += lap(&mut clock);
+                    }
+                    // Finite gradients but a non-finite loss (an overflow the gradients skipped).
+                    if !(policy.actor_loss.is_finite() && value_loss.is_finite()) {
+                        return Err(Error::Diverged(format!(
+                            "non-finite loss (actor {}, critic {value_loss})",
+                            policy.actor_loss
+                        )));
                     }
                 }
-                sum_chunks(&mut self.chunks, &spans);
-                if profile {
-                    p.reduce += lap(&mut clock);
-                }
-                apply_update(
-                    model,
-                    cfg.routing,
-                    max_grad_norm,
-                    &self.chunks[0].actor,
-                    &self.chunks[0].critic,
-                    &mut self.combined,
-                    adam,
-                    params,
-                )?;
-                if profile {
-                    p.step += lap(&mut clock);
-                }
-                // Finite gradients but a non-finite loss (an overflow the gradients skipped).
-                if !(policy.actor_loss.is_finite() && value_loss.is_finite()) {
-                    return Err(Error::Diverged(format!(
-                        "non-finite loss (actor {}, critic {value_loss})",
-                        policy.actor_loss
-                    )));
-                }
             }
-        }
+            Ok(())
+        });
+        self.chunks = chunks
+            .into_iter()
+            .map(|c| c.into_inner().unwrap_or_else(PoisonError::into_inner))
+            .collect();
+        self.mb = mb.into_inner().unwrap_or_else(PoisonError::into_inner);
         self.order = order;
+        result?;
         if let Some(all) = &mut self.phases {
             all.gather += p.gather;
             all.forward += p.forward;
@@ -343,47 +387,114 @@ impl Updater {
         }
         Ok(stats)
     }
+}
 
-    /// Forward, losses and backward of every chunk of the minibatch, chunk `k` on thread
-    /// `k % threads`; returns the minibatch's policy statistics and value loss, summed in chunk
-    /// order.
-    #[allow(clippy::too_many_arguments)]
-    fn gradients(
-        &mut self,
-        model: &Model,
-        params: &[f32],
-        rollout: &RolloutBuffer,
-        loss: &LossConfig,
-        reach: SharedReach,
-        objective: Objective,
-        profile: bool,
-    ) -> (PolicyStats, f64) {
-        let (mb, mixing) = (&self.mb, &self.mixing);
-        let per_chunk = mb.units.div_ceil(self.chunks.len());
-        for (k, c) in self.chunks.iter_mut().enumerate() {
-            c.units = (k * per_chunk).min(mb.units)..((k + 1) * per_chunk).min(mb.units);
-        }
-        let denom = mb.units * model.config().n_agents;
-        let run = |c: &mut Chunk| {
-            c.result = chunk_gradients(
-                model, params, rollout, mb, mixing, c, denom, loss, reach, objective, profile,
-            );
-        };
-        let t = self.threads.min(self.chunks.len());
-        if t > 1 {
-            let mut work: Vec<Vec<&mut Chunk>> = (0..t).map(|_| Vec::new()).collect();
-            for (k, c) in self.chunks.iter_mut().enumerate() {
-                work[k % t].push(c);
-            }
-            on_threads(work, |w| w.into_iter().for_each(&run));
+/// The lock's value; a lock poisoned by a panic elsewhere (which is resumed on this thread by
+/// [`with_crew`]) is taken as it is.
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+fn read<T>(l: &RwLock<T>) -> RwLockReadGuard<'_, T> {
+    l.read().unwrap_or_else(PoisonError::into_inner)
+}
+
+fn write<T>(l: &RwLock<T>) -> RwLockWriteGuard<'_, T> {
+    l.write().unwrap_or_else(PoisonError::into_inner)
+}
+
+/// Runs `body` with a function that runs `work(j)` for every `j` in `0..t` and returns when all
+/// are done: `j = 0` on this thread, the others on `t - 1` threads started once for the whole
+/// body (not once per call: a thread's start and join cost tens of microseconds, and an update
+/// makes 40 such calls). Between calls they wait spinning briefly, then yielding. A panic in
+/// any `work` is resumed here after every part has finished; when `body` returns or unwinds,
+/// the threads stop.
+fn with_crew<R>(t: usize, work: &(dyn Fn(usize) + Sync), body: impl FnOnce(&dyn Fn()) -> R) -> R {
+    if t <= 1 {
+        return body(&|| work(0));
+    }
+    let crew = Crew {
+        // Spinning only pays where every thread has a core of its own.
+        spins: if t <= std::thread::available_parallelism().map_or(1, |c| c.get()) {
+            1 << 14
         } else {
-            self.chunks.iter_mut().for_each(run);
+            0
+        },
+        ..Crew::default()
+    };
+    std::thread::scope(|scope| {
+        let _stop = StopOnDrop(&crew);
+        for j in 1..t {
+            let crew = &crew;
+            scope.spawn(move || crew.serve(j, work));
         }
-        self.chunks
-            .iter()
-            .fold((PolicyStats::default(), 0.0), |(s, v), c| {
-                (s + c.result.0, v + c.result.1)
-            })
+        body(&|| crew.run(t, work))
+    })
+}
+
+/// The signals between [`with_crew`]'s caller and its threads.
+#[derive(Default)]
+struct Crew {
+    /// Calls so far: a thread starts its part when this moves past the last it did.
+    go: AtomicUsize,
+    /// Threads done with the current call.
+    done: AtomicUsize,
+    quit: AtomicBool,
+    panic: Mutex<Option<Box<dyn Any + Send>>>,
+    spins: u32,
+}
+
+impl Crew {
+    fn wait(&self, ready: impl Fn() -> bool) {
+        let mut spins = 0;
+        while !ready() {
+            if spins < self.spins {
+                std::hint::spin_loop();
+                spins += 1;
+            } else {
+                std::thread::yield_now();
+            }
+        }
+    }
+
+    fn serve(&self, j: usize, work: &(dyn Fn(usize) + Sync)) {
+        let mut seen = 0;
+        loop {
+            self.wait(|| {
+                self.go.load(Ordering::Acquire) != seen || self.quit.load(Ordering::Acquire)
+            });
+            if self.quit.load(Ordering::Acquire) {
+                return;
+            }
+            seen = self.go.load(Ordering::Acquire);
+            if let Err(p) = std::panic::catch_unwind(AssertUnwindSafe(|| work(j))) {
+                lock(&self.panic).get_or_insert(p);
+            }
+            self.done.fetch_add(1, Ordering::Release);
+        }
+    }
+
+    fn run(&self, t: usize, work: &(dyn Fn(usize) + Sync)) {
+        // Every thread finished the last call (`run` waited for it), so none reads `done` now.
+        self.done.store(0, Ordering::Relaxed);
+        self.go.fetch_add(1, Ordering::Release);
+        let mine = std::panic::catch_unwind(AssertUnwindSafe(|| work(0)));
+        self.wait(|| self.done.load(Ordering::Acquire) == t - 1);
+        if let Some(p) = lock(&self.panic).take() {
+            std::panic::resume_unwind(p);
+        }
+        if let Err(p) = mine {
+            std::panic::resume_unwind(p);
+        }
+    }
+}
+
+/// Tells the crew's threads to stop, however its scope is left.
+struct StopOnDrop<'a>(&'a Crew);
+
+impl Drop for StopOnDrop<'_> {
+    fn drop(&mut self) {
+        self.0.quit.store(true, Ordering::Release);
     }
 }
 
@@ -410,27 +521,10 @@ fn live_spans(model: &Model, reach: SharedReach) -> [Vec<Range<usize>>; 2] {
     spans
 }
 
-/// Runs `work` on every part, each on its own thread (the first on this one), and returns when
-/// all are done; a panic in a part is resumed here.
-fn on_threads<P: Send>(parts: Vec<P>, work: impl Fn(P) + Sync) {
-    let work = &work;
-    std::thread::scope(|scope| {
-        let mut parts = parts.into_iter();
-        let first = parts.next();
-        let handles: Vec<_> = parts.map(|p| scope.spawn(move || work(p))).collect();
-        if let Some(p) = first {
-            work(p);
-        }
-        for h in handles {
-            h.join().unwrap_or_else(|p| std::panic::resume_unwind(p));
-        }
-    });
-}
-
 /// Adds every other non-empty chunk's branch buffers into the first chunk's, in chunk order
 /// (each entry is `((g0 + g1) + g2) + ...`), over the live spans only, a block at a time so
 /// that each entry is read and written once.
-fn sum_chunks(chunks: &mut [Chunk], spans: &[Vec<Range<usize>>; 2]) {
+fn sum_chunks<C: DerefMut<Target = Chunk>>(chunks: &mut [C], spans: &[Vec<Range<usize>>; 2]) {
     const BLOCK: usize = 512;
     let (first, rest) = chunks.split_at_mut(1);
     let first = &mut first[0];
@@ -712,7 +806,7 @@ mod tests {
                             clip_and_combine(m.layout(), routing, 0.5, &mut a, &mut c, &mut out);
                         adam_ref.step(&mut p_ref, &out);
 
-                        sum_chunks(&mut step, &spans);
+                        sum_chunks(&mut step.iter_mut().collect::<Vec<_>>(), &spans);
                         let got = apply_update(
                             &m,
                             routing,
@@ -770,5 +864,62 @@ mod tests {
         .to_string();
         assert!(err.contains("critic"), "{err}");
         assert_eq!((p == p0, adam.t), (true, 0));
+    }
+    #[test]
+    fn the_crew_runs_every_part_once_per_call_and_resumes_a_panic() {
+        // 1, 2, 3 and 8 threads (more than this machine's cores: no spinning), 50 calls: every
+        // part runs exactly once per call, its writes are seen by the caller after the call;
+        // a panic in one part (on a crew thread, or on the caller's) reaches the caller after
+        // the call, and the crew's threads stop (the scope returns).
+        for t in [1, 2, 3, 8] {
+            let counts: Vec<AtomicUsize> = (0..t).map(|_| AtomicUsize::new(0)).collect();
+            let slots: Vec<Mutex<usize>> = (0..t).map(|_| Mutex::new(0)).collect();
+            let work = |j: usize| {
+                counts[j].fetch_add(1, Ordering::Relaxed);
+                *lock(&slots[j]) += j + 1;
+            };
+            let sum = with_crew(t, &work, |run| {
+                (1..=50).all(|call| {
+                    run();
+                    (0..t).all(|j| *lock(&slots[j]) == call * (j + 1))
+                })
+            });
+            assert!(
+                sum,
+                "{t} threads: a part's write was not seen after its call"
+            );
+            assert!(
+                counts.iter().all(|c| c.load(Ordering::Relaxed) == 50),
+                "{t} threads"
+            );
+            for bad in [0, t - 1] {
+                let calls = AtomicUsize::new(0);
+                let work = |j: usize| {
+                    if j == bad && calls.load(Ordering::Relaxed) == 3 {
+                        panic!("part {j} fails");
+                    }
+                };
+                let caught = std::panic::catch_unwind(AssertUnwindSafe(|| {
+                    with_crew(t, &work, |run| {
+                        for _ in 0..10 {
+                            run();
+                            calls.fetch_add(1, Ordering::Relaxed);
+                        }
+                    })
+                }));
+                let msg = caught.expect_err("the panic reaches the caller");
+                assert_eq!(
+                    msg.downcast_ref::<String>().unwrap(),
+                    &format!("part {bad} fails")
+                );
+                assert_eq!(calls.load(Ordering::Relaxed), 3, "{t} threads");
+            }
+            // Leaving the body early (an error) stops the crew too.
+            let r: std::result::Result<(), ()> = with_crew(t, &|_| {}, |run| {
+                run();
+                Err(())
+            });
+            assert!(r.is_err());
+        }
     }
 }
