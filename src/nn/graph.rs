@@ -217,16 +217,19 @@ pub struct ListMixing<T> {
     t_start: Vec<u32>,
     t_w: Vec<T>,
     t_cols: Vec<u32>,
-    #[allow(clippy::type_complexity)]
-    scratch: (
-        Vec<T>,
-        Vec<T>,
-        Vec<u32>,
-        Vec<f64>,
-        Vec<u32>,
-        Vec<T>,
-        Vec<u32>,
-    ),
+    /// One step's [`mixing_lists`] and [`transpose_lists`] outputs before they are appended.
+    step: StepScratch<T>,
+}
+
+#[derive(Debug, Clone, Default)]
+struct StepScratch<T> {
+    self_w: Vec<T>,
+    edge_w: Vec<T>,
+    cols: Vec<u32>,
+    inv: Vec<f64>,
+    t_start: Vec<u32>,
+    t_w: Vec<T>,
+    t_cols: Vec<u32>,
 }
 
 impl<T: Scalar> ListMixing<T> {
@@ -247,9 +250,18 @@ impl<T: Scalar> ListMixing<T> {
             t_start,
             t_w,
             t_cols,
-            scratch: (sw, ew, cols, inv, ts, tw, tc),
+            step,
             ..
         } = self;
+        let StepScratch {
+            self_w: sw,
+            edge_w: ew,
+            cols,
+            inv,
+            t_start: ts,
+            t_w: tw,
+            t_cols: tc,
+        } = step;
         own_start.clear();
         own_start.extend_from_slice(start);
         own_nbrs.clear();
@@ -501,8 +513,9 @@ pub struct AggWs<T> {
     h: Buf<T>,
     dx: Buf<T>,
     cols: usize,
-    /// Whether the last forward read [`Adjacency::Lists`]; then the `lists_*` fields hold its
-    /// weights and structure (the backward pass is given no adjacency).
+    /// Whether the last forward read [`Adjacency::Lists`] or [`Adjacency::Mixed`]; then the
+    /// `lists_*` fields hold its weights and structure (the backward pass is given no
+    /// adjacency).
     lists: bool,
     /// Whether the `lists_t_*` fields already hold the transpose (from [`Adjacency::Mixed`]).
     lists_transposed: bool,
