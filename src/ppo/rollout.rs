@@ -125,6 +125,10 @@ struct Slot<'b> {
     rewards: &'b mut [f64],
     costs: &'b mut [f64],
     bootstrap: &'b mut [f64],
+    /// Where the model takes ids ([`Model::id_rows`]): each sample's id, and whether every
+    /// sample so far had a one-hot id block (empty and `false` otherwise).
+    ids: &'b mut [u32],
+    ids_ok: &'b mut bool,
     /// The probability mass the mask removed, summed over the episode's samples.
     removed: &'b mut f64,
     teach: Option<Teach<'b>>,
@@ -199,6 +203,14 @@ pub fn collect(
     };
     // Per scenario, summed in scenario order below (the same bits on any number of lanes).
     let mut removed = vec![0.0f64; s];
+    let rows = model.id_rows();
+    buf.ids.resize(if rows > 0 { samples } else { 0 }, 0);
+    let mut ids_ok = vec![rows > 0; s];
+    let id_chunks: Vec<&mut [u32]> = if rows > 0 {
+        buf.ids.chunks_mut(per).collect()
+    } else {
+        (0..s).map(|_| <&mut [u32]>::default()).collect()
+    };
     let adj_chunks: Vec<&mut [f32]> = if dense {
         buf.adj.chunks_mut(steps * n * n).collect()
     } else {
@@ -216,14 +228,21 @@ pub fn collect(
         .zip(buf.rewards.chunks_mut(per))
         .zip(buf.costs.chunks_mut(per))
         .zip(buf.bootstrap.chunks_mut(n))
+        .zip(id_chunks.into_iter().zip(ids_ok.iter_mut()))
         .zip(removed.iter_mut())
         .zip(teach.drain(..))
         .map(
             |(
                 (
                     (
-                        ((((((((obs, adj), nbrs), mask), actions), logp), values), rewards), costs),
-                        bootstrap,
+                        (
+                            (
+                                (((((((obs, adj), nbrs), mask), actions), logp), values), rewards),
+                                costs,
+                            ),
+                            bootstrap,
+                        ),
+                        (ids, ids_ok),
                     ),
                     removed,
                 ),
@@ -239,6 +258,8 @@ pub fn collect(
                 rewards,
                 costs,
                 bootstrap,
+                ids,
+                ids_ok,
                 removed,
                 teach,
             },
@@ -289,23 +310,22 @@ pub fn collect(
             buf.nbrs.extend_rows(part, 0..per);
         }
     }
-    buf.ids.clear();
-    let rows = model.id_rows();
-    if rows > 0 {
-        let ids = buf
-            .obs
-            .chunks_exact(dim)
-            .map_while(|o| one_hot_id(&o[..rows]));
-        buf.ids.extend(ids);
-        if buf.ids.len() != samples {
-            buf.ids.clear();
-        }
+    if ids_ok.contains(&false) {
+        buf.ids.clear();
     }
     Ok(env
         .scenarios()
         .iter()
         .map(|s| s.episode_metrics())
         .collect())
+}
+
+/// Writes into `ids` the row of the 1 of each observation's id block (its first `rows`
+/// values), or returns `false` if a block is not one-hot.
+fn ids_of(obs: &[f32], dim: usize, rows: usize, ids: &mut [u32]) -> bool {
+    obs.chunks_exact(dim)
+        .zip(ids.iter_mut())
+        .all(|(o, id)| one_hot_id(&o[..rows]).map(|v| *id = v).is_some())
 }
 
 /// One episode of one scenario into its slot of the buffer.
@@ -322,7 +342,7 @@ fn episode(
     let denormalize = |v: f32| value_norm.map_or(f64::from(v), |n| n.denormalize(f64::from(v)));
     let c = sc.config();
     let (n, dim, k, masked) = (c.n_uavs, c.obs_dim(), N_ACTIONS, c.action_mask);
-    let steps = c.episode_length;
+    let (steps, rows) = (c.episode_length, model.id_rows());
     let dense = !slot.adj.is_empty();
     sc.reset()?;
     slot.nbrs.clear();
@@ -342,7 +362,21 @@ fn episode(
             sc.write_action_mask(&mut lane.mask, m);
             &m[..]
         });
-        let out = model.forward(params, &mut lane.ws, obs, adj, 1);
+        // (`slot.ids` is empty unless `ids_ok` started true.)
+        let out = if *slot.ids_ok && ids_of(obs, dim, rows, &mut slot.ids[t * n..(t + 1) * n]) {
+            // The id blocks checked once here serve the update too (`RolloutBuffer::ids`).
+            let (rest, ids) = model
+                .obs_input_ids(&mut lane.ws, 1)
+                .expect("rollout: ids without id rows");
+            for (to, from) in rest.chunks_exact_mut(dim - rows).zip(obs.chunks_exact(dim)) {
+                to.copy_from_slice(&from[rows..]);
+            }
+            ids.copy_from_slice(&slot.ids[t * n..(t + 1) * n]);
+            model.forward_filled(params, &mut lane.ws, adj, 1)
+        } else {
+            *slot.ids_ok = false;
+            model.forward(params, &mut lane.ws, obs, adj, 1)
+        };
         *slot.removed += masked_mass(out.logits, mask);
         let at = t * n..(t + 1) * n;
         sample(
