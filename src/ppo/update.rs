@@ -7,7 +7,8 @@
 //! A minibatch is always split into `ppo.chunks` chunks of whole time steps (a fixed part of the
 //! configuration), whatever the thread count; each chunk's losses divide by the whole
 //! minibatch's size, the chunks run on any number of threads, and their gradients are summed in
-//! chunk order, so the update's bits do not depend on the threads.
+//! chunk order, so the update's bits do not depend on the threads. The threads are started once
+//! per update and take every minibatch's chunks in turn (`with_crew`).
 
 use super::loss::{LossConfig, PolicyStats, cross_entropy, policy_loss, value_loss};
 use super::rollout::RolloutBuffer;
