@@ -547,8 +547,8 @@ impl Model {
 
     /// [`Model::obs_input`] without the id one-hot: `obs_dim - id_rows` values per sample (the
     /// observation's values past its first [`Model::id_rows`]) and one id per sample (the row
-    /// of its 1 in the id block, below `id_rows`), for a caller that knows the ids (the PPO
-    /// update, from the rollout buffer). [`Model::forward_filled`] then gives the bits of the
+    /// of its 1 in the id block, below `id_rows`), for a caller that knows the ids (the rollout,
+    /// which checks each block once, and the PPO update, from the rollout buffer). [`Model::forward_filled`] then gives the bits of the
     /// whole observations without reading or copying the id block (at 1,000 UAVs 1,000 of an
     /// observation's 1,085 values). `None` where [`Model::id_rows`] is 0.
     pub fn obs_input_ids<'w, T: Scalar>(
