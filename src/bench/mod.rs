@@ -236,7 +236,8 @@ pub struct ScalePoint {
 
 /// Measures `sbppo bench scale` at `n` UAVs: the environment of [`EnvConfig::scaled`] for at
 /// least `seconds`, then full `gcn-shared` iterations (rollout and update, paper PPO settings)
-/// until at least `seconds` have passed and at least one was timed, after one warm-up iteration.
+/// until at least `seconds` have passed and at least two were timed (one alone is noisy at
+/// 1,000 UAVs), after one warm-up iteration.
 pub fn scale_point(n: usize, seconds: f64, threads: usize) -> Result<ScalePoint> {
     let env = EnvConfig::scaled(n);
     let (env_ns, env_cpu_ns) = ns_per_agent_step(|| env_agent_steps_per_second(&env, seconds))?;
@@ -248,7 +249,7 @@ pub fn scale_point(n: usize, seconds: f64, threads: usize) -> Result<ScalePoint>
     t.iterate()?;
     let cpu0 = process_cpu_seconds();
     let (start, mut k) = (Instant::now(), 0usize);
-    while k < 1 || start.elapsed().as_secs_f64() < seconds {
+    while k < 2 || start.elapsed().as_secs_f64() < seconds {
         t.iterate()?;
         k += 1;
     }
