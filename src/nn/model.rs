@@ -567,6 +567,23 @@ impl Model {
         Some((ws.obs.slice_mut((c.obs_dim - rows) * b), &mut ws.ids[..b]))
     }
 
+    /// Copies whole observations (`obs_dim` values per sample) and their `ids` into the front
+    /// of an input of [`Model::obs_input_ids`] (`to`, `to_ids`): each sample's values past
+    /// its id block, and its id.
+    pub fn copy_obs_ids<T: Scalar>(
+        &self,
+        obs: &[T],
+        ids: &[u32],
+        to: &mut [T],
+        to_ids: &mut [u32],
+    ) {
+        let (dim, rows) = (self.config.obs_dim, self.id_rows());
+        for (t, f) in to.chunks_exact_mut(dim - rows).zip(obs.chunks_exact(dim)) {
+            t.copy_from_slice(&f[rows..]);
+        }
+        to_ids[..ids.len()].copy_from_slice(ids);
+    }
+
     /// [`Model::forward`] on the observations written into [`Model::obs_input`] of `ws`: the
     /// same bits.
     ///

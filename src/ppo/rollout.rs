@@ -368,10 +368,7 @@ fn episode(
             let (rest, ids) = model
                 .obs_input_ids(&mut lane.ws, 1)
                 .expect("rollout: ids without id rows");
-            for (to, from) in rest.chunks_exact_mut(dim - rows).zip(obs.chunks_exact(dim)) {
-                to.copy_from_slice(&from[rows..]);
-            }
-            ids.copy_from_slice(&slot.ids[t * n..(t + 1) * n]);
+            model.copy_obs_ids(obs, &slot.ids[t * n..(t + 1) * n], rest, ids);
             model.forward_filled(params, &mut lane.ws, adj, 1)
         } else {
             *slot.ids_ok = false;

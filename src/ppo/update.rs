@@ -589,17 +589,13 @@ fn chunk_gradients(
         let (obs, ids) = model
             .obs_input_ids(&mut c.ws, steps)
             .expect("nn: id rows without an id input");
-        let rest = dim - rows;
         for ((to, to_ids), &u) in obs
-            .chunks_exact_mut(n * rest)
+            .chunks_exact_mut(n * (dim - rows))
             .zip(ids.chunks_exact_mut(n))
             .zip(units)
         {
-            let from = rollout.obs[u * n * dim..(u + 1) * n * dim].chunks_exact(dim);
-            for (t, f) in to.chunks_exact_mut(rest).zip(from) {
-                t.copy_from_slice(&f[rows..]);
-            }
-            to_ids.copy_from_slice(&rollout.ids[u * n..(u + 1) * n]);
+            let (from, from_ids) = (u * n * dim..(u + 1) * n * dim, u * n..(u + 1) * n);
+            model.copy_obs_ids(&rollout.obs[from], &rollout.ids[from_ids], to, to_ids);
         }
     } else {
         let obs = model.obs_input(&mut c.ws, steps);
