@@ -345,6 +345,24 @@ fn to_lists(adj: &[f64], n: usize, base: u32) -> (Vec<u32>, Vec<u32>) {
 }
 
 /// Checks the aggregator with dense adjacency, then with the same graph as neighbour lists.
+/// The lists `start` / `nbrs` of `n` agents (offsets from `start[0]`, `nbrs` padded before it
+/// alike) without every link `(i, j)` with `i > j` and `(i + j) % m == 1`: one direction of
+/// some links dropped, so the lists are not symmetric.
+fn drop_links(start: &[u32], nbrs: &[u32], n: usize, m: usize) -> (Vec<u32>, Vec<u32>) {
+    let base = start[0];
+    let (mut s2, mut n2) = (vec![base], vec![0u32; base as usize]);
+    for c in 0..start.len() - 1 {
+        let i = c % n;
+        for &j in &nbrs[start[c] as usize..start[c + 1] as usize] {
+            if !(i > j as usize && (i + j as usize) % m == 1) {
+                n2.push(j);
+            }
+        }
+        s2.push(n2.len() as u32);
+    }
+    (s2, n2)
+}
+
 /// The per-edge mixing's backward pass as the aggregator runs it: the gather of
 /// [`mix_forward_lists`] over the transposed lists.
 fn backward_lists<T: sbppo::nn::scalar::Scalar>(
@@ -561,16 +579,7 @@ fn sparse_mixing_weights_equal_the_dense_ones_and_its_backward_is_the_transpose(
         }
     }
     // Drop every link (i, j) with i > j and (i + j) odd: asymmetric lists.
-    let (mut s2, mut n2) = (vec![0u32], Vec::new());
-    for c in 0..2 * n {
-        let i = c % n;
-        for &j in &nbrs[start[c] as usize..start[c + 1] as usize] {
-            if !(i > j as usize && (i + j as usize) % 2 == 1) {
-                n2.push(j);
-            }
-        }
-        s2.push(n2.len() as u32);
-    }
+    let (s2, n2) = drop_links(&start, &nbrs, n, 2);
     assert!(n2.len() < nbrs.len(), "the test graph should lose links");
     let mut inv = Vec::new();
     mixing_lists(&s2, &n2, n, 0.3, &mut sw, &mut ew, &mut cols, &mut inv);
@@ -605,16 +614,7 @@ fn sparse_mixing_kernels_are_the_plain_per_edge_loops_bit_for_bit() {
     let (_, adj) = common::batch_with(&cfg, 30, 2);
     let n = cfg.n_uavs;
     let (start, nbrs) = to_lists(&adj, n, 5);
-    let (mut s2, mut n2) = (vec![5u32], vec![0u32; 5]);
-    for c in 0..2 * n {
-        let i = c % n;
-        for &j in &nbrs[start[c] as usize..start[c + 1] as usize] {
-            if !(i > j as usize && (i + j as usize) % 3 == 1) {
-                n2.push(j);
-            }
-        }
-        s2.push(n2.len() as u32);
-    }
+    let (s2, n2) = drop_links(&start, &nbrs, n, 3);
     assert!(
         n2.len() < nbrs.len() && n2.len() > 5 + 4 * n,
         "{}",

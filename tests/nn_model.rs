@@ -17,13 +17,34 @@ use sbppo::rng::{Stream, stream};
 
 fn model(arch: Arch) -> Model {
     let (n, d) = common::env_dims();
+    model_with(arch, n, d)
+}
+
+fn model_with(arch: Arch, n_agents: usize, obs_dim: usize) -> Model {
     Model::new(ModelConfig {
         arch,
-        obs_dim: d,
-        n_agents: n,
+        obs_dim,
+        n_agents,
         ..ModelConfig::default()
     })
     .unwrap()
+}
+
+/// The outputs of the last forward on `ws` (logits, values) and both branch gradients of a
+/// backward from `dl` and `dv` with both losses reaching the backbone.
+fn outputs_and_grads(
+    m: &Model,
+    params: &[f32],
+    ws: &mut Workspace<f32>,
+    dl: &[f32],
+    dv: &[f32],
+) -> (Mat<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
+    let out = m.outputs(ws);
+    let (logits, values) = (out.logits.to_owned(), out.values.to_vec());
+    let (mut ga, mut gc): (Grads<f32>, Grads<f32>) = (m.zero_grads(), m.zero_grads());
+    let dlm = MatRef::from_column_major_slice(dl, N_ACTIONS, dv.len());
+    m.backward(params, ws, dlm, dv, SharedReach::BOTH, &mut ga, &mut gc);
+    (logits, values, ga.values, gc.values)
 }
 
 /// A minibatch for the loss: actions sampled from the model, `logp_old` set so that the
@@ -738,25 +759,13 @@ fn a_forward_on_gathered_observations_matches_one_that_copies_them() {
                 &cast_slice::<f64, f32>(&other_adj64),
                 6,
             );
-            let out = if filled {
+            if filled {
                 m.obs_input(&mut ws, 4).copy_from_slice(&obs);
-                m.forward_filled(&params, &mut ws, &adj, 4)
+                m.forward_filled(&params, &mut ws, &adj, 4);
             } else {
-                m.forward(&params, &mut ws, &obs, &adj, 4)
-            };
-            let (logits, values) = (out.logits.to_owned(), out.values.to_vec());
-            let (mut ga, mut gc): (Grads<f32>, Grads<f32>) = (m.zero_grads(), m.zero_grads());
-            let dlm = MatRef::from_column_major_slice(&dl, N_ACTIONS, b);
-            m.backward(
-                &params,
-                &mut ws,
-                dlm,
-                &dv,
-                SharedReach::BOTH,
-                &mut ga,
-                &mut gc,
-            );
-            (logits, values, ga.values, gc.values)
+                m.forward(&params, &mut ws, &obs, &adj, 4);
+            }
+            outputs_and_grads(&m, &params, &mut ws, &dl, &dv)
         };
         let (a, c) = (run(true), run(false));
         assert!(a.0 == c.0 && a.1 == c.1, "{arch}: outputs differ");
@@ -780,13 +789,7 @@ fn a_forward_on_observations_without_their_id_block_matches_the_whole_ones_bit_f
     let dl: Vec<f32> = (0..N_ACTIONS * b).map(|e| (e % 7) as f32 * 1e-3).collect();
     let dv: Vec<f32> = (0..b).map(|e| (e % 5) as f32 * 1e-3 - 2e-3).collect();
     for arch in Arch::ALL {
-        let m = Model::new(ModelConfig {
-            arch,
-            obs_dim: d,
-            n_agents: n,
-            ..ModelConfig::default()
-        })
-        .unwrap();
+        let m = model_with(arch, n, d);
         let params: Params<f32> = m.init_params(&mut stream(6, Stream::Init));
         if arch.has_global_critic() {
             assert_eq!(m.id_rows(), 0, "{arch}");
@@ -816,20 +819,8 @@ fn a_forward_on_observations_without_their_id_block_matches_the_whole_ones_bit_f
             } else {
                 m.obs_input(&mut ws, steps).copy_from_slice(&obs);
             }
-            let out = m.forward_filled(&params, &mut ws, &adj, steps);
-            let (logits, values) = (out.logits.to_owned(), out.values.to_vec());
-            let (mut ga, mut gc): (Grads<f32>, Grads<f32>) = (m.zero_grads(), m.zero_grads());
-            let dlm = MatRef::from_column_major_slice(&dl, N_ACTIONS, b);
-            m.backward(
-                &params,
-                &mut ws,
-                dlm,
-                &dv,
-                SharedReach::BOTH,
-                &mut ga,
-                &mut gc,
-            );
-            (logits, values, ga.values, gc.values)
+            m.forward_filled(&params, &mut ws, &adj, steps);
+            outputs_and_grads(&m, &params, &mut ws, &dl, &dv)
         };
         let (a, c) = (run(true), run(false));
         let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
