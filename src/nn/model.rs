@@ -671,6 +671,33 @@ impl Model {
         actor_grads: &mut [T],
         critic_grads: &mut [T],
     ) {
+        self.backward_reached(
+            params,
+            ws,
+            dlogits,
+            dvalues,
+            reach,
+            actor_grads,
+            critic_grads,
+        );
+        self.zero_unreached(reach, actor_grads, critic_grads);
+    }
+
+    /// [`Model::backward`] without its last pass: the entries that pass sets to 0 (the tensors
+    /// of the other branch's owner, the shared ones a branch does not reach) are left as they
+    /// are. For buffers that already hold 0 there and only ever meet the same `reach` (the
+    /// update's, which would otherwise fill about 64,000 zeros per call at paper size).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn backward_reached<T: Scalar>(
+        &self,
+        params: &[T],
+        ws: &mut Workspace<T>,
+        dlogits: MatRef<'_, T>,
+        dvalues: &[T],
+        reach: SharedReach,
+        actor_grads: &mut [T],
+        critic_grads: &mut [T],
+    ) {
         let c = &self.config;
         let b = ws.cols;
         assert!(b > 0, "nn: backward before forward");
@@ -737,6 +764,19 @@ impl Model {
             };
             trunk.backward(params, input, tws, dhc, critic_grads);
         }
+    }
+
+    /// Sets to 0 in each branch buffer the entries [`Model::backward_reached`] does not write
+    /// under `reach`.
+    pub(crate) fn zero_unreached<T: Scalar>(
+        &self,
+        reach: SharedReach,
+        actor_grads: &mut [T],
+        critic_grads: &mut [T],
+    ) {
+        let shared = self.critic_trunk.is_none();
+        let actor_into_trunk = !shared || reach.actor;
+        let critic_into_trunk = !shared || reach.critic;
         for t in self.layout.tensors() {
             let r = t.range();
             match t.owner {
@@ -765,5 +805,78 @@ impl Model {
         };
         let ab = if actor_in { ab } else { 0 };
         (af + hf + cf + tf, ab + hb + cb + tb)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::{EnvConfig, Scenario};
+    use crate::rng::{Stream, stream};
+
+    /// What [`Model::backward`] leaves to [`Model::zero_unreached`] is exactly what
+    /// [`Model::backward_reached`] does not write: on buffers full of NaN it leaves NaN there and
+    /// nowhere else, and writes `backward`'s values bit for bit (every architecture, three
+    /// reaches, three steps of a paper-size scenario).
+    #[test]
+    fn the_reached_backward_writes_all_but_what_backward_sets_to_zero() {
+        let env = EnvConfig::default();
+        let (n, d, steps) = (env.n_uavs, env.obs_dim(), 3);
+        let mut sc = Scenario::new(env, stream(7, Stream::Scenario(0))).unwrap();
+        sc.reset().unwrap();
+        let (mut obs, mut adj) = (vec![0f32; steps * n * d], vec![0f32; steps * n * n]);
+        let mut rewards = vec![0f64; n];
+        for t in 0..steps {
+            sc.write_observations(&mut obs[t * n * d..(t + 1) * n * d]);
+            sc.graph()
+                .write_adjacency(&mut adj[t * n * n..(t + 1) * n * n]);
+            let actions: Vec<usize> = (0..n).map(|i| (5 * i + 3 * t) % N_ACTIONS).collect();
+            sc.step(&actions, &mut rewards).unwrap();
+        }
+        let b = steps * n;
+        let dl: Vec<f32> = (0..N_ACTIONS * b)
+            .map(|i| ((i * 7919) % 101) as f32 / 500.0 - 0.1)
+            .collect();
+        let dv: Vec<f32> = (0..b)
+            .map(|i| ((i * 31) % 17) as f32 / 40.0 - 0.2)
+            .collect();
+        let dlm = MatRef::from_column_major_slice(&dl, N_ACTIONS, b);
+        let actor_only = SharedReach {
+            actor: true,
+            critic: false,
+        };
+        for arch in Arch::ALL {
+            let m = Model::new(ModelConfig {
+                arch,
+                obs_dim: d,
+                n_agents: n,
+                ..ModelConfig::default()
+            })
+            .unwrap();
+            let p: Params<f32> = m.init_params(&mut stream(3, Stream::Init));
+            let len = m.layout().len();
+            for reach in [SharedReach::BOTH, SharedReach::CRITIC, actor_only] {
+                let mut ws = Workspace::new();
+                let (mut ga, mut gc) = (vec![f32::NAN; len], vec![f32::NAN; len]);
+                m.forward(&p, &mut ws, &obs, Adjacency::Dense(&adj), steps);
+                m.backward(&p, &mut ws, dlm, &dv, reach, &mut ga, &mut gc);
+                let (mut ra, mut rc) = (vec![f32::NAN; len], vec![f32::NAN; len]);
+                m.forward(&p, &mut ws, &obs, Adjacency::Dense(&adj), steps);
+                m.backward_reached(&p, &mut ws, dlm, &dv, reach, &mut ra, &mut rc);
+                let (mut za, mut zc) = (vec![1f32; len], vec![1f32; len]);
+                m.zero_unreached(reach, &mut za, &mut zc);
+                for (full, reached, zeroed) in [(&ga, &ra, &za), (&gc, &rc, &zc)] {
+                    assert!(zeroed.contains(&0.0), "{arch}: every branch skips some");
+                    for i in 0..len {
+                        if zeroed[i] == 0.0 {
+                            assert!(reached[i].is_nan() && full[i] == 0.0, "{arch} {i}");
+                        } else {
+                            assert_eq!(full[i].to_bits(), reached[i].to_bits(), "{arch} {i}");
+                            assert!(!full[i].is_nan(), "{arch} {i}: not written");
+                        }
+                    }
+                }
+            }
+        }
     }
 }

@@ -185,6 +185,9 @@ struct Chunk {
     ws: Workspace<f32>,
     actor: Grads<f32>,
     critic: Grads<f32>,
+    /// The reach whose unwritten entries `actor` and `critic` hold as 0 (see
+    /// `chunk_gradients`); `None` before the first backward.
+    zeroed_for: Option<SharedReach>,
     dlogits: Vec<f32>,
     dvalues: Vec<f32>,
     /// The chunk's policy statistics and value loss of the last minibatch.
@@ -217,6 +220,7 @@ impl Updater {
             ws: Workspace::new(),
             actor: model.zero_grads(),
             critic: model.zero_grads(),
+            zeroed_for: None,
             dlogits: Vec::new(),
             dvalues: Vec::new(),
             result: (PolicyStats::default(), 0.0),
@@ -648,7 +652,14 @@ fn chunk_gradients(
     }
     mark(1, c);
     let dl = MatRef::from_column_major_slice(&c.dlogits, N_ACTIONS, cols);
-    model.backward(
+    // The entries a backward under `reach` does not write are 0 in the branch buffers once set
+    // (nothing else writes there: the chunk sum and the step only read them, and the sum skips
+    // them), so they are set once, not on every call; a new reach sets them again.
+    if c.zeroed_for != Some(reach) {
+        model.zero_unreached(reach, &mut c.actor, &mut c.critic);
+        c.zeroed_for = Some(reach);
+    }
+    model.backward_reached(
         params,
         &mut c.ws,
         dl,
