@@ -9,7 +9,8 @@ use faer::{Mat, MatRef};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use sbppo::nn::{
-    N_ACTIONS, entropy, greedy, log_prob, log_softmax, logp_entropy_backward, masked_mass, sample,
+    N_ACTIONS, Scalar, entropy, expf, greedy, log_prob, log_softmax, logp_entropy_backward,
+    masked_mass, sample,
 };
 use sbppo::ppo::{PpoConfig, cross_entropy, policy_loss, value_loss};
 
@@ -616,4 +617,139 @@ fn the_mask_hit_mass_is_the_unmasked_probability_of_the_masked_actions() {
     assert!(got > 0.0 && got < b as f64);
     assert_eq!(masked_mass(zm, None), 0.0);
     assert_eq!(masked_mass(zm, Some(&vec![1u8; K * b])), 0.0);
+}
+
+/// `expf` at inputs around every branch of glibc's `expf` (0, subnormal inputs, the overflow
+/// bound, the underflow bounds, infinities, NaN) and ordinary ones: the outputs glibc 2.36's
+/// `expf` gave on x86-64 with FMA, recorded as bits. Runs on every platform.
+#[test]
+fn expf_gives_the_recorded_outputs_of_glibcs_expf() {
+    let cases: [(u32, u32); 40] = [
+        (0x00000000, 0x3f800000), // 0e0
+        (0x80000000, 0x3f800000), // -0e0
+        (0x3f800000, 0x402df854), // 1e0
+        (0xbf800000, 0x3ebc5ab2), // -1e0
+        (0x3f000000, 0x3fd3094c), // 5e-1
+        (0x322bcc77, 0x3f800000), // 1e-8
+        (0x8da24260, 0x3f800000), // -1e-30
+        (0x41200000, 0x46ac14ee), // 1e1
+        (0xc1200000, 0x383e6bce), // -1e1
+        (0x42afcccd, 0x7ee0dcae), // 8.79e1
+        (0x42b00000, 0x7ef882b7), // 8.8e1
+        (0x42b10000, 0x7f4cdcc4), // 8.85e1
+        (0x42b17217, 0x7f7fff84), // 8.872283e1
+        (0x42b17218, 0x7f800000), // 8.872284e1
+        (0x42b17220, 0x7f800000), // 8.87229e1
+        (0x42c80000, 0x7f800000), // 1e2
+        (0xc2ae0000, 0x00b33687), // -8.7e1
+        (0xc2b00000, 0x0041edc4), // -8.8e1
+        (0xc2c80000, 0x0000001b), // -1e2
+        (0xc2ce0000, 0x00000001), // -1.03e2
+        (0xc2ce8ed9, 0x00000001), // -1.03279e2
+        (0xc2cf0000, 0x00000001), // -1.035e2
+        (0xc2cff1aa, 0x00000001), // -1.03972e2
+        (0xc2d00000, 0x00000000), // -1.04e2
+        (0x7f800000, 0x7f800000), // inf
+        (0xff800000, 0x00000000), // -inf
+        (0x7fc00000, 0x7fc00000), // NaN
+        (0x00000001, 0x3f800000), // 1e-45
+        (0x80000001, 0x3f800000), // -1e-45
+        (0x3f317218, 0x40000000), // 6.931472e-1
+        (0xc2aeac50, 0x007fffe6), // -8.733655e1
+        (0xc2ce8ece, 0x00000001), // -1.03278915e2
+        (0xc2ce8ecf, 0x00000001), // -1.0327892e2
+        (0xc2ce8ed0, 0x00000001), // -1.0327893e2
+        (0xc2cff1b3, 0x00000001), // -1.0397207e2
+        (0xc2cff1b4, 0x00000001), // -1.0397208e2
+        (0xc2cff1b5, 0x00000000), // -1.03972084e2
+        (0x42b17217, 0x7f7fff84), // 8.872283e1
+        (0x42b17218, 0x7f800000), // 8.872284e1
+        (0x42b17216, 0x7f7fff04), // 8.8722824e1
+    ];
+    for (x, want) in cases {
+        let got = expf(f32::from_bits(x)).to_bits();
+        if f32::from_bits(want).is_nan() {
+            assert!(
+                f32::from_bits(got).is_nan(),
+                "expf({x:#010x}) = {got:#010x}, not NaN"
+            );
+        } else {
+            assert_eq!(
+                got, want,
+                "expf({x:#010x}) = {got:#010x}, glibc {want:#010x}"
+            );
+        }
+    }
+}
+
+/// `expf` against the platform's own `f32::exp` for all 2^32 inputs, where that is glibc's
+/// `expf` in its FMA variant (x86-64 Linux on a CPU with FMA): the same bits for every input
+/// (NaN for NaN). About 10 s in release on two threads.
+#[cfg(all(target_arch = "x86_64", target_os = "linux", target_env = "gnu"))]
+#[test]
+fn expf_is_glibcs_expf_for_every_input() {
+    if !std::arch::is_x86_feature_detected!("fma") {
+        eprintln!("skipped: without FMA glibc takes another variant of expf");
+        return;
+    }
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(8) as u64;
+    let span = (1u64 << 32).div_ceil(threads);
+    let mismatches: Vec<(u32, u32, u32)> = std::thread::scope(|s| {
+        let parts: Vec<_> = (0..threads)
+            .map(|t| {
+                s.spawn(move || {
+                    let mut bad = Vec::new();
+                    let end = ((t + 1) * span).min(1 << 32);
+                    for b in t * span..end {
+                        let x = f32::from_bits(b as u32);
+                        let (ours, theirs) = (expf(x), x.exp());
+                        let same = ours.to_bits() == theirs.to_bits()
+                            || (ours.is_nan() && theirs.is_nan());
+                        if !same && bad.len() < 10 {
+                            bad.push((b as u32, ours.to_bits(), theirs.to_bits()));
+                        }
+                    }
+                    bad
+                })
+            })
+            .collect();
+        parts.into_iter().flat_map(|p| p.join().unwrap()).collect()
+    });
+    assert!(mismatches.is_empty(), "(x, ours, glibc): {mismatches:x?}");
+}
+
+/// `Scalar::exp_in_place` (the vectorised kernel for `f32`) is `expf` entry by entry, for
+/// slices of every length up to 40, with and without special cases among the entries.
+#[test]
+fn exp_in_place_is_expf_entry_by_entry() {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let specials = [
+        f32::NEG_INFINITY,
+        f32::INFINITY,
+        f32::NAN,
+        -103.5,
+        88.9,
+        -87.5,
+    ];
+    for len in 0..=40 {
+        for with_special in [false, true] {
+            let mut xs: Vec<f32> = (0..len)
+                .map(|_| rand::RngExt::random_range(&mut rng, -30.0f32..5.0))
+                .collect();
+            if with_special && len > 0 {
+                xs[len / 2] = specials[len % specials.len()];
+            }
+            let mut got = xs.clone();
+            f32::exp_in_place(&mut got);
+            for (x, g) in xs.iter().zip(&got) {
+                let want = expf(*x);
+                assert!(
+                    g.to_bits() == want.to_bits() || (g.is_nan() && want.is_nan()),
+                    "len {len}: exp_in_place({x}) = {g}, expf {want}"
+                );
+            }
+        }
+    }
 }

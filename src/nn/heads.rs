@@ -47,9 +47,12 @@ fn allowed(mask: Option<&[u8]>, c: usize) -> bool {
 }
 
 /// Stable log-softmax of one column over its allowed entries:
-/// `out_k = z_k - max - ln sum exp(z - max)`, `-inf` where masked. At least one entry must be
-/// allowed.
+/// `out_k = z_k - max - ln sum exp(z - max)`, `-inf` where masked.
+///
+/// # Panics
+/// If no entry is allowed, or `out` is not as long as `z`.
 pub fn log_softmax_col<T: Scalar>(z: &[T], mask: Option<&[u8]>, out: &mut [T]) {
+    assert_eq!(out.len(), z.len(), "nn: log-softmax output length");
     let mut m: Option<T> = None;
     for (c, v) in z.iter().enumerate() {
         if allowed(mask, c) {
@@ -57,10 +60,15 @@ pub fn log_softmax_col<T: Scalar>(z: &[T], mask: Option<&[u8]>, out: &mut [T]) {
         }
     }
     let m = m.expect("nn: a mask allows no action");
+    // `out` holds the exponentials first (taken together: they vectorise), then is overwritten.
+    for (o, v) in out.iter_mut().zip(z) {
+        *o = *v - m;
+    }
+    T::exp_in_place(out);
     let mut s = T::ZERO;
-    for (c, v) in z.iter().enumerate() {
+    for (c, e) in out.iter().enumerate() {
         if allowed(mask, c) {
-            s += (*v - m).exp();
+            s += *e;
         }
     }
     let lse = m + s.ln();
@@ -86,6 +94,9 @@ pub fn log_softmax<T: Scalar>(logits: MatRef<'_, T>, mask: Mask<'_>, mut out: Ma
 /// Log-probability and entropy of one column: `(log p_a, H = -sum p ln p)` over the allowed
 /// entries, with the log-probabilities left in `lp` and the probabilities `p = exp(lp)` in `p`
 /// (0 where masked), which the gradients reuse instead of taking each exponential again.
+///
+/// # Panics
+/// As [`log_softmax_col`], and if `p` is not as long as `z`.
 #[inline]
 pub fn logp_entropy_col<T: Scalar>(
     z: &[T],
@@ -95,11 +106,12 @@ pub fn logp_entropy_col<T: Scalar>(
     p: &mut [T],
 ) -> (T, T) {
     log_softmax_col(z, mask, lp);
+    p.copy_from_slice(lp);
+    T::exp_in_place(p);
     let mut h = T::ZERO;
     for (c, (l, p)) in lp.iter().zip(p.iter_mut()).enumerate() {
         // A masked entry's ln p is -inf: it adds nothing (not 0 x -inf).
         if allowed(mask, c) {
-            *p = l.exp();
             h -= *p * *l;
         } else {
             *p = T::ZERO;

@@ -316,3 +316,50 @@ multiversion!(
         sy: T,
     )
 );
+
+/// `x = expf(x)` for every entry ([`super::scalar::expf`]): the ordinary path over the whole slice
+/// (where it vectorises), then the rare special cases one by one.
+#[inline(always)]
+fn expf_in_place_impl(xs: &mut [f32]) {
+    let special = xs
+        .iter()
+        .fold(false, |any, &x| any | super::scalar::expf_is_special(x));
+    if special {
+        for x in xs.iter_mut() {
+            *x = super::scalar::expf(*x);
+        }
+    } else {
+        for x in xs.iter_mut() {
+            *x = super::scalar::expf_core(*x);
+        }
+    }
+}
+
+/// [`expf_in_place_impl`] compiled for AVX-512 or AVX2 with FMA where the CPU has them (the fused
+/// multiply-adds of `expf` are then single instructions; elsewhere `f64::mul_add` computes the
+/// same values in software).
+pub(crate) fn expf_in_place(xs: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx512f,fma")]
+        fn avx512(xs: &mut [f32]) {
+            expf_in_place_impl(xs)
+        }
+        #[target_feature(enable = "avx2,fma")]
+        fn avx2(xs: &mut [f32]) {
+            expf_in_place_impl(xs)
+        }
+        if std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU supports AVX-512F and FMA (checked just above).
+            return unsafe { avx512(xs) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU supports AVX2 and FMA (checked just above).
+            return unsafe { avx2(xs) };
+        }
+    }
+    expf_in_place_impl(xs)
+}

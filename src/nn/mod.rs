@@ -102,4 +102,4 @@ pub use params::{
     Grads, Owner, ParamLayout, Params, TensorInfo, TensorInit, cast_slice, clip_factor,
     clip_grad_norm, grad_norm,
 };
-pub use scalar::Scalar;
+pub use scalar::{Scalar, expf};

@@ -21,6 +21,7 @@ use serde::de::DeserializeOwned;
 /// branch-free rational approximation (the one of Eigen / XLA) that vectorises, with a measured
 /// maximum absolute error below `3e-7` (see `tests/nn_layers.rs`). It uses only IEEE `+ * /`
 /// and comparisons, so its results do not depend on the SIMD width the compiler picks.
+/// [`Scalar::exp`] is `f64::exp` for `f64` and [`expf`] (glibc's algorithm, our copy) for `f32`.
 pub trait Scalar:
     RealField
     + Copy
@@ -48,6 +49,13 @@ pub trait Scalar:
     fn act_tanh(self) -> Self;
     /// `e^x`.
     fn exp(self) -> Self;
+    /// `x = e^x` for every entry: what [`Scalar::exp`] gives each, computed several at a time
+    /// where the type has a vectorised kernel (`f32`: [`expf`]).
+    fn exp_in_place(xs: &mut [Self]) {
+        for x in xs {
+            *x = x.exp();
+        }
+    }
     /// Natural logarithm.
     fn ln(self) -> Self;
     /// Square root.
@@ -120,7 +128,10 @@ impl Scalar for f32 {
     }
     #[inline(always)]
     fn exp(self) -> Self {
-        f32::exp(self)
+        expf(self)
+    }
+    fn exp_in_place(xs: &mut [Self]) {
+        super::kernels::expf_in_place(xs);
     }
     #[inline(always)]
     fn ln(self) -> Self {
@@ -142,6 +153,119 @@ impl Scalar for f32 {
     fn min(self, other: Self) -> Self {
         f32::min(self, other)
     }
+}
+
+/// `e^x` in `f32` by the algorithm of glibc's `expf` (glibc 2.28 and later, in the variant its
+/// x86-64 build selects on CPUs with FMA), reproduced operation for operation: it returns what
+/// that `expf` returns for every input (checked exhaustively in `tests/nn_heads.rs`), on any
+/// platform, whatever the platform's own `expf` (docs/scenario.md §4).
+///
+/// In `f64`: `x 32 / ln 2 = k + r` with `k` an integer rounded to nearest and `|r| <= 1/2`,
+/// `e^x = 2^(k/32) 2^(r/32)`, the first factor from a 32-entry table with `k / 32`'s integer
+/// part added to its exponent, the second a cubic in `r`; the product is rounded to `f32` once.
+/// Arguments of magnitude 88 or more, infinities and NaN take glibc's special cases.
+#[inline(always)]
+pub fn expf(x: f32) -> f32 {
+    if expf_is_special(x) {
+        expf_special(x)
+    } else {
+        expf_core(x)
+    }
+}
+
+/// `2^(i/32)` with `i << 47` subtracted from its bits, `i < 32` (glibc's `__exp2f_data.tab`).
+const EXPF_TABLE: [u64; 32] = [
+    0x3ff0000000000000,
+    0x3fefd9b0d3158574,
+    0x3fefb5586cf9890f,
+    0x3fef9301d0125b51,
+    0x3fef72b83c7d517b,
+    0x3fef54873168b9aa,
+    0x3fef387a6e756238,
+    0x3fef1e9df51fdee1,
+    0x3fef06fe0a31b715,
+    0x3feef1a7373aa9cb,
+    0x3feedea64c123422,
+    0x3feece086061892d,
+    0x3feebfdad5362a27,
+    0x3feeb42b569d4f82,
+    0x3feeab07dd485429,
+    0x3feea47eb03a5585,
+    0x3feea09e667f3bcd,
+    0x3fee9f75e8ec5f74,
+    0x3feea11473eb0187,
+    0x3feea589994cce13,
+    0x3feeace5422aa0db,
+    0x3feeb737b0cdc5e5,
+    0x3feec49182a3f090,
+    0x3feed503b23e255d,
+    0x3feee89f995ad3ad,
+    0x3feeff76f2fb5e47,
+    0x3fef199bdd85529c,
+    0x3fef3720dcef9069,
+    0x3fef5818dcfba487,
+    0x3fef7c97337b9b5f,
+    0x3fefa4afa2a490da,
+    0x3fefd0765b6e4540,
+];
+
+/// Whether [`expf`] takes a special case: `|x| >= 88` (the top 12 bits of `|x|` at least those of
+/// 88), infinities and NaN.
+#[inline(always)]
+pub(crate) fn expf_is_special(x: f32) -> bool {
+    (x.to_bits() >> 20) & 0x7ff > 0x42a
+}
+
+/// [`expf`] outside its special cases (any input gives a value; only those it is meant for give
+/// `expf`'s). Branch-free, so that a loop of it vectorises.
+#[inline(always)]
+pub(crate) fn expf_core(x: f32) -> f32 {
+    // 32 / ln 2, 1.5 2^52 (adding it rounds to an integer, kept in the low bits), and the cubic
+    // 2^(r/32) ~ C0 r^3 + C1 r^2 + C2 r + 1, all as glibc stores them.
+    let inv_ln2_n = f64::from_bits(0x40471547652b82fe);
+    let shift = f64::from_bits(0x4338000000000000);
+    let c0 = f64::from_bits(0x3ebc6af84b912394);
+    let c1 = f64::from_bits(0x3f2ebfce50fac4f3);
+    let c2 = f64::from_bits(0x3f962e42ff0c52d6);
+    let xd = f64::from(x);
+    // Each `mul_add` is one of the fused multiply-adds of glibc's FMA build.
+    let kd_shifted = inv_ln2_n.mul_add(xd, shift);
+    let ki = kd_shifted.to_bits();
+    let kd = kd_shifted - shift;
+    let r = inv_ln2_n.mul_add(xd, -kd);
+    let t = EXPF_TABLE[(ki % 32) as usize].wrapping_add(ki << 47);
+    let s = f64::from_bits(t);
+    let z = r.mul_add(c0, c1);
+    let r2 = r * r;
+    let y = r.mul_add(c2, 1.0);
+    let y = z.mul_add(r2, y);
+    (y * s) as f32
+}
+
+/// glibc's special cases of `expf`: `-inf` gives 0, `inf` and NaN `x + x`, overflow `inf`,
+/// underflow 0 or the smallest subnormal (what glibc's `0x1.4p-75f * 0x1.4p-75f` rounds to);
+/// the rest of `|x| >= 88` the ordinary path.
+#[cold]
+fn expf_special(x: f32) -> f32 {
+    if x == f32::NEG_INFINITY {
+        return 0.0;
+    }
+    if (x.to_bits() >> 20) & 0x7ff >= 0x7f8 {
+        return x + x;
+    }
+    if x > f32::from_bits(0x42b17217) {
+        // x > ln 2^128
+        return f32::INFINITY;
+    }
+    if x < f32::from_bits(0xc2cff1b4) {
+        // x < ln 2^-150
+        return 0.0;
+    }
+    if x < f32::from_bits(0xc2ce8ecf) {
+        // x < ln 2^-149
+        return f32::from_bits(1);
+    }
+    expf_core(x)
 }
 
 /// Branch-free f32 tanh: an odd degree-13 over even degree-6 rational function on the input
