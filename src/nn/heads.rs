@@ -60,9 +60,10 @@ pub fn log_softmax_col<T: Scalar>(z: &[T], mask: Option<&[u8]>, out: &mut [T]) {
         }
     }
     let m = m.expect("nn: a mask allows no action");
-    // `out` holds the exponentials first (taken together: they vectorise), then is overwritten.
-    for (o, v) in out.iter_mut().zip(z) {
-        *o = *v - m;
+    // `out` holds the exponentials first (taken together: they vectorise), then is overwritten;
+    // a masked entry's is not used (0 keeps it off the slow path of special values).
+    for (c, (o, v)) in out.iter_mut().zip(z).enumerate() {
+        *o = if allowed(mask, c) { *v - m } else { T::ZERO };
     }
     T::exp_in_place(out);
     let mut s = T::ZERO;
@@ -105,8 +106,12 @@ pub fn logp_entropy_col<T: Scalar>(
     lp: &mut [T],
     p: &mut [T],
 ) -> (T, T) {
+    assert_eq!(p.len(), z.len(), "nn: probability output length");
     log_softmax_col(z, mask, lp);
-    p.copy_from_slice(lp);
+    // A masked entry's `ln p` is -inf; its exponential is not used (0 keeps it off the slow path).
+    for (c, (p, l)) in p.iter_mut().zip(lp.iter()).enumerate() {
+        *p = if allowed(mask, c) { *l } else { T::ZERO };
+    }
     T::exp_in_place(p);
     let mut h = T::ZERO;
     for (c, (l, p)) in lp.iter().zip(p.iter_mut()).enumerate() {

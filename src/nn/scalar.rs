@@ -155,8 +155,9 @@ impl Scalar for f32 {
     }
 }
 
-/// `e^x` in `f32` by the algorithm of glibc's `expf` (glibc 2.28 and later, in the variant its
-/// x86-64 build selects on CPUs with FMA), reproduced operation for operation: it returns what
+/// `e^x` in `f32` by the algorithm of glibc's `expf` (Szabolcs Nagy's, from Arm's
+/// optimized-routines, in glibc since 2.28; the variant glibc's x86-64 build selects on CPUs
+/// with FMA), reproduced operation for operation: it returns what
 /// that `expf` returns for every input (checked exhaustively in `tests/nn_heads.rs`), on any
 /// platform, whatever the platform's own `expf` (docs/scenario.md §4).
 ///
