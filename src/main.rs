@@ -555,7 +555,11 @@ fn rollout(args: RolloutArgs) -> Result<()> {
                 let name = format!("{}@{}", ck.config.arch, ck.iteration);
                 (ck.config.env, Box::new(learned), name)
             }
-            (None, Some(b)) => (args.env.config()?, b.policy(args.seed), b.to_string()),
+            (None, Some(b)) => {
+                let cfg = args.env.config()?;
+                let p = b.policy_in(&cfg, args.seed);
+                (cfg, p, b.to_string())
+            }
             (None, None) => return Err(Error::Usage("give --policy or --checkpoint".into())),
         };
     let episodes = args.episodes as usize;
@@ -894,7 +898,7 @@ fn eval(args: EvalArgs) -> Result<()> {
     let mine = run(&mut learned)?;
     let baselines: Vec<(Baseline, Evaluated)> = Baseline::ALL
         .iter()
-        .map(|&b| Ok((b, run(b.policy(args.seed).as_mut())?)))
+        .map(|&b| Ok((b, run(b.policy_in(cfg, args.seed).as_mut())?)))
         .collect::<Result<_>>()?;
     bar.finish();
     out!("checkpoint: {}", path.display());

@@ -117,12 +117,28 @@ pub enum Baseline {
 }
 
 impl Baseline {
-    /// The policy, seeded from `seed` where it samples.
+    /// The policy as written, seeded from `seed` where it samples; it ignores the action mask
+    /// (`report` evaluates it as the unmasked reference). To run a baseline in a scenario, use
+    /// [`Baseline::policy_in`].
     pub fn policy(self, seed: u64) -> Box<dyn Policy> {
         match self {
             Baseline::Random => Box::new(Random::new(seed)),
             Baseline::Hover => Box::new(Hover),
             Baseline::Heuristic => Box::new(Heuristic::default()),
+        }
+    }
+
+    /// The policy as it acts in scenarios of `cfg`: held to the action mask ([`Masked`]) when
+    /// `cfg` has it on, else [`Baseline::policy`]. `rollout` and `eval` run baselines this way,
+    /// so that the mask means the same for every policy they run.
+    pub fn policy_in(self, cfg: &EnvConfig, seed: u64) -> Box<dyn Policy> {
+        if !cfg.action_mask {
+            return self.policy(seed);
+        }
+        match self {
+            Baseline::Random => Box::new(Masked::new(Random::new(seed))),
+            Baseline::Hover => Box::new(Masked::new(Hover)),
+            Baseline::Heuristic => Box::new(Masked::new(Heuristic::default())),
         }
     }
 }

@@ -4,7 +4,7 @@
 mod common;
 
 use sbppo::checkpoint;
-use sbppo::env::{EnvConfig, EpisodeMetrics, VecEnv};
+use sbppo::env::{Connectivity, EnvConfig, EpisodeMetrics, GroupReward, IndividualReward, VecEnv};
 use sbppo::nn::{
     Adam, AdamConfig, Arch, Model, ModelConfig, N_ACTIONS, Owner, SharedReach, sample,
 };
@@ -370,7 +370,7 @@ fn a_masked_run_resumes_bit_exactly_and_never_needs_the_shield() {
     let masked = |iterations| {
         let mut c = tiny(6, Arch::GcnShared, iterations);
         c.env.action_mask = true;
-        c.env.connectivity = sbppo::env::Connectivity::SHIELD;
+        c.env.connectivity = Connectivity::SHIELD;
         c
     };
     let (whole, split) = (tmp("mask-whole"), tmp("mask-split"));
@@ -530,7 +530,6 @@ fn invalid_training_configs_name_the_field() {
 /// fall by at least 0.3 nats from the uniform policy's 2.83, for two training seeds.
 #[test]
 fn gcn_shared_learns_to_cover_more_than_hover_in_the_exclusive_regime() {
-    use sbppo::env::{Connectivity, GroupReward, IndividualReward};
     use sbppo::policy::Hover;
     const ITERS: usize = 40;
     const MARGIN: f64 = 0.04;
@@ -592,6 +591,34 @@ fn training_bits_match_the_golden_metrics() {
             String::from_utf8(want).unwrap(),
             "{arch}"
         );
+    }
+}
+
+/// The masked path (docs/scenario.md §1.5: the mask in the rollout's sampling, its columns in the
+/// losses, the mask-hit rate) pinned like the default one: a tiny masked run in the shielded
+/// Soft-DRGN regime equals its fixture byte for byte. Regenerate with `SBPPO_BLESS=1` when a
+/// change is meant to move bits.
+#[test]
+fn training_bits_with_the_action_mask_match_their_golden_metrics() {
+    let run = tmp("golden-masked");
+    let mut cfg = tiny(21, Arch::GcnShared, 2);
+    cfg.env.action_mask = true;
+    cfg.env.individual_reward = IndividualReward::Exclusive;
+    cfg.env.group_reward = GroupReward::ComponentAverage;
+    cfg.env.connectivity = Connectivity::SHIELD;
+    train(&run, Some(cfg), None, 2);
+    let got = String::from_utf8(bytes(&run, "metrics.csv")).unwrap();
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/golden_metrics_masked.csv");
+    if std::env::var_os("SBPPO_BLESS").is_some() {
+        std::fs::write(&fixture, &got).unwrap();
+    }
+    let want = std::fs::read_to_string(&fixture).expect("fixture (SBPPO_BLESS=1 creates it)");
+    assert_eq!(got, want);
+    let header: Vec<&str> = got.lines().next().unwrap().split(',').collect();
+    let col = header.iter().position(|&c| c == "mask_hit").unwrap();
+    for row in got.lines().skip(1) {
+        let hit: f64 = row.split(',').nth(col).unwrap().parse().unwrap();
+        assert!(hit > 0.0, "the mask removes mass in every iteration: {row}");
     }
 }
 

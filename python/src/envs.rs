@@ -14,7 +14,7 @@ use numpy::{Element, PyArray, PyArray1, PyArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyString};
 use sbppo::env::{EpisodeMetrics, Scenario, StepInfo, VecStep};
-use sbppo::policy::{Heuristic, Policy, StepView};
+use sbppo::policy::{Heuristic, Masked, Policy, StepView};
 use sbppo::render::scene_svg;
 use sbppo::rng::{self, Stream};
 use sbppo::trace::{Recorder, TraceMeta};
@@ -107,7 +107,8 @@ pub struct Env {
     /// What the last step (or the reset) reported.
     last: StepInfo,
     seeding: Seeding,
-    heuristic: Heuristic,
+    /// Held to the action mask when the scenario has it on (a no-op otherwise).
+    heuristic: Masked<Heuristic>,
     /// Whether every episode is recorded from its reset, for `render_svg`.
     history: bool,
     /// The episode recorded from its start, if any.
@@ -183,7 +184,7 @@ impl Env {
             actions: vec![0; n],
             last: StepInfo::default(),
             seeding: Seeding::default(),
-            heuristic: Heuristic::default(),
+            heuristic: Masked::new(Heuristic::default()),
             history,
             recorder: None,
             pending: None,
@@ -281,8 +282,9 @@ impl Env {
         scene_svg(&trace, None).py()
     }
 
-    /// The heuristic baseline's action for every agent in the current state (SPEC 5), as an
-    /// int64 array of shape `(n_agents,)`.
+    /// The heuristic baseline's action for every agent in the current state (docs/scenario.md
+    /// §5), as an int64 array of shape `(n_agents,)`; with the action mask on, each action the
+    /// mask removes is replaced by the nearest allowed one, as `sbppo eval` does.
     fn heuristic_actions<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<i64>>> {
         self.ensure_started()?;
         self.heuristic.act(&self.sc, &self.obs, &mut self.actions);
@@ -401,7 +403,8 @@ pub struct VecEnv {
     env: sbppo::env::VecEnv,
     buf: VecStep,
     actions: Vec<usize>,
-    heuristic: Heuristic,
+    /// Held to the action mask when the scenario has it on (a no-op otherwise).
+    heuristic: Masked<Heuristic>,
     started: bool,
 }
 
@@ -451,7 +454,7 @@ impl VecEnv {
             env,
             buf,
             actions: vec![0; agents],
-            heuristic: Heuristic::default(),
+            heuristic: Masked::new(Heuristic::default()),
             started: false,
         })
     }
@@ -479,8 +482,8 @@ impl VecEnv {
         Ok(self.buf.truncated)
     }
 
-    /// The heuristic baseline's actions in the current states (SPEC 5), an int64 array of
-    /// shape `(scenarios, n_agents)`.
+    /// The heuristic baseline's actions in the current states (docs/scenario.md §5), an int64
+    /// array of shape `(scenarios, n_agents)`; held to the action mask when it is on.
     fn heuristic_actions<'py>(
         &mut self,
         py: Python<'py>,

@@ -41,6 +41,8 @@ EPISODES = [
         },
     ),
     ("heuristic", 5, ["--connectivity", "none"], {"connectivity": "none"}),
+    # Under the action mask the CLI holds the heuristic to it, and so does heuristic_actions.
+    ("heuristic", 1, ["--action-mask", "on"], {"action_mask": True}),
 ]
 
 
@@ -54,6 +56,8 @@ def test_a_cli_episode_re_runs_bit_for_bit_from_python(cli, tmp_path, policy, se
     # add up to the shield's interventions.
     assert same_bits((rec.individual + rec.group) / rec.energy + rec.link, rec.rewards)
     assert (rec.undone.sum(axis=1) == rec.interventions).all()
+    if config.get("action_mask"):
+        assert rec.connected.all(), "a policy held to the mask stays connected"
 
     env = sbppo.parallel_env(**config)
     env.reset(seed=seed)

@@ -1,0 +1,191 @@
+//! Connected coverage (docs/scenario.md §1.5, §3.3): every policy a command runs under the
+//! action mask is held to it, the `repair` filter, and the residual policy on the heuristic.
+
+mod common;
+
+use sbppo::env::{EnvConfig, MaskScratch, N_ACTIONS, Scenario};
+use sbppo::policy::Baseline;
+use sbppo::trace::Trace;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn sbppo(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_sbppo"))
+        .args(args)
+        .output()
+        .expect("run sbppo")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = common::tmp_dir("connected", name);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn ok(out: &Output) -> String {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout.clone()).unwrap()
+}
+
+/// Whether every action of the trace was allowed by the mask of the state it was taken in.
+fn trace_respects_the_mask(trace: &Trace) -> bool {
+    let mut sc = Scenario::seeded(trace.config.clone(), 0).unwrap();
+    sc.reset_to(
+        &trace.terminals,
+        &trace.initial_positions,
+        &trace.initial_velocities,
+    )
+    .unwrap();
+    let n = trace.config.n_uavs;
+    let (mut mask, mut scratch) = (vec![0u8; n * N_ACTIONS], MaskScratch::default());
+    let mut rewards = vec![0.0; n];
+    trace.steps.iter().all(|step| {
+        sc.write_action_mask(&mut scratch, &mut mask);
+        let allowed = (0..n).all(|i| mask[i * N_ACTIONS + step.actions[i]] == 1);
+        sc.step(&step.actions, &mut rewards).unwrap();
+        allowed
+    })
+}
+
+fn rollout_trace(dir: &Path, name: &str, policy: &str, extra: &[&str]) -> Trace {
+    let path = dir.join(format!("{name}.csv"));
+    let mut args = vec![
+        "rollout",
+        "--policy",
+        policy,
+        "--seed",
+        "1",
+        "--episodes",
+        "1",
+        "--trace",
+        path.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    ok(&sbppo(&args));
+    Trace::read_csv(&path).unwrap()
+}
+
+/// `rollout --action-mask on` holds every baseline to the mask: each recorded action was
+/// allowed, the swarm is connected in every step, and the random policy's episode differs
+/// from its unmasked one (where it takes disallowed actions and breaks the swarm).
+#[test]
+fn rollout_holds_every_baseline_to_the_mask() {
+    let d = tmp("rollout-mask");
+    for policy in ["random", "heuristic", "hover"] {
+        let masked = rollout_trace(
+            &d,
+            &format!("{policy}-on"),
+            policy,
+            &["--action-mask", "on"],
+        );
+        assert!(masked.config.action_mask);
+        assert!(trace_respects_the_mask(&masked), "{policy}");
+        assert!(masked.steps.iter().all(|s| s.connected), "{policy}");
+    }
+    let on = rollout_trace(&d, "random-on", "random", &["--action-mask", "on"]);
+    let off = rollout_trace(&d, "random-off", "random", &[]);
+    assert!(!trace_respects_the_mask(&Trace {
+        config: EnvConfig {
+            action_mask: true,
+            ..off.config.clone()
+        },
+        ..off.clone()
+    }));
+    assert!(off.steps.iter().any(|s| !s.connected));
+    assert_ne!(
+        on.steps
+            .iter()
+            .map(|s| s.actions.clone())
+            .collect::<Vec<_>>(),
+        off.steps
+            .iter()
+            .map(|s| s.actions.clone())
+            .collect::<Vec<_>>()
+    );
+}
+
+/// `eval` of a masked checkpoint runs the baselines under the mask too: the random policy,
+/// which breaks the swarm in most steps without it, is connected in every step.
+#[test]
+fn eval_of_a_masked_checkpoint_holds_the_baselines_to_the_mask() {
+    let d = tmp("eval-mask");
+    let run = d.join("run");
+    ok(&sbppo(&[
+        "train",
+        "--out",
+        run.to_str().unwrap(),
+        "--iterations",
+        "1",
+        "--action-mask",
+        "on",
+        "--set",
+        "env.scenarios=2",
+        "--set",
+        "env.episode_length=12",
+    ]));
+    let out = ok(&sbppo(&[
+        "eval",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--seed",
+        "3",
+    ]));
+    for p in ["learned", "heuristic", "hover", "random"] {
+        let line = format!("{p}.connectivity: ");
+        let v: f64 = out
+            .lines()
+            .find_map(|l| l.strip_prefix(&line))
+            .unwrap_or_else(|| panic!("no {line} in {out}"))
+            .parse()
+            .unwrap();
+        assert_eq!(v, 1.0, "{p}: {out}");
+    }
+}
+
+/// The library's rule behind both commands: [`Baseline::policy_in`] is the baseline itself
+/// with the mask off and held to the mask with it on.
+#[test]
+fn a_baseline_in_a_masked_scenario_takes_only_allowed_actions() {
+    for b in Baseline::ALL {
+        for masked in [false, true] {
+            let cfg = EnvConfig {
+                action_mask: masked,
+                ..EnvConfig::default()
+            };
+            let (mut plain, mut held) = (b.policy(9), b.policy_in(&cfg, 9));
+            let mut sc = Scenario::seeded(cfg.clone(), 4).unwrap();
+            sc.reset().unwrap();
+            let n = cfg.n_uavs;
+            let mut obs = vec![0.0f32; n * cfg.obs_dim()];
+            let (mut a, mut h, mut r) = (vec![0; n], vec![0; n], vec![0.0; n]);
+            let (mut mask, mut scratch) = (vec![0u8; n * N_ACTIONS], MaskScratch::default());
+            let mut differ = false;
+            for _ in 0..cfg.episode_length {
+                sc.write_observations(&mut obs);
+                plain.act(&sc, &obs, &mut a);
+                held.act(&sc, &obs, &mut h);
+                sc.write_action_mask(&mut scratch, &mut mask);
+                for i in 0..n {
+                    assert!(!masked || mask[i * N_ACTIONS + h[i]] == 1, "{b}");
+                }
+                if !masked {
+                    assert_eq!(a, h, "{b}");
+                }
+                differ |= a != h;
+                sc.step(&h, &mut r).unwrap();
+            }
+            // Hover brakes, which the mask always allows; the others meet the mask.
+            assert_eq!(
+                differ,
+                masked && b != Baseline::Hover,
+                "{b} masked {masked}"
+            );
+        }
+    }
+}
