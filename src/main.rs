@@ -627,7 +627,7 @@ fn rollout(args: RolloutArgs) -> Result<()> {
     out!("policy: {name}");
     out!("episodes: {episodes}");
     print_metrics("", &metrics);
-    if let Connectivity::Shield { .. } = cfg.connectivity {
+    if cfg.connectivity.changes_moves() {
         // The total over all episodes, and the share of moves it is.
         let undone = EpisodeMetrics::mean(&metrics).interventions;
         let moves = (episodes * cfg.episode_length * cfg.n_uavs) as f64;
@@ -859,7 +859,7 @@ fn eval(args: EvalArgs) -> Result<()> {
     let mut safe_cfg = ck.config.env.clone();
     if args.no_safety {
         safe_cfg.action_mask = false;
-        if let Connectivity::Shield { .. } = safe_cfg.connectivity {
+        if safe_cfg.connectivity.changes_moves() {
             safe_cfg.connectivity = Connectivity::None;
         }
     }

@@ -303,6 +303,9 @@ fn scene_caption(out: &mut String, trace: &Trace, s: usize, graph: &CommGraph, c
     if let (Connectivity::Shield { .. }, Some(k)) = (trace.config.connectivity, interventions) {
         let _ = write!(caption, " | {k} moves undone");
     }
+    if let (Connectivity::Repair { .. }, Some(k)) = (trace.config.connectivity, interventions) {
+        let _ = write!(caption, " | {k} moves repaired");
+    }
     let _ = writeln!(
         out,
         "<text class=\"caption\" x=\"{MARGIN:.0}\" y=\"{:.0}\" font-size=\"13\">{}</text>",

@@ -270,10 +270,10 @@ enum RunState {
 /// The ways a learned policy of configuration `cfg` is evaluated: sampling as trained, greedy,
 /// and (with a safety layer) the raw network, in the environment each acts in.
 fn ways(cfg: &TrainConfig) -> Vec<(Option<&'static str>, Acting, EnvConfig)> {
-    let safety = cfg.env.action_mask || matches!(cfg.env.connectivity, Connectivity::Shield { .. });
+    let safety = cfg.env.action_mask || cfg.env.connectivity.changes_moves();
     let mut raw_env = cfg.env.clone();
     raw_env.action_mask = false;
-    if let Connectivity::Shield { .. } = raw_env.connectivity {
+    if raw_env.connectivity.changes_moves() {
         raw_env.connectivity = Connectivity::None;
     }
     let mut ways = vec![
@@ -824,7 +824,7 @@ fn variant_tables(v: &Variant, episodes: usize, md: &mut String) -> Option<Strin
     );
     let archs = v.archs();
     let train_cells = training_table(v, &archs, md);
-    if let Connectivity::Shield { .. } = cfg.env.connectivity {
+    if cfg.env.connectivity.changes_moves() {
         shield_share(&cfg.env, v, &archs, md);
     }
     let _ = writeln!(
@@ -1150,9 +1150,13 @@ fn shield_share(env: &EnvConfig, v: &Variant, archs: &[Arch], md: &mut String) {
             format!("{arch} {}", fmt_ci(mean_ci(&per_seed), 3))
         })
         .collect();
+    let by = match env.connectivity {
+        Connectivity::Repair { .. } => "changed by the repair filter",
+        _ => "undone by the shield",
+    };
     let _ = writeln!(
         md,
-        "\nShare of moves undone by the shield (last 10% of iterations): {}.",
+        "\nShare of moves {by} (last 10% of iterations): {}.",
         parts.join("; ")
     );
 }

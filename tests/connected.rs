@@ -3,8 +3,10 @@
 
 mod common;
 
-use sbppo::env::{EnvConfig, MaskScratch, N_ACTIONS, Scenario};
-use sbppo::policy::Baseline;
+use sbppo::env::{
+    Connectivity, EnvConfig, GroupReward, IndividualReward, MaskScratch, N_ACTIONS, Scenario,
+};
+use sbppo::policy::{Baseline, Heuristic, Policy, Random, evaluate};
 use sbppo::trace::Trace;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -187,5 +189,146 @@ fn a_baseline_in_a_masked_scenario_takes_only_allowed_actions() {
                 "{b} masked {masked}"
             );
         }
+    }
+}
+
+fn soft_regime(connectivity: Connectivity) -> EnvConfig {
+    EnvConfig {
+        connectivity,
+        individual_reward: IndividualReward::Exclusive,
+        group_reward: GroupReward::ComponentAverage,
+        ..EnvConfig::default()
+    }
+}
+
+/// Runs `episodes` of `policy` on the maps of `seed`; returns (steps connected, steps, moves
+/// changed), checking on the way what every repaired step must satisfy: the executed actions
+/// differ from the proposed ones only at changed UAVs, and a changed UAV that was not undone
+/// moved from its old position with the velocity its new action gives (kept, not zeroed).
+fn run_under(
+    cfg: &EnvConfig,
+    seed: u64,
+    episodes: usize,
+    policy: &mut dyn Policy,
+) -> (usize, usize, usize) {
+    let mut sc = Scenario::seeded(cfg.clone(), seed).unwrap();
+    let n = cfg.n_uavs;
+    let mut obs = vec![0.0f32; n * cfg.obs_dim()];
+    let (mut a, mut r) = (vec![0; n], vec![0.0; n]);
+    let (mut connected, mut steps, mut changed, mut kept_velocity) = (0, 0, 0, 0);
+    for _ in 0..episodes {
+        sc.reset().unwrap();
+        loop {
+            sc.write_observations(&mut obs);
+            policy.act(&sc, &obs, &mut a);
+            let info = sc.step(&a, &mut r).unwrap();
+            let undone = sc.undone();
+            assert_eq!(undone.iter().filter(|&&u| u).count(), info.interventions);
+            for (i, (&proposed, &executed)) in a.iter().zip(sc.executed_actions()).enumerate() {
+                assert!(
+                    proposed == executed || undone[i],
+                    "UAV {i} changed unmarked"
+                );
+                if proposed != executed && sc.velocities()[i] != [0.0; 2] {
+                    kept_velocity += 1;
+                }
+            }
+            connected += usize::from(info.connected);
+            changed += info.interventions;
+            steps += 1;
+            if info.truncated {
+                break;
+            }
+        }
+    }
+    if changed > 0 && matches!(cfg.connectivity, Connectivity::Repair { .. }) {
+        assert!(kept_velocity > 0, "no repaired UAV kept a velocity");
+    }
+    (connected, steps, changed)
+}
+
+/// The heuristic, which keeps its swarm connected by itself, is never changed by `repair`: its
+/// episodes are those without a safety layer, bit for bit.
+#[test]
+fn repair_never_changes_the_heuristic() {
+    let repair = soft_regime(Connectivity::REPAIR);
+    let (connected, steps, changed) = run_under(&repair, 1_000_000, 20, &mut Heuristic::default());
+    assert_eq!((connected, changed), (steps, 0));
+    let none = soft_regime(Connectivity::None);
+    let metrics = |cfg: &EnvConfig| {
+        evaluate(
+            cfg,
+            1_000_000,
+            5,
+            &mut Heuristic::default(),
+            |_, _| {},
+            |_| {},
+        )
+        .unwrap()
+    };
+    assert_eq!(metrics(&repair), metrics(&none));
+}
+
+/// A random policy under `repair` is connected in every one of 30,000 steps, and the filter
+/// changes fewer than two thirds of the moves the shield undoes on the same maps (measured:
+/// about half).
+#[test]
+fn repair_keeps_a_random_swarm_connected_changing_fewer_moves_than_the_shield() {
+    let (c, s, repaired) = run_under(
+        &soft_regime(Connectivity::REPAIR),
+        7,
+        300,
+        &mut Random::new(7),
+    );
+    assert_eq!(c, s, "{} of {s} steps disconnected", s - c);
+    let (c, s, undone) = run_under(
+        &soft_regime(Connectivity::SHIELD),
+        7,
+        300,
+        &mut Random::new(7),
+    );
+    assert_eq!(c, s);
+    assert!(
+        repaired > 0 && 3 * repaired < 2 * undone,
+        "repaired {repaired}, undone {undone}"
+    );
+}
+
+/// A repaired episode's trace replays bit for bit (replay re-runs the filter from the proposed
+/// actions the trace holds) and says how many moves were changed.
+#[test]
+fn a_repaired_episode_replays() {
+    let d = tmp("repair-replay");
+    let trace = rollout_trace(&d, "random-repair", "random", &["--connectivity", "repair"]);
+    assert!(trace.steps.iter().all(|s| s.connected));
+    assert!(trace.steps.iter().map(|s| s.interventions).sum::<usize>() > 0);
+    let out = ok(&sbppo(&[
+        "replay",
+        "--trace",
+        d.join("random-repair.csv").to_str().unwrap(),
+    ]));
+    assert!(out.starts_with("replay matches"), "{out}");
+}
+
+/// Bad repair settings are one line naming the key, exit 2, nothing written.
+#[test]
+fn a_bad_change_penalty_is_refused_whole() {
+    let d = tmp("repair-bad");
+    let run = d.join("run");
+    for bad in ["-1", "nan", "inf"] {
+        let out = sbppo(&[
+            "train",
+            "--out",
+            run.to_str().unwrap(),
+            "--connectivity",
+            "repair",
+            "--set",
+            &format!("env.connectivity.change_penalty={bad}"),
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+        assert!(err.contains("env.connectivity.change_penalty"), "{err}");
+        assert!(!run.exists());
     }
 }

@@ -142,6 +142,10 @@ fn set(cfg: &mut EnvConfig, key: &str, v: &Bound<'_, PyAny>) -> PyResult<()> {
             Connectivity::Shield { undo_penalty } => *undo_penalty = number(key, v)?,
             _ => return Err(misplaced("connectivity='shield'")),
         },
+        "change_penalty" => match &mut cfg.connectivity {
+            Connectivity::Repair { change_penalty } => *change_penalty = number(key, v)?,
+            _ => return Err(misplaced("connectivity='repair'")),
+        },
         "individual_reward" => cfg.individual_reward = name(key, v)?,
         "group_reward" => cfg.group_reward = name(key, v)?,
         "sensed_terminals" => cfg.sensed_terminals = count(key, v)?,
@@ -220,6 +224,7 @@ pub fn to_dict<'py>(py: Python<'py>, cfg: &EnvConfig) -> PyResult<Bound<'py, PyD
     match connectivity {
         Connectivity::Penalty { weight } => d.set_item("penalty_weight", weight)?,
         Connectivity::Shield { undo_penalty } => d.set_item("undo_penalty", undo_penalty)?,
+        Connectivity::Repair { change_penalty } => d.set_item("change_penalty", change_penalty)?,
         Connectivity::None => {}
     }
     d.set_item("individual_reward", individual_reward.name())?;

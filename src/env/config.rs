@@ -30,6 +30,19 @@ impl Connectivity {
     pub const PENALTY: Connectivity = Connectivity::Penalty { weight: 5.0 };
     /// The `shield` mode with its default undo penalty 0.
     pub const SHIELD: Connectivity = Connectivity::Shield { undo_penalty: 0.0 };
+    /// The `repair` mode with its default change penalty 0.
+    pub const REPAIR: Connectivity = Connectivity::Repair {
+        change_penalty: 0.0,
+    };
+
+    /// Whether the mode is a safety layer that changes moves (`shield` or `repair`), so that
+    /// the swarm stays connected whatever the policy proposes.
+    pub fn changes_moves(self) -> bool {
+        matches!(
+            self,
+            Connectivity::Shield { .. } | Connectivity::Repair { .. }
+        )
+    }
 }
 
 impl TerminalLayout {
@@ -75,6 +88,14 @@ pub enum Connectivity {
         /// Penalty per undone move (default 0).
         undo_penalty: f64,
     },
+    /// The minimal-intervention filter (docs/scenario.md §1.5): when the proposed joint move
+    /// disconnects the swarm, the actions of as few UAVs as it can find are replaced, each by
+    /// the nearest action (in acceleration) that reconnects, pivotal movers first; velocities
+    /// are kept. Each changed UAV gets `-change_penalty`.
+    Repair {
+        /// Penalty per changed move (default 0).
+        change_penalty: f64,
+    },
     /// No connectivity term (ablations).
     None,
 }
@@ -84,6 +105,7 @@ pub enum Connectivity {
 crate::named!(Connectivity, "env.connectivity", "connectivity mode", params [
     Connectivity::Penalty { .. } => "penalty" = Connectivity::PENALTY,
     Connectivity::Shield { .. } => "shield" = Connectivity::SHIELD,
+    Connectivity::Repair { .. } => "repair" = Connectivity::REPAIR,
     Connectivity::None => "none" = Connectivity::None,
 ]);
 crate::named!(TerminalLayout, "env.terminal_layout", "terminal layout", params [
@@ -104,6 +126,7 @@ impl fmt::Display for Connectivity {
         match self {
             Connectivity::Penalty { weight } => write!(f, "penalty({weight})"),
             Connectivity::Shield { undo_penalty } => write!(f, "shield({undo_penalty})"),
+            Connectivity::Repair { change_penalty } => write!(f, "repair({change_penalty})"),
             Connectivity::None => write!(f, "none"),
         }
     }
@@ -276,6 +299,9 @@ impl EnvConfig {
             Connectivity::Penalty { weight } => non_negative("env.connectivity.weight", weight)?,
             Connectivity::Shield { undo_penalty } => {
                 non_negative("env.connectivity.undo_penalty", undo_penalty)?
+            }
+            Connectivity::Repair { change_penalty } => {
+                non_negative("env.connectivity.change_penalty", change_penalty)?
             }
             Connectivity::None => {}
         }

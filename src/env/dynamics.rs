@@ -9,6 +9,7 @@ use super::{ACTIONS, Thrust};
 /// positions before the move and clearing this step's undo marks.
 pub(super) fn integrate(cfg: &EnvConfig, actions: &[usize], swarm: &mut Swarm) {
     swarm.prev_pos.copy_from_slice(&swarm.pos);
+    swarm.prev_vel.copy_from_slice(&swarm.vel);
     swarm.undone.iter_mut().for_each(|u| *u = false);
     for ((&a, p), v) in actions.iter().zip(&mut swarm.pos).zip(&mut swarm.vel) {
         (*p, *v) = move_uav(cfg, a, *p, *v);

@@ -3,6 +3,7 @@
 
 use super::comm_graph::CommGraph;
 use super::config::{Connectivity, EnvConfig};
+use super::connectivity::RepairScratch;
 use super::coverage::Coverage;
 use super::observation::ObservationWriter;
 use super::pivotal::{self, PivotScratch};
@@ -23,7 +24,8 @@ pub struct StepInfo {
     pub coverage: f64,
     /// Whether the communication graph after the step is connected.
     pub connected: bool,
-    /// Moves undone by the shield this step (docs/scenario.md §1.5; 0 in other modes).
+    /// Moves the safety layer changed this step (docs/scenario.md §1.5): undone by the shield,
+    /// or replaced (or undone) by the `repair` filter; 0 in other modes.
     pub interventions: usize,
     /// Of those, the moves of pivotal movers (docs/scenario.md §1.7): the UAVs whose own move
     /// broke the swarm (counted with [`Scenario::set_cost_tracking`] on, else 0).
@@ -50,7 +52,8 @@ pub struct EpisodeMetrics {
     pub energy: f64,
     /// Fraction of steps whose communication graph is connected.
     pub connectivity: f64,
-    /// Shield interventions in the episode.
+    /// Safety-layer interventions in the episode (moves undone by the shield, or changed by
+    /// the `repair` filter).
     pub interventions: usize,
     /// Of those, undone moves of pivotal movers (docs/scenario.md §1.7).
     pub undone_pivotal: usize,
@@ -146,6 +149,10 @@ pub struct Scenario {
     /// Per UAV, the connectivity cost of the last step (docs/scenario.md §1.7).
     cost: Vec<f64>,
     pivot: PivotScratch,
+    repair: RepairScratch,
+    /// The actions of the last step as executed: the proposed ones, but where the `repair`
+    /// filter replaced them.
+    executed: Vec<usize>,
     /// Per UAV, whether it was outside the largest component before this step's shield.
     cut_off: Vec<bool>,
     /// Whether steps charge the connectivity cost (off unless asked for: it costs graph
@@ -173,6 +180,8 @@ impl Scenario {
             energy: vec![0.5; cfg.n_uavs],
             cost: vec![0.0; cfg.n_uavs],
             pivot: PivotScratch::new(&cfg),
+            repair: RepairScratch::new(&cfg),
+            executed: vec![0; cfg.n_uavs],
             cut_off: vec![false; cfg.n_uavs],
             track_cost: false,
             terms: vec![RewardTerms::default(); cfg.n_uavs],
@@ -263,6 +272,7 @@ impl Scenario {
     /// preserve connectivity, count coverage, then the rewards.
     pub fn step(&mut self, actions: &[usize], rewards: &mut [f64]) -> Result<StepInfo> {
         self.check_step(actions, rewards)?;
+        self.executed.copy_from_slice(actions);
         dynamics::integrate(&self.cfg, actions, &mut self.swarm);
         self.graph.rebuild(&self.swarm.pos);
         let charged = if self.track_cost {
@@ -293,6 +303,13 @@ impl Scenario {
                 k
             }
             Connectivity::Shield { .. } => connectivity::shield(&mut self.graph, &mut self.swarm),
+            Connectivity::Repair { .. } => connectivity::repair(
+                &self.cfg,
+                &mut self.graph,
+                &mut self.swarm,
+                &mut self.executed,
+                &mut self.repair,
+            ),
             _ => 0,
         };
         let covered =
@@ -408,6 +425,12 @@ impl Scenario {
         safety::write_action_mask(&self.cfg, &self.swarm.pos, &self.swarm.vel, scratch, out);
     }
 
+    /// The actions of the last step as the UAVs executed them: the ones given to
+    /// [`Scenario::step`], except those the `repair` filter replaced (docs/scenario.md §1.5).
+    pub fn executed_actions(&self) -> &[usize] {
+        &self.executed
+    }
+
     /// The communication graph of the current positions (links, components, adjacency).
     pub fn graph(&self) -> &CommGraph {
         &self.graph
@@ -463,8 +486,9 @@ impl Scenario {
         &self.terms
     }
 
-    /// Per UAV, whether the shield undid its move at the last step (docs/scenario.md §1.5;
-    /// always false in the other connectivity modes and before the first step).
+    /// Per UAV, whether the safety layer changed its move at the last step (docs/scenario.md
+    /// §1.5): undone by the shield, or replaced (or undone) by the `repair` filter; always false
+    /// in the other connectivity modes and before the first step.
     pub fn undone(&self) -> &[bool] {
         &self.swarm.undone
     }

@@ -10,7 +10,10 @@ pub(super) struct Swarm {
     pub vel: Vec<[f64; 2]>,
     /// Positions before this step's move.
     pub prev_pos: Vec<[f64; 2]>,
-    /// Whether the shield undid the UAV's move this step.
+    /// Velocities before this step's move (the `repair` filter moves a UAV again from them).
+    pub prev_vel: Vec<[f64; 2]>,
+    /// Whether the safety layer changed the UAV's move this step: undone by the shield, or
+    /// replaced (or, as a last resort, undone) by the `repair` filter.
     pub undone: Vec<bool>,
 }
 
@@ -20,6 +23,7 @@ impl Swarm {
             pos: vec![[0.0; 2]; n],
             vel: vec![[0.0; 2]; n],
             prev_pos: vec![[0.0; 2]; n],
+            prev_vel: vec![[0.0; 2]; n],
             undone: vec![false; n],
         }
     }
