@@ -40,6 +40,11 @@ pub enum Ablation {
     /// The warm start from the heuristic with its default schedule (base: off;
     /// docs/scenario.md §3.2).
     WarmStart,
+    /// The residual policy on the heuristic prior, under the base's connectivity mode and
+    /// under `repair` (base: no prior; docs/scenario.md §3.3).
+    Residual,
+    /// The `repair` filter in place of the base's connectivity mode (docs/scenario.md §1.5).
+    Repair,
 }
 
 impl Ablation {
@@ -112,6 +117,23 @@ impl Ablation {
                 "warm-start-heuristic".into(),
                 with(&|c| c.warm_start = WarmStart::HEURISTIC),
             )],
+            Ablation::Residual => vec![
+                (
+                    "residual".into(),
+                    with(&|c| c.warm_start = WarmStart::RESIDUAL),
+                ),
+                (
+                    "residual-repair".into(),
+                    with(&|c| {
+                        c.warm_start = WarmStart::RESIDUAL;
+                        c.env.connectivity = Connectivity::REPAIR;
+                    }),
+                ),
+            ],
+            Ablation::Repair => vec![(
+                "repair".into(),
+                with(&|c| c.env.connectivity = Connectivity::REPAIR),
+            )],
         }
     }
 }
@@ -126,6 +148,8 @@ crate::named!(Ablation, "ablations", "ablation", [
     ActionMask => "action-mask",
     Cost => "cost",
     WarmStart => "warm-start",
+    Residual => "residual",
+    Repair => "repair",
 ]);
 
 /// `I/K`: the I-th (1-based) of K equal contiguous slices of the run list.

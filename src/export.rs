@@ -106,8 +106,17 @@ pub fn actor_blob(model: &Model, params: &[f32], env: &EnvConfig) -> Result<Vec<
 /// The blob of a checkpoint's actor.
 ///
 /// # Errors
-/// As [`Checkpoint::model`] and [`actor_blob`].
+/// As [`Checkpoint::model`] and [`actor_blob`]; a residual policy (docs/scenario.md §3.3) is
+/// refused, since its logits need the heuristic prior, which the on-board actor does not
+/// compute.
 pub fn checkpoint_blob(ck: &Checkpoint) -> Result<Vec<u8>> {
+    if ck.config.warm_start.prior().is_some() {
+        return Err(Error::Checkpoint(
+            "cannot export the actor: it refines the heuristic (warm_start = residual), whose \
+             prior needs the swarm's state, and the on-board actor computes the network alone"
+                .into(),
+        ));
+    }
     actor_blob(&ck.model()?, &ck.params, &ck.config.env)
 }
 

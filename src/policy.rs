@@ -4,7 +4,7 @@
 
 mod heuristic;
 
-pub use heuristic::{Heuristic, HeuristicParams};
+pub use heuristic::{Heuristic, HeuristicParams, HeuristicPrior};
 
 use crate::env::{
     EnvConfig, EpisodeMetrics, MaskScratch, N_ACTIONS, Scenario, StepInfo, nearest_allowed,

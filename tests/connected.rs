@@ -3,10 +3,13 @@
 
 mod common;
 
+use sbppo::checkpoint;
 use sbppo::env::{
     Connectivity, EnvConfig, GroupReward, IndividualReward, MaskScratch, N_ACTIONS, Scenario,
 };
+use sbppo::nn::Arch;
 use sbppo::policy::{Baseline, Heuristic, Policy, Random, evaluate};
+use sbppo::ppo::{Acting, Checkpoint, Learned, TrainConfig, Trainer, WarmStart};
 use sbppo::trace::Trace;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -331,5 +334,152 @@ fn a_bad_change_penalty_is_refused_whole() {
         assert_eq!(err.trim_end().lines().count(), 1, "{err}");
         assert!(err.contains("env.connectivity.change_penalty"), "{err}");
         assert!(!run.exists());
+    }
+}
+
+fn residual(connectivity: Connectivity) -> TrainConfig {
+    TrainConfig {
+        env: soft_regime(connectivity),
+        warm_start: WarmStart::RESIDUAL,
+        ..TrainConfig::default()
+    }
+}
+
+/// At iteration 0 a residual policy's learned part is 0 (the actor's output layer is zero), so
+/// its greedy policy is the heuristic, action for action, over whole episodes; sampled, it is
+/// the softened heuristic, which mostly agrees with it.
+#[test]
+fn a_fresh_residual_policy_is_the_heuristic_when_greedy() {
+    for arch in [Arch::GcnShared, Arch::MlpShared, Arch::MlpGlobal] {
+        let cfg = TrainConfig {
+            arch,
+            ..residual(Connectivity::None)
+        };
+        let mut greedy = Learned::initial(&cfg, 5).unwrap().with(Acting {
+            greedy: true,
+            no_mask: false,
+        });
+        let mut sampled = Learned::initial(&cfg, 5).unwrap();
+        let mut heuristic = Heuristic::default();
+        let mut sc = Scenario::seeded(cfg.env.clone(), 11).unwrap();
+        let n = cfg.env.n_uavs;
+        let mut obs = vec![0.0f32; n * cfg.env.obs_dim()];
+        let (mut g, mut s, mut h, mut r) = (vec![0; n], vec![0; n], vec![0; n], vec![0.0; n]);
+        let (mut agree, mut decisions) = (0, 0);
+        for _ in 0..3 {
+            sc.reset().unwrap();
+            for _ in 0..cfg.env.episode_length {
+                sc.write_observations(&mut obs);
+                greedy.act(&sc, &obs, &mut g);
+                sampled.act(&sc, &obs, &mut s);
+                heuristic.act(&sc, &obs, &mut h);
+                assert_eq!(g, h, "{arch}");
+                agree += s.iter().zip(&h).filter(|(a, b)| a == b).count();
+                decisions += n;
+                sc.step(&h, &mut r).unwrap();
+            }
+        }
+        let share = agree as f64 / decisions as f64;
+        assert!(
+            (0.6..1.0).contains(&share),
+            "{arch}: sampled agrees {share}"
+        );
+    }
+}
+
+/// The rollout stores the prior's term per sample, and it is what the heuristic prior writes
+/// in the state of that sample (replayed from the rollout's own actions).
+#[test]
+fn the_rollout_stores_the_prior_the_update_adds() {
+    let mut cfg = residual(Connectivity::REPAIR);
+    cfg.env.scenarios = 1;
+    cfg.env.episode_length = 8;
+    cfg.ppo.iterations = 1;
+    let mut t = Trainer::new(cfg.clone()).unwrap();
+    t.iterate().unwrap();
+    let r = t.rollout();
+    let n = cfg.env.n_uavs;
+    assert_eq!(r.prior.len(), 8 * n * N_ACTIONS);
+    let mut sc = Scenario::new(
+        cfg.env.clone(),
+        sbppo::rng::stream(cfg.seed, sbppo::rng::Stream::Scenario(0)),
+    )
+    .unwrap();
+    sc.reset().unwrap();
+    let mut prior = cfg.warm_start.prior().unwrap();
+    let (mut want, mut rewards) = (vec![0.0f32; n * N_ACTIONS], vec![0.0; n]);
+    for t in 0..8 {
+        prior.write(&sc, &mut want);
+        assert_eq!(
+            &r.prior[t * n * N_ACTIONS..(t + 1) * n * N_ACTIONS],
+            &want[..]
+        );
+        sc.step(&r.actions[t * n..(t + 1) * n], &mut rewards)
+            .unwrap();
+    }
+}
+
+/// A residual run under `repair` resumes bit for bit and gives the same bits on 1 and 2
+/// threads.
+#[test]
+fn a_residual_repaired_run_resumes_and_ignores_the_thread_count() {
+    let mut cfg = residual(Connectivity::REPAIR);
+    cfg.env.scenarios = 2;
+    cfg.env.episode_length = 12;
+    cfg.ppo.iterations = 4;
+    cfg.ppo.epochs = 2;
+    cfg.ppo.minibatches = 2;
+    let run = |threads: usize, split: bool| {
+        let mut t = Trainer::new(cfg.clone()).unwrap();
+        t.set_threads(threads);
+        let mut logs = Vec::new();
+        for i in 0..4 {
+            if split && i == 2 {
+                let ck =
+                    checkpoint::decode::<Checkpoint>(&checkpoint::encode(&t.checkpoint()).unwrap())
+                        .unwrap();
+                t = Trainer::from_checkpoint(ck).unwrap();
+                t.set_threads(threads);
+            }
+            let log = t.iterate().unwrap();
+            logs.push((log.episode, log.policy_loss, log.value_loss, log.entropy));
+        }
+        (logs, t.params().values.clone())
+    };
+    let one = run(1, false);
+    assert_eq!(one, run(2, false), "thread count");
+    assert_eq!(one, run(2, true), "resume");
+}
+
+/// Bad residual settings are one line naming the key, nothing written.
+#[test]
+fn bad_residual_settings_are_refused_whole() {
+    let d = tmp("residual-bad");
+    let run = d.join("run");
+    for (set, key) in [
+        ("warm_start.beta=0", "warm_start.beta"),
+        ("warm_start.beta=nan", "warm_start.beta"),
+        ("warm_start.temperature=-1", "warm_start.temperature"),
+        ("warm_start.temperature=inf", "warm_start.temperature"),
+        (
+            "warm_start.teacher.spring_scale=0",
+            "warm_start.teacher.spring_scale",
+        ),
+        ("env.accel_high=0", "warm_start"),
+    ] {
+        let out = sbppo(&[
+            "train",
+            "--out",
+            run.to_str().unwrap(),
+            "--warm-start",
+            "residual",
+            "--set",
+            set,
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(matches!(out.status.code(), Some(1 | 2)), "{set}: {err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+        assert!(err.contains(key), "{set}: {err}");
+        assert!(!run.exists(), "{set}");
     }
 }

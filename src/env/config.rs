@@ -88,6 +88,9 @@ pub enum Connectivity {
         /// Penalty per undone move (default 0).
         undo_penalty: f64,
     },
+    /// No connectivity term (ablations).
+    None,
+    // Declared last: checkpoints encode the variant's index, so earlier ones keep theirs.
     /// The minimal-intervention filter (docs/scenario.md §1.5): when the proposed joint move
     /// disconnects the swarm, the actions of as few UAVs as it can find are replaced, each by
     /// the nearest action (in acceleration) that reconnects, pivotal movers first; velocities
@@ -96,8 +99,6 @@ pub enum Connectivity {
         /// Penalty per changed move (default 0).
         change_penalty: f64,
     },
-    /// No connectivity term (ablations).
-    None,
 }
 
 // The names of the command line and of configs; serde's kebab-case variant names, which trace

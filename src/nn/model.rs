@@ -490,6 +490,16 @@ impl Model {
         Params::init(&self.layout, rng)
     }
 
+    /// Sets the actor head's output layer (weight and bias) to 0, so that the logits are 0 for
+    /// any input: the start of a residual policy, whose logits are then its prior's
+    /// (docs/scenario.md §3.3). The layer's weight still gets gradients, so learning starts.
+    pub fn zero_actor_output<T: Scalar>(&self, params: &mut [T]) {
+        let last = self.actor_head.layers.last().expect("nn: an actor head");
+        for t in [last.weight, last.bias] {
+            params[self.layout.tensors()[t].range()].fill(T::ZERO);
+        }
+    }
+
     /// A zero gradient buffer.
     pub fn zero_grads<T: Scalar>(&self) -> super::Grads<T> {
         self.layout.zero_grads()

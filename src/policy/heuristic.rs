@@ -162,6 +162,8 @@ pub struct Heuristic {
     best: Vec<f64>,
     /// Per terminal, how many UAVs claim it.
     claims: Vec<u32>,
+    /// Per UAV, the acceleration it wants (`None`: idle, action 0).
+    want: Vec<Option<[f64; 2]>>,
 }
 
 fn dist2(a: [f64; 2], b: [f64; 2]) -> f64 {
@@ -197,6 +199,7 @@ impl Heuristic {
         self.in_tree.resize(n, false);
         self.best.resize(n, f64::INFINITY);
         self.claims.resize(m, 0);
+        self.want.resize(n, None);
     }
 
     /// Prim's minimum spanning tree over all pairs by distance between `pts`, rooted at 0,
@@ -347,17 +350,23 @@ fn mark(sc: &Scenario, claims: &mut [u32], p: [f64; 2], r2: f64, add: bool) {
     });
 }
 
+/// The acceleration of action `k`.
+fn accel(k: usize, low: f64, high: f64) -> [f64; 2] {
+    let (thrust, dir) = ACTIONS[k];
+    let mag = match thrust {
+        Thrust::Zero => 0.0,
+        Thrust::Low => low,
+        Thrust::High => high,
+    };
+    [mag * dir[0], mag * dir[1]]
+}
+
 /// The action whose acceleration is nearest to `want` (ties to the lowest index).
 fn nearest_action(want: [f64; 2], low: f64, high: f64) -> usize {
     let mut best = 0;
     let mut best_d = f64::INFINITY;
-    for (k, &(thrust, dir)) in ACTIONS.iter().enumerate() {
-        let mag = match thrust {
-            Thrust::Zero => 0.0,
-            Thrust::Low => low,
-            Thrust::High => high,
-        };
-        let d = dist2(want, [mag * dir[0], mag * dir[1]]);
+    for k in 0..ACTIONS.len() {
+        let d = dist2(want, accel(k, low, high));
         if d < best_d {
             best = k;
             best_d = d;
@@ -366,11 +375,11 @@ fn nearest_action(want: [f64; 2], low: f64, high: f64) -> usize {
     best
 }
 
-impl Policy for Heuristic {
-    fn act(&mut self, sc: &Scenario, _: &[f32], actions: &mut [usize]) {
+impl Heuristic {
+    /// Each UAV's wanted acceleration into `self.want` (see the module docs).
+    fn plan(&mut self, sc: &Scenario) {
         let cfg = sc.config();
         let n = sc.positions().len();
-        assert_eq!(actions.len(), n, "one action slot per UAV");
         self.prepare(n, sc.terminals().len());
         self.forces(sc);
         let vel = sc.velocities();
@@ -378,16 +387,90 @@ impl Policy for Heuristic {
             let v_des = cap(self.force[i], cfg.v_max);
             let speed = (v_des[0] * v_des[0] + v_des[1] * v_des[1]).sqrt();
             let idle = speed < self.params.force_min;
-            actions[i] = if idle && !self.params.idle_brake {
-                0
+            self.want[i] = if idle && !self.params.idle_brake {
+                None
             } else {
                 let v_des = if idle { [0.0; 2] } else { v_des };
-                let want = [
+                Some([
                     (v_des[0] - cfg.drag * vel[i][0]) / cfg.dt,
                     (v_des[1] - cfg.drag * vel[i][1]) / cfg.dt,
-                ];
-                nearest_action(want, cfg.accel_low, cfg.accel_high)
+                ])
             };
+        }
+    }
+}
+
+impl Policy for Heuristic {
+    fn act(&mut self, sc: &Scenario, _: &[f32], actions: &mut [usize]) {
+        let cfg = sc.config();
+        assert_eq!(
+            actions.len(),
+            sc.positions().len(),
+            "one action slot per UAV"
+        );
+        self.plan(sc);
+        for (a, want) in actions.iter_mut().zip(&self.want) {
+            *a = want.map_or(0, |w| nearest_action(w, cfg.accel_low, cfg.accel_high));
+        }
+    }
+}
+
+/// The heuristic softened into a distribution over the 17 actions, the prior of a residual
+/// policy (`warm_start = residual`, docs/scenario.md §3.3):
+/// `log pi_h(a | s) = -(|acc(a) - w|^2 - |acc(a*) - w|^2) / (tau accel_high^2) + const`, where
+/// `w` is the acceleration the heuristic wants (0 for an idle UAV) and `a*` the action it
+/// takes, the one nearest to `w`. [`HeuristicPrior::write`] writes `beta` times the bracket, so
+/// the heuristic's action scores exactly 0 and every other action less (or 0 for an exact tie,
+/// which the heuristic breaks to the lowest index like [`crate::nn::greedy`]): the most
+/// probable action of `z + beta log pi_h` with `z = 0` is the heuristic's, bit for bit.
+///
+/// The prior uses what the heuristic uses: every terminal within each UAV's sensing radius,
+/// which terminals other UAVs cover, and every UAV's position (for the spanning tree and the
+/// repulsion), so a swarm that flies a residual policy must share that information.
+#[derive(Debug, Clone)]
+pub struct HeuristicPrior {
+    heuristic: Heuristic,
+    beta: f64,
+    temperature: f64,
+}
+
+impl HeuristicPrior {
+    /// The prior of the heuristic with weights `params`, weighted by `beta`, softened by
+    /// `temperature` (in units of `accel_high^2`).
+    pub fn new(params: HeuristicParams, beta: f64, temperature: f64) -> Self {
+        HeuristicPrior {
+            heuristic: Heuristic::new(params),
+            beta,
+            temperature,
+        }
+    }
+
+    /// Writes `beta log pi_h(. | s)` (up to a constant per UAV, see the type's docs) of every
+    /// UAV of `sc`'s current state: 17 values per UAV, UAV-major (the layout of the logits'
+    /// columns).
+    ///
+    /// # Panics
+    /// If `out` does not hold 17 values per UAV.
+    pub fn write(&mut self, sc: &Scenario, out: &mut [f32]) {
+        let cfg = sc.config();
+        let k = ACTIONS.len();
+        assert_eq!(
+            out.len(),
+            sc.positions().len() * k,
+            "17 prior values per UAV"
+        );
+        self.heuristic.plan(sc);
+        let (low, high) = (cfg.accel_low, cfg.accel_high);
+        let scale = self.beta / (self.temperature * high * high);
+        for (row, want) in out.chunks_exact_mut(k).zip(&self.heuristic.want) {
+            let w = want.unwrap_or([0.0; 2]);
+            let best = dist2(
+                w,
+                accel(want.map_or(0, |w| nearest_action(w, low, high)), low, high),
+            );
+            for (a, v) in row.iter_mut().enumerate() {
+                *v = (-(dist2(w, accel(a, low, high)) - best) * scale) as f32;
+            }
         }
     }
 }

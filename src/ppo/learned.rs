@@ -1,12 +1,12 @@
 //! The trained actor as a [`Policy`]: actions sampled from its categorical head.
 
-use super::rollout::unit_adjacency;
-use super::trainer::model_for;
+use super::rollout::{add_prior, unit_adjacency};
+use super::trainer::{initial_params, model_for};
 use super::{Checkpoint, TrainConfig};
 use crate::env::{DENSE_MAX_UAVS, MaskScratch, N_ACTIONS, Neighbors, Scenario};
 use crate::error::{Error, Result};
 use crate::nn::{Model, Workspace, greedy as greedy_actions, masked_mass, sample};
-use crate::policy::Policy;
+use crate::policy::{HeuristicPrior, Policy};
 use crate::rng::{self, Stream};
 use rand_chacha::ChaCha8Rng;
 
@@ -37,6 +37,11 @@ pub struct Learned {
     scratch: MaskScratch,
     all: Vec<usize>,
     masked: MaskHits,
+    /// A residual policy's prior (docs/scenario.md §3.3), its term of the logits, and the
+    /// logits it shifts.
+    prior: Option<HeuristicPrior>,
+    prior_terms: Vec<f32>,
+    logits: Vec<f32>,
 }
 
 /// What the action mask took from a [`Learned`] policy's decisions under it.
@@ -52,14 +57,24 @@ struct MaskHits {
 impl Learned {
     /// The policy of a checkpoint, sampling with stream `Actions` of `seed`.
     pub fn from_checkpoint(ck: &Checkpoint, seed: u64) -> Result<Self> {
-        Ok(Self::new(ck.model()?, ck.params.clone(), seed))
+        Ok(Self::new(
+            ck.model()?,
+            ck.params.clone(),
+            seed,
+            ck.config.warm_start.prior(),
+        ))
     }
 
     /// The untrained policy of a configuration (its initial parameters, as training starts).
     pub fn initial(cfg: &TrainConfig, seed: u64) -> Result<Self> {
         let model = model_for(cfg)?;
-        let params = model.init_params::<f32, _>(&mut rng::stream(cfg.seed, Stream::Init));
-        Ok(Self::new(model, params.values, seed))
+        let params = initial_params(cfg, &model);
+        Ok(Self::new(
+            model,
+            params.values,
+            seed,
+            cfg.warm_start.prior(),
+        ))
     }
 
     /// The mask-hit rate of the decisions taken so far under the scenario's action mask: when
@@ -110,6 +125,13 @@ impl Learned {
                 actions.len()
             )));
         }
+        if self.prior.is_some() {
+            return Err(Error::Usage(
+                "this policy refines the heuristic (warm_start = residual): its prior needs the \
+                 scenario's state, not observations alone; act through a scenario"
+                    .into(),
+            ));
+        }
         if steps == 0 {
             return Ok(());
         }
@@ -125,7 +147,7 @@ impl Learned {
         Ok(())
     }
 
-    fn new(model: Model, params: Vec<f32>, seed: u64) -> Self {
+    fn new(model: Model, params: Vec<f32>, seed: u64, prior: Option<HeuristicPrior>) -> Self {
         let n = model.config().n_agents;
         Learned {
             model,
@@ -140,6 +162,9 @@ impl Learned {
             scratch: MaskScratch::default(),
             all: vec![0; n],
             masked: MaskHits::default(),
+            prior,
+            prior_terms: vec![0.0; n * N_ACTIONS],
+            logits: Vec::new(),
         }
     }
 }
@@ -160,15 +185,22 @@ impl Policy for Learned {
         let n = self.model.config().n_agents;
         let adj = unit_adjacency(&self.adj, &self.lists, n, 0..1);
         let out = self.model.forward(&self.params, &mut self.ws, obs, adj, 1);
+        let logits = match self.prior.as_mut() {
+            Some(p) => {
+                p.write(scenario, &mut self.prior_terms);
+                add_prior(out.logits, &self.prior_terms, &mut self.logits)
+            }
+            None => out.logits,
+        };
         if self.acting.greedy {
-            greedy_actions(out.logits, mask, actions);
+            greedy_actions(logits, mask, actions);
         } else {
-            sample(out.logits, mask, &mut self.rng, actions, &mut self.logp);
+            sample(logits, mask, &mut self.rng, actions, &mut self.logp);
         }
         if let Some(m) = mask {
             self.masked.decisions += actions.len() as u64;
             self.masked.removed += if self.acting.greedy {
-                greedy_actions(out.logits, None, &mut self.all);
+                greedy_actions(logits, None, &mut self.all);
                 let k = N_ACTIONS;
                 self.all
                     .iter()
@@ -176,7 +208,7 @@ impl Policy for Learned {
                     .filter(|&(j, &a)| m[j * k + a] == 0)
                     .count() as f64
             } else {
-                masked_mass(out.logits, mask)
+                masked_mass(logits, mask)
             };
         }
     }

@@ -209,6 +209,12 @@ impl TrainConfig {
             bytes,
             MAX_ROLLOUT_BYTES,
         )?;
+        if self.warm_start.prior().is_some() && self.env.accel_high <= 0.0 {
+            return Err(Error::config(
+                "warm_start",
+                "residual needs env.accel_high > 0 (the prior's temperature is in its units)",
+            ));
+        }
         self.warm_start.validate()
     }
 }

@@ -9,6 +9,8 @@ use super::warm::{Labeler, Teacher};
 use crate::env::{DENSE_MAX_UAVS, EpisodeMetrics, MaskScratch, Neighbors, Scenario, VecEnv};
 use crate::error::Result;
 use crate::nn::{Adjacency, Model, N_ACTIONS, Params, Workspace, masked_mass, one_hot_id, sample};
+use crate::policy::HeuristicPrior;
+use faer::MatRef;
 use rand_chacha::ChaCha8Rng;
 
 /// The rollout buffer of one iteration. The time steps of all scenarios are "units" of `n`
@@ -33,6 +35,10 @@ pub struct RolloutBuffer {
     parts: Vec<Neighbors>,
     /// With the action mask on: the allowed actions, 17 per sample; empty otherwise.
     pub mask: Vec<u8>,
+    /// For a residual policy (docs/scenario.md §3.3): the prior's term `beta log pi_h` of the
+    /// policy's logits, 17 per sample, so that the update adds it without recomputing the
+    /// heuristic; empty otherwise.
+    pub prior: Vec<f32>,
     /// Sampled actions (the heuristic's while it acts, see [`Teacher`]).
     pub actions: Vec<usize>,
     /// With a warm start: the heuristic's action per sample, the cloning target; empty
@@ -59,15 +65,49 @@ pub struct RolloutBuffer {
     pub mask_hit: f64,
 }
 
-/// One worker's scratch: a forward workspace, the action mask's scratch and the observation
-/// of the state after the last step (for the bootstrap). Kept across rollouts.
+/// One worker's scratch: a forward workspace, the action mask's scratch, the residual prior
+/// with the logits it shifts, and the observation of the state after the last step (for the
+/// bootstrap). Kept across rollouts.
 #[derive(Debug, Clone, Default)]
 pub struct Lane {
     ws: Workspace<f32>,
     mask: MaskScratch,
+    prior: Option<HeuristicPrior>,
+    logits: Vec<f32>,
     last_obs: Vec<f32>,
     last_adj: Vec<f32>,
     last_nbrs: Neighbors,
+}
+
+impl Lane {
+    /// A lane for a policy with the residual prior `prior` (`None`: the network alone).
+    pub fn new(prior: Option<HeuristicPrior>) -> Self {
+        Lane {
+            prior,
+            ..Lane::default()
+        }
+    }
+}
+
+/// `z + prior` into `out` (column-major, one column of 17 per sample), the logits of a
+/// residual policy (docs/scenario.md §3.3).
+pub(crate) fn add_prior<'o>(
+    z: MatRef<'_, f32>,
+    prior: &[f32],
+    out: &'o mut Vec<f32>,
+) -> MatRef<'o, f32> {
+    let (k, cols) = (z.nrows(), z.ncols());
+    out.resize(k * cols, 0.0);
+    for (j, (o, p)) in out
+        .chunks_exact_mut(k)
+        .zip(prior.chunks_exact(k))
+        .enumerate()
+    {
+        for (a, (o, &p)) in o.iter_mut().zip(p).enumerate() {
+            *o = z[(a, j)] + p;
+        }
+    }
+    MatRef::from_column_major_slice(&out[..], k, cols)
 }
 
 /// The adjacency of `units` (consecutive units of `n` agents) from a unit-major store: the dense
@@ -119,6 +159,8 @@ struct Slot<'b> {
     /// ... or the scenario's neighbour lists, one row per sample.
     nbrs: &'b mut Neighbors,
     mask: &'b mut [u8],
+    /// The residual prior's term of the logits, 17 per sample (empty without one).
+    prior: &'b mut [f32],
     actions: &'b mut [usize],
     logp: &'b mut [f32],
     values: &'b mut [f64],
@@ -166,6 +208,8 @@ pub fn collect(
     buf.parts.resize_with(s, Neighbors::default);
     buf.mask
         .resize(if c.action_mask { samples * k } else { 0 }, 1);
+    let prior = lanes[0].prior.is_some();
+    buf.prior.resize(if prior { samples * k } else { 0 }, 0.0);
     buf.actions.resize(samples, 0);
     buf.logp.resize(samples, 0.0);
     buf.values.resize(samples, 0.0);
@@ -174,6 +218,11 @@ pub fn collect(
     buf.bootstrap.resize(s * n, 0.0);
     let per = steps * n;
     let mask_per = if c.action_mask { per * k } else { 0 };
+    let prior_chunks: Vec<&mut [f32]> = if prior {
+        buf.prior.chunks_mut(per * k).collect()
+    } else {
+        (0..s).map(|_| <&mut [f32]>::default()).collect()
+    };
     let mut mask_chunks: Vec<&mut [u8]> = if c.action_mask {
         buf.mask.chunks_mut(mask_per).collect()
     } else {
@@ -221,7 +270,7 @@ pub fn collect(
         .chunks_mut(per * dim)
         .zip(adj_chunks)
         .zip(buf.parts.iter_mut())
-        .zip(mask_chunks.drain(..))
+        .zip(mask_chunks.drain(..).zip(prior_chunks))
         .zip(buf.actions.chunks_mut(per))
         .zip(buf.logp.chunks_mut(per))
         .zip(buf.values.chunks_mut(per))
@@ -237,7 +286,13 @@ pub fn collect(
                     (
                         (
                             (
-                                (((((((obs, adj), nbrs), mask), actions), logp), values), rewards),
+                                (
+                                    (
+                                        (((((obs, adj), nbrs), (mask, prior)), actions), logp),
+                                        values,
+                                    ),
+                                    rewards,
+                                ),
                                 costs,
                             ),
                             bootstrap,
@@ -252,6 +307,7 @@ pub fn collect(
                 adj,
                 nbrs,
                 mask,
+                prior,
                 actions,
                 logp,
                 values,
@@ -374,10 +430,18 @@ fn episode(
             *slot.ids_ok = false;
             model.forward(params, &mut lane.ws, obs, adj, 1)
         };
-        *slot.removed += masked_mass(out.logits, mask);
+        let logits = match lane.prior.as_mut() {
+            Some(p) => {
+                let prior = &mut slot.prior[t * n * k..(t + 1) * n * k];
+                p.write(sc, prior);
+                add_prior(out.logits, prior, &mut lane.logits)
+            }
+            None => out.logits,
+        };
+        *slot.removed += masked_mass(logits, mask);
         let at = t * n..(t + 1) * n;
         sample(
-            out.logits,
+            logits,
             mask,
             rng,
             &mut slot.actions[at.clone()],
@@ -388,7 +452,7 @@ fn episode(
                 sc,
                 obs,
                 mask,
-                out.logits,
+                logits,
                 &mut teach.labels[at.clone()],
                 &mut slot.actions[at.clone()],
                 &mut slot.logp[at.clone()],

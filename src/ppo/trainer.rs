@@ -174,7 +174,7 @@ impl Trainer {
     pub fn new(cfg: TrainConfig) -> Result<Self> {
         cfg.validate()?;
         let model = model_for(&cfg)?;
-        let params = model.init_params::<f32, _>(&mut rng::stream(cfg.seed, Stream::Init));
+        let params = initial_params(&cfg, &model);
         Self::from_checkpoint(Checkpoint {
             iteration: 0,
             params: params.values,
@@ -201,12 +201,14 @@ impl Trainer {
         let teacher = match ck.config.warm_start {
             WarmStart::Off => None,
             WarmStart::Heuristic { teacher, .. } => Some(Teacher::new(teacher)),
+            WarmStart::Residual { .. } => None,
         };
+        let prior = ck.config.warm_start.prior();
         Ok(Trainer {
             teacher,
             updater: Updater::new(&model, ck.config.ppo.chunks, threads),
             rollout: RolloutBuffer::default(),
-            lanes: vec![Lane::default(); threads.min(ck.config.env.scenarios)],
+            lanes: vec![Lane::new(prior); threads.min(ck.config.env.scenarios)],
             cfg: ck.config,
             model,
             params: Params::from_vec(ck.params),
@@ -227,8 +229,11 @@ impl Trainer {
     pub fn set_threads(&mut self, threads: usize) {
         let threads = threads.max(1);
         self.updater.set_threads(threads);
+        let prior = self.cfg.warm_start.prior();
         self.lanes
-            .resize_with(threads.min(self.cfg.env.scenarios), Lane::default);
+            .resize_with(threads.min(self.cfg.env.scenarios), || {
+                Lane::new(prior.clone())
+            });
     }
 
     /// Starts (or, with `false`, stops) measuring the time of each phase of the iterations
@@ -541,6 +546,16 @@ pub(crate) fn first_non_finite<'m>(model: &'m Model, values: &[f32]) -> Option<&
 }
 
 /// The network a configuration describes.
+/// The parameters a run starts from: stream `Init` of the seed (docs/scenario.md §2.1), with
+/// the actor's output layer at 0 for a residual policy (§3.3).
+pub(crate) fn initial_params(cfg: &TrainConfig, model: &Model) -> Params<f32> {
+    let mut params = model.init_params::<f32, _>(&mut rng::stream(cfg.seed, Stream::Init));
+    if cfg.warm_start.prior().is_some() {
+        model.zero_actor_output(&mut params.values);
+    }
+    params
+}
+
 pub(crate) fn model_for(cfg: &TrainConfig) -> Result<Model> {
     Model::new(ModelConfig {
         arch: cfg.arch,

@@ -11,7 +11,7 @@
 //! per update and take every minibatch's chunks in turn (`with_crew`).
 
 use super::loss::{LossConfig, PolicyStats, cross_entropy, policy_loss, value_loss};
-use super::rollout::RolloutBuffer;
+use super::rollout::{RolloutBuffer, add_prior};
 use super::routing::{GradNorms, Routing};
 #[cfg(doc)]
 use super::routing::{clip_and_combine, combine};
@@ -121,6 +121,7 @@ struct Minibatch {
     ids: Vec<usize>,
     adj: Vec<f32>,
     mask: Vec<u8>,
+    prior: Vec<f32>,
     actions: Vec<usize>,
     labels: Vec<usize>,
     logp: Vec<f32>,
@@ -137,6 +138,7 @@ impl Minibatch {
         self.ids.extend_from_slice(units);
         self.adj.clear();
         self.mask.clear();
+        self.prior.clear();
         self.actions.clear();
         self.labels.clear();
         self.logp.clear();
@@ -153,6 +155,11 @@ impl Minibatch {
                 let k = N_ACTIONS;
                 self.mask
                     .extend_from_slice(&r.mask[u * n * k..(u + 1) * n * k]);
+            }
+            if !r.prior.is_empty() {
+                let k = N_ACTIONS;
+                self.prior
+                    .extend_from_slice(&r.prior[u * n * k..(u + 1) * n * k]);
             }
             self.actions.extend_from_slice(&r.actions[agents.clone()]);
             if !r.labels.is_empty() {
@@ -188,6 +195,8 @@ struct Chunk {
     /// The reach whose unwritten entries `actor` and `critic` hold as 0 (see
     /// `chunk_gradients`); `None` before the first backward.
     zeroed_for: Option<SharedReach>,
+    /// A residual policy's logits, the network's plus the rollout's prior term.
+    logits: Vec<f32>,
     dlogits: Vec<f32>,
     dvalues: Vec<f32>,
     /// The chunk's policy statistics and value loss of the last minibatch.
@@ -221,6 +230,7 @@ impl Updater {
             actor: model.zero_grads(),
             critic: model.zero_grads(),
             zeroed_for: None,
+            logits: Vec::new(),
             dlogits: Vec::new(),
             dvalues: Vec::new(),
             result: (PolicyStats::default(), 0.0),
@@ -618,10 +628,18 @@ fn chunk_gradients(
     model.forward_filled(params, &mut c.ws, adj, steps);
     mark(0, c);
     let out = model.outputs(&c.ws);
+    // A residual policy's logits are z + beta log pi_h; the prior is a constant, so the
+    // gradient w.r.t. the sum is the gradient w.r.t. z.
+    let logits = if mb.prior.is_empty() {
+        out.logits
+    } else {
+        let prior = &mb.prior[s.start * N_ACTIONS..s.end * N_ACTIONS];
+        add_prior(out.logits, prior, &mut c.logits)
+    };
     let dl = MatMut::from_column_major_slice_mut(&mut c.dlogits, N_ACTIONS, cols);
     let mask = (!mb.mask.is_empty()).then(|| &mb.mask[s.start * N_ACTIONS..s.end * N_ACTIONS]);
     let mut stats = policy_loss(
-        out.logits,
+        logits,
         mask,
         &mb.actions[s.clone()],
         &mb.logp[s.clone()],
@@ -637,14 +655,7 @@ fn chunk_gradients(
     }
     if objective.ce_weight > 0.0 {
         let dl = MatMut::from_column_major_slice_mut(&mut c.dlogits, N_ACTIONS, cols);
-        let ce = cross_entropy(
-            out.logits,
-            mask,
-            &mb.labels[s],
-            denom,
-            objective.ce_weight,
-            dl,
-        );
+        let ce = cross_entropy(logits, mask, &mb.labels[s], denom, objective.ce_weight, dl);
         stats.actor_loss += objective.ce_weight * ce;
     }
     if !objective.value {

@@ -54,6 +54,20 @@ pub enum WarmStart {
         /// The heuristic's weights (those of `policy::HeuristicParams`, defaults tuned there).
         teacher: HeuristicParams,
     },
+    // Declared last: checkpoints encode the variant's index, so earlier ones keep theirs.
+    /// Residual policy learning on the heuristic (docs/scenario.md §3.3): the actor's logits
+    /// are `z_theta(o) + beta log pi_h(a | s)`, `pi_h` the softened heuristic
+    /// ([`crate::policy::HeuristicPrior`]), and `z_theta` starts at 0 (the actor's output layer
+    /// is zero at iteration 0), so the greedy policy starts as the heuristic itself. Every
+    /// iteration is PPO.
+    Residual {
+        /// The prior's weight `beta` (1.0).
+        beta: f64,
+        /// The softening temperature `tau`, in units of `accel_high^2` (0.05).
+        temperature: f64,
+        /// The heuristic's weights (those of `policy::HeuristicParams`, defaults tuned there).
+        teacher: HeuristicParams,
+    },
 }
 
 impl WarmStart {
@@ -68,9 +82,33 @@ impl WarmStart {
         teacher: HeuristicParams::DEFAULT,
     };
 
-    /// Whether a warm start is on.
+    /// The residual prior on the heuristic with its default weight and temperature.
+    pub const RESIDUAL: WarmStart = WarmStart::Residual {
+        beta: 1.0,
+        temperature: 0.05,
+        teacher: HeuristicParams::DEFAULT,
+    };
+
+    /// Whether the cloning warm start is on (its phases, its labels and `warm_start.csv`); the
+    /// residual prior has none of them.
     pub fn is_on(&self) -> bool {
-        !matches!(self, WarmStart::Off)
+        matches!(self, WarmStart::Heuristic { .. })
+    }
+
+    /// The heuristic prior of a residual policy (`warm_start = residual`), if this is one.
+    pub fn prior(&self) -> Option<crate::policy::HeuristicPrior> {
+        match *self {
+            WarmStart::Residual {
+                beta,
+                temperature,
+                teacher,
+            } => Some(crate::policy::HeuristicPrior::new(
+                teacher,
+                beta,
+                temperature,
+            )),
+            _ => None,
+        }
     }
 
     /// The phase of the iteration that follows `done` completed iterations.
@@ -139,6 +177,16 @@ impl WarmStart {
 
     /// Checks every field; the error names the first invalid one.
     pub fn validate(&self) -> Result<()> {
+        if let WarmStart::Residual {
+            beta,
+            temperature,
+            teacher,
+        } = *self
+        {
+            in_range("warm_start.beta", beta, 1e-3, 1e3)?;
+            in_range("warm_start.temperature", temperature, 1e-4, 1e4)?;
+            return validate_teacher(teacher);
+        }
         let WarmStart::Heuristic {
             bc_iterations,
             bc_epochs,
@@ -163,24 +211,42 @@ impl WarmStart {
         )?;
         non_negative("warm_start.ce_weight", ce_weight)?;
         count("warm_start.ce_fade_iterations", ce_fade_iterations, 0, MAX)?;
-        for ((key, _), (_, x)) in TEACHER_KEYS.iter().zip(teacher.weights()) {
-            if !x.is_finite() {
-                return Err(Error::config(key, format!("must be finite, got {x}")));
-            }
-        }
-        if teacher.spring_scale <= 0.0 {
-            return Err(Error::config(
-                "warm_start.teacher.spring_scale",
-                format!("must be > 0, got {}", teacher.spring_scale),
-            ));
-        }
-        Ok(())
+        validate_teacher(teacher)
     }
+}
+
+/// A finite number in `[lo, hi]`, else an error naming `key`.
+fn in_range(key: &'static str, x: f64, lo: f64, hi: f64) -> Result<()> {
+    if x.is_finite() && (lo..=hi).contains(&x) {
+        Ok(())
+    } else {
+        Err(Error::config(
+            key,
+            format!("must be a finite number in [{lo}, {hi}], got {x}"),
+        ))
+    }
+}
+
+/// The heuristic's weights of either warm start: finite, with `spring_scale > 0`.
+fn validate_teacher(teacher: HeuristicParams) -> Result<()> {
+    for ((key, _), (_, x)) in TEACHER_KEYS.iter().zip(teacher.weights()) {
+        if !x.is_finite() {
+            return Err(Error::config(key, format!("must be finite, got {x}")));
+        }
+    }
+    if teacher.spring_scale <= 0.0 {
+        return Err(Error::config(
+            "warm_start.teacher.spring_scale",
+            format!("must be > 0, got {}", teacher.spring_scale),
+        ));
+    }
+    Ok(())
 }
 
 crate::named!(WarmStart, "warm_start", "warm start", params [
     WarmStart::Off => "off" = WarmStart::Off,
     WarmStart::Heuristic { .. } => "heuristic" = WarmStart::HEURISTIC,
+    WarmStart::Residual { .. } => "residual" = WarmStart::RESIDUAL,
 ]);
 
 /// The configuration keys of the heuristic's weights, in the order of
