@@ -8,7 +8,7 @@
 //! - `onboard one uav gcn-shared`: one UAV's encode and act from its neighbours' messages.
 //!
 //! Also prints the blob size of each architecture. Run:
-//! `CARGO_TARGET_DIR=/work/target-bench cargo bench --bench onboard`.
+//! `cargo bench --bench onboard`.
 
 use std::hint::black_box;
 use std::time::Duration;

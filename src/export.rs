@@ -23,10 +23,10 @@ pub const BLOB_FILE: &str = "actor.bin";
 pub const HEADER_FILE: &str = "actor.h";
 
 /// The actor's dense layers in running order: the prefix of each `Linear` in the model's
-/// parameter table and its activation (SPEC 2: Encoder `Linear(obs,128)-tanh-Linear(128,128)-
-/// tanh`, actor head `Linear(128,128)-tanh-Linear(128,17)`). The trunk is named as
-/// `Model::new` names it: `actor` or `shared` (shared backbones), then `.agg` for the graph
-/// aggregator, then `.enc`. The first two layers are the encoder.
+/// parameter table and its activation (docs/scenario.md §2.1: Encoder
+/// `Linear(obs,128)-tanh-Linear(128,128)-tanh`, actor head `Linear(128,128)-tanh-Linear(128,17)`).
+/// The trunk is named as `Model::new` names it: `actor` or `shared` (shared backbones), then
+/// `.agg` for the graph aggregator, then `.enc`. The first two layers are the encoder.
 fn actor_layers(model: &Model) -> [(String, Activation); 4] {
     let arch = model.arch();
     let owner = if arch.is_shared() { "shared" } else { "actor" };

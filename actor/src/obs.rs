@@ -1,6 +1,6 @@
-//! The observation of SPEC 1.5, computed on board from the UAV's own sensor data, with the same
-//! `f64` arithmetic in the same order as the simulator's writer (`sbppo::env`), so that the
-//! policy sees in flight exactly the numbers it was trained on.
+//! The observation of docs/scenario.md §1.6, computed on board from the UAV's own sensor data,
+//! with the same `f64` arithmetic in the same order as the simulator's writer (`sbppo::env`), so
+//! that the policy sees in flight exactly the numbers it was trained on.
 //!
 //! Agent `i`'s observation, every value in `[-1, 1]`:
 //! 1. its id one-hot (`n` entries);
@@ -150,7 +150,8 @@ impl ObsLayout {
             .saturating_add(self.uav_slots.saturating_mul(3))
     }
 
-    /// Whether UAVs at `a` and `b` are linked (distance at most the comm range, SPEC 1.5).
+    /// Whether UAVs at `a` and `b` are linked (distance at most the comm range,
+    /// docs/scenario.md §1.6).
     pub fn linked(&self, a: [f64; 2], b: [f64; 2]) -> bool {
         dist2(a, b) <= self.comm_range * self.comm_range
     }
@@ -251,13 +252,13 @@ pub struct Accel {
     pub high: f64,
 }
 
-/// Number of actions (SPEC 1.2).
+/// Number of actions (docs/scenario.md §1.2).
 pub const N_ACTIONS: usize = 17;
 
 const D: f64 = core::f64::consts::FRAC_1_SQRT_2;
 
-/// The unit direction of each action (SPEC 1.2): index 0 none, then E, NE, N, NW, W, SW, S, SE
-/// at the low magnitude (1-8) and again at the high one (9-16); diagonals exactly
+/// The unit direction of each action (docs/scenario.md §1.2): index 0 none, then E, NE, N, NW,
+/// W, SW, S, SE at the low magnitude (1-8) and again at the high one (9-16); diagonals exactly
 /// `(+-1/sqrt 2, +-1/sqrt 2)`, axes exactly 0 and +-1. The same table as `sbppo::env::ACTIONS`.
 pub const DIRECTIONS: [[f64; 2]; N_ACTIONS] = [
     [0.0, 0.0],

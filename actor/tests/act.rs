@@ -1,6 +1,6 @@
 //! Acting: the portable and SIMD kernels give the same bits, one UAV's path gives the swarm
 //! step's bits whatever order its neighbours' messages arrive in, the observation writer
-//! follows SPEC 1.5, and every malformed input is an error value.
+//! follows docs/scenario.md §1.6, and every malformed input is an error value.
 
 mod common;
 

@@ -2,12 +2,13 @@
 ``bench_envs.py``, and an independent check of the Rust step (``tests/test_bit_exact.py``
 compares its observations, rewards and states with the library's, bit for bit).
 
-It implements SPEC 1.1b-1.5 for the paper's reward forms (``individual_reward="paper"``,
-``group_reward="formula"``) and the ``penalty`` or ``none`` connectivity modes: dynamics and
-walls, the communication graph and its largest component, coverage, rewards, energy,
-observations and adjacency. Placement (SPEC 1.1) is not reimplemented: episodes start from
-given states. Every operation is the same IEEE double operation, in the same order, as in the
-Rust code, which is what makes the results bit-identical.
+It implements docs/scenario.md §1.2-1.6 for the paper's reward forms
+(``individual_reward="paper"``, ``group_reward="formula"``) and the ``penalty`` or ``none``
+connectivity modes: dynamics and walls, the communication graph and its largest component,
+coverage, rewards, energy, observations and adjacency. Placement (docs/scenario.md §1.1) is not
+reimplemented: episodes start from given states. Every operation is the same IEEE double
+operation, in the same order, as in the Rust code, which is what makes the results
+bit-identical.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ GROUP_WEIGHT = 0.1
 
 
 def action_table(accel_low: float, accel_high: float):
-    """Acceleration magnitude and unit direction of the 17 actions (SPEC 1.2)."""
+    """Acceleration magnitude and unit direction of the 17 actions (docs/scenario.md §1.2)."""
     d = np.sqrt(0.5)  # the correctly rounded 1/sqrt(2), as Rust's FRAC_1_SQRT_2
     dirs = [(1.0, 0.0), (d, d), (0.0, 1.0), (-d, d), (-1.0, 0.0), (-d, -d), (0.0, -1.0), (d, -d)]
     mag = np.array([0.0] + [accel_low] * 8 + [accel_high] * 8)
@@ -108,7 +109,8 @@ class NumpyCoverage:
         self.covered = (cover.sum(axis=1) > 0).sum(axis=1)
 
     def observe(self):
-        """Observations ``(S, n, obs_dim)`` float32 (SPEC 1.5) and adjacency ``(S, n, n)``."""
+        """Observations ``(S, n, obs_dim)`` float32 and adjacency ``(S, n, n)``
+        (docs/scenario.md §1.6)."""
         c = self.cfg
         s, n = self.pos.shape[:2]
         one_hot = np.broadcast_to(np.eye(n), (s, n, n))

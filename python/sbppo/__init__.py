@@ -35,9 +35,9 @@ __all__ = [
 
 
 def global_state(obs: np.ndarray) -> np.ndarray:
-    """The agent-specific global state of SPEC's global critic for observations ``obs`` of
-    shape ``(..., n, d)``: for each agent its own observation, then all agents' in id order,
-    shape ``(..., n, (n + 1) d)``."""
+    """The agent-specific global state of the global critics (docs/scenario.md §1.6) for
+    observations ``obs`` of shape ``(..., n, d)``: for each agent its own observation, then all
+    agents' in id order, shape ``(..., n, (n + 1) d)``."""
     *lead, n, d = obs.shape
     everyone = np.broadcast_to(obs.reshape(*lead, 1, n * d), (*lead, n, n * d))
     return np.concatenate([obs, everyone], axis=-1)
@@ -109,7 +109,7 @@ class VecEnv:
 
     def metrics(self) -> dict:
         """Per scenario: the episode's ``reward``, ``coverage``, ``energy``, ``connectivity``
-        and shield ``interventions`` so far (SPEC 1.3)."""
+        and shield ``interventions`` so far (docs/scenario.md §1.4)."""
         return self._core.metrics()
 
     def positions(self) -> np.ndarray:
@@ -145,8 +145,8 @@ def parallel_env(render_mode: str | None = None, **config):
 
 
 def heuristic_actions(env):
-    """The heuristic baseline's actions (SPEC 5) in the current state of ``env``: a dict
-    ``{agent: action}`` for a :func:`parallel_env`, an int64 array ``(scenarios, n)`` for a
+    """The heuristic baseline's actions (docs/scenario.md §5) in the current state of ``env``:
+    a dict ``{agent: action}`` for a :func:`parallel_env`, an int64 array ``(scenarios, n)`` for a
     :class:`VecEnv`."""
     return env.heuristic_actions()
 

@@ -14,7 +14,7 @@ from . import global_state
 
 
 class CoverageEnv(ParallelEnv):
-    """Multi-UAV communication coverage (paper section 3.1, SPEC section 1), one map.
+    """Multi-UAV communication coverage (paper section 3.1, docs/scenario.md §1), one map.
 
     Agents ``uav_0`` ... ``uav_{n-1}`` observe ``obs_dim`` values in [-1, 1] (95 at paper size)
     and choose one of 17 actions. Episodes end by time limit only (``truncations``, never
@@ -28,7 +28,8 @@ class CoverageEnv(ParallelEnv):
     communication graph, the same array for every agent), the agent's ``energy``, the step's
     ``coverage``, ``covered``, ``connected`` and shield ``interventions``, and ``episode``, the
     metrics so far (``reward``, ``coverage``, ``energy``, ``connectivity``, ``interventions``).
-    ``state()`` is the agent-specific global state of SPEC's global critic, one row per agent.
+    ``state()`` is the agent-specific global state of the global critics (docs/scenario.md
+    §1.6), one row per agent.
     Observations and infos are copies: they stay valid after the next step.
     """
 
@@ -115,7 +116,7 @@ class CoverageEnv(ParallelEnv):
         return dict(zip(self.agents, self._core.heuristic_actions().tolist()))
 
     def metrics(self) -> dict:
-        """The episode's metrics so far (SPEC 1.3)."""
+        """The episode's metrics so far (docs/scenario.md §1.4)."""
         return self._core.metrics()
 
     def positions(self) -> np.ndarray:

@@ -45,7 +45,7 @@ fn points<'py>(
     PyArray1::from_vec(py, flat).reshape([points.len(), 2])
 }
 
-/// The episode metrics (SPEC 1.3) as a dict.
+/// The episode metrics (docs/scenario.md §1.4) as a dict.
 pub fn metrics_dict<'py>(py: Python<'py>, m: &EpisodeMetrics) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("reward", m.reward)?;
@@ -281,8 +281,8 @@ impl Env {
         scene_svg(&trace, None).py()
     }
 
-    /// The heuristic baseline's action for every agent in the current state (SPEC 5), as an
-    /// int64 array of shape `(n_agents,)`.
+    /// The heuristic baseline's action for every agent in the current state (docs/scenario.md
+    /// §5), as an int64 array of shape `(n_agents,)`.
     fn heuristic_actions<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<i64>>> {
         self.ensure_started()?;
         self.heuristic.act(&self.sc, &self.obs, &mut self.actions);
@@ -367,7 +367,7 @@ impl Env {
         Ok(d)
     }
 
-    /// The metrics of the episode so far (SPEC 1.3).
+    /// The metrics of the episode so far (docs/scenario.md §1.4).
     fn metrics<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         metrics_dict(py, &self.sc.episode_metrics())
     }
@@ -387,7 +387,7 @@ impl Env {
         points(py, self.sc.terminals())
     }
 
-    /// energy_i of the last step per agent (SPEC 1.3; 0.5 after a reset), a copy.
+    /// energy_i of the last step per agent (docs/scenario.md §1.4; 0.5 after a reset), a copy.
     fn energy<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
         PyArray1::from_slice(py, self.sc.energy())
     }
@@ -479,8 +479,8 @@ impl VecEnv {
         Ok(self.buf.truncated)
     }
 
-    /// The heuristic baseline's actions in the current states (SPEC 5), an int64 array of
-    /// shape `(scenarios, n_agents)`.
+    /// The heuristic baseline's actions in the current states (docs/scenario.md §5), an int64
+    /// array of shape `(scenarios, n_agents)`.
     fn heuristic_actions<'py>(
         &mut self,
         py: Python<'py>,
@@ -581,7 +581,7 @@ impl VecEnv {
         Ok(d)
     }
 
-    /// The metrics of the episodes so far (SPEC 1.3), one value per scenario.
+    /// The metrics of the episodes so far (docs/scenario.md §1.4), one value per scenario.
     fn metrics<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let m = |s: &Scenario| s.episode_metrics();
         let d = PyDict::new(py);

@@ -342,7 +342,7 @@ fn elementwise<T: Scalar>(mut y: MatMut<'_, T>, act: Act) {
 
 /// A stack of [`Linear`] layers with one activation after each (e.g. the Encoder
 /// `Linear(obs,128)-tanh-Linear(128,128)-tanh`, or a head `Linear(128,128)-tanh-Linear(128,17)`;
-/// see `docs/architectures.md`).
+/// see docs/scenario.md §2.1).
 ///
 /// ```
 /// use faer::{Mat, MatRef};
