@@ -182,7 +182,7 @@ pub fn write_c_header<W: Write>(actor: &Actor<'_>, out: &mut W) -> fmt::Result {
     )?;
     writeln!(
         out,
-        "\n/* The observation (docs/scenario.md §1.6): its layout and where each part starts. */"
+        "\n/* The observation (docs/scenario.md, section 1.6): its layout and where each part starts. */"
     )?;
     writeln!(
         out,
