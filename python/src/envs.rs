@@ -154,6 +154,12 @@ impl Env {
         Ok(())
     }
 
+    /// The scenario and its current observations, once reset.
+    pub(crate) fn state(&self) -> PyResult<(&Scenario, &[f32])> {
+        self.ensure_started()?;
+        Ok((&self.sc, &self.obs))
+    }
+
     fn ensure_started(&self) -> PyResult<()> {
         if self.seeding.started {
             Ok(())

@@ -7,7 +7,9 @@ use numpy::{PyArray1, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use sbppo::env::EnvConfig;
-use sbppo::ppo::{Checkpoint, Learned};
+use crate::envs::Env;
+use sbppo::policy::Policy as _;
+use sbppo::ppo::{Acting, Checkpoint, Learned};
 use sbppo::{checkpoint, runs};
 use std::path::PathBuf;
 
@@ -126,6 +128,52 @@ impl Policy {
             .act_on(o, a, steps, greedy, &mut self.actions)
             .py()?;
         PyArray1::from_iter(py, self.actions.iter().map(|&a| a as i64)).reshape(shape)
+    }
+
+    /// Actions for the current state of `env` (a `parallel_env`, or the `Env` behind one), as
+    /// an int64 array of shape `(n_agents,)`: the policy as `sbppo eval` runs it, under the
+    /// environment's action mask when it has one and, for a policy that refines the heuristic
+    /// (`warm_start = residual`), with its heuristic prior, which needs the scenario's state
+    /// (`act` refuses such a policy). Samples from the policy's stream, or with `greedy` takes
+    /// each agent's most likely action.
+    #[pyo3(signature = (env, greedy=false))]
+    fn act_in<'py>(
+        &mut self,
+        py: Python<'py>,
+        env: &Bound<'py, PyAny>,
+        greedy: bool,
+    ) -> PyResult<Bound<'py, PyArray1<i64>>> {
+        let core = match env.cast::<Env>() {
+            Ok(e) => e.clone(),
+            Err(_) => env
+                .getattr("_core")
+                .ok()
+                .and_then(|c| c.cast_into::<Env>().ok())
+                .ok_or_else(|| {
+                    usage(format!("act_in needs an sbppo environment, got {}", repr(env)))
+                })?,
+        };
+        let core = core.borrow();
+        let (sc, obs) = core.state()?;
+        let (n, d) = (sc.config().n_uavs, sc.config().obs_dim());
+        if (n, d) != (self.env.n_uavs, self.env.obs_dim()) {
+            return Err(usage(format!(
+                "the environment has {n} agents with {d} observation values, the policy was \
+                 trained on {} with {}",
+                self.env.n_uavs,
+                self.env.obs_dim()
+            )));
+        }
+        self.actions.resize(n, 0);
+        self.learned.set_acting(Acting {
+            greedy,
+            no_mask: false,
+        });
+        self.learned.act(sc, obs, &mut self.actions);
+        Ok(PyArray1::from_iter(
+            py,
+            self.actions.iter().map(|&a| a as i64),
+        ))
     }
 
     /// The architecture (e.g. `gcn-shared`).

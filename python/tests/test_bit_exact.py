@@ -121,6 +121,28 @@ def test_the_learned_policy_acts_as_in_the_cli(cli, checkpoint, tmp_path):
     assert same_bits(env.positions(), rec.positions[-1])
 
 
+def test_a_residual_policy_acts_in_an_environment_as_in_the_cli(cli, tmp_path):
+    """A policy that refines the heuristic (warm_start = residual) needs the scenario's state
+    for its prior: `act_in(env)` acts as `sbppo rollout --checkpoint` does, under the repair
+    filter it was trained with, and `act(obs, adj)` refuses it in a sentence."""
+    out = tmp_path / "residual"
+    run(cli, "train", "--iterations", 1, "--threads", 1, "--out", out, "--warm-start", "residual",
+        "--connectivity", "repair", "--set", "env.scenarios=2")
+    trace = tmp_path / "residual.csv"
+    run(cli, "rollout", "--checkpoint", out, "--seed", 5, "--episodes", 1, "--trace", trace)
+    rec = CsvTrace(trace)
+    policy = sbppo.Policy.load(out, seed=5)
+    env = sbppo.parallel_env(**policy.env_config)
+    obs, infos = env.reset(seed=5)
+    with pytest.raises(ValueError, match="refines the heuristic"):
+        policy.act(np.stack([obs[a] for a in env.agents]), infos["uav_0"]["adjacency"])
+    for t, want in enumerate(rec.actions):
+        acts = policy.act_in(env)
+        assert acts.tolist() == want.tolist(), f"step {t + 1}"
+        env.step(dict(zip(env.agents, acts.tolist())))
+    assert same_bits(env.positions(), rec.positions[-1])
+
+
 def test_greedy_actions_draw_nothing_and_batches_act_like_steps(checkpoint):
     env = sbppo.VecEnv(seed=1)
     obs, adj = env.reset()

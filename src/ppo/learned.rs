@@ -93,6 +93,11 @@ impl Learned {
         self
     }
 
+    /// Acts as `acting` says from now on.
+    pub fn set_acting(&mut self, acting: Acting) {
+        self.acting = acting;
+    }
+
     /// Actions for `steps` time steps of observations and adjacency given directly, laid out
     /// as in [`crate::env::VecStep`] (sample-major `obs`, one row-major `n x n` matrix per
     /// step in `adj`), for callers that hold observations rather than a [`Scenario`], such as
