@@ -137,7 +137,11 @@ fn set(current: &mut Vec<(String, String)>, s: &Setting) -> Result<()> {
     }
     match at {
         Some(at) => {
-            current[at].1 = s.value.clone();
+            current[at].1 = if matches!(current[at].1.as_str(), "true" | "false") {
+                boolean(&s.key, &s.value)?
+            } else {
+                s.value.clone()
+            };
             Ok(())
         }
         None => Err(not_a_key(current, &s.key)),
@@ -160,21 +164,305 @@ fn not_a_key(current: &[(String, String)], key: &str) -> Error {
             ));
         }
     }
-    let all = keys();
-    let near = all
-        .iter()
-        .map(|k| (edit_distance(k, key), k))
-        .min()
-        .filter(|(d, _)| *d <= 3);
-    let hint = match near {
-        Some((_, k)) => format!(" (did you mean {k}?)"),
+    let hint = match suggestion(key) {
+        Some(k) => format!(" (did you mean {k}?)"),
         None => String::new(),
     };
     Error::Usage(format!(
-        "{} is not a configuration key{hint}; `sbppo show DIR` lists a run's keys",
+        "{} is not a configuration key{hint}; `sbppo config` lists every key",
         flat::show(key)
     ))
 }
+
+/// The key a mistyped `key` most likely meant: one whose last segment is `key`'s last segment
+/// (`ppo.lr` is `ppo.adam.lr`, `entropy_coef` is `ppo.entropy_coef`; of several, the closest
+/// in full), else the nearest key within 3 edits.
+fn suggestion(key: &str) -> Option<String> {
+    let all = keys();
+    let last = |k: &str| k.rsplit('.').next().unwrap_or(k).to_string();
+    let nearest = |among: &mut dyn Iterator<Item = &String>| {
+        among
+            .map(|k| (edit_distance(k, key), k))
+            .min()
+            .map(|(d, k)| (d, k.clone()))
+    };
+    let tail = last(key);
+    if let Some((_, k)) = nearest(&mut all.iter().filter(|k| last(k) == tail)) {
+        return Some(k);
+    }
+    if let Some((_, k)) = nearest(&mut all.iter()).filter(|(d, _)| *d <= 3) {
+        return Some(k);
+    }
+    // A typo in the last segment of a key given without its parents (`entropy_coeff`).
+    nearest(&mut all.iter().filter(|k| edit_distance(&last(k), &tail) <= 2))
+        .filter(|_| tail.len() > 3)
+        .map(|(_, k)| k)
+}
+
+/// A boolean setting's value as the configuration writes it: `on` and `true` are `true`,
+/// `off` and `false` are `false` (the command line's flags take either spelling).
+fn boolean(key: &str, value: &str) -> Result<String> {
+    match value {
+        "on" | "true" => Ok("true".into()),
+        "off" | "false" => Ok("false".into()),
+        v => Err(Error::Usage(format!(
+            "{key}: {} is not on/off (or true/false)",
+            flat::show(v)
+        ))),
+    }
+}
+
+/// One configuration key as `sbppo config` lists it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KeyDoc {
+    /// The key, e.g. `ppo.adam.lr`.
+    pub key: String,
+    /// Its default value, e.g. `0.0005`; a parameter of a variant other than the default's
+    /// names the variant it needs (`0 (with env.connectivity=shield)`).
+    pub default: String,
+    /// What it sets, in a line.
+    pub meaning: &'static str,
+}
+
+/// Every key of [`keys`] with its default and its meaning (docs/scenario.md says more).
+pub fn reference() -> Vec<KeyDoc> {
+    let defaults = pairs(&TrainConfig::default());
+    keys()
+        .into_iter()
+        .map(|key| {
+            let default = match defaults.iter().find(|(k, _)| *k == key) {
+                Some((_, v)) => v.clone(),
+                None => variant_default(&key).unwrap_or_else(|| "-".into()),
+            };
+            let meaning = MEANINGS
+                .iter()
+                .find(|(k, _)| *k == key)
+                .map_or("", |(_, m)| m);
+            KeyDoc {
+                key,
+                default,
+                meaning,
+            }
+        })
+        .collect()
+}
+
+/// The default of a parameter of an enum's non-default variant, naming the variant.
+fn variant_default(key: &str) -> Option<String> {
+    let parents = key.match_indices('.').map(|(at, _)| &key[..at]).rev();
+    for parent in parents {
+        for v in variant_names(parent) {
+            if let Some(Ok(p)) = variant_pairs(parent, v)
+                && let Some((_, value)) = p.iter().find(|(k, _)| k == key)
+            {
+                return Some(format!("{value} (with {parent}={v})"));
+            }
+        }
+    }
+    None
+}
+
+/// What each key sets (see docs/scenario.md for the model; a test checks that every key has
+/// a line).
+const MEANINGS: &[(&str, &str)] = &[
+    ("seed", "master seed of every random stream"),
+    ("env.map_size", "side of the square map"),
+    ("env.n_uavs", "number of UAVs"),
+    ("env.n_terminals", "ground terminals, new each episode"),
+    (
+        "env.terminal_layout",
+        "terminal layout: uniform or clustered",
+    ),
+    ("env.terminal_layout.clusters", "number of cluster centres"),
+    (
+        "env.terminal_layout.sigma",
+        "cluster standard deviation, fraction of the map side",
+    ),
+    (
+        "env.terminal_layout.separation",
+        "minimum centre distance, fraction of the map side",
+    ),
+    (
+        "env.coverage_radius",
+        "a UAV covers terminals within this distance",
+    ),
+    (
+        "env.sensing_radius",
+        "a UAV observes terminals within this distance",
+    ),
+    (
+        "env.comm_range",
+        "two UAVs are linked iff at most this far apart",
+    ),
+    ("env.episode_length", "steps per episode (a time limit)"),
+    ("env.scenarios", "parallel scenarios per PPO update"),
+    ("env.dt", "time step"),
+    ("env.accel_low", "low acceleration magnitude"),
+    ("env.accel_high", "high acceleration magnitude"),
+    ("env.v_max", "speed limit"),
+    ("env.drag", "velocity retained per step"),
+    (
+        "env.connectivity",
+        "connectivity preservation: penalty, shield or none",
+    ),
+    (
+        "env.connectivity.weight",
+        "penalty per agent and step outside the largest component",
+    ),
+    (
+        "env.connectivity.undo_penalty",
+        "penalty per move the shield undoes",
+    ),
+    (
+        "env.individual_reward",
+        "individual reward: paper or exclusive",
+    ),
+    (
+        "env.group_reward",
+        "group reward: formula or component-average",
+    ),
+    (
+        "env.sensed_terminals",
+        "sensed terminal slots in the observation",
+    ),
+    (
+        "env.uav_slots",
+        "neighbour slots in the observation (none: n - 1)",
+    ),
+    (
+        "env.min_separation",
+        "minimum distance between UAVs at placement",
+    ),
+    (
+        "env.placement_redraws",
+        "redraws per UAV before placement fails",
+    ),
+    (
+        "env.action_mask",
+        "offer only the actions that keep the swarm connected",
+    ),
+    ("arch", "architecture"),
+    (
+        "routing",
+        "which branch's gradient updates the shared backbone",
+    ),
+    ("alpha", "the aggregator's self weight"),
+    (
+        "ppo.iterations",
+        "iterations (an episode per scenario, then an update)",
+    ),
+    ("ppo.gamma", "discount"),
+    ("ppo.lambda", "GAE lambda"),
+    ("ppo.epochs", "passes over the rollout per update"),
+    (
+        "ppo.minibatches",
+        "minibatches per epoch, of whole time steps",
+    ),
+    (
+        "ppo.chunks",
+        "chunks per minibatch, summed in order (changes the bits)",
+    ),
+    ("ppo.clip_eps", "PPO clip range"),
+    ("ppo.entropy_coef", "entropy bonus coefficient"),
+    (
+        "ppo.max_grad_norm",
+        "global-norm clip of each gradient branch",
+    ),
+    ("ppo.value_norm", "train the critic on standardised returns"),
+    ("ppo.adam.lr", "Adam learning rate"),
+    ("ppo.adam.beta1", "Adam first-moment decay"),
+    ("ppo.adam.beta2", "Adam second-moment decay"),
+    ("ppo.adam.eps", "Adam epsilon"),
+    (
+        "ppo.connectivity_cost",
+        "adaptive connectivity cost: off or pid",
+    ),
+    (
+        "ppo.connectivity_cost.budget",
+        "cost rate allowed, charged moves per agent step",
+    ),
+    (
+        "ppo.connectivity_cost.kp",
+        "the cost controller's proportional gain",
+    ),
+    (
+        "ppo.connectivity_cost.ki",
+        "the cost controller's integral gain",
+    ),
+    (
+        "ppo.connectivity_cost.kd",
+        "the cost controller's derivative gain",
+    ),
+    ("warm_start", "warm start: off or heuristic"),
+    (
+        "warm_start.bc_iterations",
+        "iterations cloning the heuristic's episodes",
+    ),
+    (
+        "warm_start.bc_epochs",
+        "passes over the rollout per cloning update",
+    ),
+    (
+        "warm_start.dagger_iterations",
+        "iterations cloning on the learner's states",
+    ),
+    (
+        "warm_start.critic_warmup_iterations",
+        "iterations training only the critic",
+    ),
+    (
+        "warm_start.ce_weight",
+        "cross-entropy weight at the first PPO iteration",
+    ),
+    (
+        "warm_start.ce_fade_iterations",
+        "PPO iterations the weight fades to 0 over",
+    ),
+    (
+        "warm_start.teacher.lookahead",
+        "teacher: steps of look-ahead of the forces",
+    ),
+    (
+        "warm_start.teacher.attract_gain",
+        "teacher: attraction to unclaimed terminals",
+    ),
+    (
+        "warm_start.teacher.attract_cap",
+        "teacher: norm cap of the attraction",
+    ),
+    (
+        "warm_start.teacher.repulse_gain",
+        "teacher: repulsion between UAVs at distance 0",
+    ),
+    (
+        "warm_start.teacher.repulse_range",
+        "teacher: repulsion range, in coverage radii",
+    ),
+    (
+        "warm_start.teacher.spring_gain",
+        "teacher: spring force along a stretched tree link",
+    ),
+    (
+        "warm_start.teacher.spring_start",
+        "teacher: rest length of a tree link, in comm ranges",
+    ),
+    (
+        "warm_start.teacher.spring_scale",
+        "teacher: stretch of full spring force, in comm ranges",
+    ),
+    (
+        "warm_start.teacher.force_min",
+        "teacher: desired speeds below this give action 0",
+    ),
+    (
+        "warm_start.teacher.claim_at_coast",
+        "teacher: claim terminals from look-ahead positions",
+    ),
+    (
+        "warm_start.teacher.idle_brake",
+        "teacher: below force_min, brake instead of action 0",
+    ),
+];
 
 /// The variant names of the enum at `key`.
 fn variant_names(key: &str) -> Vec<&'static str> {
@@ -298,5 +586,55 @@ mod tests {
         assert!(err(&["env.connectivity=tether"]).contains("valid: penalty, shield, none"));
         assert!(err(&["arch=cnn"]).contains("arch"));
         assert!("novalue".parse::<Setting>().is_err());
+    }
+
+    #[test]
+    fn a_key_given_without_its_parents_is_found() {
+        assert_eq!(suggestion("ppo.lr").as_deref(), Some("ppo.adam.lr"));
+        assert_eq!(
+            suggestion("entropy_coef").as_deref(),
+            Some("ppo.entropy_coef")
+        );
+        assert_eq!(
+            suggestion("entropy_coeff").as_deref(),
+            Some("ppo.entropy_coef")
+        );
+        assert_eq!(suggestion("env.n_uav").as_deref(), Some("env.n_uavs"));
+        assert_eq!(suggestion("zzzzzz"), None);
+    }
+
+    #[test]
+    fn booleans_are_on_off_or_true_false() {
+        let base = TrainConfig::default();
+        for (v, want) in [
+            ("on", true),
+            ("true", true),
+            ("off", false),
+            ("false", false),
+        ] {
+            let c = apply(&base, &sets(&[&format!("ppo.value_norm={v}")])).unwrap();
+            assert_eq!(c.ppo.value_norm, want, "{v}");
+        }
+        let e = apply(&base, &sets(&["env.action_mask=yes"])).unwrap_err();
+        assert!(matches!(e, Error::Usage(_)), "{e}");
+        assert!(e.to_string().contains("not on/off (or true/false)"), "{e}");
+    }
+
+    #[test]
+    fn every_key_has_a_default_and_a_meaning() {
+        let all = reference();
+        assert_eq!(all.len(), keys().len());
+        for d in &all {
+            assert!(!d.meaning.is_empty(), "{} has no meaning", d.key);
+            assert_ne!(d.default, "-", "{} has no default", d.key);
+        }
+        for (k, _) in MEANINGS {
+            assert!(all.iter().any(|d| d.key == *k), "{k} is not a key");
+        }
+        let undo = all
+            .iter()
+            .find(|d| d.key == "env.connectivity.undo_penalty")
+            .unwrap();
+        assert_eq!(undo.default, "0 (with env.connectivity=shield)");
     }
 }
