@@ -59,43 +59,79 @@ struct Cli {
 enum Command {
     /// Train an architecture with PPO into a run folder (config.json, metrics.csv, timing.csv,
     /// checkpoint.bin, curves.svg), or continue one.
-    #[command(arg_required_else_help = true)]
+    #[command(
+        arg_required_else_help = true,
+        after_help = "Example:\n  sbppo train --out runs/quick --iterations 50"
+    )]
     Train(Box<TrainArgs>),
     /// Evaluate a checkpoint beside the heuristic, hover and random baselines on the same maps:
     /// in the checkpoint's scenario, actions sampled from the learned policy; mean and
     /// standard deviation over episodes, the share of moves the shield undid, the mask-hit
     /// rate, and paired differences (mean, 95% t interval) against heuristic and hover.
-    #[command(arg_required_else_help = true)]
+    #[command(
+        arg_required_else_help = true,
+        after_help = "Example:\n  sbppo eval runs/quick --episodes 20"
+    )]
     Eval(EvalArgs),
     /// Run a baseline or learned policy on seeded episodes and print its mean metrics.
-    #[command(arg_required_else_help = true)]
+    #[command(
+        arg_required_else_help = true,
+        after_help = "Example:\n  sbppo rollout --policy heuristic --episodes 5 --trace heuristic.csv"
+    )]
     Rollout(RolloutArgs),
-    /// Print a run's (or a checkpoint's) configuration, progress and last metrics.
-    #[command(arg_required_else_help = true)]
+    /// Print a run's (or a checkpoint's) configuration, progress and last metrics, and whether
+    /// a process trains it now.
+    #[command(
+        arg_required_else_help = true,
+        after_help = "Example:\n  sbppo show runs/quick"
+    )]
     Show(ShowArgs),
+    /// List every configuration key (for --set and --config files) with its default and what
+    /// it sets.
+    #[command(after_help = "Example:\n  sbppo config | grep ppo.")]
+    Config,
     /// Re-simulate a trace and confirm it bit for bit.
-    #[command(arg_required_else_help = true)]
+    #[command(
+        arg_required_else_help = true,
+        after_help = "Example:\n  sbppo replay --trace heuristic.csv"
+    )]
     Replay(ReplayArgs),
     /// Draw a trace's scene at a step as SVG (like the paper's Figs 10-11), or every step.
-    #[command(arg_required_else_help = true)]
+    #[command(
+        arg_required_else_help = true,
+        after_help = "Example:\n  sbppo render --trace heuristic.csv --out scene.svg"
+    )]
     Render(RenderArgs),
     /// Train every listed architecture for every seed (and ablations), restartable, shardable.
-    #[command(arg_required_else_help = true)]
+    #[command(
+        arg_required_else_help = true,
+        after_help = "Example:\n  sbppo experiment --seeds 3 --iterations 1000 --out sweep"
+    )]
     Experiment(ExperimentArgs),
     /// Summarise a sweep directory: figures like the paper's and summary.md.
-    #[command(arg_required_else_help = true)]
+    #[command(
+        arg_required_else_help = true,
+        after_help = "Example:\n  sbppo report sweep"
+    )]
     Report(ReportArgs),
     /// Write a checkpoint's actor for on-board inference: DIR/actor.bin and DIR/actor.h.
+    #[command(
+        arg_required_else_help = true,
+        after_help = "Example:\n  sbppo export --checkpoint runs/quick --out onboard"
+    )]
     Export {
-        /// A checkpoint file, or a run directory holding checkpoint.bin.
-        #[arg(long, value_name = "FILE|RUNDIR")]
+        /// A run folder holding checkpoint.bin, or a checkpoint file.
+        #[arg(long, value_name = "RUNDIR|FILE", value_parser = parse::existing)]
         checkpoint: PathBuf,
         /// The output directory (created if needed).
         #[arg(long, value_name = "DIR")]
         out: PathBuf,
     },
     /// Measure throughput.
-    #[command(arg_required_else_help = true)]
+    #[command(
+        arg_required_else_help = true,
+        after_help = "Example:\n  sbppo bench env --seconds 2"
+    )]
     Bench(BenchArgs),
 }
 
@@ -116,36 +152,36 @@ enum BenchTarget {
 /// ones keep the paper's defaults (or the config file's, or a resumed run's).
 #[derive(Args, Clone, Default)]
 struct EnvArgs {
-    /// Connectivity preservation (§1.5): agents outside the largest component are penalised,
-    /// the shield undoes disconnecting moves, or none [default: penalty].
-    #[arg(long, value_parser = named::<Connectivity>())]
-    connectivity: Option<Connectivity>,
-    /// Penalty per agent and step outside the largest component, for `--connectivity penalty`
-    /// [default: 5].
-    #[arg(long, value_name = "W", value_parser = parse::non_negative_f64)]
-    penalty_weight: Option<f64>,
-    /// Penalty per undone move, for `--connectivity shield` [default: 0].
-    #[arg(long, value_name = "P", value_parser = parse::non_negative_f64)]
-    undo_penalty: Option<f64>,
-    /// Terminal layout (§1.1) [default: uniform].
-    #[arg(long, value_parser = named::<TerminalLayout>())]
-    terminals: Option<TerminalLayout>,
-    /// Individual reward (§1.4): the paper's, or `exclusive` (only terminals no other UAV
-    /// covers) [default: paper].
-    #[arg(long, value_parser = named::<IndividualReward>())]
-    individual_reward: Option<IndividualReward>,
-    /// Group reward (§1.4): the paper's formula, or the average over the UAV's connected
-    /// component [default: formula].
-    #[arg(long, value_parser = named::<GroupReward>())]
-    group_reward: Option<GroupReward>,
-    /// The preemptive connectivity mask on the actions: on or off [default: off].
-    #[arg(long, value_parser = parse::on_off)]
-    action_mask: Option<bool>,
     /// A swarm of N UAVs at the paper's densities (docs/scenario.md §1.8): 12 N terminals on a
     /// map of side 200 sqrt(N / 10), at most 9 neighbour slots, max(1, 50 / N) scenarios
     /// [default: the paper's 10].
-    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=4096))]
+    #[arg(long, value_name = "N", help_heading = "Scenario", value_parser = clap::value_parser!(u64).range(1..=4096))]
     swarm: Option<u64>,
+    /// Terminal layout (§1.1) [default: uniform].
+    #[arg(long, value_name = "LAYOUT", help_heading = "Scenario", value_parser = named::<TerminalLayout>())]
+    terminals: Option<TerminalLayout>,
+    /// Individual reward (§1.4): the paper's, or `exclusive` (only terminals no other UAV
+    /// covers) [default: paper].
+    #[arg(long, value_name = "REWARD", help_heading = "Scenario", value_parser = named::<IndividualReward>())]
+    individual_reward: Option<IndividualReward>,
+    /// Group reward (§1.4): the paper's formula, or the average over the UAV's connected
+    /// component [default: formula].
+    #[arg(long, value_name = "REWARD", help_heading = "Scenario", value_parser = named::<GroupReward>())]
+    group_reward: Option<GroupReward>,
+    /// Connectivity preservation (§1.5): agents outside the largest component are penalised,
+    /// the shield undoes disconnecting moves, or none [default: penalty].
+    #[arg(long, value_name = "MODE", help_heading = "Connectivity", value_parser = named::<Connectivity>())]
+    connectivity: Option<Connectivity>,
+    /// Penalty per agent and step outside the largest component, for `--connectivity penalty`
+    /// [default: 5].
+    #[arg(long, value_name = "W", help_heading = "Connectivity", value_parser = parse::non_negative_f64)]
+    penalty_weight: Option<f64>,
+    /// Penalty per undone move, for `--connectivity shield` [default: 0].
+    #[arg(long, value_name = "P", help_heading = "Connectivity", value_parser = parse::non_negative_f64)]
+    undo_penalty: Option<f64>,
+    /// The preemptive connectivity mask on the actions [default: off].
+    #[arg(long, value_name = "on|off", help_heading = "Connectivity", value_parser = parse::on_off)]
+    action_mask: Option<bool>,
 }
 
 impl EnvArgs {
@@ -205,20 +241,20 @@ impl EnvArgs {
 struct CostArgs {
     /// Charge each pivotal mover (the UAV whose move disconnected the swarm) a cost whose
     /// multiplier a PID controller sets every iteration: `pid`, or `off` [default: off].
-    #[arg(long, value_parser = named::<ConnectivityCost>())]
+    #[arg(long, value_name = "MODE", help_heading = "Connectivity", value_parser = named::<ConnectivityCost>())]
     connectivity_cost: Option<ConnectivityCost>,
     /// The cost rate allowed, charged moves per agent step in [0, 1], for
     /// `--connectivity-cost pid` [default: 0.005].
-    #[arg(long, value_name = "RATE", value_parser = parse::non_negative_f64)]
+    #[arg(long, help_heading = "Connectivity", value_name = "RATE", value_parser = parse::non_negative_f64)]
     cost_budget: Option<f64>,
     /// The controller's proportional gain [default: 20].
-    #[arg(long, value_name = "KP", value_parser = parse::non_negative_f64)]
+    #[arg(long, help_heading = "Connectivity", value_name = "KP", value_parser = parse::non_negative_f64)]
     cost_kp: Option<f64>,
     /// The controller's integral gain [default: 5].
-    #[arg(long, value_name = "KI", value_parser = parse::non_negative_f64)]
+    #[arg(long, help_heading = "Connectivity", value_name = "KI", value_parser = parse::non_negative_f64)]
     cost_ki: Option<f64>,
     /// The controller's derivative gain, on rises of the rate [default: 20].
-    #[arg(long, value_name = "KD", value_parser = parse::non_negative_f64)]
+    #[arg(long, help_heading = "Connectivity", value_name = "KD", value_parser = parse::non_negative_f64)]
     cost_kd: Option<f64>,
 }
 
@@ -257,11 +293,11 @@ impl CostArgs {
 struct ConfigArgs {
     /// Start from this JSON configuration (a run folder's config.json, whole or in part);
     /// options and --set override it.
-    #[arg(long, value_name = "FILE.json")]
+    #[arg(long, value_name = "FILE.json", help_heading = "Configuration", value_parser = parse::existing)]
     config: Option<PathBuf>,
     /// Set any configuration field, e.g. `--set ppo.adam.lr=0.001 --set env.n_uavs=6` (keys:
-    /// `sbppo show RUN`; docs/scenario.md says what each does). Repeatable; applied last.
-    #[arg(long = "set", value_name = "KEY=VALUE", value_parser = parse::parse::<Setting>)]
+    /// `sbppo config`; docs/scenario.md says more). Repeatable; applied last.
+    #[arg(long = "set", value_name = "KEY=VALUE", help_heading = "Configuration", value_parser = parse::parse::<Setting>)]
     sets: Vec<Setting>,
 }
 
@@ -274,81 +310,90 @@ impl ConfigArgs {
 }
 
 #[derive(Args)]
+#[group(skip)]
+#[command(group(clap::ArgGroup::new("policy_or_checkpoint").required(true).args(["policy", "checkpoint"])))]
 struct RolloutArgs {
     /// The baseline to run (or give --checkpoint for a learned policy).
-    #[arg(long, value_parser = named::<Baseline>(), required_unless_present = "checkpoint")]
+    #[arg(long, help_heading = "Run", value_parser = named::<Baseline>())]
     policy: Option<Baseline>,
-    /// Run the learned policy of this checkpoint or run folder instead (its scenario applies;
+    /// Run the learned policy of this run folder or checkpoint instead (its scenario applies;
     /// actions are sampled from its categorical head).
-    #[arg(long, value_name = "FILE|DIR", conflicts_with = "policy")]
+    #[arg(long, value_name = "RUNDIR|FILE", help_heading = "Run", conflicts_with = "policy", value_parser = parse::existing)]
     checkpoint: Option<PathBuf>,
     /// Master seed: maps from its scenario stream, sampled actions from its action stream.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, help_heading = "Run", default_value_t = 0)]
     seed: u64,
     /// Episodes to run.
-    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    #[arg(long, value_name = "N", help_heading = "Run", default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     episodes: u64,
     /// Record the first episode as a CSV trace (for replay and render).
-    #[arg(long, value_name = "FILE.csv")]
+    #[arg(long, value_name = "FILE.csv", help_heading = "Run")]
     trace: Option<PathBuf>,
     /// Record every episode as a CSV trace, DIR/episode-K.csv for K = 0..episodes (the folder is
     /// created; existing traces of those names are replaced).
-    #[arg(long, value_name = "DIR", conflicts_with = "trace")]
+    #[arg(
+        long,
+        value_name = "DIR",
+        help_heading = "Run",
+        conflicts_with = "trace"
+    )]
     trace_all: Option<PathBuf>,
     #[command(flatten)]
     env: EnvArgs,
 }
 
 #[derive(Args)]
+#[group(skip)]
+#[command(group(clap::ArgGroup::new("out_or_resume").required(true).args(["out", "resume"])))]
 struct TrainArgs {
+    /// The run folder to create (refused if it holds a run).
+    #[arg(long, value_name = "RUNDIR", help_heading = "Run")]
+    out: Option<PathBuf>,
+    /// Continue the run in RUNDIR (or of RUNDIR/checkpoint.bin) from its last checkpoint.
+    #[arg(long, value_name = "RUNDIR", help_heading = "Run", conflicts_with_all = ["out", "config"], value_parser = parse::existing)]
+    resume: Option<PathBuf>,
     /// Architecture (docs/scenario.md §2.2) [default: gcn-shared, the paper's method].
-    #[arg(long, value_parser = named::<Arch>())]
+    #[arg(long, help_heading = "Run", value_parser = named::<Arch>())]
     arch: Option<Arch>,
     /// Master seed of every random stream [default: 0].
-    #[arg(long)]
+    #[arg(long, help_heading = "Run")]
     seed: Option<u64>,
     /// Iterations; each is one episode in each of the 5 parallel scenarios, then an update
     /// [default: 2000]. With --resume: the new end of the run.
-    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
+    #[arg(long, value_name = "N", help_heading = "Run", value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
     iterations: Option<u64>,
-    /// The run folder to create (refused if it holds a run).
-    #[arg(long, value_name = "DIR", required_unless_present = "resume")]
-    out: Option<PathBuf>,
-    /// Continue the run in DIR (or of DIR/checkpoint.bin) from its last checkpoint.
-    #[arg(long, value_name = "DIR", conflicts_with_all = ["out", "config"])]
-    resume: Option<PathBuf>,
-    /// Which branch's gradient updates the shared backbone (§2.3) [default: critic].
-    #[arg(long, value_parser = named::<Routing>())]
-    routing: Option<Routing>,
-    /// Value normalisation (§3) [default: on].
-    #[arg(long, value_name = "on|off", value_parser = parse::on_off)]
-    value_norm: Option<bool>,
-    /// Warm start (§3.2): `heuristic` clones the heuristic, then warms up the critic, then
-    /// runs PPO with a fading cross-entropy to it (schedule: --set warm_start.bc_iterations=N,
-    /// ...; `sbppo show RUN` lists the keys) [default: off].
-    #[arg(long, value_parser = named::<WarmStart>())]
-    warm_start: Option<WarmStart>,
-    /// Write a checkpoint every K iterations (and at the end, and on Ctrl-C).
-    #[arg(long, value_name = "K", default_value_t = 10, value_parser = parse::checkpoint_every)]
+    /// Write a checkpoint every N iterations (and at the end, and on Ctrl-C).
+    #[arg(long, value_name = "N", help_heading = "Run", default_value_t = 10, value_parser = parse::checkpoint_every)]
     checkpoint_every: u64,
-    /// Threads for the rollout (one scenario each) and the update (one chunk of each minibatch
-    /// each, see --chunks); results are identical for any count.
-    #[arg(long, default_value_t = 2, value_parser = parse::threads)]
-    threads: u64,
-    /// Chunks of whole time steps each minibatch is split into, summed in chunk order (a
-    /// setting of the run, `ppo.chunks`: it changes the bits, the thread count does not; up to
-    /// this many threads share the update) [default: 8].
-    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=sbppo::ppo::MAX_CHUNKS as u64))]
-    chunks: Option<u64>,
     /// Without a terminal (nohup, a batch log), print a progress line every N iterations.
-    #[arg(long, value_name = "N", default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, value_name = "N", help_heading = "Run", default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
     log_every: u64,
     #[command(flatten)]
     env: EnvArgs,
     #[command(flatten)]
     cost: CostArgs,
+    /// Which branch's gradient updates the shared backbone (§2.3) [default: critic].
+    #[arg(long, value_name = "BRANCH", help_heading = "Learning", value_parser = named::<Routing>())]
+    routing: Option<Routing>,
+    /// Value normalisation (§3) [default: on].
+    #[arg(long, value_name = "on|off", help_heading = "Learning", value_parser = parse::on_off)]
+    value_norm: Option<bool>,
+    /// Warm start (§3.2): `heuristic` clones the heuristic, then warms up the critic, then
+    /// runs PPO with a fading cross-entropy to it (schedule: --set warm_start.bc_iterations=N,
+    /// ...; `sbppo config` lists the keys) [default: off].
+    #[arg(long, value_name = "MODE", help_heading = "Learning", value_parser = named::<WarmStart>())]
+    warm_start: Option<WarmStart>,
     #[command(flatten)]
     config: ConfigArgs,
+    /// Threads for the rollout (one scenario each) and the update (one chunk of each minibatch
+    /// each, see --chunks); results are identical for any count.
+    #[arg(long, value_name = "N", help_heading = "Performance", default_value_t = 2, value_parser = parse::threads)]
+    threads: u64,
+    /// Chunks of whole time steps each minibatch is split into, summed in chunk order (a
+    /// setting of the run, `ppo.chunks`: it changes the bits, the thread count does not; up to
+    /// this many threads share the update) [default: 8].
+    #[arg(long, value_name = "N", help_heading = "Performance", value_parser = clap::value_parser!(u64).range(1..=sbppo::ppo::MAX_CHUNKS as u64))]
+    chunks: Option<u64>,
 }
 
 impl TrainArgs {
@@ -384,12 +429,17 @@ impl TrainArgs {
 }
 
 #[derive(Args)]
+#[group(skip)]
+#[command(group(clap::ArgGroup::new("run_or_checkpoint").required(true).args(["run", "checkpoint"])))]
 struct EvalArgs {
-    /// The checkpoint to evaluate, or its run folder.
-    #[arg(long, value_name = "FILE|DIR")]
-    checkpoint: PathBuf,
+    /// The run folder to evaluate (its checkpoint.bin), or a checkpoint file.
+    #[arg(value_name = "RUNDIR|FILE", value_parser = parse::existing)]
+    run: Option<PathBuf>,
+    /// The same, as an option.
+    #[arg(long, value_name = "RUNDIR|FILE", conflicts_with = "run", value_parser = parse::existing)]
+    checkpoint: Option<PathBuf>,
     /// Episodes per policy.
-    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    #[arg(long, value_name = "N", default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     episodes: u64,
     /// Evaluation seed: every policy meets the same maps, drawn from this seed.
     #[arg(long, default_value_t = 0)]
@@ -406,30 +456,40 @@ struct EvalArgs {
     /// one on the cut-off side (docs/scenario.md §1.7).
     #[arg(long)]
     diagnose: bool,
+    /// `table`: a policy x metric table to read; `lines`: one `policy.metric: value` line per
+    /// number, for scripts.
+    #[arg(long, value_name = "FORMAT", default_value = "table", value_parser = ["table", "lines"])]
+    format: String,
 }
 
 #[derive(Args)]
 struct ShowArgs {
     /// A run folder, or a checkpoint file.
-    #[arg(value_name = "DIR|FILE")]
+    #[arg(value_name = "RUNDIR|FILE", value_parser = parse::existing)]
     path: PathBuf,
 }
 
 #[derive(Args)]
 struct ReplayArgs {
     /// The trace to check.
-    #[arg(long, value_name = "FILE.csv")]
+    #[arg(long, value_name = "FILE.csv", value_parser = parse::existing)]
     trace: PathBuf,
 }
 
 #[derive(Args)]
+#[group(skip)]
+#[command(group(clap::ArgGroup::new("out_or_frames").required(true).args(["out", "frames"])))]
 struct RenderArgs {
     /// The trace to draw.
-    #[arg(long, value_name = "FILE.csv")]
+    #[arg(long, value_name = "FILE.csv", value_parser = parse::existing)]
     trace: PathBuf,
-    /// Where to write the picture of one step.
-    #[arg(long, value_name = "FILE.svg", required_unless_present = "frames")]
+    /// Where to write the picture of one step (its folder is created; an existing file is
+    /// kept unless --force).
+    #[arg(long, value_name = "FILE.svg")]
     out: Option<PathBuf>,
+    /// Replace the --out file if it exists.
+    #[arg(long, requires = "out")]
+    force: bool,
     /// The step to draw, 0 being the initial state [default: the last].
     #[arg(long, value_name = "T", conflicts_with = "frames")]
     step: Option<usize>,
@@ -441,33 +501,33 @@ struct RenderArgs {
 
 #[derive(Args)]
 struct ExperimentArgs {
-    /// Seeds per architecture (seeds 0..S).
-    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=1_000))]
+    /// Seeds per architecture (seeds 0..N).
+    #[arg(long, value_name = "N", help_heading = "Run", value_parser = clap::value_parser!(u64).range(1..=1_000))]
     seeds: u64,
     /// Iterations per run [default: the config's, 2000].
-    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
+    #[arg(long, value_name = "N", help_heading = "Run", value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
     iterations: Option<u64>,
     /// The sweep directory.
-    #[arg(long, value_name = "DIR")]
+    #[arg(long, value_name = "SWEEPDIR", help_heading = "Run")]
     out: PathBuf,
     /// Comma-separated architectures [default: all six].
-    #[arg(long, value_name = "LIST", value_parser = named_list::<Arch>())]
+    #[arg(long, value_name = "LIST", help_heading = "Run", value_parser = named_list::<Arch>())]
     arch: Option<List<Arch>>,
     /// Comma-separated ablations of gcn-shared [default: none].
-    #[arg(long, value_name = "LIST", value_parser = named_list::<Ablation>())]
+    #[arg(long, value_name = "LIST", help_heading = "Run", value_parser = named_list::<Ablation>())]
     ablations: Option<List<Ablation>>,
     /// Run only the I-th of K equal slices of the run list (1 <= I <= K).
-    #[arg(long, value_name = "I/K", value_parser = parse::parse::<Shard>)]
+    #[arg(long, value_name = "I/K", help_heading = "Run", value_parser = parse::parse::<Shard>)]
     shard: Option<Shard>,
-    /// Runs in parallel, one per core, each on one thread [default: the machine's cores].
-    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=256))]
-    workers: Option<u64>,
-    /// Write a checkpoint every K iterations (and at the end, and on Ctrl-C).
-    #[arg(long, value_name = "K", default_value_t = 10, value_parser = parse::checkpoint_every)]
+    /// Write a checkpoint every N iterations (and at the end, and on Ctrl-C).
+    #[arg(long, value_name = "N", help_heading = "Run", default_value_t = 10, value_parser = parse::checkpoint_every)]
     checkpoint_every: u64,
     /// Without a terminal, print a progress line every N iterations (over all runs).
-    #[arg(long, value_name = "N", default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, value_name = "N", help_heading = "Run", default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..))]
     log_every: u64,
+    /// Runs in parallel, one per core, each on one thread [default: the machine's cores].
+    #[arg(long, value_name = "N", help_heading = "Performance", value_parser = clap::value_parser!(u64).range(1..=256))]
+    workers: Option<u64>,
     #[command(flatten)]
     env: EnvArgs,
     #[command(flatten)]
@@ -477,9 +537,10 @@ struct ExperimentArgs {
 #[derive(Args)]
 struct ReportArgs {
     /// The sweep directory (`experiment --out`).
+    #[arg(value_name = "SWEEPDIR", value_parser = parse::existing)]
     dir: PathBuf,
     /// Evaluation episodes per policy and seed.
-    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=100_000))]
+    #[arg(long, value_name = "N", default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=100_000))]
     episodes: u64,
     /// The figures' x axis: iterations, or episodes (the paper's; one iteration is one episode
     /// in each parallel scenario).
@@ -500,7 +561,7 @@ struct BenchArgs {
     #[arg(long, default_value_t = 2.0, value_parser = parse::positive_f64)]
     seconds: f64,
     /// Threads for `train` (rollout and update; see `train --help`).
-    #[arg(long, default_value_t = 2, value_parser = parse::threads)]
+    #[arg(long, value_name = "N", default_value_t = 2, value_parser = parse::threads)]
     threads: u64,
 }
 
@@ -515,20 +576,81 @@ const EPISODE_METRICS: [Field; 4] = [
     ("connectivity", |m| m.connectivity),
 ];
 
-/// Mean and sample standard deviation over episodes of each metric, as `prefix.name: mean` and
-/// `prefix.name.sd: sd` lines.
-fn print_metrics(prefix: &str, all: &[EpisodeMetrics]) {
-    for (name, of) in EPISODE_METRICS {
-        let xs: Vec<f64> = all.iter().map(of).collect();
-        let k = xs.len() as f64;
-        let mean = xs.iter().sum::<f64>() / k;
-        let sd = if xs.len() > 1 {
-            (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (k - 1.0)).sqrt()
+/// A number `eval` and `rollout` print: a mean, with its spread when there is one (the sample
+/// standard deviation over episodes, or the half-width of a 95% interval).
+#[derive(Clone, Copy)]
+struct Stat {
+    name: &'static str,
+    mean: f64,
+    spread: Option<f64>,
+}
+
+/// Mean and (over more than one episode) sample standard deviation of each metric.
+fn episode_stats(all: &[EpisodeMetrics]) -> Vec<Stat> {
+    EPISODE_METRICS
+        .iter()
+        .map(|&(name, of)| {
+            let xs: Vec<f64> = all.iter().map(of).collect();
+            let k = xs.len() as f64;
+            let mean = xs.iter().sum::<f64>() / k;
+            let spread = (xs.len() > 1)
+                .then(|| (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (k - 1.0)).sqrt());
+            Stat { name, mean, spread }
+        })
+        .collect()
+}
+
+/// `stats` as `prefix.name: mean` lines, each followed by `prefix.name.SUFFIX: spread` when
+/// it has one (`sd`, or `ci95` for `paired`, whose means are signed).
+fn print_stats(prefix: &str, stats: &[Stat], paired: bool) {
+    for st in stats {
+        let (name, mean) = (st.name, st.mean);
+        if paired {
+            out!("{prefix}{name}: {mean:+.4}");
         } else {
-            0.0
-        };
-        out!("{prefix}{name}: {mean:.4}");
-        out!("{prefix}{name}.sd: {sd:.4}");
+            out!("{prefix}{name}: {mean:.4}");
+        }
+        if let Some(x) = st.spread {
+            out!(
+                "{prefix}{name}.{}: {x:.4}",
+                if paired { "ci95" } else { "sd" }
+            );
+        }
+    }
+}
+
+/// A table cell: the mean to 4 significant digits, then `± spread` to 2; blank for NaN (a
+/// number the policy does not have, as a baseline's mask-hit rate).
+fn cell(st: &Stat, signed: bool) -> String {
+    if st.mean.is_nan() {
+        return String::new();
+    }
+    let mean = cli::table::sig4(st.mean, signed);
+    match st.spread {
+        Some(x) if x.is_finite() => format!("{mean} ± {}", cli::table::digits(x, 2, false)),
+        _ => mean,
+    }
+}
+
+/// Rows of policies (their name first) by columns of metrics, under a header row.
+fn print_table(first: &str, rows: &[(String, Vec<Stat>)], signed: bool) {
+    let Some((_, head)) = rows.first() else {
+        return;
+    };
+    let mut cells = vec![
+        std::iter::once(first.to_string())
+            .chain(head.iter().map(|st| st.name.to_string()))
+            .collect::<Vec<_>>(),
+    ];
+    for (name, stats) in rows {
+        cells.push(
+            std::iter::once(name.clone())
+                .chain(stats.iter().map(|st| cell(st, signed)))
+                .collect(),
+        );
+    }
+    for line in cli::table::render(&cells, 1) {
+        out!("{line}");
     }
 }
 
@@ -550,7 +672,9 @@ fn rollout(args: RolloutArgs) -> Result<()> {
                             .into(),
                     ));
                 }
-                let ck: Checkpoint = checkpoint::load(&runs::checkpoint_path(path)?)?;
+                let path = runs::checkpoint_path(path)?;
+                let ck: Checkpoint = checkpoint::load(&path)?;
+                note_if_training(&path, ck.iteration);
                 let learned = Learned::from_checkpoint(&ck, args.seed)?;
                 let name = format!("{}@{}", ck.config.arch, ck.iteration);
                 (ck.config.env, Box::new(learned), name)
@@ -622,13 +746,15 @@ fn rollout(args: RolloutArgs) -> Result<()> {
     }
     out!("policy: {name}");
     out!("episodes: {episodes}");
-    print_metrics("", &metrics);
+    print_stats("", &episode_stats(&metrics), false);
     if let Connectivity::Shield { .. } = cfg.connectivity {
-        // The total over all episodes, and the share of moves it is.
-        let undone = EpisodeMetrics::mean(&metrics).interventions;
-        let moves = (episodes * cfg.episode_length * cfg.n_uavs) as f64;
-        out!("shield_interventions: {undone}");
-        out!("undone_fraction: {:.4}", undone as f64 / moves);
+        // The total over all episodes, and the share of moves it is (as `eval` says it).
+        let undone: usize = metrics.iter().map(|m| m.interventions).sum();
+        out!("undone_moves: {undone}");
+        out!(
+            "undone: {:.4}",
+            undone_share(&metrics, cfg.episode_length * cfg.n_uavs)
+        );
     }
     if let Some(path) = &args.trace {
         out!("trace: {}", path.display());
@@ -694,7 +820,8 @@ fn train_start(args: &TrainArgs) -> Result<Option<Start>> {
             ck.iteration
         );
         out!(
-            "extend: sbppo train --resume {d} --iterations {}",
+            "extend: {} train --resume {d} --iterations {}",
+            cli::bin(),
             2 * ck.iteration
         );
         return Ok(None);
@@ -754,17 +881,20 @@ fn train(args: TrainArgs) -> Result<()> {
     let e = &cfg.env;
     let samples = (e.scenarios * e.episode_length * e.n_uavs) as u64;
     let bar = Progress::new(from, total, samples, Some(args.log_every));
-    bar.println(&if start.is_some() {
-        format!(
-            "training {} (seed {}) in {}: {total} iterations; {}",
+    if start.is_some() {
+        bar.println(&format!(
+            "training {} (seed {}) in {}: {total} iterations",
             cfg.arch,
             cfg.seed,
             dir.display(),
-            scenario_line(e)
-        )
+        ));
+        bar.println(&format!("scenario: {}", scenario_line(e)));
     } else {
-        format!("resumed {} at iteration {from} of {total}", dir.display())
-    });
+        bar.println(&format!(
+            "resumed {} at iteration {from} of {total}",
+            dir.display()
+        ));
+    }
     if let Some(plan) = warm_plan(&cfg.warm_start) {
         bar.println(&plan);
     }
@@ -793,9 +923,10 @@ fn train(args: TrainArgs) -> Result<()> {
     let files = RunFiles::new(&dir);
     if !t.finished() {
         progress::exit_interrupted(&format!(
-            "interrupted at iteration {} of {total}: checkpoint written; continue with: sbppo \
+            "interrupted at iteration {} of {total}: checkpoint written; continue with: {} \
              train --resume {}",
             t.iteration(),
+            cli::bin(),
             dir.display()
         ));
     }
@@ -803,7 +934,13 @@ fn train(args: TrainArgs) -> Result<()> {
     out!("iterations: {}", t.iteration());
     out!("wall_seconds: {:.1}", bar.elapsed().as_secs_f64());
     let table = Table::<Metric>::read(&files.metrics())?;
-    let last = table.rows().min(10);
+    // The window of report's training columns: the last 10% of the iterations, at least one.
+    let last = table.rows().div_ceil(10).max(1).min(table.rows());
+    out!(
+        "last10%: iterations {}-{}",
+        table.rows() - last + 1,
+        table.rows()
+    );
     for (name, m) in [
         ("reward", Metric::EpisodeReward),
         ("coverage", Metric::Coverage),
@@ -813,7 +950,7 @@ fn train(args: TrainArgs) -> Result<()> {
         let col = table.column(m);
         let tail = &col[col.len() - last..];
         out!(
-            "last{last}.{name}: {:.4}",
+            "last10%.{name}: {:.4}",
             tail.iter().sum::<f64>() / last.max(1) as f64
         );
     }
@@ -837,7 +974,7 @@ fn train(args: TrainArgs) -> Result<()> {
     }
     out!("curves: {}", files.curves().display());
     out!("checkpoint: {}", files.checkpoint().display());
-    out!("next: sbppo eval --checkpoint {}", dir.display());
+    out!("next: {} eval {}", cli::bin(), dir.display());
     Ok(())
 }
 
@@ -845,9 +982,36 @@ fn train(args: TrainArgs) -> Result<()> {
 /// over every step.
 type Evaluated = (Vec<EpisodeMetrics>, Vec<f64>);
 
+/// On stderr, when the run of the checkpoint file `checkpoint` is being trained now: that this
+/// reads its last checkpoint, of `iteration`.
+fn note_if_training(checkpoint: &Path, iteration: u64) {
+    let Ok(dir) = runs::run_dir(checkpoint) else {
+        return;
+    };
+    if let Some(pid) = runs::trainer(&dir) {
+        eprintln!(
+            "note: {} is being trained ({}); this reads its last checkpoint, of iteration \
+             {iteration}",
+            dir.display(),
+            trainer_name(pid)
+        );
+    }
+}
+
+/// The process that trains a run, as a message names it.
+fn trainer_name(pid: Option<u32>) -> String {
+    pid.map_or_else(|| "by another process".into(), |p| format!("pid {p}"))
+}
+
 fn eval(args: EvalArgs) -> Result<()> {
-    let path = runs::checkpoint_path(&args.checkpoint)?;
+    let Some(given) = args.run.as_ref().or(args.checkpoint.as_ref()) else {
+        return Err(Error::Usage(
+            "give RUNDIR or --checkpoint RUNDIR|FILE".into(),
+        ));
+    };
+    let path = runs::checkpoint_path(given)?;
     let ck: Checkpoint = checkpoint::load(&path)?;
+    note_if_training(&path, ck.iteration);
     let mut learned = Learned::from_checkpoint(&ck, args.seed)?.with(sbppo::ppo::Acting {
         greedy: args.greedy,
         no_mask: args.no_safety,
@@ -917,32 +1081,111 @@ fn eval(args: EvalArgs) -> Result<()> {
     out!("episodes: {episodes}");
     out!("maps: seed {}, the same for every policy", args.seed);
     let moves = cfg.episode_length * cfg.n_uavs;
-    print_metrics("learned.", &mine.0);
-    print_safety("learned.", &mine.0, moves);
-    if let Some(hit) = learned.mask_hit() {
-        out!("learned.mask_hit: {hit:.4}");
-    }
-    for (b, (m, _)) in &baselines {
-        print_metrics(&format!("{b}."), m);
-        print_safety(&format!("{b}."), m, moves);
-    }
-    for (b, (m, _)) in &baselines {
-        if matches!(b, Baseline::Heuristic | Baseline::Hover) {
-            print_paired(&format!("learned-{b}."), &mine.0, m);
+    let mask_hit = learned.mask_hit();
+    let mut policies: Vec<(String, Vec<Stat>)> = Vec::new();
+    for (name, m) in std::iter::once(("learned".to_string(), &mine.0))
+        .chain(baselines.iter().map(|(b, (m, _))| (b.to_string(), m)))
+    {
+        let mut stats = episode_stats(m);
+        stats.push(Stat {
+            name: "undone",
+            mean: undone_share(m, moves),
+            spread: None,
+        });
+        if let Some(hit) = mask_hit {
+            // Only the learned policy meets the mask's probabilities.
+            let mean = if name == "learned" { hit } else { f64::NAN };
+            stats.push(Stat {
+                name: "mask_hit",
+                mean,
+                spread: None,
+            });
         }
+        policies.push((name, stats));
     }
-    if args.diagnose {
-        print_diagnostics("learned.", cfg, &mine.0, mine.1);
-        for (b, (m, links)) in baselines {
-            print_diagnostics(&format!("{b}."), cfg, &m, links);
+    let paired: Vec<(String, Vec<Stat>)> = baselines
+        .iter()
+        .filter(|(b, _)| matches!(b, Baseline::Heuristic | Baseline::Hover))
+        .map(|(b, (m, _))| (format!("learned-{b}"), paired_stats(&mine.0, m)))
+        .collect();
+    let diagnostics: Vec<(String, Vec<(&str, f64, usize)>)> = if args.diagnose {
+        std::iter::once(("learned".to_string(), diagnostics(cfg, &mine.0, mine.1)))
+            .chain(
+                baselines
+                    .into_iter()
+                    .map(|(b, (m, links))| (b.to_string(), diagnostics(cfg, &m, links))),
+            )
+            .collect()
+    } else {
+        Vec::new()
+    };
+    if args.format == "lines" {
+        for (name, stats) in &policies {
+            // The learned policy alone has a mask-hit rate.
+            let stats: Vec<Stat> = stats
+                .iter()
+                .copied()
+                .filter(|s| s.mean.is_finite())
+                .collect();
+            print_stats(&format!("{name}."), &stats, false);
+        }
+        for (name, stats) in &paired {
+            print_stats(&format!("{name}."), stats, true);
+        }
+        for (name, lines) in &diagnostics {
+            for (metric, value, decimals) in lines {
+                out!("{name}.{metric}: {value:.decimals$}");
+            }
+        }
+        return Ok(());
+    }
+    out!("");
+    let spread = if episodes > 1 {
+        format!("mean ± sd over {episodes} episodes")
+    } else {
+        "one episode".to_string()
+    };
+    out!("per policy ({spread}; undone: share of moves the shield undid):");
+    print_table("policy", &policies, false);
+    if episodes > 1 {
+        out!("");
+        out!("learned minus baseline on the same maps (mean ± 95% CI half-width):");
+        print_table("difference", &paired, true);
+    }
+    if !diagnostics.is_empty() {
+        out!("");
+        out!("diagnostics (docs/scenario.md §1.7):");
+        let mut rows = vec![
+            std::iter::once("metric".to_string())
+                .chain(diagnostics.iter().map(|(p, _)| p.clone()))
+                .collect::<Vec<_>>(),
+        ];
+        for (k, (metric, _, _)) in diagnostics[0].1.iter().enumerate() {
+            rows.push(
+                std::iter::once(metric.to_string())
+                    .chain(
+                        diagnostics
+                            .iter()
+                            .map(|(_, l)| cli::table::sig4(l[k].1, false)),
+                    )
+                    .collect(),
+            );
+        }
+        for line in cli::table::render(&rows, 1) {
+            out!("{line}");
         }
     }
     Ok(())
 }
 
-/// The lines of `eval --diagnose` for one policy (docs/scenario.md §1.7): its spanning-tree
-/// link lengths over every step, its rate of breaking moves, and the shield's undos by side.
-fn print_diagnostics(prefix: &str, cfg: &EnvConfig, all: &[EpisodeMetrics], mut links: Vec<f64>) {
+/// The numbers of `eval --diagnose` for one policy (docs/scenario.md §1.7), each with the
+/// decimals of its `name: value` line: its spanning-tree link lengths over every step, its
+/// rate of breaking moves, and the shield's undos by side.
+fn diagnostics(
+    cfg: &EnvConfig,
+    all: &[EpisodeMetrics],
+    mut links: Vec<f64>,
+) -> Vec<(&'static str, f64, usize)> {
     links.sort_by(f64::total_cmp);
     let at = |q: f64| {
         let k = ((q * links.len() as f64).ceil() as usize).clamp(1, links.len().max(1));
@@ -952,59 +1195,64 @@ fn print_diagnostics(prefix: &str, cfg: &EnvConfig, all: &[EpisodeMetrics], mut 
         links.iter().filter(|&&l| f(l)).count() as f64 / links.len().max(1) as f64
     };
     let range = cfg.comm_range;
-    for (name, q) in [("p10", 0.1), ("p50", 0.5), ("p90", 0.9), ("max", 1.0)] {
-        out!("{prefix}tree_link.{name}: {:.3}", at(q));
-    }
-    out!(
-        "{prefix}tree_link.near_range: {:.4}",
-        share(&|l| l > 0.9 * range && l <= range)
-    );
-    out!(
-        "{prefix}tree_link.beyond_range: {:.4}",
-        share(&|l| l > range)
-    );
+    let mut out = vec![
+        ("tree_link.p10", at(0.1), 3),
+        ("tree_link.p50", at(0.5), 3),
+        ("tree_link.p90", at(0.9), 3),
+        ("tree_link.max", at(1.0), 3),
+        (
+            "tree_link.near_range",
+            share(&|l| l > 0.9 * range && l <= range),
+            4,
+        ),
+        ("tree_link.beyond_range", share(&|l| l > range), 4),
+    ];
     let moves = (all.len() * cfg.episode_length * cfg.n_uavs).max(1) as f64;
     let total = |f: fn(&EpisodeMetrics) -> usize| all.iter().map(f).sum::<usize>();
-    out!(
-        "{prefix}breaking_moves.rate: {:.5}",
-        total(|m| m.charged) as f64 / moves
-    );
+    out.push((
+        "breaking_moves.rate",
+        total(|m| m.charged) as f64 / moves,
+        5,
+    ));
     let (undone, pivotal, cut_off) = (
         total(|m| m.interventions),
         total(|m| m.undone_pivotal),
         total(|m| m.undone_cut_off),
     );
-    // As shares of the undone moves (`prefix.undone` is their share of all moves).
+    // As shares of the undone moves (`undone` is their share of all moves).
     let of_undone = |k: usize| k as f64 / undone.max(1) as f64;
-    out!("{prefix}undone.mover: {:.4}", of_undone(pivotal));
-    out!("{prefix}undone.cut_off: {:.4}", of_undone(cut_off));
-    out!(
-        "{prefix}undone.other: {:.4}",
-        of_undone(undone - pivotal - cut_off)
-    );
+    out.push(("undone.mover", of_undone(pivotal), 4));
+    out.push(("undone.cut_off", of_undone(cut_off), 4));
+    out.push(("undone.other", of_undone(undone - pivotal - cut_off), 4));
+    out
 }
 
-/// The share of moves the shield undid over all episodes, as `prefix.undone`.
-fn print_safety(prefix: &str, all: &[EpisodeMetrics], moves_per_episode: usize) {
+/// The share of moves the shield undid over all episodes.
+fn undone_share(all: &[EpisodeMetrics], moves_per_episode: usize) -> f64 {
     let undone = all.iter().map(|m| m.interventions).sum::<usize>();
-    let moves = (moves_per_episode * all.len()).max(1);
-    out!("{prefix}undone: {:.4}", undone as f64 / moves as f64);
+    undone as f64 / (moves_per_episode * all.len()).max(1) as f64
 }
 
 /// Paired differences on the same maps (episode `e` of both lists met the same map): the mean
-/// difference of each metric and the half-width of its 95% t interval over the episodes, as
-/// `prefix.name: mean` and `prefix.name.ci95: half-width`.
-fn print_paired(prefix: &str, mine: &[EpisodeMetrics], theirs: &[EpisodeMetrics]) {
-    for (name, of) in EPISODE_METRICS {
-        let d: Vec<f64> = mine
-            .iter()
-            .zip(theirs)
-            .map(|(a, b)| of(a) - of(b))
-            .collect();
-        let (mean, half) = report::mean_ci(&d);
-        out!("{prefix}{name}: {mean:+.4}");
-        out!("{prefix}{name}.ci95: {half:.4}");
-    }
+/// difference of each metric and, over more than one episode, the half-width of its 95% t
+/// interval.
+fn paired_stats(mine: &[EpisodeMetrics], theirs: &[EpisodeMetrics]) -> Vec<Stat> {
+    EPISODE_METRICS
+        .iter()
+        .map(|&(name, of)| {
+            let d: Vec<f64> = mine
+                .iter()
+                .zip(theirs)
+                .map(|(a, b)| of(a) - of(b))
+                .collect();
+            let (mean, half) = report::mean_ci(&d);
+            Stat {
+                name,
+                mean,
+                spread: half.is_finite().then_some(half),
+            }
+        })
+        .collect()
 }
 
 fn show(args: ShowArgs) -> Result<()> {
@@ -1022,10 +1270,12 @@ fn show(args: ShowArgs) -> Result<()> {
     }
     out!("checkpoint: {}", ck_path.display());
     out!("arch: {}", ck.config.arch);
-    let status = if ck.iteration >= planned {
-        "finished"
-    } else {
-        "stopped"
+    // Only a run folder has a lock; a lone checkpoint file is not trained.
+    let trainer = dir.as_deref().and_then(runs::trainer);
+    let status = match trainer {
+        Some(pid) => format!("training, {}", trainer_name(pid)),
+        None if ck.iteration >= planned => "finished".into(),
+        None => "stopped".into(),
     };
     out!("iteration: {} of {planned} ({status})", ck.iteration);
     for (k, v) in runs::config::pairs(&ck.config) {
@@ -1045,8 +1295,13 @@ fn show(args: ShowArgs) -> Result<()> {
             out!("last.{}: {v}", m.name());
         }
     }
-    if ck.iteration < planned {
-        out!("continue: sbppo train --resume {}", dir.display());
+    if trainer.is_some() {
+        out!(
+            "training: the iteration and last.* are the last checkpoint's; metrics.csv runs \
+             ahead"
+        );
+    } else if ck.iteration < planned {
+        out!("continue: {} train --resume {}", cli::bin(), dir.display());
     }
     Ok(())
 }
@@ -1112,13 +1367,13 @@ fn experiment(args: ExperimentArgs) -> Result<()> {
     let samples = (e.scenarios * e.episode_length * e.n_uavs) as u64;
     let bar = Progress::new(done, total, samples, Some(args.log_every));
     bar.println(&format!(
-        "experiment in {}: {} runs (of {} planned), {done} of {total} iterations done, {workers} \
-         workers; {}",
+        "experiment in {}: {} runs (of {} planned), {done}/{total} iterations done, {workers} \
+         workers",
         args.out.display(),
         shard.len(),
         all.len(),
-        scenario_line(e)
     ));
+    bar.println(&format!("scenario: {}", scenario_line(e)));
     progress::catch_interrupts();
     let outcomes = experiment::run_sweep(
         &args.out,
@@ -1177,7 +1432,7 @@ fn experiment(args: ExperimentArgs) -> Result<()> {
             bar.position()
         ));
     }
-    out!("next: sbppo report {}", args.out.display());
+    out!("next: {} report {}", cli::bin(), args.out.display());
     Ok(())
 }
 
@@ -1219,7 +1474,16 @@ fn render(args: RenderArgs) -> Result<()> {
             out!("dir: {}", dir.display());
         }
         (None, Some(out)) => {
+            if out.exists() && !args.force {
+                return Err(Error::Run(format!(
+                    "{} exists; give --force to replace it",
+                    out.display()
+                )));
+            }
             let svg = render::scene_svg(&trace, args.step)?;
+            if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+            }
             render::write_svg(out, &svg)?;
             out!("wrote: {}", out.display());
         }
@@ -1251,6 +1515,32 @@ fn bench(args: BenchArgs) -> Result<()> {
     }
 }
 
+/// `sbppo config`: every configuration key with its default and what it sets; the parameters
+/// of a variant other than the default under the setting that selects it.
+fn config_keys() {
+    let mut rows = vec![vec![
+        "key=default".to_string(),
+        "what it sets (--set KEY=VALUE)".to_string(),
+    ]];
+    let mut variant = None;
+    for d in runs::config::reference() {
+        if d.variant != variant {
+            if let Some(v) = &d.variant {
+                rows.push(vec![format!("with {v}:")]);
+            }
+            variant = d.variant.clone();
+        }
+        let indent = if variant.is_some() { "  " } else { "" };
+        rows.push(vec![
+            format!("{indent}{}={}", d.key, d.default),
+            d.meaning.to_string(),
+        ]);
+    }
+    for line in cli::table::render(&rows, 2) {
+        out!("{line}");
+    }
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Rollout(args) => rollout(args),
@@ -1264,8 +1554,13 @@ fn run(cli: Cli) -> Result<()> {
             out!("replay matches: {report}");
             Ok(())
         }
+        Command::Config => {
+            config_keys();
+            Ok(())
+        }
         Command::Export { checkpoint, out } => {
             let e = sbppo::export::export(&checkpoint, &out)?;
+            note_if_training(&e.checkpoint, e.iteration);
             out!("arch: {}", e.arch);
             out!("iteration: {}", e.iteration);
             out!("blob: {}", e.blob.display());
@@ -1302,7 +1597,9 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
-            ExitCode::from(if matches!(e, Error::Usage(_)) { 2 } else { 1 })
+            // A configuration value is invalid input too, from an option or a file.
+            let invalid = matches!(e, Error::Usage(_) | Error::Config { .. });
+            ExitCode::from(if invalid { 2 } else { 1 })
         }
     }
 }

@@ -9,6 +9,7 @@ use sbppo::Error;
 use sbppo::names::Named;
 use std::ffi::OsStr;
 use std::marker::PhantomData;
+use std::path::PathBuf;
 use std::str::FromStr;
 
 /// `s` parsed by `T`'s `FromStr`, its error as the message.
@@ -88,12 +89,23 @@ where
     }
 }
 
-/// `on` or `off`.
+/// `on` or `off` (or `true` or `false`, as `--set` and config files say it).
 pub fn on_off(s: &str) -> Result<bool, String> {
     match s {
-        "on" => Ok(true),
-        "off" => Ok(false),
-        _ => Err(format!("`{s}` is not on or off")),
+        "on" | "true" => Ok(true),
+        "off" | "false" => Ok(false),
+        _ => Err(format!("`{s}` is not on/off (or true/false)")),
+    }
+}
+
+/// A path that exists (a file or a directory): a missing one is named before any work.
+pub fn existing(s: &str) -> Result<PathBuf, String> {
+    let p = PathBuf::from(s);
+    // `symlink_metadata` would accept a dangling link; what is read is its target.
+    match p.try_exists() {
+        Ok(true) => Ok(p),
+        Ok(false) => Err(format!("{s} does not exist")),
+        Err(e) => Err(format!("{s}: {e}")),
     }
 }
 
@@ -118,7 +130,7 @@ pub fn checkpoint_every(s: &str) -> Result<u64, String> {
     match s.parse::<u64>() {
         Ok(k) if k >= 1 => Ok(k),
         _ => Err(format!(
-            "`{s}` is not a number of iterations >= 1 (a checkpoint every K iterations; the last \
+            "`{s}` is not a number of iterations >= 1 (a checkpoint every N iterations; the last \
              iteration and a stop always write one)"
         )),
     }

@@ -72,7 +72,8 @@ struct State {
     last_logged: u64,
 }
 
-/// The bar's own columns (with the text, a line fits in 80 columns; see the tests).
+/// The bar's own columns, brackets included (with the text, a line fits in 80 columns; see the
+/// tests).
 const BAR: usize = 12;
 
 impl Progress {
@@ -83,7 +84,8 @@ impl Progress {
         let bar = std::io::stderr().is_terminal().then(|| {
             let bar = ProgressBar::new(total.max(1)).with_position(pos);
             bar.set_style(
-                ProgressStyle::with_template(&format!("{{bar:{BAR}}} {{msg}}"))
+                // The brackets show the bar's extent while it is still empty.
+                ProgressStyle::with_template(&format!("[{{bar:{}}}] {{msg}}", BAR - 2))
                     .expect("static template")
                     .progress_chars("=> "),
             );
@@ -132,7 +134,7 @@ impl Progress {
                     && (st.pos / k > st.last_logged / k || st.pos == self.total)
                 {
                     st.last_logged = st.pos;
-                    eprintln!("{line}");
+                    eprintln!("{}", self.plain(st.pos, shown));
                 }
             }
         }
@@ -158,12 +160,65 @@ impl Progress {
         self.started.elapsed()
     }
 
-    /// `pos/total`, the metrics, samples per second and the time left.
-    fn line(&self, pos: u64, shown: Option<Shown>) -> String {
+    /// Iterations per second of this process, once known.
+    fn rate(&self, pos: u64) -> Option<f64> {
         let secs = self.started.elapsed().as_secs_f64();
         let done = pos.saturating_sub(self.first);
-        let rate = (secs > 0.0 && done > 0).then(|| done as f64 / secs);
-        status_line(pos, self.total, shown, rate, self.samples)
+        (secs > 0.0 && done > 0).then(|| done as f64 / secs)
+    }
+
+    /// The bar's text: `pos/total`, the metrics, samples per second and the time left.
+    fn line(&self, pos: u64, shown: Option<Shown>) -> String {
+        status_line(pos, self.total, shown, self.rate(pos), self.samples)
+    }
+
+    /// A log line without a terminal, where width is no constraint: the same with its units
+    /// and the time elapsed.
+    fn plain(&self, pos: u64, shown: Shown) -> String {
+        plain_line(
+            pos,
+            self.total,
+            shown,
+            self.rate(pos),
+            self.samples,
+            self.started.elapsed().as_secs_f64(),
+        )
+    }
+}
+
+/// The text of a log line: `pos/total iterations`, the time elapsed, the metrics, agent samples
+/// per second and the time left at `rate` iterations per second (while known).
+pub fn plain_line(
+    pos: u64,
+    total: u64,
+    m: Shown,
+    rate: Option<f64>,
+    samples: u64,
+    elapsed: f64,
+) -> String {
+    let mut s = format!(
+        "{pos}/{total} iterations, {} elapsed: reward {}, coverage {:.3}, connectivity {:.2}",
+        duration(elapsed),
+        reward(m.reward),
+        m.coverage,
+        m.connectivity
+    );
+    if let Some(r) = rate {
+        s.push_str(&format!(
+            ", {} samples/s, eta {}",
+            si(r * samples as f64),
+            duration(total.saturating_sub(pos) as f64 / r)
+        ));
+    }
+    s
+}
+
+/// An episode reward in a few columns.
+fn reward(x: f64) -> String {
+    if x.abs() < 1e4 {
+        format!("{x:.1}")
+    } else {
+        format!("{x:.1e}")
     }
 }
 
@@ -178,14 +233,11 @@ pub fn status_line(
 ) -> String {
     let mut s = format!("{pos}/{total}");
     if let Some(m) = shown {
-        let reward = if m.reward.abs() < 1e4 {
-            format!("{:.1}", m.reward)
-        } else {
-            format!("{:.1e}", m.reward)
-        };
         s.push_str(&format!(
-            " reward {reward} cov {:.3} conn {:.2}",
-            m.coverage, m.connectivity
+            " reward {} cov {:.3} conn {:.2}",
+            reward(m.reward),
+            m.coverage,
+            m.connectivity
         ));
     }
     if let Some(r) = rate {
@@ -253,5 +305,11 @@ mod tests {
         assert_eq!(duration(3725.0), "1h02m");
         assert_eq!(duration(185.0), "3m05s");
         assert_eq!(si(58_234.0), "58k");
+        let plain = plain_line(20, 50, worst, Some(0.5), 5_000, 65.0);
+        assert_eq!(
+            plain,
+            "20/50 iterations, 1m05s elapsed: reward -9999.9, coverage 0.123, connectivity \
+             0.99, 2.5k samples/s, eta 1m00s"
+        );
     }
 }

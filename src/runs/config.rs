@@ -217,9 +217,11 @@ fn boolean(key: &str, value: &str) -> Result<String> {
 pub struct KeyDoc {
     /// The key, e.g. `ppo.adam.lr`.
     pub key: String,
-    /// Its default value, e.g. `0.0005`; a parameter of a variant other than the default's
-    /// names the variant it needs (`0 (with env.connectivity=shield)`).
+    /// Its default value, e.g. `0.0005`.
     pub default: String,
+    /// For a parameter of an enum's variant other than the default one, the setting that
+    /// selects it (`env.connectivity=shield`).
+    pub variant: Option<String>,
     /// What it sets, in a line.
     pub meaning: &'static str,
 }
@@ -230,9 +232,9 @@ pub fn reference() -> Vec<KeyDoc> {
     keys()
         .into_iter()
         .map(|key| {
-            let default = match defaults.iter().find(|(k, _)| *k == key) {
-                Some((_, v)) => v.clone(),
-                None => variant_default(&key).unwrap_or_else(|| "-".into()),
+            let (default, variant) = match defaults.iter().find(|(k, _)| *k == key) {
+                Some((_, v)) => (v.clone(), None),
+                None => variant_default(&key).map_or(("-".into(), None), |(v, w)| (v, Some(w))),
             };
             let meaning = MEANINGS
                 .iter()
@@ -241,21 +243,23 @@ pub fn reference() -> Vec<KeyDoc> {
             KeyDoc {
                 key,
                 default,
+                variant,
                 meaning,
             }
         })
         .collect()
 }
 
-/// The default of a parameter of an enum's non-default variant, naming the variant.
-fn variant_default(key: &str) -> Option<String> {
+/// The default of a parameter of an enum's non-default variant, and the setting that selects
+/// the variant.
+fn variant_default(key: &str) -> Option<(String, String)> {
     let parents = key.match_indices('.').map(|(at, _)| &key[..at]).rev();
     for parent in parents {
         for v in variant_names(parent) {
             if let Some(Ok(p)) = variant_pairs(parent, v)
                 && let Some((_, value)) = p.iter().find(|(k, _)| k == key)
             {
-                return Some(format!("{value} (with {parent}={v})"));
+                return Some((value.clone(), format!("{parent}={v}")));
             }
         }
     }
@@ -635,6 +639,7 @@ mod tests {
             .iter()
             .find(|d| d.key == "env.connectivity.undo_penalty")
             .unwrap();
-        assert_eq!(undo.default, "0 (with env.connectivity=shield)");
+        assert_eq!(undo.default, "0");
+        assert_eq!(undo.variant.as_deref(), Some("env.connectivity=shield"));
     }
 }

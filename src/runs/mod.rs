@@ -150,17 +150,44 @@ impl RunLock {
             .open(&path)
             .map_err(|e| Error::io(&path, e))?;
         match file.try_lock() {
-            Ok(()) => Ok(RunLock {
-                dir: dir.to_path_buf(),
-                _file: file,
-            }),
+            Ok(()) => {
+                // Who trains here, for `show`; the lock, not this text, decides.
+                use std::io::Write as _;
+                let mut f = &file;
+                let _ = f
+                    .set_len(0)
+                    .and_then(|()| write!(f, "{}", std::process::id()));
+                Ok(RunLock {
+                    dir: dir.to_path_buf(),
+                    _file: file,
+                })
+            }
             Err(std::fs::TryLockError::WouldBlock) => Err(Error::Busy(format!(
-                "{} is being trained by another process",
-                dir.display()
+                "{} is being trained by another process{}",
+                dir.display(),
+                lock_pid(&path).map_or_else(String::new, |p| format!(" (pid {p})"))
             ))),
             Err(std::fs::TryLockError::Error(e)) => Err(Error::io(&path, e)),
         }
     }
+}
+
+/// Whether a process trains in `dir` now (holds its lock), and then its process id if it
+/// wrote one: `None` when no process trains there.
+pub fn trainer(dir: &Path) -> Option<Option<u32>> {
+    let path = RunFiles::new(dir).lock();
+    // Read-only and without creating it: looking leaves the directory as it is.
+    let file = std::fs::File::open(&path).ok()?;
+    match file.try_lock_shared() {
+        Err(std::fs::TryLockError::WouldBlock) => Some(lock_pid(&path)),
+        _ => None,
+    }
+}
+
+/// The process id the holder of the lock file `path` wrote in it, if any.
+fn lock_pid(path: &Path) -> Option<u32> {
+    let text = fsutil::read_bounded(path, 32).ok()?;
+    String::from_utf8_lossy(&text).trim().parse().ok()
 }
 
 /// Removes the temp files that atomic writes in `dir` left behind when their process died
