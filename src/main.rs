@@ -1108,7 +1108,7 @@ fn eval(args: EvalArgs) -> Result<()> {
         .filter(|(b, _)| matches!(b, Baseline::Heuristic | Baseline::Hover))
         .map(|(b, (m, _))| (format!("learned-{b}"), paired_stats(&mine.0, m)))
         .collect();
-    let diagnostics: Vec<(String, Vec<(&str, f64, usize)>)> = if args.diagnose {
+    let diagnostics: Vec<(String, Vec<Diagnostic>)> = if args.diagnose {
         std::iter::once(("learned".to_string(), diagnostics(cfg, &mine.0, mine.1)))
             .chain(
                 baselines
@@ -1178,14 +1178,13 @@ fn eval(args: EvalArgs) -> Result<()> {
     Ok(())
 }
 
+/// A number of `eval --diagnose`: its name, its value, and the decimals of its line.
+type Diagnostic = (&'static str, f64, usize);
+
 /// The numbers of `eval --diagnose` for one policy (docs/scenario.md §1.7), each with the
 /// decimals of its `name: value` line: its spanning-tree link lengths over every step, its
 /// rate of breaking moves, and the shield's undos by side.
-fn diagnostics(
-    cfg: &EnvConfig,
-    all: &[EpisodeMetrics],
-    mut links: Vec<f64>,
-) -> Vec<(&'static str, f64, usize)> {
+fn diagnostics(cfg: &EnvConfig, all: &[EpisodeMetrics], mut links: Vec<f64>) -> Vec<Diagnostic> {
     links.sort_by(f64::total_cmp);
     let at = |q: f64| {
         let k = ((q * links.len() as f64).ceil() as usize).clamp(1, links.len().max(1));

@@ -6,6 +6,9 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+/// The binary under test, as the tests invoke it (and so as its hints name it).
+const BIN: &str = env!("CARGO_BIN_EXE_sbppo");
+
 fn sbppo(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_sbppo"))
         .args(args)
@@ -87,7 +90,10 @@ fn rollout_prints_one_metric_per_line_and_its_trace_replays_and_renders() {
         "1",
     ]));
     assert_eq!(value(&out, "connectivity"), 1.0);
-    assert!(value(&out, "shield_interventions") > 0.0);
+    // The shield's undone moves, as eval names them: their share, and their count.
+    assert!(value(&out, "undone_moves") > 0.0);
+    let share = value(&out, "undone");
+    assert!(share > 0.0 && share < 1.0, "{out}");
 }
 
 /// `rollout --trace-all DIR` records every episode as `DIR/episode-K.csv`, each the trace of
@@ -215,10 +221,10 @@ fn bad_arguments_are_one_line_with_exit_2() {
         ),
         (
             vec!["train", "--value-norm", "maybe", "--out", "x"],
-            "not on or off",
+            "is not on/off (or true/false)",
         ),
         (
-            vec!["eval", "--checkpoint", "x", "--episodes", "0"],
+            vec!["eval", "--checkpoint", ".", "--episodes", "0"],
             "--episodes",
         ),
         (
@@ -272,7 +278,11 @@ fn bad_traces_are_one_line_with_exit_1() {
         p
     };
     let replay = |p: &Path| sbppo(&["replay", "--trace", p.to_str().unwrap()]);
-    fails(&replay(&d.join("missing.csv")), 1, "missing.csv");
+    fails(
+        &replay(&d.join("missing.csv")),
+        2,
+        "missing.csv does not exist",
+    );
     fails(&replay(&write("empty.csv", "")), 1, "empty");
     fails(
         &replay(&write("cut.csv", &text[..text.len() * 2 / 3])),
@@ -379,6 +389,8 @@ fn train_eval_resume_and_checkpoint_faults() {
         "2",
         "--seed",
         "4",
+        "--format",
+        "lines",
     ]));
     for p in ["learned", "heuristic", "hover", "random"] {
         for m in ["reward", "coverage", "energy", "connectivity"] {
@@ -416,8 +428,8 @@ fn train_eval_resume_and_checkpoint_faults() {
     );
     fails(
         &sbppo(&["eval", "--checkpoint", d.join("nope.bin").to_str().unwrap()]),
-        1,
-        "nope.bin",
+        2,
+        "nope.bin does not exist",
     );
     // Resume to 3 and roll the learned policy out into a trace that replays.
     let out = stdout(&sbppo(&["train", "--resume", r, "--iterations", "3"]));
@@ -507,7 +519,11 @@ fn export_writes_the_actor_and_refuses_bad_input_whole() {
         ])
     };
     let fresh = d.join("fresh");
-    fails(&export(&d.join("nope.bin"), &fresh), 1, "nope.bin");
+    fails(
+        &export(&d.join("nope.bin"), &fresh),
+        2,
+        "nope.bin does not exist",
+    );
     let mut flipped = std::fs::read(&ck).unwrap();
     let mid = flipped.len() / 2;
     flipped[mid] ^= 0x08;
@@ -595,7 +611,13 @@ fn a_bare_command_prints_its_help_and_typos_keep_clap_tip() {
 
 #[test]
 fn help_lists_the_values_and_says_why() {
-    let help = |cmd: &str| stdout(&sbppo(&[cmd, "--help"]));
+    // Wrapped to the terminal's width: compared with its lines joined.
+    let help = |cmd: &str| {
+        stdout(&sbppo(&[cmd, "--help"]))
+            .split_whitespace()
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
     let train = help("train");
     for text in [
         "[possible values: penalty, shield, none]",
@@ -627,7 +649,7 @@ fn option_errors_say_what_is_wanted() {
     fails(
         &sbppo(&["train", "--checkpoint-every", "0", "--out", "x"]),
         2,
-        "a checkpoint every K iterations",
+        "a checkpoint every N iterations",
     );
     fails(
         &sbppo(&["train", "--threads", "0", "--out", "x"]),
@@ -664,7 +686,7 @@ fn option_errors_say_what_is_wanted() {
     );
     fails(
         &sbppo(&["train", "--set", "env.n_uavs=0", "--out", "x"]),
-        1,
+        2,
         "env.n_uavs",
     );
     assert!(!Path::new("x").exists());
@@ -679,6 +701,9 @@ fn paths_are_read_as_meant_and_wrong_ones_get_a_hint() {
     // A run folder where a checkpoint is asked for, and the checkpoint where a run is.
     let out = stdout(&sbppo(&["eval", "--checkpoint", r, "--episodes", "1"]));
     assert!(out.contains("iteration: 2"), "{out}");
+    // The run folder as eval's positional argument reads the same checkpoint.
+    let out = stdout(&sbppo(&["eval", r, "--episodes", "1"]));
+    assert!(out.contains("iteration: 2"), "{out}");
     let ck = run.join("checkpoint.bin");
     let out = stdout(&sbppo(&[
         "train",
@@ -689,10 +714,11 @@ fn paths_are_read_as_meant_and_wrong_ones_get_a_hint() {
     ]));
     assert!(out.contains("iterations: 3"), "{out}");
     stdout(&sbppo(&["rollout", "--checkpoint", r, "--episodes", "1"]));
+    let nowhere = d.join("nowhere");
     fails(
-        &sbppo(&["train", "--resume", d.join("nowhere").to_str().unwrap()]),
-        1,
-        "is not a run directory: it does not exist (train --out starts a run there)",
+        &sbppo(&["train", "--resume", nowhere.to_str().unwrap()]),
+        2,
+        &format!("{} does not exist", nowhere.display()),
     );
     let file = d.join("file.txt");
     std::fs::write(&file, "x").unwrap();
@@ -752,7 +778,7 @@ fn resuming_a_finished_run_says_so_and_changes_nothing() {
         "{out}"
     );
     assert!(
-        out.contains(&format!("extend: sbppo train --resume {r} --iterations 4")),
+        out.contains(&format!("extend: {BIN} train --resume {r} --iterations 4")),
         "{out}"
     );
     assert_eq!(read(), before, "a finished run's files were rewritten");
@@ -770,17 +796,35 @@ fn without_a_terminal_progress_is_a_line_every_n_iterations() {
         lines[0].starts_with("training gcn-shared (seed 0) in "),
         "{err}"
     );
+    // The header, in 80 columns: what trains where, then the scenario.
+    assert!(
+        lines[1].starts_with("scenario: connectivity penalty(5)"),
+        "{err}"
+    );
+    for l in &lines[..2] {
+        assert!(l.len() <= 80, "{} columns: {l}", l.len());
+    }
     let progress: Vec<&&str> = lines
         .iter()
         .filter(|l| l.starts_with(|c: char| c.is_ascii_digit()))
         .collect();
     assert_eq!(progress.len(), 2, "{err}");
-    for (l, at) in progress.iter().zip(["2/4", "4/4"]) {
+    // Plain lines say their units and the time elapsed.
+    for (l, at) in progress
+        .iter()
+        .zip(["2/4 iterations, ", "4/4 iterations, "])
+    {
         assert!(l.starts_with(at), "{l}");
-        for word in ["reward", "cov", "conn", "/s", "eta"] {
+        for word in [
+            "s elapsed: ",
+            "reward ",
+            "coverage ",
+            "connectivity ",
+            " samples/s",
+            "eta ",
+        ] {
             assert!(l.contains(word), "{word} not in {l}");
         }
-        assert!(l.len() <= 80 - 13, "{l}");
     }
     // A resume says where it starts; the closing summary names the next command.
     let out = sbppo(&[
@@ -795,20 +839,29 @@ fn without_a_terminal_progress_is_a_line_every_n_iterations() {
     let (err, text) = (stderr(&out), stdout(&out));
     assert!(
         err.starts_with(&format!(
-            "resumed {} at iteration 4 of 6\n5/6 reward",
+            "resumed {} at iteration 4 of 6\n5/6 iterations, ",
             run.display()
         )),
         "{err}"
     );
+    // The summary's window is report's: the last 10% of the iterations (at least one).
+    assert!(text.contains("last10%: iterations 6-6"), "{text}");
+    let reward = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+    let last_row = reward.lines().last().unwrap().split(',').nth(2).unwrap();
+    let want: f64 = last_row.parse().unwrap();
+    assert!(
+        (value(&text, "last10%.reward") - want).abs() < 1e-4,
+        "{text}"
+    );
     for name in [
         "wall_seconds",
-        "last6.reward",
-        "last6.coverage",
-        "last6.connectivity",
+        "last10%.coverage",
+        "last10%.energy",
+        "last10%.connectivity",
     ] {
         value(&text, name);
     }
-    assert!(text.contains(&format!("next: sbppo eval --checkpoint {}", run.display())));
+    assert!(text.contains(&format!("next: {BIN} eval {}", run.display())));
 }
 
 #[test]
@@ -842,7 +895,7 @@ fn ctrl_c_checkpoints_and_says_how_to_continue() {
     assert!(
         last.starts_with("interrupted at iteration ")
             && last.ends_with(&format!(
-                "of 100000: checkpoint written; continue with: sbppo train --resume {}",
+                "of 100000: checkpoint written; continue with: {BIN} train --resume {}",
                 run.display()
             )),
         "{err}"
@@ -1011,6 +1064,8 @@ fn eval_says_how_it_evaluates_and_prints_a_spread() {
         run.to_str().unwrap(),
         "--episodes",
         "3",
+        "--format",
+        "lines",
     ]));
     assert!(
         out.contains("scenario: the checkpoint's (connectivity shield(0)"),
@@ -1058,6 +1113,8 @@ fn eval_says_how_it_evaluates_and_prints_a_spread() {
             masked.to_str().unwrap(),
             "--episodes",
             "2",
+            "--format",
+            "lines",
         ];
         if greedy {
             args.push("--greedy");
@@ -1152,4 +1209,449 @@ fn swarm_scales_the_scenario_and_refuses_a_second_value_of_its_keys() {
     );
     let err = stderr(&sbppo(&["train", "--swarm", "0", "--out", "x"]));
     assert!(err.contains("--swarm"), "{err}");
+}
+
+/// Waits for the run in `dir`, trained by `child`, to hold a checkpoint past iteration 0 and
+/// `rows` metrics rows.
+fn wait_for_rows(dir: &Path, rows: usize) {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    while std::fs::read_to_string(dir.join("metrics.csv")).map_or(0, |t| t.lines().count())
+        < rows + 1
+    {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no iteration in 120 s"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
+/// `show` of a run a process trains says so and names the process; eval, rollout and export
+/// of it say which checkpoint iteration they read; a second `train --resume` names the pid.
+/// Once the process is gone the run reads as stopped again.
+#[test]
+fn a_run_in_training_is_shown_as_such_with_its_pid() {
+    let d = tmp("training");
+    let run = d.join("run");
+    let r = run.to_str().unwrap();
+    let mut args: Vec<&str> = vec!["train", "--out", r, "--checkpoint-every", "1"];
+    args.extend_from_slice(&["--iterations", "100000"]);
+    args.extend_from_slice(&TINY);
+    let mut child = Command::new(BIN)
+        .args(&args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for_rows(&run, 2);
+    let pid = child.id();
+    let shown = stdout(&sbppo(&["show", r]));
+    assert!(
+        shown.contains(&format!("of 100000 (training, pid {pid})")),
+        "{shown}"
+    );
+    assert!(shown.contains("training: the iteration"), "{shown}");
+    assert!(!shown.contains("continue:"), "{shown}");
+    let note = format!(
+        "note: {r} is being trained (pid {pid}); this reads its last checkpoint, of iteration "
+    );
+    let eval = sbppo(&["eval", r, "--episodes", "1"]);
+    stdout(&eval);
+    assert!(stderr(&eval).contains(&note), "{}", stderr(&eval));
+    let rollout = sbppo(&["rollout", "--checkpoint", r, "--episodes", "1"]);
+    stdout(&rollout);
+    assert!(stderr(&rollout).contains(&note), "{}", stderr(&rollout));
+    let to = d.join("onboard");
+    let export = sbppo(&["export", "--checkpoint", r, "--out", to.to_str().unwrap()]);
+    stdout(&export);
+    assert!(stderr(&export).contains(&note), "{}", stderr(&export));
+    fails(
+        &sbppo(&["train", "--resume", r]),
+        1,
+        &format!("{r} is being trained by another process (pid {pid})"),
+    );
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let shown = stdout(&sbppo(&["show", r]));
+    assert!(shown.contains("of 100000 (stopped)"), "{shown}");
+    assert!(
+        shown.contains(&format!("continue: {BIN} train --resume {r}")),
+        "{shown}"
+    );
+    let eval = sbppo(&["eval", r, "--episodes", "1"]);
+    stdout(&eval);
+    assert!(!stderr(&eval).contains("note:"), "{}", stderr(&eval));
+}
+
+/// Every command that reads a path names a missing one, exit 2, and writes nothing.
+#[test]
+fn a_missing_path_is_named_by_every_command() {
+    let d = tmp("missing");
+    let gone = d.join("gone");
+    let g = gone.to_str().unwrap();
+    let out = d.join("out");
+    let o = out.to_str().unwrap();
+    let cases: Vec<Vec<&str>> = vec![
+        vec!["train", "--resume", g],
+        vec!["train", "--out", o, "--config", g],
+        vec!["experiment", "--seeds", "1", "--out", o, "--config", g],
+        vec!["eval", g],
+        vec!["eval", "--checkpoint", g],
+        vec!["rollout", "--checkpoint", g],
+        vec!["show", g],
+        vec!["replay", "--trace", g],
+        vec!["render", "--trace", g, "--out", o],
+        vec!["export", "--checkpoint", g, "--out", o],
+        vec!["report", g],
+    ];
+    for args in cases {
+        fails(&sbppo(&args), 2, &format!("{g} does not exist"));
+        assert!(!out.exists(), "{args:?} wrote its output");
+    }
+}
+
+/// Either/or requirements are named in usage and in the error; eval takes its run as a
+/// positional argument or as --checkpoint, not both.
+#[test]
+fn either_or_requirements_are_named() {
+    let cases: [(&[&str], &str); 4] = [
+        (
+            &["eval", "--episodes", "2"],
+            "<RUNDIR|FILE|--checkpoint <RUNDIR|FILE>>",
+        ),
+        (
+            &["rollout", "--seed", "2"],
+            "<--policy <POLICY>|--checkpoint <RUNDIR|FILE>>",
+        ),
+        (
+            &["render", "--trace", "Cargo.toml"],
+            "<--out <FILE.svg>|--frames <DIR>>",
+        ),
+        (
+            &["train", "--seed", "2"],
+            "<--out <RUNDIR>|--resume <RUNDIR>>",
+        ),
+    ];
+    for (args, group) in cases {
+        fails(
+            &sbppo(args),
+            2,
+            &format!("the following required arguments were not provided: {group}"),
+        );
+        let help = stdout(&sbppo(&[args[0], "--help"]));
+        assert!(help.contains(group), "{group} not in the usage of {help}");
+    }
+    fails(
+        &sbppo(&["eval", ".", "--checkpoint", "."]),
+        2,
+        "cannot be used with",
+    );
+}
+
+/// A key given without its parents, or with a typo, is found by its last segment.
+#[test]
+fn set_suggests_the_key_meant() {
+    for (given, meant) in [
+        ("ppo.lr", "ppo.adam.lr"),
+        ("entropy_coef", "ppo.entropy_coef"),
+        ("lr", "ppo.adam.lr"),
+        ("env.n_uav", "env.n_uavs"),
+    ] {
+        fails(
+            &sbppo(&["train", "--set", &format!("{given}=1"), "--out", "x"]),
+            2,
+            &format!(
+                "\"{given}\" is not a configuration key (did you mean {meant}?); `sbppo config` \
+                 lists every key"
+            ),
+        );
+    }
+    assert!(!Path::new("x").exists());
+}
+
+/// `sbppo config` lists every key once, with its default and what it sets, before any run.
+#[test]
+fn config_lists_every_key_with_its_default_and_meaning() {
+    let text = stdout(&sbppo(&["config"]));
+    for line in [
+        "ppo.adam.lr=0.0005",
+        "ppo.entropy_coef=0.01",
+        "env.connectivity=penalty",
+        "env.action_mask=false",
+        "with env.connectivity=shield:",
+        "  env.connectivity.undo_penalty=0",
+        "with warm_start=heuristic:",
+    ] {
+        assert!(
+            text.lines().any(|l| l.starts_with(line)),
+            "`{line}` not in {text}"
+        );
+    }
+    let lr = text
+        .lines()
+        .find(|l| l.starts_with("ppo.adam.lr="))
+        .unwrap();
+    assert!(lr.ends_with("Adam learning rate"), "{lr}");
+    // Every key line has a meaning, and every key of a run's config is listed.
+    let keys: Vec<&str> = text
+        .lines()
+        .skip(1)
+        .filter(|l| !l.starts_with("with "))
+        .map(|l| l.split_whitespace().next().unwrap())
+        .collect();
+    for l in text.lines().skip(1).filter(|l| !l.starts_with("with ")) {
+        assert!(l.split_whitespace().count() > 1, "no meaning: {l}");
+    }
+    let d = tmp("config-keys");
+    let run = d.join("run");
+    stdout(&train_tiny(&run, &["--iterations", "1"]));
+    let shown = stdout(&sbppo(&["show", run.to_str().unwrap()]));
+    for l in shown.lines().filter_map(|l| l.strip_prefix("config.")) {
+        let key = l.split(": ").next().unwrap();
+        assert!(
+            keys.iter().any(|k| k.split('=').next() == Some(key)),
+            "{key} not in sbppo config"
+        );
+    }
+}
+
+/// Booleans are on/off or true/false alike, in flags and in --set; other words exit 2.
+#[test]
+fn booleans_are_one_vocabulary() {
+    let d = tmp("booleans");
+    let configs: Vec<String> = [
+        vec!["--action-mask", "on", "--value-norm", "off"],
+        vec!["--action-mask", "true", "--value-norm", "false"],
+        vec!["--set", "env.action_mask=on", "--set", "ppo.value_norm=off"],
+        vec![
+            "--set",
+            "env.action_mask=true",
+            "--set",
+            "ppo.value_norm=false",
+        ],
+    ]
+    .iter()
+    .enumerate()
+    .map(|(k, extra)| {
+        let run = d.join(format!("run{k}"));
+        let mut args = vec!["--iterations", "1", "--connectivity", "shield"];
+        args.extend_from_slice(extra);
+        stdout(&train_tiny(&run, &args));
+        std::fs::read_to_string(run.join("config.json")).unwrap()
+    })
+    .collect();
+    assert!(
+        configs[0].contains("\"action_mask\": true"),
+        "{}",
+        configs[0]
+    );
+    assert!(
+        configs[0].contains("\"value_norm\": false"),
+        "{}",
+        configs[0]
+    );
+    for c in &configs[1..] {
+        assert_eq!(c, &configs[0]);
+    }
+    fails(
+        &sbppo(&["train", "--action-mask", "yes", "--out", "x"]),
+        2,
+        "`yes` is not on/off (or true/false)",
+    );
+    fails(
+        &sbppo(&["train", "--set", "env.action_mask=yes", "--out", "x"]),
+        2,
+        "--set env.action_mask=yes: env.action_mask: \"yes\" is not on/off (or true/false)",
+    );
+    assert!(!Path::new("x").exists());
+}
+
+/// `render --out` creates the file's folder, keeps an existing file unless --force, and says
+/// how to replace it.
+#[test]
+fn render_keeps_an_existing_picture_unless_forced() {
+    let d = tmp("render-out");
+    let trace = d.join("t.csv");
+    let t = trace.to_str().unwrap();
+    stdout(&sbppo(&[
+        "rollout",
+        "--policy",
+        "hover",
+        "--episodes",
+        "1",
+        "--trace",
+        t,
+    ]));
+    let svg = d.join("new/folder/scene.svg");
+    let s = svg.to_str().unwrap();
+    stdout(&sbppo(&["render", "--trace", t, "--out", s, "--step", "3"]));
+    let first = std::fs::read(&svg).unwrap();
+    assert!(first.starts_with(b"<svg"));
+    fails(
+        &sbppo(&["render", "--trace", t, "--out", s, "--step", "5"]),
+        1,
+        &format!("{s} exists; give --force to replace it"),
+    );
+    assert_eq!(std::fs::read(&svg).unwrap(), first);
+    stdout(&sbppo(&[
+        "render", "--trace", t, "--out", s, "--step", "5", "--force",
+    ]));
+    assert_ne!(std::fs::read(&svg).unwrap(), first);
+}
+
+/// `--help` groups the options under headings, ends with an example, names values alike, and
+/// is wrapped (to 100 columns without a terminal).
+#[test]
+fn help_is_grouped_wrapped_and_has_an_example() {
+    let train = stdout(&sbppo(&["train", "--help"]));
+    let headings: Vec<usize> = [
+        "\nRun:\n",
+        "\nScenario:\n",
+        "\nConnectivity:\n",
+        "\nLearning:\n",
+        "\nConfiguration:\n",
+        "\nPerformance:\n",
+    ]
+    .iter()
+    .map(|h| {
+        train
+            .find(h)
+            .unwrap_or_else(|| panic!("{h:?} not in {train}"))
+    })
+    .collect();
+    assert!(headings.windows(2).all(|w| w[0] < w[1]), "{train}");
+    for cmd in [
+        "train",
+        "eval",
+        "rollout",
+        "show",
+        "config",
+        "replay",
+        "render",
+        "experiment",
+        "report",
+        "export",
+        "bench",
+    ] {
+        let help = stdout(&sbppo(&[cmd, "--help"]));
+        let example = help
+            .split("\nExample:\n  ")
+            .nth(1)
+            .unwrap_or_else(|| panic!("no example in {cmd} --help"));
+        assert!(
+            example.starts_with(&format!("sbppo {cmd} ")),
+            "{cmd}: {example}"
+        );
+        for l in help.lines() {
+            assert!(l.chars().count() <= 100, "{cmd} --help: {l}");
+        }
+        // Value names: what the value is, never a field name in capitals.
+        for bad in [
+            "<TERMINALS>",
+            "<INDIVIDUAL_REWARD>",
+            "<CONNECTIVITY_COST>",
+            "<FILE|DIR>",
+        ] {
+            assert!(!help.contains(bad), "{cmd} --help: {bad}");
+        }
+    }
+}
+
+/// eval prints a table people read: one row per policy, a column per metric, 4 significant
+/// digits, `± sd` only over more than one episode; the lines for scripts have no `.sd` for one
+/// episode either.
+#[test]
+fn eval_prints_a_policy_by_metric_table() {
+    let d = tmp("eval-table");
+    let run = d.join("run");
+    let r = run.to_str().unwrap();
+    stdout(&train_tiny(&run, &["--iterations", "1"]));
+    let out = stdout(&sbppo(&["eval", r, "--episodes", "3"]));
+    let lines: Vec<&str> = out.lines().collect();
+    let head = lines
+        .iter()
+        .position(|l| l.starts_with("policy "))
+        .unwrap_or_else(|| panic!("no table in {out}"));
+    assert!(
+        lines[head - 1].starts_with("per policy (mean ± sd over 3 episodes;"),
+        "{out}"
+    );
+    let columns: Vec<&str> = lines[head].split_whitespace().collect();
+    assert_eq!(
+        columns,
+        [
+            "policy",
+            "reward",
+            "coverage",
+            "energy",
+            "connectivity",
+            "undone"
+        ]
+    );
+    for (row, policy) in
+        lines[head + 1..head + 5]
+            .iter()
+            .zip(["learned", "heuristic", "hover", "random"])
+    {
+        assert!(row.starts_with(policy), "{row}");
+        // `mean ± sd` in each metric column, the means to 4 significant digits.
+        let cells: Vec<&str> = row[policy.len()..]
+            .split("  ")
+            .map(str::trim)
+            .filter(|c| !c.is_empty())
+            .collect();
+        assert_eq!(cells.len(), 5, "{row}");
+        for c in &cells[..4] {
+            let mean = c.split(" ± ").next().unwrap();
+            let digits = mean.trim_start_matches(['-', '0', '.']).replace('.', "");
+            assert!(
+                c.contains(" ± ") && (digits.len() == 4 || mean.parse::<f64>().unwrap() == 0.0),
+                "{c} in {row}"
+            );
+        }
+    }
+    assert!(
+        out.contains("learned minus baseline on the same maps"),
+        "{out}"
+    );
+    assert!(out.contains("\nlearned-heuristic "), "{out}");
+    // One episode: no spread anywhere.
+    let one = stdout(&sbppo(&["eval", r, "--episodes", "1"]));
+    assert!(one.contains("per policy (one episode;"), "{one}");
+    assert!(!one.contains('±'), "{one}");
+    let lines = stdout(&sbppo(&["eval", r, "--episodes", "1", "--format", "lines"]));
+    value(&lines, "learned.reward");
+    value(&lines, "random.undone");
+    assert!(
+        !lines.contains(".sd:") && !lines.contains(".ci95:"),
+        "{lines}"
+    );
+}
+
+/// The hints name the binary as the user invoked it.
+#[test]
+fn hints_name_the_binary_as_invoked() {
+    use std::os::unix::process::CommandExt;
+    let d = tmp("argv0");
+    let run = d.join("run");
+    let r = run.to_str().unwrap();
+    let mut args = vec!["train", "--out", r, "--iterations", "1"];
+    args.extend_from_slice(&TINY);
+    let out = Command::new(BIN)
+        .arg0("./my-sbppo")
+        .args(&args)
+        .output()
+        .unwrap();
+    let text = stdout(&out);
+    assert!(
+        text.contains(&format!("next: ./my-sbppo eval {r}")),
+        "{text}"
+    );
+    // And the hint runs as written.
+    let next = text
+        .lines()
+        .find_map(|l| l.strip_prefix("next: ./my-sbppo "))
+        .unwrap();
+    let args: Vec<&str> = next.split(' ').chain(["--episodes", "1"]).collect();
+    stdout(&sbppo(&args));
 }

@@ -370,16 +370,18 @@ fn resuming_what_is_not_a_run_says_so_in_one_line() {
     let empty = common::tmp_dir("hard", "empty");
     std::fs::create_dir_all(&empty).unwrap();
     let missing = common::tmp_dir("hard", "missing");
-    for (dir, needle) in [
-        (&empty, "holds no run to resume"),
-        (&missing, "is not a run directory"),
+    // A missing path is invalid input (exit 2), named before anything runs.
+    let gone = format!("{} does not exist", missing.display());
+    for (dir, code, needle) in [
+        (&empty, 1, "holds no run to resume"),
+        (&missing, 2, gone.as_str()),
     ] {
         let out = sbppo()
             .args(["train", "--resume", dir.to_str().unwrap()])
             .output()
             .unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(1), "{err}");
+        assert_eq!(out.status.code(), Some(code), "{err}");
         assert_eq!(err.trim_end().lines().count(), 1, "{err}");
         assert!(err.contains(needle) && !err.contains("os error"), "{err}");
     }

@@ -75,6 +75,8 @@ fn shipped_policies_evaluate_roll_out_replay_and_render() {
             "3",
             "--seed",
             "7",
+            "--format",
+            "lines",
         ]);
         assert_eq!(value(&out, "iteration"), 1000.0);
         if reward == "exclusive" {
