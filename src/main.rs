@@ -1,6 +1,8 @@
-//! The `sbppo` command line. Results are `name: value` lines on stdout; progress goes to stderr;
-//! every failure prints one line naming the problem and exits non-zero (2 for invalid
-//! arguments, 1 for everything else, 130 after Ctrl-C). A bare command prints its help.
+//! The `sbppo` command line. Results are `name: value` lines on stdout (`eval` adds a table to
+//! read, its lines behind `--format lines`); progress and notes go to stderr; every failure
+//! prints one line naming the problem and exits non-zero (2 for invalid arguments and
+//! configuration values, 1 for everything else, 130 after Ctrl-C). A bare command prints its
+//! help.
 //!
 //! Each command has its arguments struct and its function here; `cli/` holds the helpers
 //! (value parsers, configuration settings, progress).
@@ -684,7 +686,7 @@ fn rollout(args: RolloutArgs) -> Result<()> {
         };
     let episodes = args.episodes as usize;
     let samples = (cfg.episode_length * cfg.n_uavs) as u64;
-    let bar = Progress::new(0, args.episodes, samples, None);
+    let bar = Progress::new("episode", 0, args.episodes, samples, None);
     let meta = TraceMeta {
         policy: name.clone(),
         seed: args.seed,
@@ -880,7 +882,7 @@ fn train(args: TrainArgs) -> Result<()> {
     let total = cfg.ppo.iterations as u64;
     let e = &cfg.env;
     let samples = (e.scenarios * e.episode_length * e.n_uavs) as u64;
-    let bar = Progress::new(from, total, samples, Some(args.log_every));
+    let bar = Progress::new("iteration", from, total, samples, Some(args.log_every));
     if start.is_some() {
         bar.println(&format!(
             "training {} (seed {}) in {}: {total} iterations",
@@ -1026,7 +1028,7 @@ fn eval(args: EvalArgs) -> Result<()> {
     let cfg = &safe_cfg;
     let episodes = args.episodes as usize;
     let samples = (cfg.episode_length * cfg.n_uavs) as u64;
-    let bar = Progress::new(0, 4 * args.episodes, samples, None);
+    let bar = Progress::new("episode", 0, 4 * args.episodes, samples, None);
     let run = |p: &mut dyn Policy| -> Result<Evaluated> {
         let mut links = Vec::new();
         let mut sc = sbppo::env::Scenario::seeded(cfg.clone(), args.seed)?;
@@ -1364,7 +1366,7 @@ fn experiment(args: ExperimentArgs) -> Result<()> {
     let total: u64 = shard.iter().map(|r| r.config.ppo.iterations as u64).sum();
     let e = &base.env;
     let samples = (e.scenarios * e.episode_length * e.n_uavs) as u64;
-    let bar = Progress::new(done, total, samples, Some(args.log_every));
+    let bar = Progress::new("iteration", done, total, samples, Some(args.log_every));
     bar.println(&format!(
         "experiment in {}: {} runs (of {} planned), {done}/{total} iterations done, {workers} \
          workers",

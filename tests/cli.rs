@@ -1655,3 +1655,27 @@ fn hints_name_the_binary_as_invoked() {
     let args: Vec<&str> = next.split(' ').chain(["--episodes", "1"]).collect();
     stdout(&sbppo(&args));
 }
+
+/// On a terminal the bar shows its extent from the start: brackets around the empty bar, and
+/// what it waits for in the command's unit. (`script` gives the command a terminal; without
+/// util-linux's `script` the test has no terminal to draw on and says so.)
+#[test]
+fn the_bar_is_visible_at_zero() {
+    let Ok(out) = Command::new("script")
+        .args([
+            "-qec",
+            &format!("{BIN} rollout --policy random --episodes 3"),
+            "/dev/null",
+        ])
+        .output()
+    else {
+        eprintln!("no `script` command: the bar is not drawn without a terminal");
+        return;
+    };
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}");
+    assert!(
+        text.contains("[          ] 0/3 waiting for the first episode"),
+        "{text:?}"
+    );
+}

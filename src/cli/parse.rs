@@ -125,7 +125,7 @@ pub fn non_negative_f64(s: &str) -> Result<f64, String> {
     }
 }
 
-/// `K` of `--checkpoint-every K`: a whole number of iterations, at least 1.
+/// `N` of `--checkpoint-every N`: a whole number of iterations, at least 1.
 pub fn checkpoint_every(s: &str) -> Result<u64, String> {
     match s.parse::<u64>() {
         Ok(k) if k >= 1 => Ok(k),

@@ -54,10 +54,12 @@ pub struct Shown {
     pub connectivity: f64,
 }
 
-/// Progress over `total` iterations.
+/// Progress over `total` iterations (or episodes).
 pub struct Progress {
     bar: Option<ProgressBar>,
     total: u64,
+    /// What is counted: `iteration` or `episode`.
+    unit: &'static str,
     /// Where this process started, and when.
     first: u64,
     started: Instant,
@@ -77,10 +79,16 @@ struct State {
 const BAR: usize = 12;
 
 impl Progress {
-    /// Progress from iteration `pos` of `total`, each iteration of `samples` agent samples; a
-    /// bar when stderr is a terminal, else a line every `log_every` iterations (if given) and
-    /// at the end.
-    pub fn new(pos: u64, total: u64, samples: u64, log_every: Option<u64>) -> Progress {
+    /// Progress from `pos` of `total` `unit`s (`iteration`, `episode`), each of `samples`
+    /// agent samples; a bar when stderr is a terminal, else a line every `log_every` units (if
+    /// given) and at the end.
+    pub fn new(
+        unit: &'static str,
+        pos: u64,
+        total: u64,
+        samples: u64,
+        log_every: Option<u64>,
+    ) -> Progress {
         let bar = std::io::stderr().is_terminal().then(|| {
             let bar = ProgressBar::new(total.max(1)).with_position(pos);
             bar.set_style(
@@ -95,6 +103,7 @@ impl Progress {
         let p = Progress {
             bar,
             total,
+            unit,
             first: pos,
             started: Instant::now(),
             samples,
@@ -105,12 +114,12 @@ impl Progress {
             }),
         };
         if let Some(bar) = &p.bar {
-            bar.set_message(format!("{pos}/{total} waiting for the first iteration"));
+            bar.set_message(format!("{pos}/{total} waiting for the first {unit}"));
         }
         p
     }
 
-    /// Iterations done so far.
+    /// Units done so far.
     pub fn position(&self) -> u64 {
         self.lock().pos
     }
@@ -160,7 +169,7 @@ impl Progress {
         self.started.elapsed()
     }
 
-    /// Iterations per second of this process, once known.
+    /// Units per second of this process, once known.
     fn rate(&self, pos: u64) -> Option<f64> {
         let secs = self.started.elapsed().as_secs_f64();
         let done = pos.saturating_sub(self.first);
@@ -176,6 +185,7 @@ impl Progress {
     /// and the time elapsed.
     fn plain(&self, pos: u64, shown: Shown) -> String {
         plain_line(
+            self.unit,
             pos,
             self.total,
             shown,
@@ -186,9 +196,10 @@ impl Progress {
     }
 }
 
-/// The text of a log line: `pos/total iterations`, the time elapsed, the metrics, agent samples
-/// per second and the time left at `rate` iterations per second (while known).
+/// The text of a log line: `pos/total units`, the time elapsed, the metrics, agent samples per
+/// second and the time left at `rate` units per second (while known).
 pub fn plain_line(
+    unit: &str,
     pos: u64,
     total: u64,
     m: Shown,
@@ -197,7 +208,7 @@ pub fn plain_line(
     elapsed: f64,
 ) -> String {
     let mut s = format!(
-        "{pos}/{total} iterations, {} elapsed: reward {}, coverage {:.3}, connectivity {:.2}",
+        "{pos}/{total} {unit}s, {} elapsed: reward {}, coverage {:.3}, connectivity {:.2}",
         duration(elapsed),
         reward(m.reward),
         m.coverage,
@@ -305,7 +316,7 @@ mod tests {
         assert_eq!(duration(3725.0), "1h02m");
         assert_eq!(duration(185.0), "3m05s");
         assert_eq!(si(58_234.0), "58k");
-        let plain = plain_line(20, 50, worst, Some(0.5), 5_000, 65.0);
+        let plain = plain_line("iteration", 20, 50, worst, Some(0.5), 5_000, 65.0);
         assert_eq!(
             plain,
             "20/50 iterations, 1m05s elapsed: reward -9999.9, coverage 0.123, connectivity \
