@@ -838,8 +838,9 @@ fn train_start(args: &TrainArgs) -> Result<Option<Start>> {
     }))
 }
 
-/// The phases of a warm start as iteration ranges, for the start of a run.
-fn warm_plan(w: &WarmStart) -> Option<String> {
+/// The phases of a warm start as iteration ranges, for the start of a run: two lines, each
+/// within 80 columns.
+fn warm_plan(w: &WarmStart) -> Option<[String; 2]> {
     let WarmStart::Heuristic {
         bc_iterations,
         dagger_iterations,
@@ -862,11 +863,13 @@ fn warm_plan(w: &WarmStart) -> Option<String> {
             at += k;
         }
     }
-    parts.push(format!(
-        "then ppo with the cross-entropy to the heuristic fading over {ce_fade_iterations} \
-         iterations"
-    ));
-    Some(format!("warm start (heuristic): {}", parts.join(", ")))
+    Some([
+        format!("warm start (heuristic): {}", parts.join(", ")),
+        format!(
+            "then ppo, with a cross-entropy to the heuristic fading over {ce_fade_iterations} \
+             iterations"
+        ),
+    ])
 }
 
 fn train(args: TrainArgs) -> Result<()> {
@@ -897,8 +900,8 @@ fn train(args: TrainArgs) -> Result<()> {
             dir.display()
         ));
     }
-    if let Some(plan) = warm_plan(&cfg.warm_start) {
-        bar.println(&plan);
+    for line in warm_plan(&cfg.warm_start).into_iter().flatten() {
+        bar.println(&line);
     }
     progress::catch_interrupts();
     let resumed_to = start.is_none().then_some(cfg.ppo.iterations);
@@ -1068,11 +1071,11 @@ fn eval(args: EvalArgs) -> Result<()> {
     out!("iteration: {}", ck.iteration);
     out!("scenario: the checkpoint's ({})", scenario_line(cfg));
     out!(
-        "actions: {} the learned categorical head, {}",
+        "actions: {}, {}",
         if args.greedy {
-            "the most probable of"
+            "the most probable of the learned categorical head"
         } else {
-            "sampled from (action stream of --seed)"
+            "sampled from the learned categorical head (action stream of --seed)"
         },
         if args.no_safety {
             "no safety layer (no mask, no shield)"
