@@ -552,7 +552,10 @@ fn rollout(args: RolloutArgs) -> Result<()> {
                 }
                 let ck: Checkpoint = checkpoint::load(&runs::checkpoint_path(path)?)?;
                 let learned = Learned::from_checkpoint(&ck, args.seed)?;
-                let name = format!("{}@{}", ck.config.arch, ck.iteration);
+                let name = format!(
+                    "{}@{} (training seed {})",
+                    ck.config.arch, ck.iteration, ck.config.seed
+                );
                 (ck.config.env, Box::new(learned), name)
             }
             (None, Some(b)) => (args.env.config()?, b.policy(args.seed), b.to_string()),

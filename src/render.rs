@@ -11,8 +11,10 @@
 //!   [`Coverage::of`](crate::env::Coverage::of) of the positions at that step.
 //!   [`write_frames`] draws every step of a trace, to watch the whole episode.
 //! * [`Chart`] is a generic line chart (title, a note under it, axis labels, round-number
-//!   ticks, a legend, distinct colours, optional shaded bands, dashed horizontal
-//!   [`Reference`] lines); [`grid_svg`] lays several charts out in one SVG, e.g. reward,
+//!   ticks, a legend below the plot, distinct colours, optional shaded bands with a legend
+//!   entry saying what they are, dashed horizontal [`Reference`] lines kept off the frame's
+//!   edges, dotted vertical [`Marker`]s, a shared y range on request); [`grid_svg`] lays
+//!   several charts out in one SVG, e.g. reward,
 //!   coverage and energy against iteration for `curves.svg`.
 //! * [`moving_average`] smooths a curve with a trailing window, as the paper averages every 10
 //!   episodes (§4.3).
@@ -43,6 +45,13 @@ const MARGIN: f64 = 24.0;
 const CAPTION: f64 = 44.0;
 /// Height of the legend band below the map.
 const LEGEND: f64 = 52.0;
+
+/// The font size, at most `max` and at least 9, at which bold `text` fits `width` pixels
+/// (bold sans-serif glyphs average about 0.62 em).
+fn fitting_size(text: &str, width: f64, max: f64) -> f64 {
+    let chars = text.chars().count().max(1) as f64;
+    (width / (0.62 * chars)).clamp(9.0, max)
+}
 
 /// Text escaped for XML content and attribute values; control characters, which XML 1.0
 /// forbids, become U+FFFD.
@@ -97,10 +106,10 @@ pub fn scene_svg(trace: &Trace, step: Option<usize>) -> Result<String> {
     scene_links(&mut out, &view, pos, &graph);
     scene_trails(&mut out, &view, trace, s);
     scene_terminals(&mut out, &view, &trace.terminals, coverage.counts());
-    scene_uavs(&mut out, &view, pos);
+    scene_uavs(&mut out, &view, pos, &graph);
     scene_caption(&mut out, trace, s, &graph, &coverage);
     scene_scale_bar(&mut out, &view);
-    scene_legend(&mut out, &view, trace);
+    scene_legend(&mut out, &view, trace, &graph);
     out.push_str("</svg>\n");
     Ok(out)
 }
@@ -158,7 +167,7 @@ fn scene_frame(out: &mut String, trace: &Trace, s: usize, view: &MapView) {
     let meta = &trace.meta;
     let _ = writeln!(
         out,
-        "<title>sbppo scene: policy {}, seed {}, episode {}, step {s}</title>",
+        "<title>sbppo scene: policy {}, rollout seed {}, episode {}, step {s}</title>",
         xml(&meta.policy),
         meta.seed,
         meta.episode
@@ -193,13 +202,28 @@ fn scene_discs(out: &mut String, view: &MapView, pos: &[[f64; 2]], radius: f64) 
     out.push_str("</g>\n");
 }
 
-/// The communication links.
+/// Colours of connected components when the swarm is split (ColorBrewer's `Dark2`, apart
+/// from the UAVs' own colours), cycled.
+const COMPONENT_COLOURS: [&str; 8] = [
+    "#1b9e77", "#d95f02", "#7570b3", "#e7298a", "#66a61e", "#e6ab02", "#a6761d", "#666666",
+];
+
+/// The colour of UAV `i`'s component when the swarm is split, `None` when it is connected.
+fn component_colour(graph: &CommGraph, i: usize) -> Option<&'static str> {
+    (!graph.is_connected())
+        .then(|| COMPONENT_COLOURS[graph.components()[i] as usize % COMPONENT_COLOURS.len()])
+}
+
+/// The communication links, in their component's colour when the swarm is split.
 fn scene_links(out: &mut String, view: &MapView, pos: &[[f64; 2]], graph: &CommGraph) {
     out.push_str("<g class=\"links\" stroke=\"#555\" stroke-width=\"1\" stroke-opacity=\"0.6\">\n");
     for (i, j) in graph.links() {
+        let colour = component_colour(graph, i).map_or(String::new(), |c| {
+            format!(" stroke=\"{c}\" stroke-width=\"2\"")
+        });
         let _ = writeln!(
             out,
-            "<line class=\"link\" x1=\"{:.2}\" y1=\"{:.2}\" x2=\"{:.2}\" y2=\"{:.2}\"/>",
+            "<line class=\"link\" x1=\"{:.2}\" y1=\"{:.2}\" x2=\"{:.2}\" y2=\"{:.2}\"{colour}/>",
             view.px(pos[i][0]),
             view.py(pos[i][1]),
             view.px(pos[j][0]),
@@ -247,21 +271,70 @@ fn scene_terminals(out: &mut String, view: &MapView, terminals: &[[f64; 2]], cou
     out.push_str("</g>\n");
 }
 
-/// The UAV markers with their ids.
-fn scene_uavs(out: &mut String, view: &MapView, pos: &[[f64; 2]]) {
+/// UAVs drawn closer than this (pixels) share one id label: their markers overlap.
+const STACKED_PX: f64 = 9.0;
+
+/// The UAV markers with their ids; a ring in its component's colour around each UAV when the
+/// swarm is split. UAVs stacked within [`STACKED_PX`] of each other share one label listing
+/// their ids and a badge with their count, so that every id stays readable.
+fn scene_uavs(out: &mut String, view: &MapView, pos: &[[f64; 2]], graph: &CommGraph) {
     out.push_str("<g class=\"uavs\">\n");
-    for (i, p) in pos.iter().enumerate() {
-        let (x, y) = (view.px(p[0]), view.py(p[1]));
+    let px: Vec<(f64, f64)> = pos.iter().map(|p| (view.px(p[0]), view.py(p[1]))).collect();
+    for (i, &(x, y)) in px.iter().enumerate() {
         let _ = writeln!(
             out,
             "<circle class=\"uav\" cx=\"{x:.2}\" cy=\"{y:.2}\" r=\"5\" fill=\"{}\" stroke=\"black\" \
-             stroke-width=\"1\"/>\n<text class=\"uav-id\" x=\"{:.2}\" y=\"{:.2}\" font-size=\"11\">{i}</text>",
-            uav_colour(i),
-            x + 6.0,
-            y - 6.0
+             stroke-width=\"1\"/>",
+            uav_colour(i)
         );
+        if let Some(c) = component_colour(graph, i) {
+            let _ = writeln!(
+                out,
+                "<circle class=\"component\" cx=\"{x:.2}\" cy=\"{y:.2}\" r=\"8.5\" fill=\"none\" \
+                 stroke=\"{c}\" stroke-width=\"2.5\"/>"
+            );
+        }
+    }
+    for stack in stacks(&px) {
+        let (x, y) = px[stack[0]];
+        let ids: Vec<String> = stack.iter().map(|i| i.to_string()).collect();
+        let _ = writeln!(
+            out,
+            "<text class=\"uav-id\" x=\"{:.2}\" y=\"{:.2}\" font-size=\"11\">{}</text>",
+            x + 7.0,
+            y - 7.0,
+            ids.join(",")
+        );
+        if stack.len() > 1 {
+            let (bx, by) = (x - 9.0, y - 9.0);
+            let _ = writeln!(
+                out,
+                "<g class=\"stack-badge\"><circle cx=\"{bx:.2}\" cy=\"{by:.2}\" r=\"6.5\" \
+                 fill=\"#222\"/><text x=\"{bx:.2}\" y=\"{:.2}\" font-size=\"9\" fill=\"white\" \
+                 text-anchor=\"middle\">{}</text></g>",
+                by + 3.0,
+                stack.len()
+            );
+        }
     }
     out.push_str("</g>\n");
+}
+
+/// The UAVs grouped into stacks: each UAV joins the first stack with a member within
+/// [`STACKED_PX`] of it, in id order.
+fn stacks(px: &[(f64, f64)]) -> Vec<Vec<usize>> {
+    let mut stacks: Vec<Vec<usize>> = Vec::new();
+    for (i, &(x, y)) in px.iter().enumerate() {
+        let near = |j: &usize| {
+            let (u, v) = px[*j];
+            (u - x).hypot(v - y) < STACKED_PX
+        };
+        match stacks.iter_mut().find(|s| s.iter().any(near)) {
+            Some(s) => s.push(i),
+            None => stacks.push(vec![i]),
+        }
+    }
+    stacks
 }
 
 /// The title (policy, seed, episode, step) and the caption (coverage, connectivity, links): the
@@ -281,22 +354,31 @@ fn scene_caption(out: &mut String, trace: &Trace, s: usize, graph: &CommGraph, c
         }
     };
     let meta = &trace.meta;
+    let title = format!(
+        "{} | rollout seed {} | episode {} | step {s} of {}",
+        meta.policy, meta.seed, meta.episode, trace.config.episode_length
+    );
     let _ = writeln!(
         out,
-        "<text class=\"title\" x=\"{MARGIN:.0}\" y=\"{:.0}\" font-size=\"15\" \
+        "<text class=\"title\" x=\"{MARGIN:.0}\" y=\"{:.0}\" font-size=\"{:.1}\" \
          font-weight=\"bold\">{}</text>",
         MARGIN + 4.0,
-        xml(&format!(
-            "{} | seed {} | episode {} | step {s} of {}",
-            meta.policy, meta.seed, meta.episode, trace.config.episode_length
-        ))
+        fitting_size(&title, MAP_PX, 15.0),
+        xml(&title)
     );
+    let parts = graph
+        .components()
+        .iter()
+        .max()
+        .map_or(1, |&c| c as usize + 1);
     let mut caption = format!(
         "coverage {coverage:.3} ({covered}/{m}) | {} | {} links",
         if connected {
-            "connected"
+            "connected".to_string()
+        } else if parts > 1 {
+            format!("not connected: {parts} components, ringed by colour")
         } else {
-            "not connected"
+            "not connected".to_string()
         },
         graph.links().count()
     );
@@ -341,12 +423,13 @@ fn scene_scale_bar(out: &mut String, view: &MapView) {
     );
 }
 
-/// What each mark of the scene is, in two rows below the map.
-fn scene_legend(out: &mut String, view: &MapView, trace: &Trace) {
+/// What each mark of the scene is, in rows of three below the map; the component ring only
+/// when the swarm is split.
+fn scene_legend(out: &mut String, view: &MapView, trace: &Trace, graph: &CommGraph) {
     let cfg = &trace.config;
     let (x0, y0) = (view.px(0.0), view.py(0.0) + 20.0);
     let colour = uav_colour(0);
-    let items: [(String, String); 6] = [
+    let mut items: Vec<(String, String)> = vec![
         (
             "<circle cx=\"8\" cy=\"0\" r=\"2.5\" fill=\"#222\" stroke=\"#222\"/>".into(),
             "covered terminal".into(),
@@ -357,7 +440,7 @@ fn scene_legend(out: &mut String, view: &MapView, trace: &Trace) {
         ),
         (
             format!("<circle cx=\"8\" cy=\"0\" r=\"5\" fill=\"{colour}\" stroke=\"black\"/>"),
-            "UAV (its id beside it)".into(),
+            "UAV (id beside; badge: stacked)".into(),
         ),
         (
             format!(
@@ -380,6 +463,16 @@ fn scene_legend(out: &mut String, view: &MapView, trace: &Trace) {
             "path so far".into(),
         ),
     ];
+    if !graph.is_connected() {
+        items.push((
+            format!(
+                "<circle cx=\"8\" cy=\"0\" r=\"6\" fill=\"none\" stroke=\"{}\" \
+                 stroke-width=\"2.5\"/>",
+                COMPONENT_COLOURS[0]
+            ),
+            "ring: its connected component".into(),
+        ));
+    }
     out.push_str("<g class=\"scene-legend\" font-size=\"11\">\n");
     for (k, (mark, label)) in items.iter().enumerate() {
         let (x, y) = (x0 + (k % 3) as f64 * 215.0, y0 + (k / 3) as f64 * 20.0);
@@ -556,11 +649,41 @@ pub struct Chart {
     pub series: Vec<Series>,
     /// Dashed horizontal lines, in the legend after the series.
     pub references: Vec<Reference>,
+    /// What the shaded bands are (e.g. `shaded: 95% CI of the mean over seeds`): a legend
+    /// entry with a grey swatch after the lines; none if empty.
+    pub band_note: String,
+    /// Dotted vertical lines, each labelled at the top of the plot (e.g. training phases).
+    pub markers: Vec<Marker>,
+    /// A y range the axis covers at least (the data may widen it), so that charts compared
+    /// side by side can share one.
+    pub y_range: Option<[f64; 2]>,
 }
 
-/// Size of one chart in pixels.
+/// A dotted vertical line across a chart at `x`, labelled `label` at its top; drawn when `x`
+/// lies strictly inside the x axis.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Marker {
+    /// The label beside its top.
+    pub label: String,
+    /// Where it is drawn (left out if not finite).
+    pub x: f64,
+}
+
+impl Marker {
+    /// A marker `label` at `x`.
+    pub fn new(label: impl Into<String>, x: f64) -> Marker {
+        Marker {
+            label: label.into(),
+            x,
+        }
+    }
+}
+
+/// Size of one chart in pixels, without its legend (which goes below).
 const CHART_W: f64 = 640.0;
 const CHART_H: f64 = 400.0;
+/// Height of a legend row below a chart.
+const LEGEND_ROW: f64 = 16.0;
 /// Plot area margins: left, right, top, bottom.
 const PAD: [f64; 4] = [72.0, 20.0, 36.0, 52.0];
 
@@ -611,17 +734,55 @@ impl Chart {
         }
     }
 
-    /// The chart as a standalone SVG document (640 x 400 px).
+    /// The chart as a standalone SVG document: 640 px wide, 400 px high plus its legend rows.
     pub fn to_svg(&self) -> String {
         let mut out = String::new();
-        svg_open(&mut out, CHART_W, CHART_H);
+        svg_open(&mut out, CHART_W, self.height());
         self.draw(&mut out, 0);
         out.push_str("</svg>\n");
         out
     }
 
+    /// The height of the chart with its legend below the plot.
+    fn height(&self) -> f64 {
+        let rows = self.legend_rows();
+        if rows == 0 {
+            CHART_H
+        } else {
+            CHART_H + 8.0 + LEGEND_ROW * rows as f64
+        }
+    }
+
+    /// The y range the axis spans before rounding to ticks: every finite point of the lines
+    /// and bands, the reference lines and [`Chart::y_range`]; `None` without finite points.
+    pub fn y_extent(&self) -> Option<[f64; 2]> {
+        self.ranges().map(|(_, y)| y)
+    }
+
+    /// Whether the lines and bands hold two different finite values: a chart whose data is
+    /// one value everywhere (e.g. connectivity 1 under a shield) carries no information.
+    pub fn varies(&self) -> bool {
+        let mut first = None;
+        let mut varies = false;
+        let mut see = |y: f64| {
+            if y.is_finite() {
+                match first {
+                    None => first = Some(y),
+                    Some(f) => varies |= (y - f).abs() > 1e-12 * f.abs().max(1.0),
+                }
+            }
+        };
+        for s in &self.series {
+            s.y.iter().take(s.x.len()).for_each(|&y| see(y));
+            if let Some((lo, hi)) = &s.band {
+                lo.iter().chain(hi).for_each(|&y| see(y));
+            }
+        }
+        varies
+    }
+
     /// The data ranges over all finite points of lines and bands (and the reference lines'
-    /// heights, when there are points).
+    /// heights and `y_range`, when there are points).
     fn ranges(&self) -> Option<([f64; 2], [f64; 2])> {
         let mut xr = [f64::INFINITY, f64::NEG_INFINITY];
         let mut yr = xr;
@@ -640,19 +801,26 @@ impl Chart {
                 s.x.iter().zip(hi).for_each(|(&x, &y)| add((x, y)));
             }
         }
-        for r in &self.references {
-            if finite((0.0, r.y)) {
-                yr = [yr[0].min(r.y), yr[1].max(r.y)];
+        let extra = self.references.iter().map(|r| r.y);
+        let extra = extra.chain(self.y_range.iter().flatten().copied());
+        for y in extra {
+            if finite((0.0, y)) {
+                yr = [yr[0].min(y), yr[1].max(y)];
             }
         }
         any.then_some((xr, yr))
     }
 
-    /// Draws the chart into a 640 x 400 area at the origin; `id` tells clip paths apart.
+    /// Draws the chart into a 640 px wide area at the origin; `id` tells clip paths apart.
     fn draw(&self, out: &mut String, id: usize) {
         let range = self.ranges();
         let top = if self.subtitle.is_empty() { 0.0 } else { 14.0 };
-        let plot = Plot::new(range.unwrap_or(([0.0, 1.0], [0.0, 1.0])), top);
+        let refs: Vec<f64> = if range.is_some() {
+            self.references.iter().map(|r| r.y).collect()
+        } else {
+            Vec::new()
+        };
+        let plot = Plot::new(range.unwrap_or(([0.0, 1.0], [0.0, 1.0])), top, &refs);
         self.draw_frame(out, &plot, id);
         plot.draw_grid(out);
         self.draw_axes(out, &plot, range.is_none());
@@ -660,6 +828,13 @@ impl Chart {
         // Bands under all lines.
         for (k, s) in self.series.iter().enumerate() {
             draw_band(out, &plot, s, k);
+        }
+        if range.is_some() {
+            let xs = [plot.xt[0], plot.xt[plot.xt.len() - 1]];
+            let inside = self.markers.iter().filter(|m| m.x > xs[0] && m.x < xs[1]);
+            for (k, m) in inside.enumerate() {
+                draw_marker(out, &plot, m, k);
+            }
         }
         for (k, s) in self.series.iter().enumerate() {
             draw_line(out, &plot, s, k);
@@ -670,18 +845,21 @@ impl Chart {
             }
         }
         out.push_str("</g>\n");
-        self.draw_legend(out, &plot);
+        self.draw_legend(out);
     }
 
-    /// The background, the title and the plot area's clip path.
+    /// The background, the title and the plot area's clip path. A long title is set smaller
+    /// so that it fits the width.
     fn draw_frame(&self, out: &mut String, plot: &Plot, id: usize) {
         let _ = writeln!(
             out,
-            "<rect x=\"0\" y=\"0\" width=\"{CHART_W:.0}\" height=\"{CHART_H:.0}\" fill=\"white\"/>"
+            "<rect x=\"0\" y=\"0\" width=\"{CHART_W:.0}\" height=\"{:.0}\" fill=\"white\"/>",
+            self.height()
         );
+        let size = fitting_size(&self.title, CHART_W - 2.0 * PAD[1], 15.0);
         let _ = writeln!(
             out,
-            "<text class=\"title\" x=\"{:.1}\" y=\"22\" text-anchor=\"middle\" font-size=\"15\" \
+            "<text class=\"title\" x=\"{:.1}\" y=\"22\" text-anchor=\"middle\" font-size=\"{size:.1}\" \
              font-weight=\"bold\">{}</text>",
             CHART_W / 2.0,
             xml(&self.title)
@@ -740,87 +918,94 @@ impl Chart {
         }
     }
 
-    /// The legend of the named series and the reference lines, in the plot corner where it
-    /// hides the fewest points.
-    fn draw_legend(&self, out: &mut String, plot: &Plot) {
-        // (name, colour, dash) of each entry.
-        let mut named: Vec<(&str, &str, String)> = self
+    /// The legend entries: (name, its mark as SVG drawn around the origin).
+    fn legend_entries(&self) -> Vec<(&str, String)> {
+        let line = |colour: &str, dash: &str| {
+            format!(
+                "<line x1=\"0\" y1=\"0\" x2=\"22\" y2=\"0\" stroke=\"{colour}\" \
+                 stroke-width=\"2\"{dash}/>"
+            )
+        };
+        let mut named: Vec<(&str, String)> = self
             .series
             .iter()
             .enumerate()
             .filter(|(_, s)| !s.name.is_empty())
-            .map(|(k, s)| {
-                (
-                    s.name.as_str(),
-                    series_colour(k),
-                    series_dash(k).to_string(),
-                )
-            })
+            .map(|(k, s)| (s.name.as_str(), line(series_colour(k), series_dash(k))))
             .collect();
+        if !self.band_note.is_empty() && self.series.iter().any(|s| s.band.is_some()) {
+            named.push((
+                &self.band_note,
+                "<rect x=\"0\" y=\"-5\" width=\"22\" height=\"10\" fill=\"#888\" \
+                 fill-opacity=\"0.3\"/>"
+                    .into(),
+            ));
+        }
         if self.ranges().is_some() {
             for (k, r) in self.references.iter().enumerate() {
                 let (colour, dash) = REFERENCE_STYLE[k % REFERENCE_STYLE.len()];
-                named.push((&r.name, colour, format!(" stroke-dasharray=\"{dash}\"")));
+                named.push((
+                    &r.name,
+                    line(colour, &format!(" stroke-dasharray=\"{dash}\"")),
+                ));
             }
         }
+        named
+    }
+
+    /// Legend columns (two when every entry fits half the width) and rows.
+    fn legend_layout(&self) -> (usize, usize) {
+        let named = self.legend_entries();
+        let longest = named
+            .iter()
+            .map(|(n, _)| n.chars().count())
+            .max()
+            .unwrap_or(0);
+        let cols = if 34.0 + 6.2 * longest as f64 <= (CHART_W - 2.0 * PAD[1]) / 2.0 {
+            2
+        } else {
+            1
+        };
+        (cols, named.len().div_ceil(cols))
+    }
+
+    fn legend_rows(&self) -> usize {
+        self.legend_layout().1
+    }
+
+    /// The legend of the named series, the bands and the reference lines, below the plot
+    /// (where it hides no data and no reference line), in reading order.
+    fn draw_legend(&self, out: &mut String) {
+        let named = self.legend_entries();
         if named.is_empty() {
             return;
         }
-        let longest = named.iter().map(|(n, _, _)| n.chars().count()).max();
-        let lw = 40.0 + 6.5 * longest.unwrap_or(0).min(60) as f64;
-        let lh = 8.0 + 16.0 * named.len() as f64;
-        let (x0, x1, y0, y1) = (plot.x0, plot.x1, plot.y0, plot.y1);
-        let corners = [
-            (x1 - lw - 8.0, y0 + 8.0),
-            (x0 + 8.0, y0 + 8.0),
-            (x1 - lw - 8.0, y1 - lh - 8.0),
-            (x0 + 8.0, y1 - lh - 8.0),
-        ];
-        let (lx, ly) = corners
-            .iter()
-            .min_by_key(|&&(cx, cy)| self.points_inside(plot, [cx, cx + lw], [cy, cy + lh]))
-            .copied()
-            .unwrap_or(corners[0]);
+        let (cols, rows) = self.legend_layout();
+        let (lx, ly) = (PAD[1], CHART_H);
+        let (lw, lh) = (CHART_W - 2.0 * PAD[1], LEGEND_ROW * rows as f64 + 4.0);
         let _ = writeln!(
             out,
-            "<g class=\"legend\">\n<rect x=\"{lx:.1}\" y=\"{ly:.1}\" width=\"{lw:.1}\" \
-             height=\"{lh:.1}\" fill=\"white\" fill-opacity=\"0.85\" stroke=\"#ccc\"/>"
+            "<g class=\"legend\">\n<rect class=\"legend-box\" x=\"{lx:.1}\" y=\"{ly:.1}\" \
+             width=\"{lw:.1}\" height=\"{lh:.1}\" fill=\"white\" stroke=\"#ccc\"/>"
         );
-        for (row, (name, colour, dash)) in named.iter().enumerate() {
-            let y = ly + 14.0 + 16.0 * row as f64;
+        let col_w = lw / cols as f64;
+        for (k, (name, mark)) in named.iter().enumerate() {
+            // Column-major, so that the series read down the first column.
+            let (col, row) = (k / rows, k % rows);
+            let (x, y) = (
+                lx + 6.0 + col_w * col as f64,
+                ly + 14.0 + LEGEND_ROW * row as f64,
+            );
             let _ = writeln!(
                 out,
-                "<line x1=\"{:.1}\" y1=\"{:.1}\" x2=\"{:.1}\" y2=\"{:.1}\" stroke=\"{colour}\" \
-                 stroke-width=\"2\"{dash}/>\n<text x=\"{:.1}\" y=\"{:.1}\" font-size=\"11\">{}</text>",
-                lx + 6.0,
+                "<g transform=\"translate({x:.1} {:.1})\">{mark}</g>\n<text x=\"{:.1}\" \
+                 y=\"{y:.1}\" font-size=\"11\">{}</text>",
                 y - 4.0,
-                lx + 28.0,
-                y - 4.0,
-                lx + 34.0,
-                y,
+                x + 28.0,
                 xml(name)
             );
         }
         out.push_str("</g>\n");
-    }
-
-    /// Finite points of lines and bands drawn inside the pixel box `xs` x `ys`.
-    fn points_inside(&self, plot: &Plot, xs: [f64; 2], ys: [f64; 2]) -> usize {
-        let inside = |(x, y): (&f64, &f64)| {
-            let (px, py) = (plot.sx(*x), plot.sy(*y));
-            finite((*x, *y)) && px >= xs[0] && px <= xs[1] && py >= ys[0] && py <= ys[1]
-        };
-        let count = |s: &Series, y: &[f64]| s.x.iter().zip(y).filter(|&p| inside(p)).count();
-        self.series
-            .iter()
-            .map(|s| {
-                let band = s
-                    .band
-                    .as_ref()
-                    .map_or(0, |(lo, hi)| count(s, lo) + count(s, hi));
-                count(s, &s.y) + band
-            })
-            .sum()
     }
 }
 
@@ -845,18 +1030,31 @@ struct Plot {
     y1: f64,
     xt: Vec<f64>,
     yt: Vec<f64>,
+    /// The y values at the bottom and top of the plot: the outer ticks, or a little beyond.
+    y_span: [f64; 2],
 }
 
 impl Plot {
-    /// The plot area for data ranges `xr` x `yr`, `top` pixels lower than usual.
-    fn new((xr, yr): ([f64; 2], [f64; 2]), top: f64) -> Plot {
+    /// The plot area for data ranges `xr` x `yr`, `top` pixels lower than usual. A reference
+    /// line at `refs` that would lie on the frame's top or bottom edge gets 4% of the axis as
+    /// room on that side, so that it reads as a line of its own.
+    fn new((xr, yr): ([f64; 2], [f64; 2]), top: f64, refs: &[f64]) -> Plot {
+        let yt = nice_ticks(yr[0], yr[1], 6);
+        let (first, last) = (yt[0], yt[yt.len() - 1]);
+        let pad = 0.04 * (last - first);
+        let near = |edge: f64| refs.iter().any(|&r| (r - edge).abs() <= pad / 2.0);
+        let y_span = [
+            if near(first) { first - pad } else { first },
+            if near(last) { last + pad } else { last },
+        ];
         Plot {
             x0: PAD[0],
             x1: CHART_W - PAD[1],
             y0: PAD[2] + top,
             y1: CHART_H - PAD[3],
             xt: nice_ticks(xr[0], xr[1], 7),
-            yt: nice_ticks(yr[0], yr[1], 6),
+            yt,
+            y_span,
         }
     }
 
@@ -868,7 +1066,7 @@ impl Plot {
 
     /// Pixel y of data y (up).
     fn sy(&self, y: f64) -> f64 {
-        let (ya, yb) = (self.yt[0], self.yt[self.yt.len() - 1]);
+        let [ya, yb] = self.y_span;
         self.y1 - (y - ya) / (yb - ya) * (self.y1 - self.y0)
     }
 
@@ -957,6 +1155,26 @@ fn draw_reference(out: &mut String, plot: &Plot, r: &Reference, k: usize) {
     );
 }
 
+/// The `k`-th dotted vertical marker across the plot, its label beside its top (one row
+/// lower than the previous marker's, as markers may stand close together).
+fn draw_marker(out: &mut String, plot: &Plot, m: &Marker, k: usize) {
+    if !finite((m.x, 0.0)) {
+        return;
+    }
+    let x = plot.sx(m.x);
+    let _ = writeln!(
+        out,
+        "<line class=\"marker\" x1=\"{x:.2}\" y1=\"{:.1}\" x2=\"{x:.2}\" y2=\"{:.1}\" \
+         stroke=\"#999\" stroke-width=\"1\" stroke-dasharray=\"2 3\"/>\n<text \
+         class=\"marker-label\" x=\"{:.2}\" y=\"{:.1}\" font-size=\"10\" fill=\"#555\">{}</text>",
+        plot.y0,
+        plot.y1,
+        x + 3.0,
+        plot.y0 + 11.0 * (k % 8 + 1) as f64,
+        xml(&m.label)
+    );
+}
+
 /// Series `k`'s line, broken at non-finite points; isolated points are dots.
 fn draw_line(out: &mut String, plot: &Plot, s: &Series, k: usize) {
     let pts =
@@ -981,12 +1199,14 @@ fn draw_line(out: &mut String, plot: &Plot, s: &Series, k: usize) {
     }
 }
 
-/// Several charts in one SVG document, `columns` per row (at least 1), each 640 x 400 px, in
-/// reading order.
+/// Several charts in one SVG document, `columns` per row (at least 1), each 640 px wide and
+/// as high as the highest (400 px plus its legend), in reading order.
 pub fn grid_svg(charts: &[Chart], columns: usize) -> String {
     let cols = columns.clamp(1, charts.len().max(1));
     let rows = charts.len().div_ceil(cols).max(1);
-    let (w, h) = (cols as f64 * CHART_W, rows as f64 * CHART_H);
+    // Every cell as high as the highest chart (legends differ in rows).
+    let cell = charts.iter().map(Chart::height).fold(CHART_H, f64::max);
+    let (w, h) = (cols as f64 * CHART_W, rows as f64 * cell);
     let mut out = String::new();
     svg_open(&mut out, w, h);
     let _ = writeln!(
@@ -994,7 +1214,7 @@ pub fn grid_svg(charts: &[Chart], columns: usize) -> String {
         "<rect x=\"0\" y=\"0\" width=\"{w:.0}\" height=\"{h:.0}\" fill=\"white\"/>"
     );
     for (k, c) in charts.iter().enumerate() {
-        let (x, y) = ((k % cols) as f64 * CHART_W, (k / cols) as f64 * CHART_H);
+        let (x, y) = ((k % cols) as f64 * CHART_W, (k / cols) as f64 * cell);
         let _ = writeln!(
             out,
             "<g class=\"chart\" transform=\"translate({x:.0} {y:.0})\">"

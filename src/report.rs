@@ -9,12 +9,17 @@
 //!   ablation comparison, the gaps (missing, partial, damaged runs) and the wall times;
 //! - `<metric>-without-aggregator.svg` / `<metric>-with-aggregator.svg` for reward, coverage,
 //!   energy and connectivity (Figs 4-9: the three critic designs as lines, mean over seeds with
-//!   a min-max band over seeds, moving averages as the paper's, against iterations or episodes),
-//!   with `hover` and `heuristic` as reference lines (their held-out evaluation);
-//! - `ablations-<metric>.svg` when the sweep has ablations: gcn-shared of each variant;
+//!   the 95% t interval of that mean as a band, moving averages as the paper's, against
+//!   iterations or episodes; the two figures of a metric on the same y range), with `hover`
+//!   and `heuristic` as reference lines (their held-out evaluation; for a masked sweep the
+//!   heuristic held to the mask). Under the shield, which keeps connectivity at 1, the share of
+//!   moves it undid (`undone-...svg`) stands for connectivity. Titles name the experiment (the
+//!   sweep directory's name) and its regime; a warm start's phases are marked;
+//! - `ablations-<metric>.svg` when the sweep has ablations: gcn-shared of each variant, with
+//!   each masked variant's masked heuristic;
 //! - `scene-before-training.svg` / `scene-after-training.svg` (Figs 10-11).
 //!
-//! A figure without data is not written.
+//! A figure without data, or whose lines hold one value everywhere, is not written.
 //!
 //! Into each finished run's directory it writes `evaluation.bin`, the run's held-out evaluation
 //! ([`RunEvaluation`]), which stands for the run once its checkpoint is gone.
@@ -45,8 +50,8 @@ use crate::experiment::{PLAN_HEADER, plan_path};
 use crate::fsutil;
 use crate::nn::Arch;
 use crate::policy::{Baseline, Heuristic, Masked, Policy, evaluate};
-use crate::ppo::{Acting, Checkpoint, Learned, TrainConfig};
-use crate::render::{self, Chart, Reference, Series};
+use crate::ppo::{Acting, Checkpoint, ConnectivityCost, Learned, TrainConfig, WarmStart};
+use crate::render::{self, Chart, Marker, Reference, Series};
 use crate::rng::{self, Stream};
 use crate::runs::metrics::{Metric, Table, Timing};
 use crate::runs::{RunEvaluation, RunFiles, WayEvaluated};
@@ -627,11 +632,12 @@ eval coverage - hover | covers more than hover? |\n|---|---|---|---|---|---|---|
     progress("figures and scenes");
     let _ = writeln!(md, "## Figures\n");
     let mut figures = 0;
+    let experiment = experiment_name(dir);
     if let Some(base) = variants.iter().find(|v| v.name == "base") {
-        figures += architecture_figures(base, options.x_axis, &out, &mut md)?;
+        figures += architecture_figures(base, &experiment, options.x_axis, &out, &mut md)?;
     }
     if variants.len() > 1 {
-        figures += ablation_figures(&variants, options.x_axis, &out, &mut md)?;
+        figures += ablation_figures(&variants, &experiment, options.x_axis, &out, &mut md)?;
     }
     if figures == 0 {
         let _ = writeln!(md, "No run has training rows yet: no figures.");
@@ -652,6 +658,14 @@ eval coverage - hover | covers more than hover? |\n|---|---|---|---|---|---|---|
         figures,
         runs: counts,
     })
+}
+
+/// The experiment's name in figure titles: the sweep directory's name.
+fn experiment_name(dir: &Path) -> String {
+    let named = |d: &Path| d.file_name().map(|n| n.to_string_lossy().into_owned());
+    named(dir)
+        .or_else(|| dir.canonicalize().ok().as_deref().and_then(named))
+        .unwrap_or_else(|| "sweep".into())
 }
 
 fn count(runs: &[Run]) -> RunCounts {
@@ -1095,10 +1109,11 @@ fn claims_table(v: &Variant, md: &mut String) {
     let _ = writeln!(md);
 }
 
-/// The settings a variant's runs share.
+/// The settings a variant's runs share; the action mask, the warm start and the
+/// connectivity cost only when they are on (the paper's method has none of them).
 fn scenario_line(cfg: &TrainConfig) -> String {
     let env = &cfg.env;
-    format!(
+    let mut line = format!(
         "Scenario: connectivity {}, terminals {}, reward {} + {}; routing {} (shared archs), value norm {}",
         env.connectivity,
         env.terminal_layout,
@@ -1106,7 +1121,30 @@ fn scenario_line(cfg: &TrainConfig) -> String {
         env.group_reward,
         cfg.routing,
         if cfg.ppo.value_norm { "on" } else { "off" },
-    )
+    );
+    if env.action_mask {
+        line.push_str("; action mask on");
+    }
+    if let WarmStart::Heuristic {
+        bc_iterations,
+        dagger_iterations,
+        critic_warmup_iterations,
+        ce_weight,
+        ce_fade_iterations,
+        ..
+    } = cfg.warm_start
+    {
+        let _ = write!(
+            line,
+            "; warm start from the heuristic ({bc_iterations} cloning, {dagger_iterations} \
+             DAgger, {critic_warmup_iterations} critic warm-up iterations, cross-entropy weight \
+             {ce_weight} fading over {ce_fade_iterations})"
+        );
+    }
+    if cfg.ppo.connectivity_cost != ConnectivityCost::Off {
+        let _ = write!(line, "; connectivity cost {}", cfg.ppo.connectivity_cost);
+    }
+    line
 }
 
 /// Training curves: per seed the mean of the final 10% of iterations, then mean and CI over
@@ -1253,73 +1291,261 @@ fn axis(x: XAxis, cfg: &TrainConfig) -> (usize, String, String, f64) {
     }
 }
 
-/// A line of `label`: the mean over `runs` of their smoothed `column`, with a min-max band over
-/// the runs; `None` if they have no rows.
+/// A line of `label`: the mean over `runs` of their smoothed `column` (times `scale`), with
+/// the 95% t interval of that mean over the runs as its band (none for one run); `None` if
+/// they have no rows.
 fn seed_band(
     runs: &[&Run],
-    column: Metric,
+    panel: &Panel,
     window: usize,
     x_per_iteration: f64,
     label: &str,
 ) -> Option<Series> {
-    let curves: Vec<&[f64]> = runs.iter().map(|r| r.column(column)).collect();
+    let curves: Vec<&[f64]> = runs.iter().map(|r| r.column(panel.column)).collect();
     let len = curves.iter().map(|c| c.len()).min().unwrap_or(0);
     if len == 0 {
         return None;
     }
     let smooth: Vec<Vec<f64>> = curves
         .iter()
-        .map(|c| render::moving_average(&c[..len], window))
+        .map(|c| {
+            let scaled: Vec<f64> = c[..len].iter().map(|y| y * panel.scale).collect();
+            render::moving_average(&scaled, window)
+        })
         .collect();
-    let at = |f: fn(f64, f64) -> f64, init: f64| -> Vec<f64> {
-        (0..len)
-            .map(|i| smooth.iter().map(|c| c[i]).fold(init, f))
-            .collect()
-    };
-    let mean: Vec<f64> = (0..len)
-        .map(|i| smooth.iter().map(|c| c[i]).sum::<f64>() / smooth.len() as f64)
-        .collect();
+    let (mut mean, mut lo, mut hi) = (Vec::new(), Vec::new(), Vec::new());
+    for i in 0..len {
+        let at: Vec<f64> = smooth.iter().map(|c| c[i]).collect();
+        let (m, h) = mean_ci(&at);
+        mean.push(m);
+        lo.push(m - h);
+        hi.push(m + h);
+    }
     let x: Vec<f64> = (1..=len).map(|i| i as f64 * x_per_iteration).collect();
     let seeds = if curves.len() == 1 { "seed" } else { "seeds" };
-    Some(
-        Series::new(format!("{label} ({} {seeds})", curves.len()), x, mean)
-            .with_band(at(f64::min, f64::INFINITY), at(f64::max, f64::NEG_INFINITY)),
-    )
+    Some(Series::new(format!("{label} ({} {seeds})", curves.len()), x, mean).with_band(lo, hi))
 }
 
-/// The held-out evaluation of `hover` and `heuristic` as reference lines.
-fn references(v: &Variant, of: fn(&EpisodeMetrics) -> f64, what: &str) -> Vec<Reference> {
-    [Baseline::Hover, Baseline::Heuristic]
+/// What one figure plots: a training column (times `scale`) and the same quantity in
+/// held-out episodes, for the references.
+struct Panel {
+    /// The file name's stem.
+    name: &'static str,
+    /// What it shows, in titles and the y label.
+    what: &'static str,
+    column: Metric,
+    scale: f64,
+    of: fn(&EpisodeMetrics) -> f64,
+    /// Per evaluated episode, `of` is divided by this.
+    per_episode: f64,
+    lower_is_better: bool,
+}
+
+/// The figures' panels for configuration `cfg`: reward, coverage, energy and connectivity;
+/// under the shield, which keeps connectivity at 1 by construction, the share of moves it
+/// undid instead of connectivity.
+fn panels(cfg: &TrainConfig) -> Vec<Panel> {
+    let env = &cfg.env;
+    let mut panels: Vec<Panel> = SHOWN
         .iter()
-        .filter_map(|b| {
-            let e = v.evaluated(b.name())?;
-            Some(Reference::new(format!("{b} ({what})"), e.mean(of)))
+        .map(|m| Panel {
+            name: m.name,
+            what: m.name,
+            column: m.column,
+            scale: 1.0,
+            of: m.of,
+            per_episode: 1.0,
+            lower_is_better: m.column == Metric::Energy,
+        })
+        .collect();
+    if let Connectivity::Shield { .. } = env.connectivity {
+        let last = panels.last_mut().expect("four panels");
+        *last = Panel {
+            name: "undone",
+            what: "share of moves undone",
+            column: Metric::ShieldInterventions,
+            scale: 1.0 / (env.scenarios * env.episode_length * env.n_uavs).max(1) as f64,
+            of: |m| m.interventions as f64,
+            per_episode: (env.episode_length * env.n_uavs).max(1) as f64,
+            lower_is_better: false,
+        };
+    }
+    panels
+}
+
+/// The y label of a panel.
+fn y_label(panel: &Panel, smoothing: &str) -> String {
+    let what = panel.what;
+    if panel.lower_is_better {
+        format!("{what} ({smoothing}; lower is better)")
+    } else {
+        format!("{what} ({smoothing})")
+    }
+}
+
+/// The held-out evaluation of `hover` and `heuristic` as reference lines (of the heuristic
+/// held to the action mask instead of the plain one, when the variant is masked), named
+/// `<policy> (what)`.
+fn references(v: &Variant, panel: &Panel, what: &str) -> Vec<Reference> {
+    let heuristic = if v.evaluated(HEURISTIC_MASKED).is_some() {
+        HEURISTIC_MASKED
+    } else {
+        Baseline::Heuristic.name()
+    };
+    [Baseline::Hover.name(), heuristic]
+        .iter()
+        .filter_map(|name| {
+            let e = v.evaluated(name)?;
+            let y = e.mean(panel.of) / panel.per_episode;
+            Some(Reference::new(format!("{name} ({what})"), y))
         })
         .collect()
 }
 
-/// Writes `chart` as `file` if it has a line (a chart of reference lines alone says nothing);
-/// returns whether it did. A stale file of that name from an earlier report is removed.
+/// Every panel name [`panels`] may give: the figures a report of another configuration may
+/// have left.
+const PANEL_NAMES: [&str; 5] = ["reward", "coverage", "energy", "connectivity", "undone"];
+
+/// Removes the figures `file(name)` of the panels `panels` does not draw, left by a report of
+/// another configuration in `out`.
+fn remove_other_panels(panels: &[Panel], out: &Path, file: impl Fn(&str) -> String) -> Result<()> {
+    for name in PANEL_NAMES {
+        let path = out.join(file(name));
+        if !panels.iter().any(|p| p.name == name) && path.exists() {
+            std::fs::remove_file(&path).map_err(|e| Error::io(&path, e))?;
+        }
+    }
+    Ok(())
+}
+
+/// Writes `chart` as `file` if it has a line whose values vary (a chart of reference lines
+/// alone, or of one value everywhere, says nothing); returns whether it did. A stale file of
+/// that name from an earlier report is removed.
 fn write_figure(chart: &Chart, out: &Path, file: &str, md: &mut String) -> Result<bool> {
     let path = out.join(file);
-    if chart.series.is_empty() {
+    if chart.series.is_empty() || !chart.varies() {
         if path.exists() {
             std::fs::remove_file(&path).map_err(|e| Error::io(&path, e))?;
         }
+        if !chart.series.is_empty() {
+            let _ = writeln!(
+                md,
+                "- {file}: not drawn, its lines hold one value everywhere"
+            );
+        }
         return Ok(false);
     }
+    let mut chart = chart.clone();
+    let tolerance = chart.y_extent().map_or(0.0, |[lo, hi]| 0.005 * (hi - lo));
+    chart.references = merge_references(std::mem::take(&mut chart.references), tolerance);
     render::write_svg(&path, &chart.to_svg())?;
     let _ = writeln!(md, "- [{file}]({file})");
     Ok(true)
 }
 
+/// Reference lines within `tolerance` of each other as one line named `a = b` (or `a ≈ b`):
+/// drawn one over the other, only the last would show.
+fn merge_references(refs: Vec<Reference>, tolerance: f64) -> Vec<Reference> {
+    let mut merged: Vec<Reference> = Vec::new();
+    for r in refs {
+        match merged.iter_mut().find(|m| (m.y - r.y).abs() <= tolerance) {
+            Some(m) => {
+                m.name.push_str(if m.y == r.y { " = " } else { " ≈ " });
+                m.name.push_str(&r.name);
+            }
+            None => merged.push(r),
+        }
+    }
+    merged
+}
+
 /// The note under a figure's title: what its lines and bands are.
 const BANDS: &str =
-    "lines: mean over seeds; bands: min-max over seeds; dashed: held-out evaluation";
+    "lines: mean over seeds; shaded: its 95% t interval over seeds; dashed: held-out evaluation";
 
-/// Figs 4-9: per metric, one figure without and one with the graph aggregator; the three
-/// critic designs as lines, `hover` and `heuristic` as reference lines.
-fn architecture_figures(base: &Variant, x: XAxis, out: &Path, md: &mut String) -> Result<usize> {
+/// The legend entry of the bands.
+const BAND_NOTE: &str = "shaded: 95% CI of the mean (t, over seeds)";
+
+/// The settings of `cfg` in a few words, for figure titles: connectivity, reward, and what
+/// differs from the paper's method (action mask, warm start, connectivity cost).
+fn regime(cfg: &TrainConfig) -> String {
+    let env = &cfg.env;
+    let mut parts = vec![
+        env.connectivity.to_string(),
+        format!("{} + {} reward", env.individual_reward, env.group_reward),
+    ];
+    if env.action_mask {
+        parts.push("action mask".into());
+    }
+    if cfg.warm_start.is_on() {
+        parts.push(format!("{} warm start", cfg.warm_start.name()));
+    }
+    if cfg.ppo.connectivity_cost != ConnectivityCost::Off {
+        parts.push(format!("{} cost", cfg.ppo.connectivity_cost.name()));
+    }
+    parts.join(", ")
+}
+
+/// The warm start's phase changes as markers (in x units: `per` per iteration), each where
+/// a phase begins, labelled `previous → next` for the first and `→ next` after, `prefix`
+/// before each label. Phases of no iterations are left out.
+fn warm_markers(cfg: &TrainConfig, per: f64, prefix: &str) -> Vec<Marker> {
+    let WarmStart::Heuristic {
+        bc_iterations,
+        dagger_iterations,
+        critic_warmup_iterations,
+        ..
+    } = cfg.warm_start
+    else {
+        return Vec::new();
+    };
+    let phases = [
+        ("clone", bc_iterations),
+        ("dagger", dagger_iterations),
+        ("critic warm-up", critic_warmup_iterations),
+        ("PPO", 1),
+    ];
+    let phases: Vec<(&str, usize)> = phases.into_iter().filter(|p| p.1 > 0).collect();
+    let mut markers = Vec::new();
+    let mut at = phases[0].1;
+    for pair in phases.windows(2) {
+        let label = if markers.is_empty() {
+            format!("{prefix}{} → {}", pair[0].0, pair[1].0)
+        } else {
+            format!("{prefix}→ {}", pair[1].0)
+        };
+        markers.push(Marker::new(label, at as f64 * per));
+        at += pair[1].1;
+    }
+    markers
+}
+
+/// Gives each chart of a group that is compared side by side the same y range.
+fn share_y_range(charts: &mut [Chart]) {
+    let extents: Vec<[f64; 2]> = charts.iter().filter_map(Chart::y_extent).collect();
+    if extents.is_empty() {
+        return;
+    }
+    let lo = extents.iter().map(|e| e[0]).fold(f64::INFINITY, f64::min);
+    let hi = extents
+        .iter()
+        .map(|e| e[1])
+        .fold(f64::NEG_INFINITY, f64::max);
+    for c in charts {
+        c.y_range = Some([lo, hi]);
+    }
+}
+
+/// Figs 4-9: per metric, one figure without and one with the graph aggregator (on the same y
+/// range); the three critic designs as lines, `hover` and the (masked) `heuristic` as
+/// reference lines. Titles name the experiment and its regime.
+fn architecture_figures(
+    base: &Variant,
+    experiment: &str,
+    x: XAxis,
+    out: &Path,
+    md: &mut String,
+) -> Result<usize> {
     let Some(cfg) = &base.config else {
         return Ok(0);
     };
@@ -1334,66 +1560,110 @@ fn architecture_figures(base: &Variant, x: XAxis, out: &Path, md: &mut String) -
             [Arch::GcnIndividual, Arch::GcnGlobal, Arch::GcnShared],
         ),
     ];
+    let regime = regime(cfg);
+    let panels = panels(cfg);
+    for (group, _) in &groups {
+        remove_other_panels(&panels, out, |name| format!("{name}-{group}.svg"))?;
+    }
     let mut written = 0;
-    for shown in &SHOWN {
-        let label = shown.name;
-        for (name, archs) in &groups {
-            let mut chart = Chart::new(
-                format!("{label} {}", name.replace('-', " ")),
-                x_label.clone(),
-                format!("{label} ({smoothing})"),
-            );
-            chart.subtitle = BANDS.into();
-            chart.series = archs
-                .iter()
-                .filter_map(|&a| seed_band(&base.of_arch(a), shown.column, window, per, a.name()))
-                .collect();
-            chart.references = references(base, shown.of, "evaluation");
-            written += usize::from(write_figure(
-                &chart,
-                out,
-                &format!("{label}-{name}.svg"),
-                md,
-            )?);
+    for panel in panels {
+        let mut charts: Vec<Chart> = groups
+            .iter()
+            .map(|(name, archs)| {
+                let mut chart = Chart::new(
+                    format!(
+                        "{experiment} ({regime}): {}, {}",
+                        panel.what,
+                        name.replace('-', " ")
+                    ),
+                    x_label.clone(),
+                    y_label(&panel, &smoothing),
+                );
+                chart.subtitle = BANDS.into();
+                chart.band_note = BAND_NOTE.into();
+                chart.series = archs
+                    .iter()
+                    .filter_map(|&a| seed_band(&base.of_arch(a), &panel, window, per, a.name()))
+                    .collect();
+                chart.references = references(base, &panel, "evaluation");
+                chart.markers = warm_markers(cfg, per, "");
+                chart
+            })
+            .collect();
+        share_y_range(&mut charts);
+        for ((name, _), chart) in groups.iter().zip(&charts) {
+            let file = format!("{}-{name}.svg", panel.name);
+            written += usize::from(write_figure(chart, out, &file, md)?);
         }
     }
     Ok(written)
 }
 
 /// Per metric, gcn-shared in each variant of the sweep: the ablations side by side, with the
-/// base scenario's `hover` and `heuristic` as reference lines.
-fn ablation_figures(variants: &[Variant], x: XAxis, out: &Path, md: &mut String) -> Result<usize> {
-    let Some(cfg) = variants.iter().find_map(|v| v.config.as_ref()) else {
+/// base scenario's `hover` and `heuristic` as reference lines, and each masked variant's
+/// masked heuristic.
+fn ablation_figures(
+    variants: &[Variant],
+    experiment: &str,
+    x: XAxis,
+    out: &Path,
+    md: &mut String,
+) -> Result<usize> {
+    let base = variants.iter().find(|v| v.name == "base");
+    let Some(cfg) = base
+        .and_then(|b| b.config.as_ref())
+        .or_else(|| variants.iter().find_map(|v| v.config.as_ref()))
+    else {
         return Ok(0);
     };
     let (window, x_label, smoothing, per) = axis(x, cfg);
-    let base = variants.iter().find(|v| v.name == "base");
+    let regime = regime(cfg);
+    let panels = panels(cfg);
+    remove_other_panels(&panels, out, |name| format!("ablations-{name}.svg"))?;
     let mut written = 0;
-    for shown in &SHOWN {
-        let label = shown.name;
+    for panel in panels {
         let mut chart = Chart::new(
-            format!("{label}: gcn-shared ablations"),
+            format!(
+                "{experiment} ({regime}): {}, gcn-shared ablations",
+                panel.what
+            ),
             x_label.clone(),
-            format!("{label} ({smoothing})"),
+            y_label(&panel, &smoothing),
         );
         chart.subtitle = BANDS.into();
+        chart.band_note = BAND_NOTE.into();
         chart.series = variants
             .iter()
-            .filter_map(|v| {
-                seed_band(
-                    &v.of_arch(Arch::GcnShared),
-                    shown.column,
-                    window,
-                    per,
-                    &v.name,
-                )
-            })
+            .filter_map(|v| seed_band(&v.of_arch(Arch::GcnShared), &panel, window, per, &v.name))
             .collect();
-        chart.references = base.map_or_else(Vec::new, |b| references(b, shown.of, "base"));
+        if let Some(b) = base {
+            chart.references = [Baseline::Hover.name(), Baseline::Heuristic.name()]
+                .iter()
+                .filter_map(|name| {
+                    let e = b.evaluated(name)?;
+                    let y = e.mean(panel.of) / panel.per_episode;
+                    Some(Reference::new(format!("{name} (base)"), y))
+                })
+                .collect();
+        }
+        for v in variants.iter().filter(|v| v.name != "base") {
+            if let Some(e) = v.evaluated(HEURISTIC_MASKED) {
+                let y = e.mean(panel.of) / panel.per_episode;
+                chart.references.push(Reference::new(
+                    format!("{HEURISTIC_MASKED} ({})", v.name),
+                    y,
+                ));
+            }
+            if let Some(c) = &v.config {
+                chart
+                    .markers
+                    .extend(warm_markers(c, per, &format!("{}: ", v.name)));
+            }
+        }
         written += usize::from(write_figure(
             &chart,
             out,
-            &format!("ablations-{label}.svg"),
+            &format!("ablations-{}.svg", panel.name),
             md,
         )?);
     }
@@ -1423,7 +1693,8 @@ fn scenes(base: &Variant, out: &Path, md: &mut String) -> Result<usize> {
         ),
         ("scene-after-training.svg", &mut after, "trained"),
     ] {
-        let trace = record_episode(&cfg.env, run.seed, 0, p, &format!("gcn-shared {what}"))?;
+        let name = format!("gcn-shared {what} (training seed {})", cfg.seed);
+        let trace = record_episode(&cfg.env, run.seed, 0, p, &name)?;
         render::write_svg(&out.join(file), &render::scene_svg(&trace, None)?)?;
         let _ = writeln!(
             md,

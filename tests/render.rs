@@ -4,12 +4,14 @@
 use sbppo::Error;
 use sbppo::env::{Connectivity, EnvConfig};
 use sbppo::policy::Random;
-use sbppo::render::{self, Chart, Series, grid_svg, moving_average, nice_ticks, scene_svg};
+use sbppo::render::{
+    self, Chart, Marker, Reference, Series, grid_svg, moving_average, nice_ticks, scene_svg,
+};
 use sbppo::trace::{self, Trace};
 use std::path::Path;
 
 mod common;
-use common::svg::well_formed;
+use common::svg::{attr, tags, texts_in, well_formed};
 
 fn random_trace(cfg: &EnvConfig) -> Trace {
     trace::record_episode(cfg, 21, 0, &mut Random::new(21), "random <&> \"x\"").unwrap()
@@ -25,7 +27,20 @@ fn scene_has_one_mark_per_terminal_and_uav() {
         assert_eq!(svg.matches("class=\"terminal ").count(), 120);
         assert_eq!(svg.matches("class=\"disc\"").count(), 10);
         assert_eq!(svg.matches("class=\"uav\"").count(), 10);
-        assert_eq!(svg.matches("class=\"uav-id\"").count(), 10);
+        // One id label per stack of UAVs: every id once.
+        let mut ids: Vec<usize> = svg
+            .split("<text class=\"uav-id\"")
+            .skip(1)
+            .flat_map(|l| {
+                let label = &l[l.find('>').unwrap() + 1..l.find("</text>").unwrap()];
+                label
+                    .split(',')
+                    .map(|i| i.parse::<usize>().unwrap())
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        ids.sort();
+        assert_eq!(ids, (0..10).collect::<Vec<_>>());
         assert_eq!(svg.matches("<polyline class=\"path\"").count(), 10);
         assert_eq!(svg.matches("<rect class=\"map\"").count(), 1);
         assert!(svg.contains("class=\"caption\""));
@@ -54,7 +69,7 @@ fn scene_has_one_mark_per_terminal_and_uav() {
             assert!(svg.contains(if st.connected {
                 ") | connected |"
             } else {
-                ") | not connected |"
+                ") | not connected: "
             }));
         }
         // Links: one per pair of UAVs within comm range.
@@ -213,16 +228,7 @@ fn charts_survive_empty_and_non_finite_data() {
     );
     assert!(mixed.contains("class=\"band\""));
     // Six legend entries.
-    let legend = mixed.split("<g class=\"legend\">").nth(1).unwrap();
-    assert_eq!(
-        legend
-            .split("</g>")
-            .next()
-            .unwrap()
-            .matches("<text")
-            .count(),
-        6
-    );
+    assert_eq!(texts_in(&mixed, "legend").len(), 6);
 }
 
 #[test]
@@ -319,15 +325,16 @@ fn grid_lays_out_charts() {
     let charts = [chart("reward"), chart("coverage"), chart("energy")];
     let svg = grid_svg(&charts, 2);
     well_formed(&svg);
-    assert!(svg.contains("width=\"1280\" height=\"800\""));
+    // Each chart 400 px high plus its legend's one row (16 px) and margin (8 px).
+    assert!(svg.contains("width=\"1280\" height=\"848\""));
     assert_eq!(svg.matches("<g class=\"chart\"").count(), 3);
-    assert!(svg.contains("translate(640 0)") && svg.contains("translate(0 400)"));
+    assert!(svg.contains("translate(640 0)") && svg.contains("translate(0 424)"));
     // Clip paths stay distinct between charts.
     for k in 0..3 {
         assert_eq!(svg.matches(&format!("id=\"plot{k}\"")).count(), 1);
     }
     let one_row = grid_svg(&charts, 10);
-    assert!(one_row.contains("width=\"1920\" height=\"400\""));
+    assert!(one_row.contains("width=\"1920\" height=\"424\""));
     well_formed(&grid_svg(&charts, 0));
     well_formed(&grid_svg(&[], 3));
 }
@@ -352,4 +359,52 @@ fn moving_average_by_hand() {
     let m = moving_average(&ramp, 10);
     assert_eq!(m[9], 4.5);
     assert_eq!(m[29], 24.5);
+}
+
+#[test]
+fn reference_lines_stay_off_the_frame_and_out_of_the_legend_and_ranges_can_be_shared() {
+    // Data from 0 to 1, reference lines at both round ends: without room they would lie on
+    // the frame's edges.
+    let x: Vec<f64> = (0..50).map(f64::from).collect();
+    let y: Vec<f64> = x.iter().map(|v| v / 49.0).collect();
+    let mut c = Chart {
+        series: vec![Series::new("ramp", x.clone(), y.clone())],
+        references: vec![Reference::new("top", 1.0), Reference::new("bottom", 0.0)],
+        markers: vec![Marker::new("here", 20.0), Marker::new("outside", 500.0)],
+        ..Chart::new("t", "x", "y")
+    };
+    let svg = c.to_svg();
+    well_formed(&svg);
+    let axes = tags(&svg, "rect", "axes")[0];
+    let (top, bottom) = (attr(axes, "y"), attr(axes, "y") + attr(axes, "height"));
+    let legend = tags(&svg, "rect", "legend-box")[0];
+    assert!(
+        attr(legend, "y") >= bottom,
+        "the legend lies below the plot"
+    );
+    let refs: Vec<f64> = tags(&svg, "line", "reference")
+        .iter()
+        .map(|r| attr(r, "y1"))
+        .collect();
+    assert_eq!(refs.len(), 2);
+    for y in refs {
+        assert!(
+            y > top + 5.0 && y < bottom - 5.0,
+            "{y} in [{top}, {bottom}]"
+        );
+    }
+    // Only the marker inside the x axis is drawn.
+    assert_eq!(tags(&svg, "line", "marker").len(), 1);
+    // A shared y range: the axis covers it, whatever the data.
+    assert!(c.varies());
+    c.y_range = Some([-2.0, 3.0]);
+    assert_eq!(c.y_extent(), Some([-2.0, 3.0]));
+    let svg = c.to_svg();
+    assert!(svg.contains("text-anchor=\"end\">-2</text>") && svg.contains(">3</text>"));
+    // A constant chart carries no information.
+    let flat = Chart {
+        series: vec![Series::new("flat", x, vec![1.0; 50])],
+        ..Chart::default()
+    };
+    assert!(!flat.varies());
 }

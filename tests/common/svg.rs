@@ -89,3 +89,31 @@ pub fn texts(svg: &str) -> Vec<String> {
         .filter_map(|t| Some(t[t.find('>')? + 1..t.find("</text>")?].to_string()))
         .collect()
 }
+
+/// The opening tags (`<elem class="CLASS" ...>`, without the angle brackets) of `svg`'s
+/// elements of that class.
+pub fn tags<'a>(svg: &'a str, elem: &str, class: &str) -> Vec<&'a str> {
+    let open = format!("<{elem} class=\"{class}\"");
+    svg.match_indices(&open)
+        .filter_map(|(k, _)| svg[k + 1..].split('>').next())
+        .collect()
+}
+
+/// The numeric attribute `name` of an opening tag.
+pub fn attr(tag: &str, name: &str) -> f64 {
+    let key = format!(" {name}=\"");
+    let start = tag
+        .find(&key)
+        .unwrap_or_else(|| panic!("no {name} in {tag}"))
+        + key.len();
+    let value = &tag[start..start + tag[start..].find('"').unwrap()];
+    value
+        .parse()
+        .unwrap_or_else(|_| panic!("{name}={value:?} in {tag}"))
+}
+
+/// The text of the first `<text class="CLASS" ...>` of `svg`.
+pub fn text_of(svg: &str, class: &str) -> Option<String> {
+    let start = svg.find(&format!("<text class=\"{class}\""))?;
+    texts(&svg[start..]).into_iter().next()
+}
