@@ -678,7 +678,10 @@ fn rollout(args: RolloutArgs) -> Result<()> {
                 let ck: Checkpoint = checkpoint::load(&path)?;
                 note_if_training(&path, ck.iteration);
                 let learned = Learned::from_checkpoint(&ck, args.seed)?;
-                let name = format!("{}@{}", ck.config.arch, ck.iteration);
+                let name = format!(
+                    "{}@{} (training seed {})",
+                    ck.config.arch, ck.iteration, ck.config.seed
+                );
                 (ck.config.env, Box::new(learned), name)
             }
             (None, Some(b)) => {
