@@ -151,10 +151,15 @@ pub struct Exported {
 }
 
 /// Reads the checkpoint at `source` (a `checkpoint.bin`, or a run directory holding one) and
-/// writes its actor as `out/actor.bin` and `out/actor.h`, creating `out` if needed. Both files
-/// are built in memory and checked before anything is written, and each is written atomically
-/// (temp file, then rename), so a failure leaves no half-written file; the header names the
-/// blob's checksum, so a stale pair is recognisable.
+/// writes its actor as `out/actor.bin` and `out/actor.h`, creating `out` if needed.
+///
+/// After a kill at any instant, `out` holds the old pair, `actor.bin` alone (old or new) or
+/// the new pair, never a blob beside another blob's header: both files are built in memory and
+/// checked, then written with [`fsutil::write_pair_atomic`] (temp files, the old header
+/// removed, then the renames). The temp files a killed export left in `out` are removed first
+/// (one export at a time writes a folder). The header also names the blob's size and checksum
+/// (`SBPPO_ACTOR_BLOB_BYTES`, `SBPPO_ACTOR_CHECKSUM`), which flight code can compare with the
+/// blob it loads.
 ///
 /// # Errors
 /// The checkpoint's read or validation error, an export error (see [`actor_blob`]), or the I/O
@@ -171,9 +176,9 @@ pub fn export(source: &Path, out: &Path) -> Result<Exported> {
     let header = header_text(&actor);
     let (values, checksum) = (actor.header().data_len, actor.header().checksum);
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    fsutil::remove_stale_temps(out, Some(&[BLOB_FILE, HEADER_FILE]))?;
     let (blob_path, header_path) = (out.join(BLOB_FILE), out.join(HEADER_FILE));
-    fsutil::write_atomic(&blob_path, &blob)?;
-    fsutil::write_atomic(&header_path, header.as_bytes())?;
+    fsutil::write_pair_atomic((&blob_path, &blob), (&header_path, header.as_bytes()))?;
     Ok(Exported {
         checkpoint: path,
         arch: ck.config.arch.to_string(),

@@ -1,6 +1,6 @@
 //! The `sbppo` command line. Results are `name: value` lines on stdout; progress goes to stderr;
 //! every failure prints one line naming the problem and exits non-zero (2 for invalid
-//! arguments, 1 for everything else, 130 after Ctrl-C). A bare command prints its help.
+//! arguments and configurations, 1 for everything else, 130 after Ctrl-C). A bare command prints its help.
 //!
 //! Each command has its arguments struct and its function here; `cli/` holds the helpers
 //! (value parsers, configuration settings, progress).
@@ -686,6 +686,7 @@ fn train_start(args: &TrainArgs) -> Result<Option<Start>> {
             ck.iteration
         )));
     }
+    note_config(&dir, &ck.config)?;
     if ck.iteration >= planned && wanted == ck.iteration {
         let d = dir.display();
         out!("run: {d}");
@@ -707,6 +708,15 @@ fn train_start(args: &TrainArgs) -> Result<Option<Start>> {
         from: ck.iteration,
         cfg,
     }))
+}
+
+/// Brings `dir`'s `config.json` back to `held`, the checkpoint's configuration, saying on
+/// stderr what differed ([`cli::run_config::sync`]).
+fn note_config(dir: &Path, held: &TrainConfig) -> Result<()> {
+    if let Some(note) = cli::run_config::sync(dir, held)? {
+        eprintln!("note: {note}");
+    }
+    Ok(())
 }
 
 /// The phases of a warm start as iteration ranges, for the start of a run.
@@ -1032,6 +1042,7 @@ fn show(args: ShowArgs) -> Result<()> {
         out!("config.{k}: {v}");
     }
     let Some(dir) = dir else { return Ok(()) };
+    note_config(&dir, &ck.config)?;
     let table = match Table::<Metric>::read(&RunFiles::new(&dir).metrics()) {
         Ok(mut t) => {
             t.truncate(ck.iteration as usize);
@@ -1302,7 +1313,8 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
-            ExitCode::from(if matches!(e, Error::Usage(_)) { 2 } else { 1 })
+            let invalid_input = matches!(e, Error::Usage(_) | Error::Config { .. });
+            ExitCode::from(if invalid_input { 2 } else { 1 })
         }
     }
 }

@@ -587,6 +587,12 @@ pub fn write_report(
     let runs = read_plan(dir, options.episodes)?;
     let out = report_dir(dir);
     std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
+    // What a killed report left: every temp file of its own folder, and of the runs' folders
+    // only those of evaluation.bin (a run may be training there now).
+    fsutil::remove_stale_temps(&out, None)?;
+    for r in &runs {
+        fsutil::remove_stale_temps(&r.dir, Some(&[crate::runs::EVALUATION_FILE]))?;
+    }
     let counts = count(&runs);
     let mut md = String::new();
     let _ = writeln!(md, "# sbppo sweep report\n");

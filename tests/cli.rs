@@ -664,7 +664,7 @@ fn option_errors_say_what_is_wanted() {
     );
     fails(
         &sbppo(&["train", "--set", "env.n_uavs=0", "--out", "x"]),
-        1,
+        2,
         "env.n_uavs",
     );
     assert!(!Path::new("x").exists());

@@ -45,13 +45,17 @@ const MAX_CONFIG_BYTES: u64 = 1 << 20;
 /// {"undo_penalty": 1.0}}`), as `config.json` writes it, so that a variant is always set before
 /// its parameters (the order of other keys does not matter: each sets its own field).
 pub fn from_file(path: &Path) -> Result<Vec<Given>> {
+    from_json_file(path, &format!("--config {}", path.display()))
+}
+
+/// [`from_file`] with errors and settings naming `origin`.
+pub fn from_json_file(path: &Path, origin: &str) -> Result<Vec<Given>> {
     let bytes = sbppo::fsutil::read_bounded(path, MAX_CONFIG_BYTES)?;
     let value: serde_json::Value = serde_json::from_slice(&bytes)
-        .map_err(|e| Error::Usage(format!("--config {}: not JSON: {e}", path.display())))?;
-    let origin = format!("--config {}", path.display());
+        .map_err(|e| Error::Usage(format!("{origin}: not JSON: {e}")))?;
     let keys = config::keys();
     let mut out = Vec::new();
-    walk(&value, "", &keys, &origin, true, &mut out)?;
+    walk(&value, "", &keys, origin, true, &mut out)?;
     Ok(out)
 }
 

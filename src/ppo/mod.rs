@@ -41,6 +41,7 @@ mod cost;
 mod gae;
 mod learned;
 pub mod loss;
+mod memory;
 pub mod rollout;
 pub mod routing;
 mod trainer;
@@ -52,6 +53,7 @@ pub use cost::{ConnectivityCost, PidLagrangian, shaped};
 pub use gae::gae;
 pub use learned::{Acting, Learned};
 pub use loss::{LossConfig, PolicyStats, cross_entropy, policy_loss, value_loss};
+pub use memory::{MAX_RUN_BYTES, Memory};
 pub use rollout::RolloutBuffer;
 pub use routing::{GradNorms, Routing, clip_and_combine, combine};
 pub use trainer::{Checkpoint, IterationLog, Trainer};
@@ -166,7 +168,9 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
-    /// Checks every field; the error names the first invalid one.
+    /// Checks every field, then what they imply together: the rollout buffer, the checkpoint's
+    /// size and the run's memory ([`TrainConfig::memory`], at most [`MAX_RUN_BYTES`]); the
+    /// error names the first invalid one.
     pub fn validate(&self) -> Result<()> {
         self.env.validate()?;
         unit_interval("alpha", self.alpha)?;
@@ -209,6 +213,7 @@ impl TrainConfig {
             bytes,
             MAX_ROLLOUT_BYTES,
         )?;
-        self.warm_start.validate()
+        self.warm_start.validate()?;
+        self.validate_memory()
     }
 }

@@ -96,7 +96,64 @@ impl Checkpoint {
                 "holds a connectivity-cost controller with a negative or non-finite state".into(),
             ));
         }
+        if let Some(why) = self.impossible(&model) {
+            return Err(Error::Checkpoint(format!(
+                "holds an impossible state: {why}"
+            )));
+        }
         Ok(model)
+    }
+
+    /// Finite values no run can reach, naming the field: a negative Adam second moment (an
+    /// average of squares), a step count or value-normalisation debias other than those of the
+    /// iterations done, Adam hyper-parameters other than the configuration's, a cost-controller
+    /// state with the cost off or a cost rate outside [0, 1].
+    fn impossible(&self, model: &Model) -> Option<String> {
+        let negative = model
+            .layout()
+            .tensors()
+            .iter()
+            .find(|t| self.adam.v[t.range()].iter().any(|&v| v < 0.0));
+        if let Some(t) = negative {
+            return Some(format!(
+                "a negative Adam second moment (adam.v) in {}",
+                t.name
+            ));
+        }
+        let c = &self.config;
+        if self.adam.config != c.ppo.adam {
+            return Some(format!(
+                "adam.config {:?} is not the configuration's ppo.adam {:?}",
+                self.adam.config, c.ppo.adam
+            ));
+        }
+        // One Adam step per minibatch of every epoch of every iteration done.
+        let steps: u64 = if c.warm_start.is_on() {
+            (0..self.iteration)
+                .map(|k| c.warm_start.epochs(k, c.ppo.epochs) as u64)
+                .sum()
+        } else {
+            self.iteration * c.ppo.epochs as u64
+        } * c.ppo.minibatches as u64;
+        if self.adam.t != steps {
+            return Some(format!(
+                "adam.t {} steps, {} iterations take {steps}",
+                self.adam.t, self.iteration
+            ));
+        }
+        let updates = if c.ppo.value_norm { self.iteration } else { 0 };
+        if let Some(why) = self.value_norm.impossible(updates) {
+            return Some(why);
+        }
+        if !c.ppo.connectivity_cost.is_on() && self.cost != PidLagrangian::default() {
+            return Some("cost: a controller state with the connectivity cost off".into());
+        }
+        if let Some(rate) = self.cost.prev_rate
+            && !(0.0..=1.0).contains(&rate)
+        {
+            return Some(format!("cost.prev_rate {rate} is outside [0, 1]"));
+        }
+        None
     }
 }
 

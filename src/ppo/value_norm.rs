@@ -49,6 +49,35 @@ impl ValueNorm {
         (mean, var.sqrt())
     }
 
+    /// Why these statistics cannot be those of `updates` updates, naming the field: each is a
+    /// weighted mean (weights summing to `debias`) of batch means and of batch mean squares, so
+    /// `mean_sq >= 0` and `mean^2 <= mean_sq debias` (Cauchy-Schwarz; up to rounding, which a
+    /// constant return meets with equality), and `debias` is `1 - beta^updates`, computed as
+    /// [`ValueNorm::update`] computes it.
+    pub fn impossible(&self, updates: u64) -> Option<String> {
+        let mut debias = 0.0;
+        for _ in 0..updates {
+            debias = BETA * debias + (1.0 - BETA);
+        }
+        if self.debias != debias {
+            return Some(format!(
+                "value_norm.debias {} is not that of {updates} updates ({debias})",
+                self.debias
+            ));
+        }
+        if self.mean_sq < 0.0 {
+            return Some(format!("value_norm.mean_sq {} is negative", self.mean_sq));
+        }
+        let spread = self.mean_sq * self.debias - self.mean * self.mean;
+        if spread < -1e-9 * self.mean_sq * self.debias {
+            return Some(format!(
+                "value_norm: a negative variance (mean {}, mean_sq {}, debias {})",
+                self.mean, self.mean_sq, self.debias
+            ));
+        }
+        None
+    }
+
     /// Whether every statistic is a finite number.
     pub fn is_finite(&self) -> bool {
         [self.mean, self.mean_sq, self.debias]

@@ -30,6 +30,9 @@ use crate::render::{Chart, Series, grid_svg, moving_average};
 use metrics::{CostLog, Metric, Table, Timing, Warm};
 use std::path::{Path, PathBuf};
 
+/// The file name of a run's [`RunEvaluation`] (`report` writes it).
+pub const EVALUATION_FILE: &str = "evaluation.bin";
+
 /// The files of a run directory.
 #[derive(Debug, Clone)]
 pub struct RunFiles {
@@ -71,7 +74,7 @@ impl RunFiles {
     /// `evaluation.bin`: the held-out evaluation of the finished run, written by `report`
     /// ([`RunEvaluation`]).
     pub fn evaluation(&self) -> PathBuf {
-        self.dir.join("evaluation.bin")
+        self.dir.join(EVALUATION_FILE)
     }
     /// `curves.svg`.
     pub fn curves(&self) -> PathBuf {
@@ -161,21 +164,6 @@ impl RunLock {
             Err(std::fs::TryLockError::Error(e)) => Err(Error::io(&path, e)),
         }
     }
-}
-
-/// Removes the temp files that atomic writes in `dir` left behind when their process died
-/// (`.NAME.tmpPID`). Called under the run's lock, when no other process writes there.
-fn remove_stale_temp_files(dir: &Path) -> Result<()> {
-    let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
-    for entry in entries.flatten() {
-        let name = entry.file_name();
-        let name = name.to_string_lossy();
-        if fsutil::is_temp_name(&name) {
-            let path = entry.path();
-            std::fs::remove_file(&path).map_err(|e| Error::io(&path, e))?;
-        }
-    }
-    Ok(())
 }
 
 /// Why `dir` holds no run to resume, if it holds none.
@@ -372,7 +360,8 @@ pub fn train_locked(
 ) -> Result<Trainer> {
     let dir = lock.dir.as_path();
     let files = RunFiles::new(dir);
-    remove_stale_temp_files(dir)?;
+    // Under the run's lock: every temp file here is a dead writer's.
+    fsutil::remove_stale_temps(dir, None)?;
     let status = run_status(dir)?;
     let mut trainer = match (start, status) {
         (Some(cfg), RunStatus::Empty) => {
@@ -460,8 +449,8 @@ pub fn train_locked(
     Ok(trainer)
 }
 
-/// Writes `config.json` of `cfg` unless it already holds that text.
-fn write_config(files: &RunFiles, cfg: &TrainConfig) -> Result<()> {
+/// Writes `config.json` of `cfg` (atomically) unless it already holds that text.
+pub fn write_config(files: &RunFiles, cfg: &TrainConfig) -> Result<()> {
     let text = config::to_json(cfg);
     if std::fs::read(files.config()).is_ok_and(|old| old == text.as_bytes()) {
         return Ok(());
