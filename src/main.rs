@@ -686,7 +686,7 @@ fn train_start(args: &TrainArgs) -> Result<Option<Start>> {
             ck.iteration
         )));
     }
-    note_config(&dir, &ck.config)?;
+    note_config(&dir, &ck.config);
     if ck.iteration >= planned && wanted == ck.iteration {
         let d = dir.display();
         out!("run: {d}");
@@ -712,11 +712,10 @@ fn train_start(args: &TrainArgs) -> Result<Option<Start>> {
 
 /// Brings `dir`'s `config.json` back to `held`, the checkpoint's configuration, saying on
 /// stderr what differed ([`cli::run_config::sync`]).
-fn note_config(dir: &Path, held: &TrainConfig) -> Result<()> {
-    if let Some(note) = cli::run_config::sync(dir, held)? {
+fn note_config(dir: &Path, held: &TrainConfig) {
+    if let Some(note) = cli::run_config::sync(dir, held) {
         eprintln!("note: {note}");
     }
-    Ok(())
 }
 
 /// The phases of a warm start as iteration ranges, for the start of a run.
@@ -1042,7 +1041,7 @@ fn show(args: ShowArgs) -> Result<()> {
         out!("config.{k}: {v}");
     }
     let Some(dir) = dir else { return Ok(()) };
-    note_config(&dir, &ck.config)?;
+    note_config(&dir, &ck.config);
     let table = match Table::<Metric>::read(&RunFiles::new(&dir).metrics()) {
         Ok(mut t) => {
             t.truncate(ck.iteration as usize);

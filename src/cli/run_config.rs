@@ -19,13 +19,13 @@ const SHOWN_KEYS: usize = 4;
 /// Compares `dir`'s `config.json` with `held`, the configuration of its checkpoint, and
 /// rewrites the file from `held` where it differs (byte differences that change no value are
 /// fixed silently). Returns the note to show when a value differed or the file was missing or
-/// unreadable. Another process training in `dir` owns its files: then the file is left as it
-/// is and the note says so.
-pub fn sync(dir: &Path, held: &TrainConfig) -> Result<Option<String>> {
+/// unreadable. Another process training in `dir` owns its files, and a folder may be read-only:
+/// then the file is left as it is and the note says so.
+pub fn sync(dir: &Path, held: &TrainConfig) -> Option<String> {
     let files = RunFiles::new(dir);
     let path = files.config();
     if std::fs::read(&path).is_ok_and(|text| text == config::to_json(held).as_bytes()) {
-        return Ok(None);
+        return None;
     }
     let what = if !path.exists() {
         Some("is missing".to_string())
@@ -39,26 +39,16 @@ pub fn sync(dir: &Path, held: &TrainConfig) -> Result<Option<String>> {
             }
         }
     };
-    let lock = match RunLock::acquire(dir) {
-        Ok(lock) => lock,
-        Err(Error::Busy(_)) => {
-            return Ok(what.map(|w| {
-                format!(
-                    "{} {w}; the checkpoint wins (left as is while another process trains there)",
-                    path.display()
-                )
-            }));
-        }
-        Err(e) => return Err(e),
-    };
-    runs::write_config(&files, held)?;
-    drop(lock);
-    Ok(what.map(|w| {
-        format!(
-            "{} {w}; the checkpoint wins: rewritten from checkpoint.bin",
-            path.display()
-        )
-    }))
+    let shown = path.display();
+    let written = RunLock::acquire(dir).and_then(|_lock| runs::write_config(&files, held));
+    what.map(|w| match written {
+        Ok(()) => format!("{shown} {w}; the checkpoint wins: rewritten from checkpoint.bin"),
+        Err(Error::Busy(_)) => format!(
+            "{shown} {w}; the checkpoint wins (left as is while another process trains there)"
+        ),
+        // A read-only copy of a run is still shown; the next resume (which must write) says why.
+        Err(e) => format!("{shown} {w}; the checkpoint wins (not rewritten: {e})"),
+    })
 }
 
 /// The configuration `config.json` describes (keys it lacks at their defaults).

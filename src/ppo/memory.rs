@@ -13,8 +13,10 @@ use crate::error::Result;
 use crate::error::check::implied;
 use crate::nn::N_ACTIONS;
 
-/// The most memory a training run may need: 8 GiB (the paper's run needs about 10 MiB; a
-/// gcn-shared swarm of 1,000 UAVs, `--swarm 1000`, about 1.5 GiB).
+/// The most memory a training run may need: 8 GiB, a third of the 2-core development machine's
+/// 23 GiB. [`TrainConfig::memory`] counts the paper's run at 21 MiB and a gcn-shared swarm of
+/// 1,000 UAVs (`--swarm 1000`) at 1.6 GiB, where their measured peak resident memory is 20 MiB
+/// and 1.0 GiB.
 pub const MAX_RUN_BYTES: u128 = 8 << 30;
 
 /// Bytes of one `f32`.

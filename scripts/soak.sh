@@ -1,0 +1,85 @@
+#!/usr/bin/env bash
+# Soak test of kill -9 robustness (not run in CI: minutes of CPU). A 2-seed x 2-architecture
+# `sbppo experiment` sweep is killed with SIGKILL at random instants, a few seconds apart, and
+# restarted each time until it completes; its runs are then compared byte for byte
+# (metrics.csv, checkpoint.bin, config.json) with an uninterrupted sweep of the same command.
+# Prints how many kills the sweep survived and whether every run is identical; exits 0 only if
+# they all are.
+#
+#   scripts/soak.sh [ITERATIONS] [MIN_SECONDS] [MAX_SECONDS]   (defaults: 200, 2, 6)
+#
+# Environment: SBPPO (the binary; default target/release/sbppo, built if absent), SOAK_DIR
+# (work folder; default a fresh one under /tmp), SOAK_WORKERS (default 1), SOAK_SEED (the
+# random kill times; default the process id). The binary is copied first, so a rebuild during
+# the soak does not change what runs.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+iterations=${1:-200}
+min_s=${2:-2}
+max_s=${3:-6}
+workers=${SOAK_WORKERS:-1}
+RANDOM=${SOAK_SEED:-$$}
+bin=${SBPPO:-target/release/sbppo}
+[ -x "$bin" ] || cargo build --release --quiet
+work=${SOAK_DIR:-$(mktemp -d /tmp/sbppo-soak.XXXXXX)}
+mkdir -p "$work"
+cp "$bin" "$work/sbppo"
+sweep() {
+    "$work/sbppo" experiment --out "$1" --seeds 2 --arch gcn-shared,mlp-individual \
+        --iterations "$iterations" --workers "$workers" --log-every 1000000
+}
+
+start=$(date +%s)
+kills=0
+restarts=0
+while :; do
+    sweep "$work/killed" >>"$work/killed.log" 2>&1 &
+    pid=$!
+    # A random instant in [min_s, max_s) seconds, to the millisecond.
+    wait_ms=$((min_s * 1000 + RANDOM % ((max_s - min_s) * 1000)))
+    waited=0
+    while [ "$waited" -lt "$wait_ms" ] && kill -0 "$pid" 2>/dev/null; do
+        sleep 0.05
+        waited=$((waited + 50))
+    done
+    if kill -KILL "$pid" 2>/dev/null; then
+        wait "$pid" 2>/dev/null || true
+        kills=$((kills + 1))
+        restarts=$((restarts + 1))
+        continue
+    fi
+    if wait "$pid"; then
+        break
+    fi
+    echo "soak: the sweep failed on its own after $kills kills (see $work/killed.log)" >&2
+    exit 1
+done
+killed_s=$(($(date +%s) - start))
+
+start=$(date +%s)
+sweep "$work/reference" >"$work/reference.log" 2>&1
+reference_s=$(($(date +%s) - start))
+
+runs=0
+differ=0
+while IFS= read -r run; do
+    runs=$((runs + 1))
+    for f in metrics.csv checkpoint.bin config.json; do
+        if ! cmp -s "$work/reference/$run/$f" "$work/killed/$run/$f"; then
+            echo "soak: $run/$f differs" >&2
+            differ=$((differ + 1))
+        fi
+    done
+    if ls -a "$work/killed/$run" | grep -q '\.tmp[0-9]*$'; then
+        echo "soak: $run holds temp files after the last restart" >&2
+    fi
+done < <(cd "$work/reference" && find . -name checkpoint.bin -printf '%h\n' | sort)
+
+echo "iterations per run: $iterations; runs: $runs; workers: $workers"
+echo "kills survived: $kills (a SIGKILL every ${min_s}-${max_s} s), restarts: $restarts, killed sweep ${killed_s} s, uninterrupted ${reference_s} s"
+if [ "$differ" -eq 0 ] && [ "$runs" -eq 4 ]; then
+    echo "identical: yes (metrics.csv, checkpoint.bin, config.json of all $runs runs)"
+else
+    echo "identical: no ($differ files differ, $runs runs found)"
+    exit 1
+fi
