@@ -1,6 +1,7 @@
 //! The `sbppo` command line. Results are `name: value` lines on stdout; progress goes to stderr;
 //! every failure prints one line naming the problem and exits non-zero (2 for invalid
-//! arguments and configurations, 1 for everything else, 130 after Ctrl-C). A bare command prints its help.
+//! arguments and configurations, 1 for everything else, 130 after Ctrl-C). A bare command
+//! prints its help.
 //!
 //! Each command has its arguments struct and its function here; `cli/` holds the helpers
 //! (value parsers, configuration settings, progress).

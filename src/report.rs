@@ -573,7 +573,9 @@ impl Variant<'_> {
 }
 
 /// Writes `DIR/report/` (see the module docs). `progress` hears what is being evaluated (the
-/// evaluations are the slow part).
+/// evaluations are the slow part). Every file is written atomically, so a killed report leaves
+/// whole files, old or new, and the temp files a killed report left (in `DIR/report/`, and
+/// those of `evaluation.bin` in the run folders) are removed when the next one starts.
 pub fn write_report(
     dir: &Path,
     options: &Options,

@@ -27,10 +27,11 @@ const F32: u128 = 4;
 /// (fewer for most architectures; counted for the largest).
 const HIDDEN_ROWS: u128 = 16;
 
-const _: () = assert!(
-    N_ACTIONS <= 64,
-    "the workspace's 64 rows per column hold the logits"
-);
+/// Other rows per workspace column: the logits and their gradients, the value and the
+/// per-sample scratch of the losses, rounded up.
+const OTHER_ROWS: u128 = 64;
+
+const _: () = assert!(2 * N_ACTIONS + 8 <= OTHER_ROWS as usize);
 
 /// Checkpoint bytes beyond the parameter and Adam values: the configuration, the step count,
 /// the statistics and two random streams per scenario (each under 100 bytes in bincode).
@@ -78,7 +79,7 @@ impl TrainConfig {
         let mb_cols = (e.episode_length as u128 * scenarios).div_ceil(self.ppo.minibatches as u128)
             * n
             + self.ppo.chunks as u128 * n;
-        let update = mb_cols * F32 * (2 * (d + n) + HIDDEN_ROWS * hidden + 64);
+        let update = mb_cols * F32 * (2 * (d + n) + HIDDEN_ROWS * hidden + OTHER_ROWS);
         Ok(Memory {
             n_params: p,
             checkpoint,
@@ -118,7 +119,7 @@ mod tests {
     use crate::nn::Arch;
 
     #[test]
-    fn the_paper_run_needs_a_few_mib_and_its_checkpoint_is_counted_exactly() {
+    fn the_paper_run_needs_a_few_mib_and_its_checkpoint_is_bounded_closely() {
         for arch in Arch::ALL {
             let cfg = TrainConfig {
                 arch,

@@ -10,7 +10,9 @@
 //! so no run: a fresh start overwrites whatever a start left there) or a checkpoint whose logs
 //! are cut back to its iteration on resume, ending with the same bytes as an uninterrupted
 //! run. `config.json` is written from the checkpoint's configuration right after it (and again
-//! when a resume extends the run), so it always tells what the checkpoint holds. The
+//! when a resume extends the run), so it tells what the checkpoint holds; it is never read
+//! back as the run's settings, and `train --resume` and `show` rewrite a copy that differs
+//! (edited, damaged or deleted) from the checkpoint, with a note naming the keys. The
 //! checkpoint carries a digest of the metrics rows it accounts for, so a checkpoint
 //! and a log of different runs are never stitched together. One process at a time trains in a
 //! directory: it holds an advisory lock on `.lock`, which the system releases when the process
