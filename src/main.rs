@@ -821,6 +821,7 @@ fn train_start(args: &TrainArgs) -> Result<Option<Start>> {
             ck.iteration
         )));
     }
+    note_config(&dir, &ck.config);
     if ck.iteration >= planned && wanted == ck.iteration {
         let d = dir.display();
         out!("run: {d}");
@@ -843,6 +844,14 @@ fn train_start(args: &TrainArgs) -> Result<Option<Start>> {
         from: ck.iteration,
         cfg,
     }))
+}
+
+/// Brings `dir`'s `config.json` back to `held`, the checkpoint's configuration, saying on
+/// stderr what differed ([`cli::run_config::sync`]).
+fn note_config(dir: &Path, held: &TrainConfig) {
+    if let Some(note) = cli::run_config::sync(dir, held) {
+        eprintln!("note: {note}");
+    }
 }
 
 /// The phases of a warm start as iteration ranges, for the start of a run: two lines, each
@@ -1293,6 +1302,7 @@ fn show(args: ShowArgs) -> Result<()> {
         out!("config.{k}: {v}");
     }
     let Some(dir) = dir else { return Ok(()) };
+    note_config(&dir, &ck.config);
     let table = match Table::<Metric>::read(&RunFiles::new(&dir).metrics()) {
         Ok(mut t) => {
             t.truncate(ck.iteration as usize);

@@ -578,7 +578,9 @@ impl Variant<'_> {
 }
 
 /// Writes `DIR/report/` (see the module docs). `progress` hears what is being evaluated (the
-/// evaluations are the slow part).
+/// evaluations are the slow part). Every file is written atomically, so a killed report leaves
+/// whole files, old or new, and the temp files a killed report left (in `DIR/report/`, and
+/// those of `evaluation.bin` in the run folders) are removed when the next one starts.
 pub fn write_report(
     dir: &Path,
     options: &Options,
@@ -592,6 +594,12 @@ pub fn write_report(
     let runs = read_plan(dir, options.episodes)?;
     let out = report_dir(dir);
     std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
+    // What a killed report left: every temp file of its own folder, and of the runs' folders
+    // only those of evaluation.bin (a run may be training there now).
+    fsutil::remove_stale_temps(&out, None)?;
+    for r in &runs {
+        fsutil::remove_stale_temps(&r.dir, Some(&[crate::runs::EVALUATION_FILE]))?;
+    }
     let counts = count(&runs);
     let mut md = String::new();
     let _ = writeln!(md, "# sbppo sweep report\n");

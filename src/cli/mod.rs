@@ -7,9 +7,11 @@
 //! | `settings.rs` | `--config FILE`, `--set key=value` and the run options as configuration settings |
 //! | `progress.rs` | the progress bar, or plain lines without a terminal; Ctrl-C |
 //! | `table.rs` | numbers to 4 significant digits and aligned tables, for output people read |
+//! | `run_config.rs` | a run folder's `config.json` brought back to its checkpoint's configuration |
 
 pub mod parse;
 pub mod progress;
+pub mod run_config;
 pub mod settings;
 pub mod table;
 

@@ -10,7 +10,9 @@
 //! so no run: a fresh start overwrites whatever a start left there) or a checkpoint whose logs
 //! are cut back to its iteration on resume, ending with the same bytes as an uninterrupted
 //! run. `config.json` is written from the checkpoint's configuration right after it (and again
-//! when a resume extends the run), so it always tells what the checkpoint holds. The
+//! when a resume extends the run), so it tells what the checkpoint holds; it is never read
+//! back as the run's settings, and `train --resume` and `show` rewrite a copy that differs
+//! (edited, damaged or deleted) from the checkpoint, with a note naming the keys. The
 //! checkpoint carries a digest of the metrics rows it accounts for, so a checkpoint
 //! and a log of different runs are never stitched together. One process at a time trains in a
 //! directory: it holds an advisory lock on `.lock`, which the system releases when the process
@@ -29,6 +31,9 @@ use crate::ppo::{Checkpoint, IterationLog, TrainConfig, Trainer};
 use crate::render::{Chart, Series, grid_svg, moving_average};
 use metrics::{CostLog, Metric, Table, Timing, Warm};
 use std::path::{Path, PathBuf};
+
+/// The file name of a run's [`RunEvaluation`] (`report` writes it).
+pub const EVALUATION_FILE: &str = "evaluation.bin";
 
 /// The files of a run directory.
 #[derive(Debug, Clone)]
@@ -71,7 +76,7 @@ impl RunFiles {
     /// `evaluation.bin`: the held-out evaluation of the finished run, written by `report`
     /// ([`RunEvaluation`]).
     pub fn evaluation(&self) -> PathBuf {
-        self.dir.join("evaluation.bin")
+        self.dir.join(EVALUATION_FILE)
     }
     /// `curves.svg`.
     pub fn curves(&self) -> PathBuf {
@@ -188,21 +193,6 @@ pub fn trainer(dir: &Path) -> Option<Option<u32>> {
 fn lock_pid(path: &Path) -> Option<u32> {
     let text = fsutil::read_bounded(path, 32).ok()?;
     String::from_utf8_lossy(&text).trim().parse().ok()
-}
-
-/// Removes the temp files that atomic writes in `dir` left behind when their process died
-/// (`.NAME.tmpPID`). Called under the run's lock, when no other process writes there.
-fn remove_stale_temp_files(dir: &Path) -> Result<()> {
-    let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
-    for entry in entries.flatten() {
-        let name = entry.file_name();
-        let name = name.to_string_lossy();
-        if fsutil::is_temp_name(&name) {
-            let path = entry.path();
-            std::fs::remove_file(&path).map_err(|e| Error::io(&path, e))?;
-        }
-    }
-    Ok(())
 }
 
 /// Why `dir` holds no run to resume, if it holds none.
@@ -399,7 +389,8 @@ pub fn train_locked(
 ) -> Result<Trainer> {
     let dir = lock.dir.as_path();
     let files = RunFiles::new(dir);
-    remove_stale_temp_files(dir)?;
+    // Under the run's lock: every temp file here is a dead writer's.
+    fsutil::remove_stale_temps(dir, None)?;
     let status = run_status(dir)?;
     let mut trainer = match (start, status) {
         (Some(cfg), RunStatus::Empty) => {
@@ -487,8 +478,8 @@ pub fn train_locked(
     Ok(trainer)
 }
 
-/// Writes `config.json` of `cfg` unless it already holds that text.
-fn write_config(files: &RunFiles, cfg: &TrainConfig) -> Result<()> {
+/// Writes `config.json` of `cfg` (atomically) unless it already holds that text.
+pub fn write_config(files: &RunFiles, cfg: &TrainConfig) -> Result<()> {
     let text = config::to_json(cfg);
     if std::fs::read(files.config()).is_ok_and(|old| old == text.as_bytes()) {
         return Ok(());
