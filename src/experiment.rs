@@ -6,7 +6,7 @@
 //! ablation variants in `DIR/<variant>/<arch>/seed-<s>/`, each with the files of
 //! [`crate::runs::train_in`].
 
-use crate::env::Connectivity;
+use crate::env::{ActionMask, Connectivity};
 use crate::env::{GroupReward, IndividualReward, TerminalLayout};
 use crate::error::{Error, Result};
 use crate::fsutil;
@@ -34,6 +34,8 @@ pub enum Ablation {
     Terminals,
     /// The preemptive connectivity action mask on (base: off; docs/scenario.md §1.5).
     ActionMask,
+    /// Mask v2 on (base: off; docs/scenario.md §1.5).
+    ActionMaskV2,
     /// The adaptive connectivity cost (docs/scenario.md §1.7): `connectivity none` without
     /// and with the `pid` cost at its defaults (base: the sweep's connectivity mode).
     Cost,
@@ -90,12 +92,21 @@ impl Ablation {
                 )]
             }
             Ablation::ActionMask => {
-                vec![("action-mask".into(), with(&|c| c.env.action_mask = true))]
+                vec![(
+                    "action-mask".into(),
+                    with(&|c| c.env.action_mask = ActionMask::On),
+                )]
+            }
+            Ablation::ActionMaskV2 => {
+                vec![(
+                    "action-mask-v2".into(),
+                    with(&|c| c.env.action_mask = ActionMask::V2),
+                )]
             }
             Ablation::Cost => {
                 let unshielded = |c: &mut TrainConfig| {
                     c.env.connectivity = Connectivity::None;
-                    c.env.action_mask = false;
+                    c.env.action_mask = ActionMask::Off;
                 };
                 vec![
                     ("connectivity-none".into(), with(&unshielded)),
@@ -124,6 +135,7 @@ crate::named!(Ablation, "ablations", "ablation", [
     Reward => "reward",
     Terminals => "terminals",
     ActionMask => "action-mask",
+    ActionMaskV2 => "action-mask-v2",
     Cost => "cost",
     WarmStart => "warm-start",
 ]);

@@ -24,7 +24,8 @@ use cli::progress::{self, Progress, Shown};
 use cli::settings::{self, Given};
 use sbppo::checkpoint;
 use sbppo::env::{
-    Connectivity, EnvConfig, EpisodeMetrics, GroupReward, IndividualReward, TerminalLayout,
+    ActionMask, Connectivity, EnvConfig, EpisodeMetrics, GroupReward, IndividualReward,
+    TerminalLayout,
 };
 use sbppo::experiment::{self, Ablation, Outcome, Shard};
 use sbppo::nn::Arch;
@@ -138,9 +139,10 @@ struct EnvArgs {
     /// component [default: formula].
     #[arg(long, value_parser = named::<GroupReward>())]
     group_reward: Option<GroupReward>,
-    /// The preemptive connectivity mask on the actions: on or off [default: off].
-    #[arg(long, value_parser = parse::on_off)]
-    action_mask: Option<bool>,
+    /// The preemptive connectivity mask on the actions (§1.5): off, on (mask v1) or v2
+    /// [default: off].
+    #[arg(long, value_parser = named::<ActionMask>())]
+    action_mask: Option<ActionMask>,
     /// A swarm of N UAVs at the paper's densities (docs/scenario.md §1.8): 12 N terminals on a
     /// map of side 200 sqrt(N / 10), at most 9 neighbour slots, max(1, 50 / N) scenarios
     /// [default: the paper's 10].
@@ -188,7 +190,7 @@ impl EnvArgs {
             out.push(Given::new("--group-reward", "env.group_reward", r));
         }
         if let Some(m) = self.action_mask {
-            out.push(Given::new("--action-mask", "env.action_mask", m));
+            out.push(Given::new("--action-mask", "env.action_mask", m.name()));
         }
         out
     }
@@ -854,7 +856,7 @@ fn eval(args: EvalArgs) -> Result<()> {
     });
     let mut safe_cfg = ck.config.env.clone();
     if args.no_safety {
-        safe_cfg.action_mask = false;
+        safe_cfg.action_mask = ActionMask::Off;
         if let Connectivity::Shield { .. } = safe_cfg.connectivity {
             safe_cfg.connectivity = Connectivity::None;
         }

@@ -91,7 +91,7 @@ impl<P: Policy> Policy for Masked<P> {
     fn act(&mut self, scenario: &Scenario, obs: &[f32], actions: &mut [usize]) {
         self.inner.act(scenario, obs, actions);
         let cfg = scenario.config();
-        if !cfg.action_mask {
+        if !cfg.action_mask.is_on() {
             return;
         }
         self.mask.resize(actions.len() * N_ACTIONS, 0);

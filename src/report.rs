@@ -39,7 +39,7 @@
 //! Metrics: `episode_return` (the reward), `coverage`, `energy`, `connectivity`.
 
 use crate::checkpoint;
-use crate::env::{Connectivity, EnvConfig, EpisodeMetrics};
+use crate::env::{ActionMask, Connectivity, EnvConfig, EpisodeMetrics};
 use crate::error::{Error, Result};
 use crate::experiment::{PLAN_HEADER, plan_path};
 use crate::fsutil;
@@ -270,9 +270,10 @@ enum RunState {
 /// The ways a learned policy of configuration `cfg` is evaluated: sampling as trained, greedy,
 /// and (with a safety layer) the raw network, in the environment each acts in.
 fn ways(cfg: &TrainConfig) -> Vec<(Option<&'static str>, Acting, EnvConfig)> {
-    let safety = cfg.env.action_mask || matches!(cfg.env.connectivity, Connectivity::Shield { .. });
+    let safety =
+        cfg.env.action_mask.is_on() || matches!(cfg.env.connectivity, Connectivity::Shield { .. });
     let mut raw_env = cfg.env.clone();
-    raw_env.action_mask = false;
+    raw_env.action_mask = ActionMask::Off;
     if let Connectivity::Shield { .. } = raw_env.connectivity {
         raw_env.connectivity = Connectivity::None;
     }
@@ -788,7 +789,7 @@ fn evaluate_variant<'a>(
         }
         v.evaluated.push(row);
     }
-    if cfg.env.action_mask {
+    if cfg.env.action_mask.is_on() {
         // The heuristic under the same mask as the learned policies: what the mask leaves of it.
         progress(&format!("{name}: evaluating heuristic masked"));
         let mut row = Evaluated {

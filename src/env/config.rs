@@ -122,6 +122,99 @@ impl fmt::Display for TerminalLayout {
     }
 }
 
+/// Which preemptive connectivity mask offers each UAV its actions (docs/scenario.md §1.5; see
+/// [`crate::env::write_action_mask`]).
+///
+/// Named `off`, `on` (mask v1) and `v2` on the command line and in settings. A configuration
+/// writes `off` and `on` as the booleans `false` and `true` (what they were before v2 existed,
+/// so that every `config.json`, metrics header and checkpoint written since reads the same),
+/// and `v2` as the text `"v2"`; `false`, `true`, `off`, `on` and `v2` all read back. In a
+/// checkpoint it is one byte, 0, 1 or 2 (a boolean's byte for the first two).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ActionMask {
+    /// No mask: every action is offered.
+    #[default]
+    Off,
+    /// Mask v1: both ends of each spanning-tree link, with their braking balls, inside one ball
+    /// of half the comm range.
+    On,
+    /// Mask v2: each spanning-tree link kept within the comm range along the two UAVs'
+    /// synchronised braking paths, its slack split evenly between its ends.
+    V2,
+}
+
+impl ActionMask {
+    /// Whether a mask is on (v1 or v2).
+    pub fn is_on(self) -> bool {
+        self != ActionMask::Off
+    }
+}
+
+crate::named!(ActionMask, "env.action_mask", "action mask", [
+    Off => "off",
+    On => "on",
+    V2 => "v2",
+]);
+
+/// The names a configuration reads (see [`ActionMask`]).
+const MASK_NAMES: &[&str] = &["false", "true", "v2", "off", "on"];
+
+impl Serialize for ActionMask {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        if !s.is_human_readable() {
+            return s.serialize_u8(*self as u8);
+        }
+        match self {
+            ActionMask::Off => s.serialize_bool(false),
+            ActionMask::On => s.serialize_bool(true),
+            ActionMask::V2 => s.serialize_str("v2"),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for ActionMask {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        use serde::de::{self, EnumAccess, VariantAccess, Visitor};
+        struct V;
+        impl<'de> Visitor<'de> for V {
+            type Value = ActionMask;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("off, on or v2")
+            }
+            fn visit_u8<E: de::Error>(self, b: u8) -> std::result::Result<ActionMask, E> {
+                ActionMask::ALL
+                    .get(usize::from(b))
+                    .copied()
+                    .ok_or_else(|| E::custom(format!("action mask {b} is not 0, 1 or 2")))
+            }
+            fn visit_bool<E: de::Error>(self, b: bool) -> std::result::Result<ActionMask, E> {
+                Ok(if b { ActionMask::On } else { ActionMask::Off })
+            }
+            fn visit_str<E: de::Error>(self, s: &str) -> std::result::Result<ActionMask, E> {
+                match s {
+                    "false" => Ok(ActionMask::Off),
+                    "true" => Ok(ActionMask::On),
+                    _ => s.parse().map_err(|_| E::unknown_variant(s, MASK_NAMES)),
+                }
+            }
+            fn visit_enum<A: EnumAccess<'de>>(
+                self,
+                a: A,
+            ) -> std::result::Result<ActionMask, A::Error> {
+                let (name, v): (String, _) = a.variant()?;
+                v.unit_variant()?;
+                self.visit_str(&name)
+            }
+        }
+        if d.is_human_readable() {
+            // As an enum of unit variants, which the settings' reader names and lists.
+            d.deserialize_enum("ActionMask", MASK_NAMES, V)
+        } else {
+            d.deserialize_u8(V)
+        }
+    }
+}
+
 /// Every field of docs/scenario.md §1. `Default` is the paper's scenario (§4.2) plus our choices.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EnvConfig {
@@ -168,10 +261,10 @@ pub struct EnvConfig {
     pub min_separation: f64,
     /// Redraws allowed per UAV (or cluster centre) before placement fails (ours: 10,000).
     pub placement_redraws: usize,
-    /// Offer each UAV only the actions of the preemptive connectivity mask (ours, off by
+    /// Offer each UAV only the actions of a preemptive connectivity mask (ours, off by
     /// default; see [`crate::env::write_action_mask`]): the swarm then stays connected by
     /// construction.
-    pub action_mask: bool,
+    pub action_mask: ActionMask,
 }
 
 impl Default for EnvConfig {
@@ -198,7 +291,7 @@ impl Default for EnvConfig {
             uav_slots: None,
             min_separation: 1.0,
             placement_redraws: 10_000,
-            action_mask: false,
+            action_mask: ActionMask::Off,
         }
     }
 }
@@ -311,7 +404,7 @@ impl EnvConfig {
             1,
             100_000_000,
         )?;
-        if self.action_mask && self.drag >= 1.0 {
+        if self.action_mask.is_on() && self.drag >= 1.0 {
             return Err(Error::config(
                 "env.action_mask",
                 format!(

@@ -41,7 +41,8 @@ mod vec_env;
 
 pub use comm_graph::{CommGraph, Neighbors};
 pub use config::{
-    Connectivity, EnvConfig, GroupReward, IndividualReward, POSITION_BITS, TerminalLayout,
+    ActionMask, Connectivity, EnvConfig, GroupReward, IndividualReward, POSITION_BITS,
+    TerminalLayout,
 };
 pub use coverage::Coverage;
 use grid::Grid;

@@ -35,7 +35,7 @@
 //!   distance, so the initial placement, which links every UAV within the comm range, gives
 //!   one unless a link is within the rounding margin of the range).
 
-use super::config::EnvConfig;
+use super::config::{ActionMask, EnvConfig};
 use super::dynamics::move_uav;
 use super::{ACTIONS, N_ACTIONS, Thrust, dist2};
 
@@ -53,6 +53,10 @@ pub struct MaskScratch {
     parent: Vec<usize>,
     /// Per UAV, its tree edges' containing balls: (centre, radius bound R / 2).
     balls: Vec<Vec<[f64; 2]>>,
+    /// Mask v2: each UAV's braking path from its current state.
+    paths: Vec<Path>,
+    /// Mask v2: per UAV, the centre paths of its tree edges.
+    centres: Vec<Vec<Centre>>,
 }
 
 /// Distance travelled from velocity `v` when braking forever: `dt d / (1 - d)` times `v`.
@@ -71,8 +75,9 @@ fn stopping(cfg: &EnvConfig, p: [f64; 2], v: [f64; 2]) -> ([f64; 2], f64) {
     (s, k * (v[0] * v[0] + v[1] * v[1]).sqrt())
 }
 
-/// Writes, for every UAV `i`, `out[i * 17 + a] = 1` if action `a` is allowed and 0 if not (see
-/// the module docs); action 0 is always allowed.
+/// Writes, for every UAV `i`, `out[i * 17 + a] = 1` if action `a` is allowed and 0 if not,
+/// under the mask `cfg.action_mask` selects (v1 or v2, see the module docs; with the mask off,
+/// every action); action 0 is always allowed.
 ///
 /// # Panics
 /// If the slices do not match `n_uavs` UAVs, or `cfg.drag >= 1` (checked by
@@ -89,7 +94,28 @@ pub fn write_action_mask(
         vel.len() == n && out.len() == n * N_ACTIONS,
         "env: mask buffers"
     );
-    assert!(cfg.drag < 1.0, "env: the action mask needs drag < 1");
+    match cfg.action_mask {
+        ActionMask::Off => out.fill(1),
+        ActionMask::On => {
+            assert!(cfg.drag < 1.0, "env: the action mask needs drag < 1");
+            write_mask_v1(cfg, pos, vel, scratch, out);
+        }
+        ActionMask::V2 => {
+            assert!(cfg.drag < 1.0, "env: the action mask needs drag < 1");
+            write_mask_v2(cfg, pos, vel, scratch, out);
+        }
+    }
+}
+
+/// Mask v1 (see the module docs).
+fn write_mask_v1(
+    cfg: &EnvConfig,
+    pos: &[[f64; 2]],
+    vel: &[[f64; 2]],
+    scratch: &mut MaskScratch,
+    out: &mut [u8],
+) {
+    let n = pos.len();
     let r_max = cfg.comm_range * (1.0 - MARGIN);
     let MaskScratch {
         stop,
@@ -98,6 +124,7 @@ pub fn write_action_mask(
         best,
         parent,
         balls,
+        ..
     } = scratch;
     stop.clear();
     radius.clear();
@@ -150,6 +177,195 @@ pub fn write_action_mask(
             let inside = balls[i].iter().all(|&c| dist2(s, c).sqrt() + r <= half);
             *allowed = u8::from(inside);
         }
+    }
+}
+
+/// Mask v2 (see the module docs).
+fn write_mask_v2(
+    cfg: &EnvConfig,
+    pos: &[[f64; 2]],
+    vel: &[[f64; 2]],
+    scratch: &mut MaskScratch,
+    out: &mut [u8],
+) {
+    let n = pos.len();
+    let (map, r_max) = (cfg.map_size, cfg.comm_range * (1.0 - MARGIN));
+    let half = r_max / 2.0;
+    let MaskScratch {
+        in_tree,
+        best,
+        parent,
+        paths,
+        centres,
+        ..
+    } = scratch;
+    paths.clear();
+    paths.extend(pos.iter().zip(vel).map(|(&p, &v)| Path::braking(cfg, p, v)));
+    // Prim's minimum spanning forest over the pairs whose synchronised braking keeps them
+    // linked, by that largest distance, from UAV 0, in id order.
+    in_tree.clear();
+    in_tree.resize(n, false);
+    best.clear();
+    best.resize(n, f64::INFINITY);
+    parent.clear();
+    parent.resize(n, usize::MAX);
+    centres.resize_with(n, Vec::new);
+    centres.iter_mut().for_each(Vec::clear);
+    for _ in 0..n {
+        let Some(u) = (0..n)
+            .filter(|&i| !in_tree[i])
+            .min_by(|&a, &b| best[a].total_cmp(&best[b]))
+        else {
+            break;
+        };
+        in_tree[u] = true;
+        if let Some(p) = (parent[u] != usize::MAX).then_some(parent[u]) {
+            let c = Centre::of(cfg, pos, vel, u, p);
+            centres[u].push(c);
+            centres[p].push(c);
+        }
+        for j in 0..n {
+            if !in_tree[j] {
+                let w = paths[u].farthest_in_step(&paths[j], map);
+                if w <= r_max && w < best[j] {
+                    best[j] = w;
+                    parent[j] = u;
+                }
+            }
+        }
+    }
+    for i in 0..n {
+        let row = &mut out[i * N_ACTIONS..(i + 1) * N_ACTIONS];
+        row[0] = 1;
+        for (a, allowed) in row.iter_mut().enumerate().skip(1) {
+            let (p, v) = move_uav(cfg, a, pos[i], vel[i]);
+            let path = Path::braking(cfg, p, v);
+            let inside = centres[i]
+                .iter()
+                .all(|c| path.farthest_from(c, map) <= half);
+            *allowed = u8::from(inside);
+        }
+    }
+}
+
+/// At most this many kinks in (0, 1) per path: each axis meets at most two walls.
+const KINKS: usize = 4;
+
+/// A braking path: `tau -> clamp(a + tau b)` for `tau` in [0, 1], clamped to the map per axis.
+/// Braking `t` steps from position `p` at velocity `v` reaches `tau = 1 - drag^t` of the path
+/// with `a = p`, `b = v dt d / (1 - d)`: the velocity decays geometrically, and a wall stops the
+/// axis that meets it (the position is clamped and that velocity component zeroed), which is
+/// the clamp. The path is piecewise linear in `tau`, with a kink where an axis meets a wall.
+#[derive(Debug, Clone, Copy, Default)]
+struct Path {
+    a: [f64; 2],
+    b: [f64; 2],
+}
+
+impl Path {
+    /// The braking path of a UAV at `p` moving at `v`.
+    fn braking(cfg: &EnvConfig, p: [f64; 2], v: [f64; 2]) -> Path {
+        let k = braking_factor(cfg);
+        Path {
+            a: p,
+            b: [k * v[0], k * v[1]],
+        }
+    }
+
+    /// The point at `tau`.
+    fn at(&self, tau: f64, map: f64) -> [f64; 2] {
+        [
+            (self.a[0] + tau * self.b[0]).clamp(0.0, map),
+            (self.a[1] + tau * self.b[1]).clamp(0.0, map),
+        ]
+    }
+
+    /// The kinks in (0, 1) into `out`; returns how many.
+    fn kinks(&self, map: f64, out: &mut [f64; KINKS]) -> usize {
+        let mut k = 0;
+        for axis in 0..2 {
+            let (a, b) = (self.a[axis], self.b[axis]);
+            if b != 0.0 {
+                for wall in [0.0, map] {
+                    let t = (wall - a) / b;
+                    if t > 0.0 && t < 1.0 {
+                        out[k] = t;
+                        k += 1;
+                    }
+                }
+            }
+        }
+        k
+    }
+
+    /// The largest distance between this path and `other` at the same `tau`: the distance is
+    /// convex on each piece where both are linear, so its largest value is at 0, 1 or a kink.
+    fn farthest_in_step(&self, other: &Path, map: f64) -> f64 {
+        let (mut ka, mut kb) = ([0.0; KINKS], [0.0; KINKS]);
+        let (na, nb) = (self.kinks(map, &mut ka), other.kinks(map, &mut kb));
+        [0.0, 1.0]
+            .iter()
+            .chain(&ka[..na])
+            .chain(&kb[..nb])
+            .map(|&t| dist2(self.at(t, map), other.at(t, map)).sqrt())
+            .fold(0.0, f64::max)
+    }
+
+    /// The largest distance between this path and the centre path `c` at the same `tau`.
+    fn farthest_from(&self, c: &Centre, map: f64) -> f64 {
+        let mut ka = [0.0; KINKS];
+        let na = self.kinks(map, &mut ka);
+        [0.0, 1.0]
+            .iter()
+            .chain(&ka[..na])
+            .chain(&c.kinks[..c.n_kinks])
+            .map(|&t| dist2(self.at(t, map), c.at(t, map)).sqrt())
+            .fold(0.0, f64::max)
+    }
+}
+
+/// The centre path of a tree edge `(i, j)` in mask v2: at each `tau`, the midpoint of the two
+/// UAVs' braking paths from the state one more braking step leads to (`p + v dt d`, velocity
+/// `d v`, before any wall: the clamp of the paths takes the walls). That is the tail of each
+/// UAV's current braking path from `tau = 1 - d` on, re-parametrised to [0, 1].
+#[derive(Debug, Clone, Copy)]
+struct Centre {
+    u: Path,
+    w: Path,
+    kinks: [f64; 2 * KINKS],
+    n_kinks: usize,
+}
+
+impl Centre {
+    fn of(cfg: &EnvConfig, pos: &[[f64; 2]], vel: &[[f64; 2]], i: usize, j: usize) -> Centre {
+        let next = |k: usize| {
+            let (p, v, d) = (pos[k], vel[k], cfg.drag);
+            Path::braking(
+                cfg,
+                [p[0] + v[0] * cfg.dt * d, p[1] + v[1] * cfg.dt * d],
+                [d * v[0], d * v[1]],
+            )
+        };
+        let (u, w) = (next(i), next(j));
+        let mut kinks = [0.0; 2 * KINKS];
+        let (mut ku, mut kw) = ([0.0; KINKS], [0.0; KINKS]);
+        let (nu, nw) = (
+            u.kinks(cfg.map_size, &mut ku),
+            w.kinks(cfg.map_size, &mut kw),
+        );
+        kinks[..nu].copy_from_slice(&ku[..nu]);
+        kinks[nu..nu + nw].copy_from_slice(&kw[..nw]);
+        Centre {
+            u,
+            w,
+            kinks,
+            n_kinks: nu + nw,
+        }
+    }
+
+    fn at(&self, tau: f64, map: f64) -> [f64; 2] {
+        let (a, b) = (self.u.at(tau, map), self.w.at(tau, map));
+        [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0]
     }
 }
 

@@ -71,7 +71,7 @@ impl VecEnv {
             obs: vec![0.0; s * n * self.cfg.obs_dim()],
             adj: vec![0.0; if n <= DENSE_MAX_UAVS { s * n * n } else { 0 }],
             nbrs: Neighbors::default(),
-            mask: if self.cfg.action_mask {
+            mask: if self.cfg.action_mask.is_on() {
                 vec![1; s * n * N_ACTIONS]
             } else {
                 Vec::new()
@@ -170,7 +170,7 @@ impl VecEnv {
                     .write_adjacency(&mut out.adj[k * n * n..(k + 1) * n * n]);
             }
             s.graph().append_lists(&mut out.nbrs);
-            if self.cfg.action_mask {
+            if self.cfg.action_mask.is_on() {
                 let w = n * N_ACTIONS;
                 s.write_action_mask(&mut self.mask, &mut out.mask[k * w..(k + 1) * w]);
             }

@@ -67,7 +67,7 @@ impl ConnectivityCost {
                 ),
             ));
         }
-        if env.action_mask {
+        if env.action_mask.is_on() {
             return Err(Error::config(
                 "ppo.connectivity_cost",
                 "needs env.action_mask=false (a masked swarm never breaks, so the cost would \

@@ -152,7 +152,7 @@ impl Policy for Learned {
         } else {
             scenario.graph().write_adjacency(&mut self.adj);
         }
-        let masked = scenario.config().action_mask && !self.acting.no_mask;
+        let masked = scenario.config().action_mask.is_on() && !self.acting.no_mask;
         if masked {
             scenario.write_action_mask(&mut self.scratch, &mut self.mask);
         }

@@ -164,8 +164,14 @@ pub fn collect(
     buf.adj
         .resize(if dense { steps * s * n * n } else { 0 }, 0.0);
     buf.parts.resize_with(s, Neighbors::default);
-    buf.mask
-        .resize(if c.action_mask { samples * k } else { 0 }, 1);
+    buf.mask.resize(
+        if c.action_mask.is_on() {
+            samples * k
+        } else {
+            0
+        },
+        1,
+    );
     buf.actions.resize(samples, 0);
     buf.logp.resize(samples, 0.0);
     buf.values.resize(samples, 0.0);
@@ -173,8 +179,8 @@ pub fn collect(
     buf.costs.resize(samples, 0.0);
     buf.bootstrap.resize(s * n, 0.0);
     let per = steps * n;
-    let mask_per = if c.action_mask { per * k } else { 0 };
-    let mut mask_chunks: Vec<&mut [u8]> = if c.action_mask {
+    let mask_per = if c.action_mask.is_on() { per * k } else { 0 };
+    let mut mask_chunks: Vec<&mut [u8]> = if c.action_mask.is_on() {
         buf.mask.chunks_mut(mask_per).collect()
     } else {
         (0..s).map(|_| <&mut [u8]>::default()).collect()
@@ -341,7 +347,7 @@ fn episode(
     // The critic's outputs, mapped back to returns.
     let denormalize = |v: f32| value_norm.map_or(f64::from(v), |n| n.denormalize(f64::from(v)));
     let c = sc.config();
-    let (n, dim, k, masked) = (c.n_uavs, c.obs_dim(), N_ACTIONS, c.action_mask);
+    let (n, dim, k, masked) = (c.n_uavs, c.obs_dim(), N_ACTIONS, c.action_mask.is_on());
     let (steps, rows) = (c.episode_length, model.id_rows());
     let dense = !slot.adj.is_empty();
     sc.reset()?;
