@@ -1153,3 +1153,47 @@ fn swarm_scales_the_scenario_and_refuses_a_second_value_of_its_keys() {
     let err = stderr(&sbppo(&["train", "--swarm", "0", "--out", "x"]));
     assert!(err.contains("--swarm"), "{err}");
 }
+
+#[test]
+fn mask_v2_trains_reads_back_and_refuses_a_swarm_that_cannot_brake() {
+    let d = tmp("mask-v2");
+    let run = d.join("run");
+    stdout(&train_tiny(
+        &run,
+        &["--iterations", "1", "--action-mask", "v2"],
+    ));
+    let text = std::fs::read_to_string(run.join("config.json")).unwrap();
+    assert!(text.contains("\"action_mask\": \"v2\""), "{text}");
+    let out = stdout(&sbppo(&[
+        "eval",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--episodes",
+        "1",
+    ]));
+    assert_eq!(value(&out, "learned.connectivity"), 1.0, "{out}");
+    // A config.json from before mask v2, with the boolean, still reads.
+    let old = d.join("old.json");
+    std::fs::write(&old, r#"{"env": {"action_mask": true}}"#).unwrap();
+    let from_old = d.join("from-old");
+    let mut args = vec!["train", "--config", old.to_str().unwrap()];
+    args.extend(["--out", from_old.to_str().unwrap(), "--iterations", "1"]);
+    args.extend_from_slice(&TINY);
+    stdout(&sbppo(&args));
+    let text = std::fs::read_to_string(from_old.join("config.json")).unwrap();
+    assert!(text.contains("\"action_mask\": true"), "{text}");
+    // Bad input: one line, nothing written; exit 1 for an invalid configuration (as every
+    // other `invalid config` error), 2 for an invalid argument.
+    let bad = d.join("bad");
+    fails(
+        &train_tiny(&bad, &["--action-mask", "v2", "--set", "env.drag=1"]),
+        1,
+        "env.action_mask: needs drag below 1",
+    );
+    fails(
+        &train_tiny(&bad, &["--action-mask", "v3"]),
+        2,
+        "off, on, v2",
+    );
+    assert!(!bad.exists());
+}

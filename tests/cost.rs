@@ -180,7 +180,10 @@ fn incompatible_settings_name_the_field() {
     let conn = "ppo.connectivity_cost";
     assert_eq!(field(|c| c.env.connectivity = Connectivity::SHIELD), conn);
     assert_eq!(field(|c| c.env.connectivity = Connectivity::PENALTY), conn);
-    assert_eq!(field(|c| c.env.action_mask = true), conn);
+    assert_eq!(
+        field(|c| c.env.action_mask = sbppo::env::ActionMask::On),
+        conn
+    );
     fn budget(b: f64) -> ConnectivityCost {
         ConnectivityCost::Pid {
             budget: b,

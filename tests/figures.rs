@@ -135,7 +135,7 @@ fn figures_name_their_lines_bands_and_reference_lines_and_none_is_empty() {
 fn a_masked_sweep_reports_the_raw_network_and_the_heuristic_held_to_the_mask() {
     let d = common::tmp_dir("figures", "masked");
     let mut cfg = base();
-    cfg.env.action_mask = true;
+    cfg.env.action_mask = sbppo::env::ActionMask::On;
     cfg.env.connectivity = sbppo::env::Connectivity::SHIELD;
     let runs = plan(&cfg, &[Arch::GcnShared], 2, &[]);
     write_plan(&d, &runs).unwrap();

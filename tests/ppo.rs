@@ -279,7 +279,11 @@ fn the_thread_count_does_not_change_a_bit() {
             let mut c = tiny(3, arch, 2);
             c.env.scenarios = 5;
             c.env.episode_length = 10;
-            c.env.action_mask = arch == Arch::GcnShared;
+            c.env.action_mask = if arch == Arch::GcnShared {
+                sbppo::env::ActionMask::On
+            } else {
+                sbppo::env::ActionMask::Off
+            };
             c
         };
         assert_eq!(cfg().ppo.chunks, 8);
@@ -369,7 +373,7 @@ fn a_large_swarm_trains_on_neighbour_lists_whatever_the_thread_count() {
 fn a_masked_run_resumes_bit_exactly_and_never_needs_the_shield() {
     let masked = |iterations| {
         let mut c = tiny(6, Arch::GcnShared, iterations);
-        c.env.action_mask = true;
+        c.env.action_mask = sbppo::env::ActionMask::On;
         c.env.connectivity = sbppo::env::Connectivity::SHIELD;
         c
     };

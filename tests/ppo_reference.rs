@@ -210,6 +210,7 @@ impl Reference {
             for j in 0..width {
                 let m = e
                     .action_mask
+                    .is_on()
                     .then(|| &step.mask[j * N_ACTIONS..(j + 1) * N_ACTIONS]);
                 let lp = log_softmax(&logits[j * N_ACTIONS..(j + 1) * N_ACTIONS], m);
                 logp.push(lp[actions[t * width + j]]);
@@ -334,6 +335,7 @@ impl Reference {
                 .cfg
                 .env
                 .action_mask
+                .is_on()
                 .then(|| &r.mask[j * N_ACTIONS..(j + 1) * N_ACTIONS]);
             let lp = log_softmax(&logits[k * N_ACTIONS..(k + 1) * N_ACTIONS], m);
             let allowed: Vec<usize> = (0..N_ACTIONS).filter(|&a| lp[a].is_finite()).collect();

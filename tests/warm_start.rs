@@ -4,7 +4,7 @@
 
 mod common;
 
-use sbppo::env::{EpisodeMetrics, VecEnv};
+use sbppo::env::{ActionMask, EpisodeMetrics, VecEnv};
 use sbppo::experiment::Ablation;
 use sbppo::nn::{Arch, Owner};
 use sbppo::policy::{Heuristic, HeuristicParams, Policy};
@@ -38,7 +38,11 @@ fn schedule() -> WarmStart {
 fn warm(seed: u64, iterations: usize, masked: bool) -> TrainConfig {
     let mut c = common::tiny_train(seed, Arch::GcnShared, iterations);
     c.warm_start = schedule();
-    c.env.action_mask = masked;
+    c.env.action_mask = if masked {
+        ActionMask::On
+    } else {
+        ActionMask::Off
+    };
     c
 }
 

@@ -6,7 +6,7 @@
 use crate::{OrPyErr, usage};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyString};
-use sbppo::env::{Connectivity, EnvConfig, TerminalLayout};
+use sbppo::env::{ActionMask, Connectivity, EnvConfig, TerminalLayout};
 
 /// Every keyword, in the order of [`EnvConfig`]'s fields, each enum followed by its parameters.
 pub const KEYS: [&str; 27] = [
@@ -149,9 +149,13 @@ fn set(cfg: &mut EnvConfig, key: &str, v: &Bound<'_, PyAny>) -> PyResult<()> {
         "min_separation" => cfg.min_separation = number(key, v)?,
         "placement_redraws" => cfg.placement_redraws = count(key, v)?,
         "action_mask" => {
-            cfg.action_mask = v
-                .extract::<bool>()
-                .map_err(|_| usage(format!("`{key}` must be True or False")))?
+            cfg.action_mask = match v.extract::<bool>() {
+                Ok(true) => ActionMask::On,
+                Ok(false) => ActionMask::Off,
+                Err(_) => name(key, v).map_err(|_| {
+                    usage(format!("`{key}` must be True, False, 'off', 'on' or 'v2'"))
+                })?,
+            }
         }
         _ => {
             return Err(usage(format!(
@@ -228,6 +232,11 @@ pub fn to_dict<'py>(py: Python<'py>, cfg: &EnvConfig) -> PyResult<Bound<'py, PyD
     d.set_item("uav_slots", uav_slots)?;
     d.set_item("min_separation", min_separation)?;
     d.set_item("placement_redraws", placement_redraws)?;
-    d.set_item("action_mask", action_mask)?;
+    // False and True, as before mask v2 existed; v2 by its name.
+    match action_mask {
+        ActionMask::Off => d.set_item("action_mask", false)?,
+        ActionMask::On => d.set_item("action_mask", true)?,
+        ActionMask::V2 => d.set_item("action_mask", action_mask.name())?,
+    }
     Ok(d)
 }

@@ -432,4 +432,85 @@ mod tests {
         m[9] = 1;
         assert_eq!(nearest_allowed(&cfg, 9, &m), 9);
     }
+
+    #[test]
+    fn braking_follows_its_path_to_the_walls() {
+        // The proof of mask v2 rests on this: braking t steps from (p, v) reaches tau = 1 - d^t
+        // of the clamped path, walls included.
+        let cfg = EnvConfig::default();
+        let map = cfg.map_size;
+        let mut walls = 0;
+        for (p, v) in [
+            ([1.0, 199.0], [-2.0, 1.5]),
+            ([195.0, 3.0], [1.9, -0.5]),
+            ([100.0, 100.0], [1.2, -1.6]),
+            ([0.0, 50.0], [0.0, 2.0]),
+            ([198.0, 197.5], [1.4, 1.4]),
+        ] {
+            let path = Path::braking(&cfg, p, v);
+            walls += path.kinks(map, &mut [0.0; KINKS]);
+            let (mut q, mut w) = (p, v);
+            for t in 1..80 {
+                (q, w) = move_uav(&cfg, 0, q, w);
+                let at = path.at(1.0 - cfg.drag.powi(t), map);
+                assert!(
+                    dist2(q, at).sqrt() < 1e-9,
+                    "{p:?} {v:?} step {t}: {q:?} vs {at:?}"
+                );
+            }
+        }
+        assert!(walls >= 4, "the cases meet the walls {walls} times");
+    }
+
+    #[test]
+    fn braking_passes_mask_v2_by_its_own_test() {
+        // Braking is allowed by construction, not only because the mask writes it so: its
+        // path lies within half the comm range of every tree edge's centre path (up to the
+        // rounding the margin absorbs), in the states of random walks over allowed actions,
+        // on a map small enough for the walls to matter.
+        use crate::env::Scenario;
+        use crate::rng::{Stream, stream};
+        use rand::{RngExt, SeedableRng};
+        let cfg = EnvConfig {
+            action_mask: ActionMask::V2,
+            map_size: 50.0,
+            comm_range: 12.0,
+            coverage_radius: 6.0,
+            sensing_radius: 8.0,
+            accel_high: 2.0,
+            v_max: 3.0,
+            ..EnvConfig::default()
+        };
+        let n = cfg.n_uavs;
+        let half = cfg.comm_range * (1.0 - MARGIN) / 2.0;
+        let (mut mask, mut scratch) = (vec![0u8; n * N_ACTIONS], MaskScratch::default());
+        let (mut actions, mut rewards) = (vec![0usize; n], vec![0.0; n]);
+        let (mut worst, mut edges) = (f64::NEG_INFINITY, 0usize);
+        for seed in 0..20 {
+            let mut sc = Scenario::new(cfg.clone(), stream(seed, Stream::Scenario(0))).unwrap();
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            sc.reset().unwrap();
+            loop {
+                sc.write_action_mask(&mut scratch, &mut mask);
+                let (pos, vel) = (sc.positions(), sc.velocities());
+                for (i, a) in actions.iter_mut().enumerate() {
+                    let (p, v) = move_uav(&cfg, 0, pos[i], vel[i]);
+                    let path = Path::braking(&cfg, p, v);
+                    for c in &scratch.centres[i] {
+                        worst = worst.max(path.farthest_from(c, cfg.map_size) - half);
+                        edges += 1;
+                    }
+                    let row = &mask[i * N_ACTIONS..(i + 1) * N_ACTIONS];
+                    let ok: Vec<usize> = (0..N_ACTIONS).filter(|&k| row[k] == 1).collect();
+                    *a = ok[rng.random_range(0..ok.len())];
+                }
+                if sc.step(&actions, &mut rewards).unwrap().truncated {
+                    break;
+                }
+            }
+        }
+        // Every UAV has a tree edge (n - 1 edges, two ends each, per step).
+        assert_eq!(edges, 20 * cfg.episode_length * 2 * (n - 1));
+        assert!(worst <= 1e-12, "braking leaves its share by {worst:e}");
+    }
 }

@@ -220,7 +220,7 @@ mod tests {
             assert!(!m.contains('\n'));
         }
         let masked = EnvConfig {
-            action_mask: true,
+            action_mask: crate::env::ActionMask::On,
             ..none
         };
         assert!(msg(ConnectivityCost::PID, &masked).contains("env.action_mask=false"));

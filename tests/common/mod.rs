@@ -189,7 +189,11 @@ pub fn binding_clips(routing: sbppo::ppo::Routing, action_mask: bool) -> sbppo::
             scenarios: 2,
             episode_length: 8,
             n_uavs: 4,
-            action_mask,
+            action_mask: if action_mask {
+                sbppo::env::ActionMask::On
+            } else {
+                sbppo::env::ActionMask::Off
+            },
             ..EnvConfig::default()
         },
         ppo: sbppo::ppo::PpoConfig {
