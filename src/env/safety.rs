@@ -1,13 +1,16 @@
-//! A preemptive connectivity mask (ours; the paper names connection preservation, §3.1, not
+//! The preemptive connectivity masks (ours; the paper names connection preservation, §3.1, not
 //! the mechanism): the actions a UAV may take so that the swarm stays connected whatever the
 //! others do among their own allowed actions. A policy that only samples allowed actions never
-//! disconnects the swarm, so no move has to be undone after the fact.
+//! disconnects the swarm, so no move has to be undone after the fact. `env.action_mask` picks
+//! one: `on` (mask v1) or `v2`, which admits far more (the heuristic held to v1 covers 0.152,
+//! held to v2 0.191, unmasked 0.194; docs/scenario.md §1.5).
 //!
-//! # The construction
-//! *Braking* is action 0 (no thrust): with drag `d < 1` the velocity decays geometrically, and
-//! a UAV that brakes from now on comes to rest at its stopping point
-//! `s = clamp(p + v dt d / (1 - d))` (per axis; a wall only stops it earlier on that axis). Its
-//! whole braking path, and its next position whatever it does, stay within the ball
+//! Both rest on *braking*, action 0 (no thrust): with drag `d < 1` the velocity decays
+//! geometrically, so a UAV that brakes from now on comes to rest at its stopping point
+//! `s = clamp(p + v dt d / (1 - d))` (per axis; a wall only stops it earlier on that axis).
+//!
+//! # Mask v1
+//! The UAV's whole braking path, and its next position whatever it does, stay within the ball
 //! `B = ball(s, r)` with `r = |v| dt d / (1 - d)` that we keep track of.
 //!
 //! For a pair of UAVs take the smallest ball containing `B_i` and `B_j`: its centre `c_ij`
@@ -22,7 +25,6 @@
 //! radius after the action, computed with the environment's own dynamics) lies within
 //! `ball(c_ij, R / 2)` for each of its tree edges.
 //!
-//! # The two properties
 //! * **Never empty.** Braking leaves the stopping point where it is and shrinks the radius by
 //!   the drag factor, so the new ball lies inside the old one, which lies inside every
 //!   `ball(c_ij, rho_ij)` and so inside `ball(c_ij, R / 2)`: braking is always allowed.
@@ -34,6 +36,55 @@
 //!   whole episode, given a start whose width graph is connected (a start at rest has width =
 //!   distance, so the initial placement, which links every UAV within the comm range, gives
 //!   one unless a link is within the rounding margin of the range).
+//!
+//! v1 is conservative twice over: a ball of radius `r` around the stopping point holds a
+//! braking path of length `r` (a diameter of `2 r` for a segment of `r`), and the two balls
+//! must be within `R` of each other *whatever the two UAVs' timing*, although under braking
+//! both move at once.
+//!
+//! # Mask v2
+//! **The braking path.** Braking `t` steps from position `p` at velocity `v` reaches
+//! `x(tau) = clamp(p + tau k v)` at `tau = 1 - d^t`, with `k = dt d / (1 - d)` and the clamp to
+//! the map per axis (a wall clamps the position and zeroes the velocity component into it, which
+//! is what clamping the unclamped path does; no speed limit binds, since braking only slows).
+//! `x` is piecewise linear in `tau`, with a kink where an axis meets a wall (at most two per
+//! axis). Braking one step moves a UAV along its own path: the path from the new state is the
+//! tail `tau >= 1 - d` of the old one, re-parametrised to [0, 1].
+//!
+//! **The invariant.** A pair is *v2-linked* when its *synchronised braking distance*
+//! `w_ij = max_tau |x_i(tau) - x_j(tau)|` (both UAVs braking from now on, at the same `tau`) is
+//! at most `R` (less the margin). `|x_i - x_j|` is convex in `tau` wherever both paths are
+//! linear, so the largest value is at `tau` = 0, 1 or a kink of either path: exact, and
+//! cheap. The invariant is: *the v2-linked pairs connect the swarm*. Each step, take a minimum
+//! spanning tree (Prim, in id order, by `w`) of the v2-linked pairs.
+//!
+//! **The split.** For a tree edge `(i, j)` let `c_ij(tau)` be the midpoint of the two UAVs'
+//! braking paths *from the state one braking step leads to* (the tails above): where the pair's
+//! midpoint would be if both braked now. An action of UAV `i` is allowed iff, for each of its
+//! tree edges, its braking path after the action, `x_i'(tau)` (from its position and velocity
+//! after the action, computed with the environment's own dynamics), stays within `R / 2` of
+//! `c_ij(tau)` for every `tau` in [0, 1] (checked at 0, 1 and the kinks of both, exact as
+//! above). Each end of a link gets half the range around the link's braking midpoint: the
+//! slack `(R - |x_i - x_j|) / 2` of each end, at each `tau`, is its own to use.
+//!
+//! * **Never empty.** Braking gives the tail of `i`'s current path, and the tail of `j`'s
+//!   is its partner in `c_ij`: `|x_i - c_ij| = |x_i - x_j| / 2 <= w_ij / 2 <= R / 2` at every
+//!   `tau`. Braking is allowed by this test itself (a unit test checks it up to rounding);
+//!   the mask also writes it allowed outright, so that the few ulps by which a recomputed path
+//!   can differ never remove it (the margin on `R` covers them in the guarantee).
+//! * **Connected by construction.** If every UAV takes an allowed action, both ends of each
+//!   tree edge end with braking paths within `R / 2` of the same `c_ij(tau)` at every `tau`,
+//!   so the edge's new `w` is at most `R`: the tree's pairs are v2-linked again, and at
+//!   `tau = 0` (the new positions) within `R` of each other, so the swarm is connected. By
+//!   induction this holds for the whole episode, from the initial placement (at rest, `w` is
+//!   the distance, and the placement links every UAV within the comm range).
+//!
+//! v2 lets a pair translate together at any speed (the centre moves with it), and lets a UAV
+//! use its link's slack in any direction, timing included. What it still refuses: a link whose
+//! ends brake apart past `R`, and a move of one end into slack that the split gives the other
+//! (its half is fixed at `R / 2` around the midpoint, whoever moves). A UAV with no tree edge
+//! (a swarm of one) may take every action, as in v1. It allocates nothing per step once its
+//! scratch has grown: per UAV, a fixed-size record per tree edge.
 
 use super::config::{ActionMask, EnvConfig};
 use super::dynamics::move_uav;
