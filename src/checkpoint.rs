@@ -13,10 +13,32 @@ use std::path::Path;
 
 /// Identifies an sbppo checkpoint.
 pub const MAGIC: &[u8; 8] = b"SBPPO-CK";
-/// The format version this build writes and reads (2: the checkpoint holds the digest of the
-/// run's logged rows; 3: one action-sampling stream per scenario, `ppo.chunks`, the
-/// connectivity cost with its controller's state, and the warm start).
-pub const VERSION: u32 = 3;
+/// The format version this build writes (2: the checkpoint holds the digest of the run's logged
+/// rows; 3: one action-sampling stream per scenario, `ppo.chunks`, the connectivity cost with
+/// its controller's state, and the warm start; 4: `ppo.mask_loss_coef`). It reads this one and
+/// [`OLDEST`], whose payload lacks the fields added since (see [`added_in_4`]).
+pub const VERSION: u32 = 4;
+/// The oldest format version this build reads.
+pub const OLDEST: u32 = 3;
+
+thread_local! {
+    /// The format version of the payload being decoded on this thread.
+    static READING: std::cell::Cell<u32> = const { std::cell::Cell::new(VERSION) };
+}
+
+/// Deserializes a field added in format 4 (`#[serde(default, deserialize_with = ...)]`): in a
+/// checkpoint of an older format, which lacks it, its default, without reading a byte; from
+/// anything else, the value.
+pub fn added_in_4<'de, D, T>(d: D) -> std::result::Result<T, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: serde::Deserialize<'de> + Default,
+{
+    if !d.is_human_readable() && READING.with(std::cell::Cell::get) < 4 {
+        return Ok(T::default());
+    }
+    T::deserialize(d)
+}
 /// Largest checkpoint read or decoded (the paper-size models need a few MiB).
 pub const MAX_BYTES: usize = 256 * 1024 * 1024;
 
@@ -69,9 +91,9 @@ fn frame_len(head: &[u8]) -> Result<u64> {
         )));
     }
     let version = u32::from_le_bytes(head[8..12].try_into().expect("4 bytes"));
-    if version != VERSION {
+    if !(OLDEST..=VERSION).contains(&version) {
         return Err(Error::Checkpoint(format!(
-            "format version {version}, this build reads version {VERSION}"
+            "format version {version}, this build reads versions {OLDEST} to {VERSION}"
         )));
     }
     let len = u64::from_le_bytes(head[12..20].try_into().expect("8 bytes"));
@@ -105,7 +127,11 @@ pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T> {
     if fnv1a(body) != sum {
         return Err(Error::Checkpoint("corrupted: checksum mismatch".into()));
     }
-    let (value, used): (T, usize) = bincode::serde::decode_from_slice(body, bincode_config())
+    let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
+    let before = READING.with(|r| r.replace(version));
+    let decoded = bincode::serde::decode_from_slice(body, bincode_config());
+    READING.with(|r| r.set(before));
+    let (value, used): (T, usize) = decoded
         .map_err(|e| Error::Checkpoint(format!("corrupted: undecodable payload ({e:?})")))?;
     if used != body.len() {
         return Err(Error::Checkpoint(

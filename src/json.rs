@@ -25,14 +25,28 @@ use std::fmt::{self, Write as _};
 /// text or integers (JSON object keys are strings).
 pub fn to_string<T: Serialize + ?Sized>(value: &T) -> Result<String> {
     let mut out = String::new();
-    value
-        .serialize(Writer {
-            out: &mut out,
-            depth: 0,
-        })
-        .map_err(|e| Error::Io(format!("cannot write JSON: {}", e.0)))?;
+    let before = WRITING.with(|w| w.replace(true));
+    let written = value.serialize(Writer {
+        out: &mut out,
+        depth: 0,
+    });
+    WRITING.with(|w| w.set(before));
+    written.map_err(|e| Error::Io(format!("cannot write JSON: {}", e.0)))?;
     out.push('\n');
     Ok(out)
+}
+
+thread_local! {
+    /// Whether this thread is writing JSON text ([`to_string`]).
+    static WRITING: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// For `#[serde(skip_serializing_if = ...)]` on a number field added after run folders were
+/// shipped: JSON text leaves it out at 0 (its default, which a missing key reads as), so that
+/// every `config.json` written before it existed is still the text its configuration writes;
+/// every other format (the settings, checkpoints) keeps it.
+pub fn omit_zero(x: &f64) -> bool {
+    *x == 0.0 && WRITING.with(std::cell::Cell::get)
 }
 
 /// A JSON writer error.

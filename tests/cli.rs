@@ -1197,3 +1197,64 @@ fn mask_v2_trains_reads_back_and_refuses_a_swarm_that_cannot_brake() {
     );
     assert!(!bad.exists());
 }
+
+#[test]
+fn the_mask_loss_trains_logs_its_own_file_and_resumes_bit_exact() {
+    let d = tmp("mask-loss");
+    let on = ["--action-mask", "v2", "--set", "ppo.mask_loss_coef=0.1"];
+    let whole = d.join("whole");
+    let mut args = vec!["--iterations", "2"];
+    args.extend_from_slice(&on);
+    stdout(&train_tiny(&whole, &args));
+    let log = std::fs::read_to_string(whole.join("mask_loss.csv")).unwrap();
+    let rows: Vec<&str> = log.lines().collect();
+    assert_eq!(rows[0], "iteration,mask_loss");
+    assert_eq!(rows.len(), 3, "{log}");
+    for r in &rows[1..] {
+        let v: f64 = r.split(',').nth(1).unwrap().parse().unwrap();
+        assert!(v > 0.0 && v.is_finite(), "{log}");
+    }
+    // One iteration, then a resume to two: the same bits.
+    let split = d.join("split");
+    let mut args = vec!["--iterations", "1"];
+    args.extend_from_slice(&on);
+    stdout(&train_tiny(&split, &args));
+    let s = split.to_str().unwrap();
+    stdout(&sbppo(&["train", "--resume", s, "--iterations", "2"]));
+    for f in ["metrics.csv", "mask_loss.csv", "checkpoint.bin"] {
+        assert_eq!(
+            std::fs::read(whole.join(f)).unwrap(),
+            std::fs::read(split.join(f)).unwrap(),
+            "{f}"
+        );
+    }
+    // Without the loss, no file; bad weights: one line each, nothing written.
+    let off = d.join("off");
+    stdout(&train_tiny(
+        &off,
+        &["--iterations", "1", "--action-mask", "on"],
+    ));
+    assert!(!off.join("mask_loss.csv").exists());
+    let bad = d.join("bad");
+    for (value, mask, needle) in [
+        (
+            "-1",
+            "on",
+            "ppo.mask_loss_coef: must be a finite number >= 0",
+        ),
+        ("NaN", "on", "ppo.mask_loss_coef"),
+        (
+            "0.1",
+            "off",
+            "ppo.mask_loss_coef: needs env.action_mask on or v2",
+        ),
+    ] {
+        let set = format!("ppo.mask_loss_coef={value}");
+        let out = train_tiny(&bad, &["--action-mask", mask, "--set", &set]);
+        assert!(!out.status.success());
+        let err = stderr(&out);
+        assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+        assert!(err.contains(needle), "{value}: {err}");
+    }
+    assert!(!bad.exists());
+}

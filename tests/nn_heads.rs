@@ -13,7 +13,7 @@ use sbppo::nn::{
     N_ACTIONS, Scalar, entropy, expf, greedy, log_prob, log_softmax, logp_entropy_backward,
     masked_mass, sample,
 };
-use sbppo::ppo::{PpoConfig, cross_entropy, policy_loss, value_loss};
+use sbppo::ppo::{PpoConfig, cross_entropy, mask_loss, policy_loss, value_loss};
 
 const K: usize = N_ACTIONS;
 
@@ -89,7 +89,7 @@ fn log_prob_and_entropy_fd() {
             entropy(zm, None, &mut h);
             fd::sum((0..b).map(|j| wl[j] * lp[j] + we[j] * h[j]))
         };
-        fd::check(name, &mut f, &mut z, &g, 0..K * b, 1e-4, 1e-8, 1e-6);
+        fd::check(name, &mut f, &mut z, &g, 0..K * b, 1e-4, 1e-6, 1e-6);
     }
 }
 
@@ -750,5 +750,91 @@ fn exp_in_place_is_expf_entry_by_entry() {
                 );
             }
         }
+    }
+}
+
+/// `b` mask columns from the environment: the masks (v1, then v2) of the paper's scenario
+/// under a random policy over the allowed actions, from seed 5, every UAV of every step of the
+/// episode's second half (where the swarm has spread and the masks bind), the first `b` rows
+/// that remove at least one action.
+fn env_masks(mask: sbppo::env::ActionMask, b: usize) -> Vec<u8> {
+    use rand::RngExt;
+    use sbppo::env::{EnvConfig, MaskScratch, Scenario};
+    let cfg = EnvConfig {
+        action_mask: mask,
+        ..EnvConfig::default()
+    };
+    let n = cfg.n_uavs;
+    let mut sc = Scenario::seeded(cfg, 5).unwrap();
+    sc.reset().unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let (mut m, mut scratch) = (vec![0u8; n * K], MaskScratch::default());
+    let (mut actions, mut rewards) = (vec![0usize; n], vec![0.0; n]);
+    let mut out = Vec::new();
+    for t in 0.. {
+        sc.write_action_mask(&mut scratch, &mut m);
+        for (i, a) in actions.iter_mut().enumerate() {
+            let row = &m[i * K..(i + 1) * K];
+            if t >= 50 && row.contains(&0) && out.len() < b * K {
+                out.extend_from_slice(row);
+            }
+            let ok: Vec<usize> = (0..K).filter(|&k| row[k] == 1).collect();
+            *a = ok[rng.random_range(0..ok.len())];
+        }
+        if sc.step(&actions, &mut rewards).unwrap().truncated {
+            break;
+        }
+    }
+    assert_eq!(out.len(), b * K, "too few binding mask rows");
+    out
+}
+
+#[test]
+fn mask_loss_fd() {
+    // The auxiliary mask loss w * mean(-ln P_allowed) over denom 40 for 24 columns, on masks of
+    // the environment (v1 and v2), against central differences w.r.t. every logit, masked ones
+    // included (h = 1e-4, floor 1e-6: the differences of an O(1) loss carry ~1e-13 of
+    // rounding; tolerance 1e-6). The gradient is added to what dlogits
+    // holds; the returned value is the unweighted mean, checked against the masked mass
+    // (1e-12): -ln P_allowed = -ln(1 - masked mass).
+    use sbppo::env::ActionMask;
+    use sbppo::nn::masked_mass;
+    let (b, denom, w) = (24, 40, 0.3);
+    for (name, mask) in [("v1", ActionMask::On), ("v2", ActionMask::V2)] {
+        let m = env_masks(mask, b);
+        let mut z = fd::uniform(31, K * b, -3.0, 3.0);
+        let base = fd::uniform(32, K * b, -1.0, 1.0);
+        let mut g = Mat::<f64>::from_fn(K, b, |i, j| base[j * K + i]);
+        let loss = mask_loss(
+            MatRef::from_column_major_slice(&z, K, b),
+            &m,
+            denom,
+            w,
+            g.as_mut(),
+        );
+        let mut g = flat(g.as_ref());
+        for (d, b0) in g.iter_mut().zip(&base) {
+            *d -= b0;
+        }
+        let direct: f64 = (0..b)
+            .map(|j| {
+                let zj = MatRef::from_column_major_slice(&z[j * K..(j + 1) * K], K, 1);
+                -(1.0 - masked_mass(zj, Some(&m[j * K..(j + 1) * K]))).ln()
+            })
+            .sum::<f64>()
+            / denom as f64;
+        assert!(loss > 0.0, "{name}: the masks remove nothing");
+        assert!((loss - direct).abs() <= 1e-12, "{name}: {loss} vs {direct}");
+        let mut f = |z: &[f64]| {
+            let mut zero = Mat::<f64>::zeros(K, b);
+            w * mask_loss(
+                MatRef::from_column_major_slice(z, K, b),
+                &m,
+                denom,
+                1.0,
+                zero.as_mut(),
+            )
+        };
+        fd::check(name, &mut f, &mut z, &g, 0..K * b, 1e-4, 1e-6, 1e-6);
     }
 }

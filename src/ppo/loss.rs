@@ -12,7 +12,7 @@ use faer::prelude::ReborrowMut;
 use faer::{MatMut, MatRef};
 use serde::{Deserialize, Serialize};
 
-use crate::nn::heads::{col, col_mut};
+use crate::nn::heads::{col, col_mut, log_softmax_col};
 use crate::nn::{Mask, Scalar, logp_entropy_col, logp_entropy_grad_col};
 
 /// The loss hyper-parameters, as [`super::PpoConfig`] sets them ([`super::PpoConfig::loss`]).
@@ -38,6 +38,8 @@ pub struct PolicyStats {
     pub approx_kl: f64,
     /// Fraction of samples with `|r - 1| > clip_eps`.
     pub clip_frac: f64,
+    /// The mask loss `mean(-ln P_allowed)` ([`mask_loss`]), unweighted; 0 when it is off.
+    pub mask_loss: f64,
 }
 
 impl Add for PolicyStats {
@@ -49,6 +51,7 @@ impl Add for PolicyStats {
             actor_loss: self.actor_loss + o.actor_loss,
             approx_kl: self.approx_kl + o.approx_kl,
             clip_frac: self.clip_frac + o.clip_frac,
+            mask_loss: self.mask_loss + o.mask_loss,
         }
     }
 }
@@ -204,6 +207,53 @@ pub fn cross_entropy<T: Scalar>(
                 let onehot = if c == a { T::ONE } else { T::ZERO };
                 *o += w * (p - onehot);
             }
+        }
+    }
+    sum / denom as f64
+}
+
+/// The auxiliary mask loss (docs/scenario.md §3) `weight * mean(-ln P_allowed)` over `denom`,
+/// where `P_allowed` is the total probability the *unmasked* softmax of a column's logits gives
+/// the actions its `mask` allows: it teaches the raw network the mask, so that it needs the
+/// mask less. Its gradient w.r.t. the logits is *added* to `dlogits`: `weight (p_a - q_a) /
+/// denom`, with `p` the unmasked softmax and `q` the masked one (0 at a masked action), i.e.
+/// `p_a` for a masked action and `p_a - p_a / P_allowed` for an allowed one. Returns the
+/// unweighted mean `-ln P_allowed` over `denom`. A column whose mask allows nothing adds
+/// nothing (the masks always allow braking).
+///
+/// # Panics
+/// If `mask` is shorter than the logits, or `denom` is 0.
+pub fn mask_loss<T: Scalar>(
+    logits: MatRef<'_, T>,
+    mask: &[u8],
+    denom: usize,
+    weight: f64,
+    mut dlogits: MatMut<'_, T>,
+) -> f64 {
+    let k = logits.nrows();
+    let b = logits.ncols();
+    assert!(k <= 256, "ppo: at most 256 actions");
+    assert!(denom > 0, "ppo: zero denominator");
+    assert!(mask.len() >= k * b, "ppo: mask shorter than the batch");
+    assert_eq!(dlogits.shape(), logits.shape(), "ppo: dlogits shape");
+    let w = T::from_f64(weight / denom as f64);
+    let (mut all, mut allowed) = ([T::ZERO; 256], [T::ZERO; 256]);
+    let mut sum = 0.0;
+    for j in 0..b {
+        let z = col(logits, j);
+        let m = &mask[j * k..(j + 1) * k];
+        let Some(first) = m.iter().position(|&x| x != 0) else {
+            continue;
+        };
+        let (all, allowed) = (&mut all[..k], &mut allowed[..k]);
+        log_softmax_col(z, None, all);
+        log_softmax_col(z, Some(m), allowed);
+        // ln p_a - ln q_a = ln P_allowed for any allowed a.
+        sum += (allowed[first] - all[first]).to_f64();
+        let d = col_mut(dlogits.rb_mut(), j);
+        for (c, o) in d.iter_mut().enumerate() {
+            let q = if m[c] != 0 { allowed[c].exp() } else { T::ZERO };
+            *o += w * (all[c].exp() - q);
         }
     }
     sum / denom as f64

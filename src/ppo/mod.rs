@@ -51,7 +51,7 @@ pub mod warm;
 pub use cost::{ConnectivityCost, PidLagrangian, shaped};
 pub use gae::gae;
 pub use learned::{Acting, Learned};
-pub use loss::{LossConfig, PolicyStats, cross_entropy, policy_loss, value_loss};
+pub use loss::{LossConfig, PolicyStats, cross_entropy, mask_loss, policy_loss, value_loss};
 pub use rollout::RolloutBuffer;
 pub use routing::{GradNorms, Routing, clip_and_combine, combine};
 pub use trainer::{Checkpoint, IterationLog, Trainer};
@@ -99,6 +99,16 @@ pub struct PpoConfig {
     /// without the field (written before it existed) reads as `off`.
     #[serde(default)]
     pub connectivity_cost: ConnectivityCost,
+    /// Weight of the auxiliary mask loss `mean(-ln P_allowed)` added to the actor's loss
+    /// (docs/scenario.md §3; ours, 0: off; [`mask_loss`]): it teaches the raw network the action
+    /// mask. Must be finite and >= 0; above 0 it needs `env.action_mask` on. A configuration or
+    /// checkpoint written before it existed reads as 0; `config.json` leaves it out at 0.
+    #[serde(
+        default,
+        deserialize_with = "crate::checkpoint::added_in_4",
+        skip_serializing_if = "crate::json::omit_zero"
+    )]
+    pub mask_loss_coef: f64,
 }
 
 impl PpoConfig {
@@ -126,6 +136,7 @@ impl Default for PpoConfig {
             value_norm: true,
             adam: AdamConfig::default(),
             connectivity_cost: ConnectivityCost::Off,
+            mask_loss_coef: 0.0,
         }
     }
 }
@@ -197,6 +208,17 @@ impl TrainConfig {
             }
         }
         p.connectivity_cost.validate(&self.env)?;
+        non_negative("ppo.mask_loss_coef", p.mask_loss_coef)?;
+        if p.mask_loss_coef > 0.0 && !self.env.action_mask.is_on() {
+            return Err(Error::config(
+                "ppo.mask_loss_coef",
+                format!(
+                    "needs env.action_mask on or v2 (the loss teaches the mask), got {} with \
+                     the mask off",
+                    p.mask_loss_coef
+                ),
+            ));
+        }
         // The rollout buffer holds every step of every scenario: observations, adjacency and
         // eight per-sample values (action, log-prob, value, reward, cost, advantage, return,
         // target).

@@ -124,6 +124,9 @@ pub struct IterationLog {
     pub explained_variance: f64,
     /// The rollout's mask-hit rate ([`super::RolloutBuffer::mask_hit`]).
     pub mask_hit: f64,
+    /// Mean auxiliary mask loss `-ln P_allowed` over the minibatch updates (0 with
+    /// `ppo.mask_loss_coef` 0; `mask_loss.csv`).
+    pub mask_loss: f64,
     /// Moves charged the connectivity cost per agent step of the rollout (docs/scenario.md
     /// §1.7; 0 with the cost off, whose steps do not charge it).
     pub cost_rate: f64,
@@ -361,6 +364,7 @@ impl Trainer {
                 surrogate: false,
                 value: false,
                 ce_weight: warm.ce_weight(self.iteration),
+                mask_weight: 0.0,
             },
             Phase::CriticWarmup => Objective {
                 value: true,
@@ -413,6 +417,7 @@ impl Trainer {
             cost_rate,
             lambda,
             mask_hit: self.rollout.mask_hit,
+            mask_loss: stats.policy.mask_loss / k,
             rollout_seconds,
             update_seconds,
             warm: self.teacher.as_ref().map(|t| {

@@ -10,7 +10,7 @@
 //! chunk order, so the update's bits do not depend on the threads. The threads are started once
 //! per update and take every minibatch's chunks in turn (`with_crew`).
 
-use super::loss::{LossConfig, PolicyStats, cross_entropy, policy_loss, value_loss};
+use super::loss::{LossConfig, PolicyStats, cross_entropy, mask_loss, policy_loss, value_loss};
 use super::rollout::RolloutBuffer;
 use super::routing::{GradNorms, Routing};
 #[cfg(doc)]
@@ -98,6 +98,9 @@ pub struct Objective {
     /// The weight of the cross-entropy to the rollout's labels (0: none, and no labels
     /// needed).
     pub ce_weight: f64,
+    /// The weight of the auxiliary mask loss (`ppo.mask_loss_coef`; 0: none), added to the
+    /// actor's loss while the surrogate trains it.
+    pub mask_weight: f64,
 }
 
 impl Objective {
@@ -108,6 +111,7 @@ impl Objective {
             surrogate: true,
             value: true,
             ce_weight: 0.0,
+            mask_weight: cfg.mask_loss_coef,
         }
     }
 }
@@ -646,6 +650,12 @@ fn chunk_gradients(
             dl,
         );
         stats.actor_loss += objective.ce_weight * ce;
+    }
+    if let (true, true, Some(m)) = (objective.surrogate, objective.mask_weight > 0.0, mask) {
+        let dl = MatMut::from_column_major_slice_mut(&mut c.dlogits, N_ACTIONS, cols);
+        let ml = mask_loss(out.logits, m, denom, objective.mask_weight, dl);
+        stats.mask_loss += ml;
+        stats.actor_loss += objective.mask_weight * ml;
     }
     if !objective.value {
         c.dvalues.fill(0.0);

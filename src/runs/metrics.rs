@@ -1,8 +1,9 @@
 //! The CSV files a run writes, each from one column table: `metrics.csv` (one deterministic
 //! row per iteration, [`Metric`]), `timing.csv` (wall seconds, [`Timing`]), and only when the
 //! run has them, so that the other runs' files keep their columns: `cost.csv` (the connectivity
-//! cost's rate and multiplier, [`CostLog`]) and `warm_start.csv` (the warm start's phase,
-//! cross-entropy and agreement, [`Warm`]).
+//! cost's rate and multiplier, [`CostLog`]), `warm_start.csv` (the warm start's phase,
+//! cross-entropy and agreement, [`Warm`]) and `mask_loss.csv` (the auxiliary mask loss,
+//! [`MaskLoss`]).
 //! The header, the row writer, the reader, the curves and the report all take their columns
 //! from these tables.
 
@@ -96,6 +97,21 @@ crate::named!(CostLog, "cost.csv", "cost column", [
     Iteration => "iteration",
     CostRate => "cost_rate",
     Lambda => "lambda",
+]);
+
+/// The columns of `mask_loss.csv`, written only by runs with `ppo.mask_loss_coef` above 0
+/// (docs/scenario.md §3), so that other runs' files stay as they were.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum MaskLoss {
+    /// Iterations completed, from 1.
+    Iteration,
+    /// Mean `-ln P_allowed` over the update's minibatches (unweighted).
+    MaskLoss,
+}
+
+crate::named!(MaskLoss, "mask_loss.csv", "mask-loss column", [
+    Iteration => "iteration",
+    MaskLoss => "mask_loss",
 ]);
 
 /// The columns of `warm_start.csv` (docs/scenario.md §3.2), written by a warm-started run only,
@@ -234,6 +250,19 @@ impl Schema for Timing {
             Timing::Iteration => Cell::Count(l.iteration),
             Timing::RolloutSeconds => Cell::Seconds(l.rollout_seconds),
             Timing::UpdateSeconds => Cell::Seconds(l.update_seconds),
+        }
+    }
+}
+
+impl Schema for MaskLoss {
+    const COLUMNS: &'static [Self] = &MaskLoss::ALL;
+    fn column_name(self) -> &'static str {
+        self.name()
+    }
+    fn cell(self, l: &IterationLog) -> Cell {
+        match self {
+            MaskLoss::Iteration => Cell::Count(l.iteration),
+            MaskLoss::MaskLoss => Cell::Real(l.mask_loss),
         }
     }
 }

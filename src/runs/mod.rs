@@ -1,6 +1,7 @@
 //! A training run in an output directory ([`RunFiles`]): `config.json` (the configuration,
 //! readable), `metrics.csv` (one deterministic row per iteration), `timing.csv` (wall seconds),
 //! `cost.csv` (with the connectivity cost on: its rate and multiplier per iteration),
+//! `mask_loss.csv` (with `ppo.mask_loss_coef` above 0: the auxiliary mask loss per iteration),
 //! `warm_start.csv` (only with a warm start: its phase, cross-entropy and agreement per
 //! iteration), `checkpoint.bin` (atomic), `curves.svg`. This module sits above [`crate::ppo`]:
 //! training knows nothing of files.
@@ -27,7 +28,7 @@ use crate::error::{Error, Result};
 use crate::fsutil;
 use crate::ppo::{Checkpoint, IterationLog, TrainConfig, Trainer};
 use crate::render::{Chart, Series, grid_svg, moving_average};
-use metrics::{CostLog, Metric, Table, Timing, Warm};
+use metrics::{CostLog, MaskLoss, Metric, Table, Timing, Warm};
 use std::path::{Path, PathBuf};
 
 /// The files of a run directory.
@@ -67,6 +68,10 @@ impl RunFiles {
     /// `warm_start.csv` (written by a warm-started run only).
     pub fn warm_start(&self) -> PathBuf {
         self.dir.join("warm_start.csv")
+    }
+    /// `mask_loss.csv` (runs with `ppo.mask_loss_coef` above 0).
+    pub fn mask_loss(&self) -> PathBuf {
+        self.dir.join("mask_loss.csv")
     }
     /// `evaluation.bin`: the held-out evaluation of the finished run, written by `report`
     /// ([`RunEvaluation`]).
@@ -388,6 +393,9 @@ pub fn train_locked(
             if t.config().warm_start.is_on() {
                 metrics::create::<Warm>(&files.warm_start())?;
             }
+            if t.config().ppo.mask_loss_coef > 0.0 {
+                metrics::create::<MaskLoss>(&files.mask_loss())?;
+            }
             t
         }
         (Some(_), status) => return Err(occupied(dir, &status)),
@@ -422,6 +430,9 @@ pub fn train_locked(
             if t.config().warm_start.is_on() {
                 metrics::truncate::<Warm>(&files.warm_start(), t.iteration())?;
             }
+            if t.config().ppo.mask_loss_coef > 0.0 {
+                metrics::truncate::<MaskLoss>(&files.mask_loss(), t.iteration())?;
+            }
             t
         }
     };
@@ -443,6 +454,9 @@ pub fn train_locked(
         }
         if log.warm.is_some() {
             metrics::append::<Warm>(&files.warm_start(), &log, 0)?;
+        }
+        if trainer.config().ppo.mask_loss_coef > 0.0 {
+            metrics::append::<MaskLoss>(&files.mask_loss(), &log, 0)?;
         }
         let saved = log.iteration % every == 0 || trainer.finished();
         if saved {
