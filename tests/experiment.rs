@@ -400,3 +400,25 @@ fn the_claims_table_pairs_the_architectures_by_seed() {
     sweep(&two, 2, usize::MAX);
     assert!(!summary(&two).contains("The paper's claims"));
 }
+
+#[test]
+fn the_mask_v2_ablation_plans_gcn_shared_under_mask_v2() {
+    use sbppo::env::ActionMask;
+    let runs = plan(&base(), &ARCHS, 1, &[Ablation::ActionMaskV2]);
+    let v2: Vec<_> = runs
+        .iter()
+        .filter(|r| r.variant == "action-mask-v2")
+        .collect();
+    assert_eq!(v2.len(), 1, "{runs:?}");
+    assert_eq!(v2[0].config.arch, Arch::GcnShared);
+    assert_eq!(v2[0].config.env.action_mask, ActionMask::V2);
+    assert!(
+        runs.iter()
+            .filter(|r| r.variant != "action-mask-v2")
+            .all(|r| r.config.env.action_mask == ActionMask::Off)
+    );
+    assert_eq!(
+        "action-mask-v2".parse::<Ablation>().unwrap(),
+        Ablation::ActionMaskV2
+    );
+}
