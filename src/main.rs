@@ -26,7 +26,8 @@ use cli::progress::{self, Progress, Shown};
 use cli::settings::{self, Given};
 use sbppo::checkpoint;
 use sbppo::env::{
-    Connectivity, EnvConfig, EpisodeMetrics, GroupReward, IndividualReward, TerminalLayout,
+    ActionMask, Connectivity, EnvConfig, EpisodeMetrics, GroupReward, IndividualReward,
+    TerminalLayout,
 };
 use sbppo::experiment::{self, Ablation, Outcome, Shard};
 use sbppo::nn::Arch;
@@ -181,9 +182,10 @@ struct EnvArgs {
     /// Penalty per undone move, for `--connectivity shield` [default: 0].
     #[arg(long, value_name = "P", help_heading = "Connectivity", value_parser = parse::non_negative_f64)]
     undo_penalty: Option<f64>,
-    /// The preemptive connectivity mask on the actions [default: off].
-    #[arg(long, value_name = "on|off", help_heading = "Connectivity", value_parser = parse::on_off)]
-    action_mask: Option<bool>,
+    /// The preemptive connectivity mask on the actions (§1.5): off, on (mask v1) or v2
+    /// [default: off].
+    #[arg(long, value_name = "off|on|v2", help_heading = "Connectivity", value_parser = named::<ActionMask>())]
+    action_mask: Option<ActionMask>,
 }
 
 impl EnvArgs {
@@ -226,7 +228,7 @@ impl EnvArgs {
             out.push(Given::new("--group-reward", "env.group_reward", r));
         }
         if let Some(m) = self.action_mask {
-            out.push(Given::new("--action-mask", "env.action_mask", m));
+            out.push(Given::new("--action-mask", "env.action_mask", m.name()));
         }
         out
     }
@@ -1039,7 +1041,7 @@ fn eval(args: EvalArgs) -> Result<()> {
     });
     let mut safe_cfg = ck.config.env.clone();
     if args.no_safety {
-        safe_cfg.action_mask = false;
+        safe_cfg.action_mask = ActionMask::Off;
         if safe_cfg.connectivity.changes_moves() {
             safe_cfg.connectivity = Connectivity::None;
         }

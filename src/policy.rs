@@ -91,7 +91,7 @@ impl<P: Policy> Policy for Masked<P> {
     fn act(&mut self, scenario: &Scenario, obs: &[f32], actions: &mut [usize]) {
         self.inner.act(scenario, obs, actions);
         let cfg = scenario.config();
-        if !cfg.action_mask {
+        if !cfg.action_mask.is_on() {
             return;
         }
         self.mask.resize(actions.len() * N_ACTIONS, 0);
@@ -132,7 +132,7 @@ impl Baseline {
     /// `cfg` has it on, else [`Baseline::policy`]. `rollout` and `eval` run baselines this way,
     /// so that the mask means the same for every policy they run.
     pub fn policy_in(self, cfg: &EnvConfig, seed: u64) -> Box<dyn Policy> {
-        if !cfg.action_mask {
+        if !cfg.action_mask.is_on() {
             return self.policy(seed);
         }
         match self {

@@ -44,7 +44,7 @@
 //! Metrics: `episode_return` (the reward), `coverage`, `energy`, `connectivity`.
 
 use crate::checkpoint;
-use crate::env::{Connectivity, EnvConfig, EpisodeMetrics};
+use crate::env::{ActionMask, Connectivity, EnvConfig, EpisodeMetrics};
 use crate::error::{Error, Result};
 use crate::experiment::{PLAN_HEADER, plan_path};
 use crate::fsutil;
@@ -275,9 +275,9 @@ enum RunState {
 /// The ways a learned policy of configuration `cfg` is evaluated: sampling as trained, greedy,
 /// and (with a safety layer) the raw network, in the environment each acts in.
 fn ways(cfg: &TrainConfig) -> Vec<(Option<&'static str>, Acting, EnvConfig)> {
-    let safety = cfg.env.action_mask || cfg.env.connectivity.changes_moves();
+    let safety = cfg.env.action_mask.is_on() || cfg.env.connectivity.changes_moves();
     let mut raw_env = cfg.env.clone();
-    raw_env.action_mask = false;
+    raw_env.action_mask = ActionMask::Off;
     if raw_env.connectivity.changes_moves() {
         raw_env.connectivity = Connectivity::None;
     }
@@ -810,7 +810,7 @@ fn evaluate_variant<'a>(
         }
         v.evaluated.push(row);
     }
-    if cfg.env.action_mask {
+    if cfg.env.action_mask.is_on() {
         // The heuristic under the same mask as the learned policies: what the mask leaves of it.
         progress(&format!("{name}: evaluating heuristic masked"));
         let mut row = Evaluated {
@@ -1130,7 +1130,7 @@ fn scenario_line(cfg: &TrainConfig) -> String {
         cfg.routing,
         if cfg.ppo.value_norm { "on" } else { "off" },
     );
-    if env.action_mask {
+    if env.action_mask.is_on() {
         line.push_str("; action mask on");
     }
     if let WarmStart::Heuristic {
@@ -1486,7 +1486,7 @@ fn regime(cfg: &TrainConfig) -> String {
         env.connectivity.to_string(),
         format!("{} + {} reward", env.individual_reward, env.group_reward),
     ];
-    if env.action_mask {
+    if env.action_mask.is_on() {
         parts.push("action mask".into());
     }
     if cfg.warm_start.is_on() {
