@@ -680,7 +680,7 @@ mod tests {
     #[test]
     fn keys_cover_every_variant_in_declaration_order() {
         let keys = keys::<EnvConfig>("env");
-        assert_eq!(keys.len(), 27);
+        assert_eq!(keys.len(), 28);
         assert_eq!(
             keys[..4],
             [
@@ -694,6 +694,7 @@ mod tests {
             "env.terminal_layout.sigma",
             "env.connectivity.weight",
             "env.connectivity.undo_penalty",
+            "env.connectivity.change_penalty",
             "env.uav_slots",
             "env.placement_redraws",
         ] {

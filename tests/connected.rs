@@ -5,7 +5,8 @@ mod common;
 
 use sbppo::checkpoint;
 use sbppo::env::{
-    Connectivity, EnvConfig, GroupReward, IndividualReward, MaskScratch, N_ACTIONS, Scenario,
+    ActionMask, Connectivity, EnvConfig, GroupReward, IndividualReward, MaskScratch, N_ACTIONS,
+    Scenario,
 };
 use sbppo::nn::Arch;
 use sbppo::policy::{Baseline, Heuristic, Policy, Random, evaluate};
@@ -87,7 +88,7 @@ fn rollout_holds_every_baseline_to_the_mask() {
             policy,
             &["--action-mask", "on"],
         );
-        assert!(masked.config.action_mask);
+        assert!(masked.config.action_mask.is_on());
         assert!(trace_respects_the_mask(&masked), "{policy}");
         assert!(masked.steps.iter().all(|s| s.connected), "{policy}");
     }
@@ -95,7 +96,7 @@ fn rollout_holds_every_baseline_to_the_mask() {
     let off = rollout_trace(&d, "random-off", "random", &[]);
     assert!(!trace_respects_the_mask(&Trace {
         config: EnvConfig {
-            action_mask: true,
+            action_mask: ActionMask::On,
             ..off.config.clone()
         },
         ..off.clone()
@@ -158,9 +159,10 @@ fn eval_of_a_masked_checkpoint_holds_the_baselines_to_the_mask() {
 #[test]
 fn a_baseline_in_a_masked_scenario_takes_only_allowed_actions() {
     for b in Baseline::ALL {
-        for masked in [false, true] {
+        for mask in [ActionMask::Off, ActionMask::On, ActionMask::V2] {
+            let masked = mask.is_on();
             let cfg = EnvConfig {
-                action_mask: masked,
+                action_mask: mask,
                 ..EnvConfig::default()
             };
             let (mut plain, mut held) = (b.policy(9), b.policy_in(&cfg, 9));

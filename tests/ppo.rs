@@ -606,7 +606,7 @@ fn training_bits_match_the_golden_metrics() {
 fn training_bits_with_the_action_mask_match_their_golden_metrics() {
     let run = tmp("golden-masked");
     let mut cfg = tiny(21, Arch::GcnShared, 2);
-    cfg.env.action_mask = true;
+    cfg.env.action_mask = sbppo::env::ActionMask::On;
     cfg.env.individual_reward = IndividualReward::Exclusive;
     cfg.env.group_reward = GroupReward::ComponentAverage;
     cfg.env.connectivity = Connectivity::SHIELD;

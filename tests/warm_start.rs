@@ -211,7 +211,7 @@ fn warm_start_settings_switch_validate_and_name_their_key() {
             teacher,
             ..
         } => assert_eq!((bc_iterations, teacher.attract_gain), (7, 3.0)),
-        WarmStart::Off => panic!("not switched on"),
+        other => panic!("not switched on: {other:?}"),
     }
     let err = |s: &[&str]| apply(&base, &sets(s)).unwrap_err().to_string();
     // A heuristic setting without the warm start, one not of the heuristic, an unknown mode.

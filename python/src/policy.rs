@@ -2,12 +2,12 @@
 //! adjacency given as numpy arrays.
 
 use crate::config::{self, repr};
+use crate::envs::Env;
 use crate::{OrPyErr, usage};
 use numpy::{PyArray1, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use sbppo::env::EnvConfig;
-use crate::envs::Env;
 use sbppo::policy::Policy as _;
 use sbppo::ppo::{Acting, Checkpoint, Learned};
 use sbppo::{checkpoint, runs};
@@ -150,7 +150,10 @@ impl Policy {
                 .ok()
                 .and_then(|c| c.cast_into::<Env>().ok())
                 .ok_or_else(|| {
-                    usage(format!("act_in needs an sbppo environment, got {}", repr(env)))
+                    usage(format!(
+                        "act_in needs an sbppo environment, got {}",
+                        repr(env)
+                    ))
                 })?,
         };
         let core = core.borrow();

@@ -307,7 +307,7 @@ const MEANINGS: &[(&str, &str)] = &[
     ("env.drag", "velocity retained per step"),
     (
         "env.connectivity",
-        "connectivity preservation: penalty, shield or none",
+        "connectivity preservation: penalty, shield, repair or none",
     ),
     (
         "env.connectivity.weight",
@@ -316,6 +316,10 @@ const MEANINGS: &[(&str, &str)] = &[
     (
         "env.connectivity.undo_penalty",
         "penalty per move the shield undoes",
+    ),
+    (
+        "env.connectivity.change_penalty",
+        "penalty per move the repair filter changes",
     ),
     (
         "env.individual_reward",
@@ -343,7 +347,7 @@ const MEANINGS: &[(&str, &str)] = &[
     ),
     (
         "env.action_mask",
-        "offer only the actions that keep the swarm connected",
+        "offer only the actions that keep the swarm connected: off, on (v1) or v2",
     ),
     ("arch", "architecture"),
     (
@@ -368,6 +372,10 @@ const MEANINGS: &[(&str, &str)] = &[
     ),
     ("ppo.clip_eps", "PPO clip range"),
     ("ppo.entropy_coef", "entropy bonus coefficient"),
+    (
+        "ppo.mask_loss_coef",
+        "weight of the loss teaching the raw network the mask",
+    ),
     (
         "ppo.max_grad_norm",
         "global-norm clip of each gradient branch",
@@ -421,6 +429,14 @@ const MEANINGS: &[(&str, &str)] = &[
     (
         "warm_start.ce_fade_iterations",
         "PPO iterations the weight fades to 0 over",
+    ),
+    (
+        "warm_start.beta",
+        "residual: weight of the heuristic prior in the logits",
+    ),
+    (
+        "warm_start.temperature",
+        "residual: softening of the prior, in accel_high^2",
     ),
     (
         "warm_start.teacher.lookahead",
@@ -587,7 +603,7 @@ mod tests {
             err(&["env.connectivity.undo_penalty=1"])
                 .contains("needs env.connectivity=shield (it is penalty)")
         );
-        assert!(err(&["env.connectivity=tether"]).contains("valid: penalty, shield, none"));
+        assert!(err(&["env.connectivity=tether"]).contains("valid: penalty, shield, repair, none"));
         assert!(err(&["arch=cnn"]).contains("arch"));
         assert!("novalue".parse::<Setting>().is_err());
     }
