@@ -184,7 +184,7 @@ struct EnvArgs {
     undo_penalty: Option<f64>,
     /// The preemptive connectivity mask on the actions (§1.5): off, on (mask v1) or v2
     /// [default: off].
-    #[arg(long, value_name = "off|on|v2", help_heading = "Connectivity", value_parser = named::<ActionMask>())]
+    #[arg(long, value_name = "off|on|v2", help_heading = "Connectivity", value_parser = parse::action_mask)]
     action_mask: Option<ActionMask>,
 }
 

@@ -188,7 +188,7 @@ fn bad_arguments_are_one_line_with_exit_2() {
         ),
         (
             vec!["rollout", "--policy", "random", "--connectivity", "tether"],
-            "valid: penalty, shield, none",
+            "valid: penalty, shield, repair, none",
         ),
         (
             vec!["rollout", "--policy", "random", "--terminals", "grid"],
@@ -620,7 +620,7 @@ fn help_lists_the_values_and_says_why() {
     };
     let train = help("train");
     for text in [
-        "[possible values: penalty, shield, none]",
+        "[possible values: penalty, shield, repair, none]",
         "[possible values: mlp-individual, mlp-global, mlp-shared, gcn-individual, gcn-global, gcn-shared]",
         "[possible values: critic, both, actor]",
         "[possible values: uniform, clustered]",

@@ -141,6 +141,8 @@ fn eval_of_a_masked_checkpoint_holds_the_baselines_to_the_mask() {
         "2",
         "--seed",
         "3",
+        "--format",
+        "lines",
     ]));
     for p in ["learned", "heuristic", "hover", "random"] {
         let line = format!("{p}.connectivity: ");

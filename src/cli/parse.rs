@@ -98,6 +98,16 @@ pub fn on_off(s: &str) -> Result<bool, String> {
     }
 }
 
+/// An action mask: `off`, `on` or `v2`, with `false` and `true` for `off` and `on` (the one
+/// boolean vocabulary of the other on/off options).
+pub fn action_mask(s: &str) -> Result<sbppo::env::ActionMask, String> {
+    match s {
+        "true" => Ok(sbppo::env::ActionMask::On),
+        "false" => Ok(sbppo::env::ActionMask::Off),
+        _ => s.parse().map_err(|e: sbppo::Error| e.to_string()),
+    }
+}
+
 /// A path that exists (a file or a directory): a missing one is named before any work.
 pub fn existing(s: &str) -> Result<PathBuf, String> {
     let p = PathBuf::from(s);

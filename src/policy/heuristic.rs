@@ -383,17 +383,17 @@ impl Heuristic {
         self.prepare(n, sc.terminals().len());
         self.forces(sc);
         let vel = sc.velocities();
-        for i in 0..n {
-            let v_des = cap(self.force[i], cfg.v_max);
+        for ((want, &force), v) in self.want.iter_mut().zip(&self.force).zip(vel).take(n) {
+            let v_des = cap(force, cfg.v_max);
             let speed = (v_des[0] * v_des[0] + v_des[1] * v_des[1]).sqrt();
             let idle = speed < self.params.force_min;
-            self.want[i] = if idle && !self.params.idle_brake {
+            *want = if idle && !self.params.idle_brake {
                 None
             } else {
                 let v_des = if idle { [0.0; 2] } else { v_des };
                 Some([
-                    (v_des[0] - cfg.drag * vel[i][0]) / cfg.dt,
-                    (v_des[1] - cfg.drag * vel[i][1]) / cfg.dt,
+                    (v_des[0] - cfg.drag * v[0]) / cfg.dt,
+                    (v_des[1] - cfg.drag * v[1]) / cfg.dt,
                 ])
             };
         }

@@ -137,7 +137,18 @@ fn set(current: &mut Vec<(String, String)>, s: &Setting) -> Result<()> {
     }
     match at {
         Some(at) => {
-            current[at].1 = if matches!(current[at].1.as_str(), "true" | "false") {
+            current[at].1 = if s.key == "env.action_mask" {
+                // Off and on are written as booleans, v2 by name.
+                match s.value.as_str() {
+                    "v2" => "v2".into(),
+                    _ => boolean(&s.key, &s.value).map_err(|_| {
+                        Error::Usage(format!(
+                            "env.action_mask: {} is not off, on or v2 (or false/true)",
+                            flat::show(&s.value)
+                        ))
+                    })?,
+                }
+            } else if matches!(current[at].1.as_str(), "true" | "false") {
                 boolean(&s.key, &s.value)?
             } else {
                 s.value.clone()
