@@ -1456,12 +1456,12 @@ fn booleans_are_one_vocabulary() {
     fails(
         &sbppo(&["train", "--action-mask", "yes", "--out", "x"]),
         2,
-        "`yes` is not on/off (or true/false)",
+        "`yes` is not off, on or v2 (or false/true)",
     );
     fails(
         &sbppo(&["train", "--set", "env.action_mask=yes", "--out", "x"]),
         2,
-        "--set env.action_mask=yes: env.action_mask: \"yes\" is not on/off (or true/false)",
+        "--set env.action_mask=yes: env.action_mask: \"yes\" is not off, on or v2 (or false/true)",
     );
     assert!(!Path::new("x").exists());
 }
@@ -1696,6 +1696,8 @@ fn mask_v2_trains_reads_back_and_refuses_a_swarm_that_cannot_brake() {
         run.to_str().unwrap(),
         "--episodes",
         "1",
+        "--format",
+        "lines",
     ]));
     assert_eq!(value(&out, "learned.connectivity"), 1.0, "{out}");
     // A config.json from before mask v2, with the boolean, still reads.
@@ -1708,18 +1710,18 @@ fn mask_v2_trains_reads_back_and_refuses_a_swarm_that_cannot_brake() {
     stdout(&sbppo(&args));
     let text = std::fs::read_to_string(from_old.join("config.json")).unwrap();
     assert!(text.contains("\"action_mask\": true"), "{text}");
-    // Bad input: one line, nothing written; exit 1 for an invalid configuration (as every
-    // other `invalid config` error), 2 for an invalid argument.
+    // Bad input: one line, exit 2 (invalid input, an argument or a configuration), nothing
+    // written.
     let bad = d.join("bad");
     fails(
         &train_tiny(&bad, &["--action-mask", "v2", "--set", "env.drag=1"]),
-        1,
+        2,
         "env.action_mask: needs drag below 1",
     );
     fails(
         &train_tiny(&bad, &["--action-mask", "v3"]),
         2,
-        "off, on, v2",
+        "is not off, on or v2",
     );
     assert!(!bad.exists());
 }

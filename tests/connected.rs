@@ -317,8 +317,7 @@ fn a_repaired_episode_replays() {
     assert!(out.starts_with("replay matches"), "{out}");
 }
 
-/// Bad repair settings are one line naming the key, an exit of 1 (an invalid configuration) or
-/// 2 (an invalid command line), nothing written.
+/// Bad repair settings are one line naming the key, exit 2 (invalid input), nothing written.
 #[test]
 fn a_bad_change_penalty_is_refused_whole() {
     let d = tmp("repair-bad");
@@ -334,7 +333,7 @@ fn a_bad_change_penalty_is_refused_whole() {
             &format!("env.connectivity.change_penalty={bad}"),
         ]);
         let err = String::from_utf8_lossy(&out.stderr);
-        assert!(matches!(out.status.code(), Some(1 | 2)), "{err}");
+        assert_eq!(out.status.code(), Some(2), "{err}");
         assert_eq!(err.trim_end().lines().count(), 1, "{err}");
         assert!(err.contains("env.connectivity.change_penalty"), "{err}");
         assert!(!run.exists());
@@ -455,7 +454,7 @@ fn a_residual_repaired_run_resumes_and_ignores_the_thread_count() {
     assert_eq!(one, run(2, true), "resume");
 }
 
-/// Bad residual settings are one line naming the key, nothing written.
+/// Bad residual settings are one line naming the key, exit 2 (invalid input), nothing written.
 #[test]
 fn bad_residual_settings_are_refused_whole() {
     let d = tmp("residual-bad");
@@ -481,7 +480,7 @@ fn bad_residual_settings_are_refused_whole() {
             set,
         ]);
         let err = String::from_utf8_lossy(&out.stderr);
-        assert!(matches!(out.status.code(), Some(1 | 2)), "{set}: {err}");
+        assert_eq!(out.status.code(), Some(2), "{set}: {err}");
         assert_eq!(err.trim_end().lines().count(), 1, "{err}");
         assert!(err.contains(key), "{set}: {err}");
         assert!(!run.exists(), "{set}");

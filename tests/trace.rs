@@ -457,7 +457,7 @@ fn edited_config_lines_are_caught() {
         "# env.connectivity=magic\n",
     ));
     assert!(
-        e.contains("env.connectivity") && e.contains("valid: penalty, shield, repair, none"),
+        e.contains("env.connectivity") && e.contains("valid: penalty, shield, none, repair"),
         "{e}"
     );
     let e = parse_err(&replace(

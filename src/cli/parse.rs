@@ -104,7 +104,9 @@ pub fn action_mask(s: &str) -> Result<sbppo::env::ActionMask, String> {
     match s {
         "true" => Ok(sbppo::env::ActionMask::On),
         "false" => Ok(sbppo::env::ActionMask::Off),
-        _ => s.parse().map_err(|e: sbppo::Error| e.to_string()),
+        _ => s
+            .parse()
+            .map_err(|_| format!("`{s}` is not off, on or v2 (or false/true)")),
     }
 }
 

@@ -648,6 +648,11 @@ mod tests {
         }
         let e = apply(&base, &sets(&["env.action_mask=yes"])).unwrap_err();
         assert!(matches!(e, Error::Usage(_)), "{e}");
+        assert!(
+            e.to_string().contains("not off, on or v2 (or false/true)"),
+            "{e}"
+        );
+        let e = apply(&base, &sets(&["ppo.value_norm=yes"])).unwrap_err();
         assert!(e.to_string().contains("not on/off (or true/false)"), "{e}");
     }
 
