@@ -20,7 +20,7 @@ from conftest import run
         ({"n_uavs": 2.5}, r"n_uavs must be a non-negative integer, got 2\.5"),
         ({"map_size": "big"}, r"map_size must be a number, got 'big'"),
         ({"drag": True}, r"drag must be a number, got True"),
-        ({"connectivity": "soft"}, r"unknown connectivity mode `soft` \(valid: penalty, shield, none\)"),
+        ({"connectivity": "soft"}, r"unknown connectivity mode `soft` \(valid: penalty, shield, repair, none\)"),
         ({"connectivity": 1}, r"connectivity must be a string, got 1"),
         ({"undo_penalty": 1.0}, r"undo_penalty needs connectivity='shield'"),
         ({"connectivity": "none", "penalty_weight": 1.0}, r"penalty_weight needs connectivity='penalty'"),
