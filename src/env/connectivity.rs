@@ -7,7 +7,7 @@ use super::config::{Connectivity, EnvConfig};
 use super::dynamics::move_uav;
 use super::pivotal::{PivotScratch, charge_pivotal};
 use super::state::Swarm;
-use super::{ACTIONS, N_ACTIONS, Thrust, dist2};
+use super::{N_ACTIONS, action_accel, dist2};
 
 /// Undoes moves (position back, velocity 0) until `graph` is connected (docs/scenario.md §1.5).
 /// Each undo takes, among the UAVs not yet undone, the lowest id outside the largest component
@@ -69,15 +69,7 @@ impl RepairScratch {
 /// The other 16 actions of `action`, nearest acceleration first (Euclidean; ties to the lowest
 /// index).
 fn alternatives(cfg: &EnvConfig, action: usize) -> [usize; N_ACTIONS - 1] {
-    let accel = |a: usize| {
-        let (thrust, dir) = ACTIONS[a];
-        let mag = match thrust {
-            Thrust::Zero => 0.0,
-            Thrust::Low => cfg.accel_low,
-            Thrust::High => cfg.accel_high,
-        };
-        [mag * dir[0], mag * dir[1]]
-    };
+    let accel = |a: usize| action_accel(cfg, a);
     let want = accel(action);
     let mut out = [0; N_ACTIONS - 1];
     for (slot, a) in out.iter_mut().zip((0..N_ACTIONS).filter(|&a| a != action)) {

@@ -96,6 +96,18 @@ pub const GROUP_WEIGHT: f64 = 0.1;
 
 /// Squared distance; every radius test of the scenario compares it with a squared radius
 /// (inclusive, docs/scenario.md §1.3), so that all of them round alike.
+/// The acceleration of action `a` (docs/scenario.md §1.2): its thrust's magnitude (0,
+/// `accel_low` or `accel_high`) along its direction.
+pub fn action_accel(cfg: &EnvConfig, a: usize) -> [f64; 2] {
+    let (thrust, dir) = ACTIONS[a];
+    let mag = match thrust {
+        Thrust::Zero => 0.0,
+        Thrust::Low => cfg.accel_low,
+        Thrust::High => cfg.accel_high,
+    };
+    [mag * dir[0], mag * dir[1]]
+}
+
 fn dist2(a: [f64; 2], b: [f64; 2]) -> f64 {
     let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
     dx * dx + dy * dy

@@ -88,7 +88,7 @@
 
 use super::config::{ActionMask, EnvConfig};
 use super::dynamics::move_uav;
-use super::{ACTIONS, N_ACTIONS, Thrust, dist2};
+use super::{N_ACTIONS, action_accel, dist2};
 
 /// Rounding margin: the width graph uses `comm_range (1 - MARGIN)` so that the few ulps by
 /// which a recomputed stopping point can differ never push a link past the comm range.
@@ -445,15 +445,7 @@ pub fn nearest_allowed(cfg: &EnvConfig, action: usize, m: &[u8]) -> usize {
     if m[action] != 0 {
         return action;
     }
-    let accel = |a: usize| {
-        let (thrust, dir) = ACTIONS[a];
-        let mag = match thrust {
-            Thrust::Zero => 0.0,
-            Thrust::Low => cfg.accel_low,
-            Thrust::High => cfg.accel_high,
-        };
-        [mag * dir[0], mag * dir[1]]
-    };
+    let accel = |a: usize| action_accel(cfg, a);
     let want = accel(action);
     let mut best = (f64::INFINITY, 0);
     for c in (0..N_ACTIONS).filter(|&c| m[c] != 0) {

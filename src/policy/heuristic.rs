@@ -36,7 +36,7 @@
 //! O(terminals near each UAV).
 
 use super::Policy;
-use crate::env::{ACTIONS, Scenario, Thrust};
+use crate::env::{ACTIONS, EnvConfig, Scenario, action_accel};
 use serde::{Deserialize, Serialize};
 
 /// Weights of the heuristic. All of them are ours (docs/scenario.md §5 publishes them); the
@@ -350,23 +350,12 @@ fn mark(sc: &Scenario, claims: &mut [u32], p: [f64; 2], r2: f64, add: bool) {
     });
 }
 
-/// The acceleration of action `k`.
-fn accel(k: usize, low: f64, high: f64) -> [f64; 2] {
-    let (thrust, dir) = ACTIONS[k];
-    let mag = match thrust {
-        Thrust::Zero => 0.0,
-        Thrust::Low => low,
-        Thrust::High => high,
-    };
-    [mag * dir[0], mag * dir[1]]
-}
-
 /// The action whose acceleration is nearest to `want` (ties to the lowest index).
-fn nearest_action(want: [f64; 2], low: f64, high: f64) -> usize {
+fn nearest_action(want: [f64; 2], cfg: &EnvConfig) -> usize {
     let mut best = 0;
     let mut best_d = f64::INFINITY;
     for k in 0..ACTIONS.len() {
-        let d = dist2(want, accel(k, low, high));
+        let d = dist2(want, action_accel(cfg, k));
         if d < best_d {
             best = k;
             best_d = d;
@@ -410,7 +399,7 @@ impl Policy for Heuristic {
         );
         self.plan(sc);
         for (a, want) in actions.iter_mut().zip(&self.want) {
-            *a = want.map_or(0, |w| nearest_action(w, cfg.accel_low, cfg.accel_high));
+            *a = want.map_or(0, |w| nearest_action(w, cfg));
         }
     }
 }
@@ -460,16 +449,15 @@ impl HeuristicPrior {
             "17 prior values per UAV"
         );
         self.heuristic.plan(sc);
-        let (low, high) = (cfg.accel_low, cfg.accel_high);
-        let scale = self.beta / (self.temperature * high * high);
+        let scale = self.beta / (self.temperature * cfg.accel_high * cfg.accel_high);
         for (row, want) in out.chunks_exact_mut(k).zip(&self.heuristic.want) {
             let w = want.unwrap_or([0.0; 2]);
             let best = dist2(
                 w,
-                accel(want.map_or(0, |w| nearest_action(w, low, high)), low, high),
+                action_accel(cfg, want.map_or(0, |w| nearest_action(w, cfg))),
             );
             for (a, v) in row.iter_mut().enumerate() {
-                *v = (-(dist2(w, accel(a, low, high)) - best) * scale) as f32;
+                *v = (-(dist2(w, action_accel(cfg, a)) - best) * scale) as f32;
             }
         }
     }
