@@ -317,26 +317,31 @@ fn a_repaired_episode_replays() {
     assert!(out.starts_with("replay matches"), "{out}");
 }
 
+/// `train --out run ARGS` fails with exit 2 (invalid input) in one line naming `key`, and
+/// writes nothing.
+fn refused_whole(run: &Path, args: &[&str], key: &str) {
+    let mut all = vec!["train", "--out", run.to_str().unwrap()];
+    all.extend_from_slice(args);
+    let out = sbppo(&all);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(err.contains(key), "{args:?}: {err}");
+    assert!(!run.exists(), "{args:?}");
+}
+
 /// Bad repair settings are one line naming the key, exit 2 (invalid input), nothing written.
 #[test]
 fn a_bad_change_penalty_is_refused_whole() {
     let d = tmp("repair-bad");
     let run = d.join("run");
     for bad in ["-1", "nan", "inf"] {
-        let out = sbppo(&[
-            "train",
-            "--out",
-            run.to_str().unwrap(),
-            "--connectivity",
-            "repair",
-            "--set",
-            &format!("env.connectivity.change_penalty={bad}"),
-        ]);
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(2), "{err}");
-        assert_eq!(err.trim_end().lines().count(), 1, "{err}");
-        assert!(err.contains("env.connectivity.change_penalty"), "{err}");
-        assert!(!run.exists());
+        let set = format!("env.connectivity.change_penalty={bad}");
+        refused_whole(
+            &run,
+            &["--connectivity", "repair", "--set", &set],
+            "env.connectivity.change_penalty",
+        );
     }
 }
 
@@ -470,19 +475,6 @@ fn bad_residual_settings_are_refused_whole() {
         ),
         ("env.accel_high=0", "warm_start"),
     ] {
-        let out = sbppo(&[
-            "train",
-            "--out",
-            run.to_str().unwrap(),
-            "--warm-start",
-            "residual",
-            "--set",
-            set,
-        ]);
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(2), "{set}: {err}");
-        assert_eq!(err.trim_end().lines().count(), 1, "{err}");
-        assert!(err.contains(key), "{set}: {err}");
-        assert!(!run.exists(), "{set}");
+        refused_whole(&run, &["--warm-start", "residual", "--set", set], key);
     }
 }

@@ -187,38 +187,19 @@ fn write_mask_v1(
     let half = r_max / 2.0;
     let ball = |i: usize, j: usize| containing_ball(stop[i], radius[i], stop[j], radius[j]);
     // Prim's minimum spanning forest over the pairs with rho <= R / 2, from UAV 0, in id order.
-    in_tree.clear();
-    in_tree.resize(n, false);
-    best.clear();
-    best.resize(n, f64::INFINITY);
-    parent.clear();
-    parent.resize(n, usize::MAX);
     balls.resize_with(n, Vec::new);
     balls.iter_mut().for_each(Vec::clear);
-    for _ in 0..n {
-        // The next UAV: the closest to the tree, or a new root if none is within r_max.
-        let Some(u) = (0..n)
-            .filter(|&i| !in_tree[i])
-            .min_by(|&a, &b| best[a].total_cmp(&best[b]))
-        else {
-            break;
-        };
-        in_tree[u] = true;
-        if let Some(p) = (parent[u] != usize::MAX).then_some(parent[u]) {
+    spanning_forest(
+        n,
+        half,
+        (in_tree, best, parent),
+        |u, j| ball(u, j).1,
+        |u, p| {
             let (c, _) = ball(u, p);
             balls[u].push(c);
             balls[p].push(c);
-        }
-        for j in 0..n {
-            if !in_tree[j] {
-                let (_, rho) = ball(u, j);
-                if rho <= half && rho < best[j] {
-                    best[j] = rho;
-                    parent[j] = u;
-                }
-            }
-        }
-    }
+        },
+    );
     for i in 0..n {
         let row = &mut out[i * N_ACTIONS..(i + 1) * N_ACTIONS];
         row[0] = 1;
@@ -254,37 +235,19 @@ fn write_mask_v2(
     paths.extend(pos.iter().zip(vel).map(|(&p, &v)| Path::braking(cfg, p, v)));
     // Prim's minimum spanning forest over the pairs whose synchronised braking keeps them
     // linked, by that largest distance, from UAV 0, in id order.
-    in_tree.clear();
-    in_tree.resize(n, false);
-    best.clear();
-    best.resize(n, f64::INFINITY);
-    parent.clear();
-    parent.resize(n, usize::MAX);
     centres.resize_with(n, Vec::new);
     centres.iter_mut().for_each(Vec::clear);
-    for _ in 0..n {
-        let Some(u) = (0..n)
-            .filter(|&i| !in_tree[i])
-            .min_by(|&a, &b| best[a].total_cmp(&best[b]))
-        else {
-            break;
-        };
-        in_tree[u] = true;
-        if let Some(p) = (parent[u] != usize::MAX).then_some(parent[u]) {
+    spanning_forest(
+        n,
+        r_max,
+        (in_tree, best, parent),
+        |u, j| paths[u].farthest_in_step(&paths[j], map),
+        |u, p| {
             let c = Centre::of(cfg, pos, vel, u, p);
             centres[u].push(c);
             centres[p].push(c);
-        }
-        for j in 0..n {
-            if !in_tree[j] {
-                let w = paths[u].farthest_in_step(&paths[j], map);
-                if w <= r_max && w < best[j] {
-                    best[j] = w;
-                    parent[j] = u;
-                }
-            }
-        }
-    }
+        },
+    );
     for i in 0..n {
         let row = &mut out[i * N_ACTIONS..(i + 1) * N_ACTIONS];
         row[0] = 1;
@@ -417,6 +380,46 @@ impl Centre {
     fn at(&self, tau: f64, map: f64) -> [f64; 2] {
         let (a, b) = (self.u.at(tau, map), self.w.at(tau, map));
         [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0]
+    }
+}
+
+/// Prim's minimum spanning forest of `n` UAVs over the pairs whose `weight` is at most `limit`,
+/// from UAV 0 in id order: each next UAV is the one closest to the tree (the first of equals),
+/// or a new root when none is within `limit`; `edge(u, p)` is called as UAV `u` joins the tree
+/// under `p`. The scratch vectors (in the tree, best weight, parent) are reset here.
+fn spanning_forest(
+    n: usize,
+    limit: f64,
+    (in_tree, best, parent): (&mut Vec<bool>, &mut Vec<f64>, &mut Vec<usize>),
+    weight: impl Fn(usize, usize) -> f64,
+    mut edge: impl FnMut(usize, usize),
+) {
+    in_tree.clear();
+    in_tree.resize(n, false);
+    best.clear();
+    best.resize(n, f64::INFINITY);
+    parent.clear();
+    parent.resize(n, usize::MAX);
+    for _ in 0..n {
+        let Some(u) = (0..n)
+            .filter(|&i| !in_tree[i])
+            .min_by(|&a, &b| best[a].total_cmp(&best[b]))
+        else {
+            break;
+        };
+        in_tree[u] = true;
+        if parent[u] != usize::MAX {
+            edge(u, parent[u]);
+        }
+        for j in 0..n {
+            if !in_tree[j] {
+                let w = weight(u, j);
+                if w <= limit && w < best[j] {
+                    best[j] = w;
+                    parent[j] = u;
+                }
+            }
+        }
     }
 }
 
