@@ -664,7 +664,7 @@ fn chunk_gradients(
     }
     if let (true, true, Some(m)) = (objective.surrogate, objective.mask_weight > 0.0, mask) {
         let dl = MatMut::from_column_major_slice_mut(&mut c.dlogits, N_ACTIONS, cols);
-        let ml = mask_loss(out.logits, m, denom, objective.mask_weight, dl);
+        let ml = mask_loss(logits, m, denom, objective.mask_weight, dl);
         stats.mask_loss += ml;
         stats.actor_loss += objective.mask_weight * ml;
     }
