@@ -478,3 +478,36 @@ fn bad_residual_settings_are_refused_whole() {
         refused_whole(&run, &["--warm-start", "residual", "--set", set], key);
     }
 }
+
+/// `export` refuses a residual policy in one line (its prior needs the swarm's state, which the
+/// on-board actor does not compute) and writes nothing.
+#[test]
+fn export_refuses_a_residual_policy_whole() {
+    let d = tmp("residual-export");
+    let (run, out) = (d.join("run"), d.join("actor"));
+    ok(&sbppo(&[
+        "train",
+        "--out",
+        run.to_str().unwrap(),
+        "--iterations",
+        "1",
+        "--warm-start",
+        "residual",
+        "--set",
+        "env.scenarios=2",
+        "--set",
+        "env.episode_length=12",
+    ]));
+    let o = sbppo(&[
+        "export",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(err.contains("refines the heuristic"), "{err}");
+    assert!(!out.exists());
+}
