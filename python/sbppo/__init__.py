@@ -9,15 +9,25 @@
 * :func:`replay` -- re-simulate a CSV trace (``sbppo rollout --trace`` or ``env.record``).
 
 Every computation is the Rust library's, so the same seed and actions give the same bits as
-``sbppo`` itself. Invalid input raises ``ValueError`` (``RuntimeError`` for a call out of order,
-``OSError`` for I/O) with the library's one-line message.
+``sbppo`` itself. Invalid input raises ``ValueError`` (a bad value, shape, dtype, keyword,
+seed, action or file content) with the library's one-line message; ``RuntimeError`` is a call
+out of order (a step after the episode ended); ``OSError`` (``FileNotFoundError``, ...) is the
+operating system's, for a file that cannot be read or written.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from . import _sbppo
+try:
+    from . import _sbppo
+except ImportError as e:  # pragma: no cover - depends on how Python was started
+    raise ImportError(
+        f"sbppo's native module cannot be imported from {__path__[0]} ({e}); if that is "
+        "the repository's source folder python/sbppo (Python started inside python/ finds it "
+        "before the installed package), run Python from another folder, after "
+        "`pip install ./python` from the repository root"
+    ) from e
 from ._sbppo import CONFIG_KEYS, N_ACTIONS, Policy, default_config, replay
 
 __all__ = [
@@ -52,20 +62,34 @@ class VecEnv:
     ``reset`` and ``step`` rewrites them in place, so copy what must outlive a step. Episodes
     all end together after ``episode_length`` steps; then call ``reset``.
 
+    With the action mask on (``action_mask=True`` or ``"v2"``), ``action_mask`` is a view
+    ``(scenarios, n, 17)`` int8 of the actions allowed in the current states (1 where
+    allowed; ``None`` with the mask off), and ``step`` holds every action to it: an action it
+    removes becomes the allowed action nearest to it in acceleration (``replaced()`` says
+    whose). The env pickles, and the copy continues bit for bit.
+
     >>> env = VecEnv(seed=0, scenarios=5)
     >>> obs, adj = env.reset()
     >>> obs, adj, rewards, truncated = env.step(env.heuristic_actions())
     """
 
     def __init__(self, seed: int = 0, **config):
-        self._core = _sbppo.VecEnv(seed, config)
-        self.obs = self._core.obs
-        self.adj = self._core.adj
-        self.rewards = self._core.rewards
-        self.num_scenarios = self._core.num_scenarios
-        self.n_agents = self._core.n_agents
-        self.obs_dim = self._core.obs_dim
-        self.episode_length = self._core.episode_length
+        self._wrap(_sbppo.VecEnv(seed, config))
+
+    def _wrap(self, core):
+        self._core = core
+        self.obs = core.obs
+        self.adj = core.adj
+        self.rewards = core.rewards
+        self.action_mask = core.action_mask
+        self.num_scenarios = core.num_scenarios
+        self.n_agents = core.n_agents
+        self.obs_dim = core.obs_dim
+        self.episode_length = core.episode_length
+
+    def __reduce__(self):
+        # The arrays are views of the native env's buffers: rebuild them around its copy.
+        return (_vec_env_of, (self._core,))
 
     def reset(self, seed: int | None = None):
         """New episodes everywhere (with ``seed``, the placements restart from it); returns
@@ -82,6 +106,11 @@ class VecEnv:
     def heuristic_actions(self) -> np.ndarray:
         """The heuristic baseline's actions, ``(scenarios, n)`` int64."""
         return self._core.heuristic_actions()
+
+    def replaced(self) -> np.ndarray:
+        """Per agent, whether the action mask replaced its last action, ``(scenarios, n)``
+        bool (a copy)."""
+        return self._core.replaced()
 
     def state(self) -> np.ndarray:
         """The agent-specific global state, ``(scenarios, n, (n + 1) obs_dim)`` (a copy)."""
@@ -133,6 +162,12 @@ class VecEnv:
             f"VecEnv({self.num_scenarios} scenarios x {self.n_agents} agents, "
             f"obs_dim {self.obs_dim})"
         )
+
+
+def _vec_env_of(core) -> VecEnv:
+    env = VecEnv.__new__(VecEnv)
+    env._wrap(core)
+    return env
 
 
 def parallel_env(render_mode: str | None = None, **config):

@@ -24,13 +24,24 @@ class CoverageEnv(ParallelEnv):
     seed's scenario stream, each further ``reset()`` continues it (the command's episodes 1,
     2, ...); an unseeded first reset uses seed 0.
 
-    Each agent's ``infos`` entry holds ``adjacency`` (the ``(n, n)`` float32 matrix of the
+    Each agent's ``infos`` entry is flat (numbers and arrays only, as TorchRL's and
+    SuperSuit's wrappers need): ``adjacency`` (the ``(n, n)`` float32 matrix of the
     communication graph, the same array for every agent), the agent's ``energy``, the step's
-    ``coverage``, ``covered``, ``connected`` and shield ``interventions``, and ``episode``, the
-    metrics so far (``reward``, ``coverage``, ``energy``, ``connectivity``, ``interventions``).
+    ``coverage``, ``covered``, ``connected`` and safety-layer ``interventions``, and the
+    episode's metrics so far as ``episode_reward``, ``episode_coverage``, ``episode_energy``,
+    ``episode_connectivity`` and ``episode_interventions``. With the action mask on
+    (``action_mask=True`` or ``"v2"``) it also holds ``action_mask``, the agent's allowed
+    actions in the current state (``(17,)`` int8, 1 where allowed: the key PettingZoo's
+    ``sample(mask=...)`` and TorchRL read), and ``action_replaced``, whether the mask replaced
+    the agent's last action: the env holds every action to the mask, an action it removes
+    becoming the allowed action nearest to it in acceleration (as ``sbppo eval`` holds the
+    baselines), so that the swarm stays connected whatever the policy proposes.
     ``state()`` is the agent-specific global state of the global critics (docs/scenario.md
     §1.6), one row per agent.
     Observations and infos are copies: they stay valid after the next step.
+
+    The env pickles (``pickle``, ``copy.deepcopy``, SuperSuit's and multiprocessing's
+    cloudpickle): the copy continues the episode and the seeding bit for bit.
     """
 
     metadata = {"name": "sbppo_coverage_v0", "render_modes": ["svg"], "is_parallelizable": True}
@@ -48,7 +59,23 @@ class CoverageEnv(ParallelEnv):
         }
         self.action_spaces = {a: Discrete(_sbppo.N_ACTIONS) for a in self.possible_agents}
         self.state_space = Box(-1.0, 1.0, (n, (n + 1) * d), np.float32)
-        self._obs, self._adj, self._rewards = self._core.obs, self._core.adj, self._core.rewards
+        self._views()
+
+    def _views(self):
+        core = self._core
+        self._obs, self._adj, self._rewards = core.obs, core.adj, core.rewards
+        self._mask = core.action_mask
+
+    def __getstate__(self):
+        # The views belong to the native env; the copy makes its own from its own env.
+        state = self.__dict__.copy()
+        for view in ("_obs", "_adj", "_rewards", "_mask"):
+            del state[view]
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._views()
 
     def observation_space(self, agent):
         return self.observation_spaces[agent]
@@ -66,7 +93,8 @@ class CoverageEnv(ParallelEnv):
     def step(self, actions: dict):
         """One step with an action for every live agent; returns ``(observations, rewards,
         terminations, truncations, infos)``. Stepping after the episode ended raises
-        ``RuntimeError``; an invalid action raises ``ValueError`` before anything moves."""
+        ``RuntimeError``; an invalid action raises ``ValueError`` before anything moves. With
+        the action mask on, an action it removes is replaced (see the class docs)."""
         truncated = self._core.step(actions)
         agents = self.agents
         observations = dict(zip(agents, self._obs.copy()))
@@ -81,12 +109,18 @@ class CoverageEnv(ParallelEnv):
     def _infos(self) -> dict:
         adjacency = self._adj.copy()
         shared = self._core.info()
-        shared["episode"] = self._core.metrics()
+        shared.update({f"episode_{k}": v for k, v in self._core.metrics().items()})
         energy = self._core.energy().tolist()
-        return {
+        infos = {
             a: {"adjacency": adjacency, "energy": e, **shared}
             for a, e in zip(self.possible_agents, energy)
         }
+        if self._mask is not None:
+            mask, replaced = self._mask.copy(), self._core.replaced().tolist()
+            for info, m, r in zip(infos.values(), mask, replaced):
+                info["action_mask"] = m
+                info["action_replaced"] = r
+        return infos
 
     def state(self) -> np.ndarray:
         """The agent-specific global state, ``(n, (n + 1) obs_dim)``: per agent its own

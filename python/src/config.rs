@@ -9,7 +9,7 @@ use pyo3::types::{PyBool, PyDict, PyString};
 use sbppo::env::{ActionMask, Connectivity, EnvConfig, TerminalLayout};
 
 /// Every keyword, in the order of [`EnvConfig`]'s fields, each enum followed by its parameters.
-pub const KEYS: [&str; 27] = [
+pub const KEYS: [&str; 28] = [
     "map_size",
     "n_uavs",
     "n_terminals",
@@ -30,6 +30,7 @@ pub const KEYS: [&str; 27] = [
     "connectivity",
     "penalty_weight",
     "undo_penalty",
+    "change_penalty",
     "individual_reward",
     "group_reward",
     "sensed_terminals",

@@ -8,12 +8,16 @@
 
 use crate::actions;
 use crate::config;
-use crate::{OrPyErr, usage};
+use crate::{OrPyErr, seed_value, usage};
 use numpy::ndarray::{ArrayViewMut, Dimension, ShapeBuilder};
 use numpy::{Element, PyArray, PyArray1, PyArrayMethods};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyString};
-use sbppo::env::{EpisodeMetrics, Scenario, StepInfo, VecStep};
+use pyo3::types::{PyBytes, PyDict, PyString};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use sbppo::env::{
+    EpisodeMetrics, MaskScratch, N_ACTIONS, Scenario, StepInfo, VecStep, nearest_allowed,
+};
 use sbppo::policy::{Heuristic, Masked, Policy, StepView};
 use sbppo::render::scene_svg;
 use sbppo::rng::{self, Stream};
@@ -43,6 +47,79 @@ fn points<'py>(
 ) -> PyResult<Bound<'py, PyArray<f64, numpy::Ix2>>> {
     let flat: Vec<f64> = points.iter().flatten().copied().collect();
     PyArray1::from_vec(py, flat).reshape([points.len(), 2])
+}
+
+/// The mask's 0/1 bytes as the int8 that PettingZoo and TorchRL read.
+fn as_i8(mask: &mut [u8]) -> &mut [i8] {
+    // SAFETY: u8 and i8 have the same size and alignment, and every bit pattern is valid for
+    // both.
+    unsafe { std::slice::from_raw_parts_mut(mask.as_mut_ptr().cast(), mask.len()) }
+}
+
+/// A placement stream's position, `(key, stream, word position)`, for a pickle.
+type RngState<'py> = (Bound<'py, PyBytes>, u64, u128);
+
+fn rng_state<'py>(py: Python<'py>, r: &ChaCha8Rng) -> RngState<'py> {
+    (
+        PyBytes::new(py, &r.get_seed()),
+        r.get_stream(),
+        r.get_word_pos(),
+    )
+}
+
+fn rng_from(state: &RngState<'_>) -> PyResult<ChaCha8Rng> {
+    let key: [u8; 32] = state
+        .0
+        .as_bytes()
+        .try_into()
+        .map_err(|_| usage("a pickled placement stream needs a 32-byte key"))?;
+    let mut r = ChaCha8Rng::from_seed(key);
+    r.set_stream(state.1);
+    r.set_word_pos(state.2);
+    Ok(r)
+}
+
+/// The actions of a pickled episode, `steps` rows of `agents`, checked before anything steps.
+fn pickled_actions(bytes: &[u8], agents: usize, max_steps: usize) -> PyResult<Vec<usize>> {
+    let steps = bytes.len() / agents.max(1);
+    if !bytes.len().is_multiple_of(agents.max(1))
+        || steps > max_steps
+        || bytes.iter().any(|&a| usize::from(a) >= N_ACTIONS)
+    {
+        return Err(usage(format!(
+            "a pickled episode must hold at most {max_steps} steps of {agents} actions in              0..{N_ACTIONS}, got {} bytes",
+            bytes.len()
+        )));
+    }
+    Ok(bytes.iter().map(|&a| usize::from(a)).collect())
+}
+
+/// Rebuilds a pickled [`Env`] (see `Env.__reduce__`): a new env of `config`, then, if it had
+/// been reset, the episode replayed from its placement stream and actions.
+#[pyfunction]
+pub fn _restore_env(
+    py: Python<'_>,
+    config: &Bound<'_, PyDict>,
+    history: bool,
+    state: Option<(u64, usize, RngState<'_>, Bound<'_, PyBytes>)>,
+) -> PyResult<Env> {
+    let mut env = Env::new(py, Some(config), history)?;
+    if let Some((seed, episode, rng, actions)) = state {
+        let n = env.names.len();
+        let actions = pickled_actions(actions.as_bytes(), n, env.sc.config().episode_length)?;
+        env.sc.set_rng(rng_from(&rng)?);
+        env.seeding = Seeding {
+            seed,
+            episode,
+            started: true,
+        };
+        env.begin()?;
+        for step in actions.chunks_exact(n) {
+            env.actions.copy_from_slice(step);
+            env.advance()?;
+        }
+    }
+    Ok(env)
 }
 
 /// The episode metrics (docs/scenario.md §1.4) as a dict.
@@ -115,12 +192,73 @@ pub struct Env {
     recorder: Option<Recorder>,
     /// Where to write the recorded episode when it ends, and the policy name for its header.
     pending: Option<(PathBuf, String)>,
+    /// The allowed actions of the current state, 17 per agent, with the action mask on
+    /// (empty when it is off).
+    mask: Vec<u8>,
+    mask_scratch: MaskScratch,
+    /// Per agent, whether the mask replaced its action in the last step.
+    replaced: Vec<bool>,
+    /// The placement stream as the episode's reset found it, and the actions executed since:
+    /// what a pickle carries to rebuild the episode.
+    episode_rng: ChaCha8Rng,
+    taken: Vec<usize>,
 }
 
 impl Env {
     fn observe(&mut self) {
         self.sc.write_observations(&mut self.obs);
         self.sc.graph().write_adjacency(&mut self.adj);
+        if !self.mask.is_empty() {
+            self.sc
+                .write_action_mask(&mut self.mask_scratch, &mut self.mask);
+        }
+    }
+
+    /// Starts an episode from the scenario's placement stream as it stands.
+    fn begin(&mut self) -> PyResult<()> {
+        self.episode_rng = self.sc.rng().clone();
+        self.sc.reset().py()?;
+        self.taken.clear();
+        self.replaced.fill(false);
+        self.last = start_info(&self.sc);
+        self.rewards.iter_mut().for_each(|r| *r = 0.0);
+        self.observe();
+        self.recorder = (self.history || self.pending.is_some())
+            .then(|| Recorder::new(&self.sc, self.meta("")));
+        Ok(())
+    }
+
+    /// Steps with `self.actions`, each held to the action mask when it is on: an action the
+    /// mask removes becomes the allowed action nearest to it, as `sbppo eval` holds the
+    /// baselines to it.
+    fn advance(&mut self) -> PyResult<bool> {
+        if !self.mask.is_empty() {
+            let cfg = self.sc.config();
+            let rows = self.mask.chunks_exact(N_ACTIONS);
+            for ((a, m), r) in self.actions.iter_mut().zip(rows).zip(&mut self.replaced) {
+                let allowed = nearest_allowed(cfg, *a, m);
+                *r = allowed != *a;
+                *a = allowed;
+            }
+        }
+        self.last = self.sc.step(&self.actions, &mut self.rewards).py()?;
+        self.taken.extend_from_slice(&self.actions);
+        // Recorded before the new observations overwrite the ones the actions came from.
+        if let Some(r) = &mut self.recorder {
+            r.record(&StepView {
+                episode: self.seeding.episode,
+                scenario: &self.sc,
+                observations: &self.obs,
+                actions: &self.actions,
+                rewards: &self.rewards,
+                info: &self.last,
+            });
+        }
+        self.observe();
+        if self.last.truncated {
+            self.write_pending()?;
+        }
+        Ok(self.last.truncated)
     }
 
     fn meta(&self, policy: &str) -> TraceMeta {
@@ -181,8 +319,14 @@ impl Env {
         let names = (0..n)
             .map(|i| PyString::intern(py, &format!("uav_{i}")).unbind())
             .collect();
+        let mask = if cfg.action_mask.is_on() {
+            vec![1; n * N_ACTIONS]
+        } else {
+            Vec::new()
+        };
+        let start = rng::stream(0, Stream::Scenario(0));
         Ok(Env {
-            sc: Scenario::new(cfg, rng::stream(0, Stream::Scenario(0))).py()?,
+            sc: Scenario::new(cfg, start.clone()).py()?,
             names,
             obs: vec![0.0; n * d],
             adj: vec![0.0; n * n],
@@ -194,29 +338,31 @@ impl Env {
             history,
             recorder: None,
             pending: None,
+            mask,
+            mask_scratch: MaskScratch::default(),
+            replaced: vec![false; n],
+            episode_rng: start,
+            taken: Vec::new(),
         })
     }
 
     /// Starts an episode: new terminals and a connected swarm at rest. With `seed`, the
     /// placements restart from that seed first.
     #[pyo3(signature = (seed=None))]
-    fn reset(&mut self, seed: Option<u64>) -> PyResult<()> {
+    fn reset(&mut self, seed: Option<&Bound<'_, PyAny>>) -> PyResult<()> {
+        let seed = seed.map(seed_value).transpose()?;
         if let Some(s) = seed {
             self.sc.set_rng(rng::stream(s, Stream::Scenario(0)));
         }
-        self.sc.reset().py()?;
         self.seeding.reset(seed);
-        self.last = start_info(&self.sc);
-        self.rewards.iter_mut().for_each(|r| *r = 0.0);
-        self.observe();
-        self.recorder = (self.history || self.pending.is_some())
-            .then(|| Recorder::new(&self.sc, self.meta("")));
-        Ok(())
+        self.begin()
     }
 
     /// One step with one action per agent: a dict `{agent name: action}` or an integer array
-    /// of shape `(n_agents,)`, every action in `0..17`. Returns whether the episode reached
-    /// its time limit. Nothing steps if an action is invalid.
+    /// of shape `(n_agents,)`, every action in `0..17`; with the action mask on, an action it
+    /// removes is replaced by the allowed action nearest to it (`replaced` says whose).
+    /// Returns whether the episode reached its time limit. Nothing steps if an action is
+    /// invalid.
     fn step(&mut self, actions: &Bound<'_, PyAny>) -> PyResult<bool> {
         self.sc.can_step().py()?;
         match actions.cast::<PyDict>() {
@@ -230,23 +376,7 @@ impl Env {
                 })?
             }
         }
-        self.last = self.sc.step(&self.actions, &mut self.rewards).py()?;
-        // Recorded before the new observations overwrite the ones the actions came from.
-        if let Some(r) = &mut self.recorder {
-            r.record(&StepView {
-                episode: self.seeding.episode,
-                scenario: &self.sc,
-                observations: &self.obs,
-                actions: &self.actions,
-                rewards: &self.rewards,
-                info: &self.last,
-            });
-        }
-        self.observe();
-        if self.last.truncated {
-            self.write_pending()?;
-        }
-        Ok(self.last.truncated)
+        self.advance()
     }
 
     /// Writes the episode in progress to `path` (a CSV trace, as `sbppo rollout --trace`
@@ -326,6 +456,48 @@ impl Env {
         let n = this.names.len();
         // SAFETY: as for `obs`.
         unsafe { view(slf.as_any(), &mut this.rewards, n) }
+    }
+
+    /// With the action mask on (`action_mask` of the config), the actions it allows in the
+    /// current state: `(n_agents, 17)` int8, 1 where allowed, rewritten in place by every
+    /// reset and step; `None` with the mask off.
+    #[getter]
+    fn action_mask<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<Option<Bound<'py, PyArray<i8, numpy::Ix2>>>> {
+        let mut this = slf.borrow_mut();
+        if this.mask.is_empty() {
+            return Ok(None);
+        }
+        let n = this.names.len();
+        // SAFETY: as for `obs`; 0 and 1 read the same as u8 and i8.
+        unsafe { view(slf.as_any(), as_i8(&mut this.mask), (n, N_ACTIONS)).map(Some) }
+    }
+
+    /// Per agent, whether the action mask replaced its action in the last step (all `False`
+    /// after a reset or with the mask off), a copy.
+    fn replaced<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
+        PyArray1::from_slice(py, &self.replaced)
+    }
+
+    /// Pickling (and `copy.deepcopy`): the configuration, the seeding, the placement stream as
+    /// the episode's reset found it and the actions since, from which `_restore_env` rebuilds
+    /// the same state bit for bit. A pending `record` is not carried over.
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyAny>> {
+        let py = slf.py();
+        let this = slf.borrow();
+        let state = this.seeding.started.then(|| {
+            let actions: Vec<u8> = this.taken.iter().map(|&a| a as u8).collect();
+            (
+                this.seeding.seed,
+                this.seeding.episode,
+                rng_state(py, &this.episode_rng),
+                pyo3::types::PyBytes::new(py, &actions),
+            )
+        });
+        let restore = py.import("sbppo._sbppo")?.getattr("_restore_env")?;
+        let args = (config::to_dict(py, this.sc.config())?, this.history, state);
+        (restore, args).into_pyobject(py).map(|t| t.into_any())
     }
 
     /// The agent names, `uav_0` ... `uav_{n-1}`.
@@ -412,12 +584,65 @@ pub struct VecEnv {
     /// Held to the action mask when the scenario has it on (a no-op otherwise).
     heuristic: Masked<Heuristic>,
     started: bool,
+    /// Per agent, whether the action mask replaced its action in the last step.
+    replaced: Vec<bool>,
+    /// The placement streams as the episodes' reset found them, and the actions executed
+    /// since: what a pickle carries.
+    episode_rngs: Vec<ChaCha8Rng>,
+    taken: Vec<usize>,
 }
 
 impl VecEnv {
     fn dims(&self) -> (usize, usize, usize) {
         let c = self.env.config();
         (c.scenarios, c.n_uavs, c.obs_dim())
+    }
+
+    /// `scenarios` scenarios of `config`, placed from the streams of `seed`.
+    fn build(seed: u64, config: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
+        let env = sbppo::env::VecEnv::new(config::from_dict(config)?, seed).py()?;
+        let mut buf = env.buffers();
+        let agents = env.config().scenarios * env.config().n_uavs;
+        // `adj` is a numpy view of (scenarios, n, n): keep it dense at every swarm size (the
+        // core leaves it empty above DENSE_MAX_UAVS and writes it whenever it has room).
+        buf.adj.resize(agents * env.config().n_uavs, 0.0);
+        let episode_rngs = env.rngs();
+        Ok(VecEnv {
+            env,
+            buf,
+            actions: vec![0; agents],
+            heuristic: Masked::new(Heuristic::default()),
+            started: false,
+            replaced: vec![false; agents],
+            episode_rngs,
+            taken: Vec::new(),
+        })
+    }
+
+    /// Starts new episodes from the placement streams as they stand.
+    fn begin(&mut self) -> PyResult<()> {
+        self.episode_rngs = self.env.rngs();
+        self.env.reset(None, &mut self.buf).py()?;
+        self.taken.clear();
+        self.replaced.fill(false);
+        self.started = true;
+        Ok(())
+    }
+
+    /// Steps with `self.actions`, held to the action mask when it is on (as [`Env`] does).
+    fn advance(&mut self) -> PyResult<bool> {
+        if !self.buf.mask.is_empty() {
+            let cfg = self.env.config();
+            let rows = self.buf.mask.chunks_exact(N_ACTIONS);
+            for ((a, m), r) in self.actions.iter_mut().zip(rows).zip(&mut self.replaced) {
+                let allowed = nearest_allowed(cfg, *a, m);
+                *r = allowed != *a;
+                *a = allowed;
+            }
+        }
+        self.env.step(&self.actions, &mut self.buf).py()?;
+        self.taken.extend_from_slice(&self.actions);
+        Ok(self.buf.truncated)
     }
 
     /// One value per scenario as a numpy array.
@@ -448,34 +673,30 @@ impl VecEnv {
     /// `scenarios` scenarios of the configuration given by keywords; scenario k draws its
     /// placements from stream `Scenario(k)` of `seed`.
     #[new]
-    #[pyo3(signature = (seed=0, config=None))]
-    fn new(seed: u64, config: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
-        let env = sbppo::env::VecEnv::new(config::from_dict(config)?, seed).py()?;
-        let mut buf = env.buffers();
-        let agents = env.config().scenarios * env.config().n_uavs;
-        // `adj` is a numpy view of (scenarios, n, n): keep it dense at every swarm size (the
-        // core leaves it empty above DENSE_MAX_UAVS and writes it whenever it has room).
-        buf.adj.resize(agents * env.config().n_uavs, 0.0);
-        Ok(VecEnv {
-            env,
-            buf,
-            actions: vec![0; agents],
-            heuristic: Masked::new(Heuristic::default()),
-            started: false,
-        })
+    #[pyo3(signature = (seed=None, config=None))]
+    fn new(seed: Option<&Bound<'_, PyAny>>, config: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
+        let seed = seed.map(seed_value).transpose()?.unwrap_or(0);
+        VecEnv::build(seed, config)
     }
 
     /// Starts new episodes everywhere; with `seed`, the placement streams restart from it.
     #[pyo3(signature = (seed=None))]
-    fn reset(&mut self, seed: Option<u64>) -> PyResult<()> {
-        self.env.reset(seed, &mut self.buf).py()?;
-        self.started = true;
-        Ok(())
+    fn reset(&mut self, seed: Option<&Bound<'_, PyAny>>) -> PyResult<()> {
+        if let Some(s) = seed.map(seed_value).transpose()? {
+            let k = self.env.config().scenarios as u32;
+            let streams = (0..k)
+                .map(|k| rng::stream(s, Stream::Scenario(k)))
+                .collect();
+            self.env.set_rngs(streams).py()?;
+        }
+        self.begin()
     }
 
     /// One step of every scenario with an integer array of actions of shape
-    /// `(scenarios, n_agents)`, every action in `0..17`. Returns whether the episodes reached
-    /// their time limit. Nothing steps if an action is invalid or an episode is over.
+    /// `(scenarios, n_agents)`, every action in `0..17`; with the action mask on, an action it
+    /// removes is replaced by the allowed action nearest to it (`replaced` says whose).
+    /// Returns whether the episodes reached their time limit. Nothing steps if an action is
+    /// invalid or an episode is over.
     fn step(&mut self, actions: &Bound<'_, PyAny>) -> PyResult<bool> {
         for s in self.env.scenarios() {
             s.can_step().py()?;
@@ -484,8 +705,53 @@ impl VecEnv {
         actions::from_array(actions, &[s, n], &mut self.actions, |k| {
             format!("uav {} of scenario {}", k % n, k / n)
         })?;
-        self.env.step(&self.actions, &mut self.buf).py()?;
-        Ok(self.buf.truncated)
+        self.advance()
+    }
+
+    /// With the action mask on, the actions it allows in the current states:
+    /// `(scenarios, n_agents, 17)` int8, 1 where allowed, rewritten in place by every reset
+    /// and step; `None` with the mask off.
+    #[getter]
+    fn action_mask<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<Option<Bound<'py, PyArray<i8, numpy::Ix3>>>> {
+        let mut this = slf.borrow_mut();
+        if this.buf.mask.is_empty() {
+            return Ok(None);
+        }
+        let (s, n, _) = this.dims();
+        // SAFETY: as for `obs`; 0 and 1 read the same as u8 and i8.
+        unsafe { view(slf.as_any(), as_i8(&mut this.buf.mask), (s, n, N_ACTIONS)).map(Some) }
+    }
+
+    /// Per agent, whether the action mask replaced its action in the last step,
+    /// `(scenarios, n_agents)` bool (all `False` after a reset or with the mask off), a copy.
+    fn replaced<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray<bool, numpy::Ix2>>> {
+        let (s, n, _) = self.dims();
+        PyArray1::from_slice(py, &self.replaced).reshape([s, n])
+    }
+
+    /// Pickling (and `copy.deepcopy`): the configuration, the placement streams as the
+    /// episodes' reset found them (or as they stand, before the first reset) and the actions
+    /// since, from which `_restore_vec_env` rebuilds the same state bit for bit.
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyAny>> {
+        let py = slf.py();
+        let this = slf.borrow();
+        let rngs = if this.started {
+            this.episode_rngs.clone()
+        } else {
+            this.env.rngs()
+        };
+        let rngs: Vec<RngState<'py>> = rngs.iter().map(|r| rng_state(py, r)).collect();
+        let actions: Vec<u8> = this.taken.iter().map(|&a| a as u8).collect();
+        let restore = py.import("sbppo._sbppo")?.getattr("_restore_vec_env")?;
+        let args = (
+            config::to_dict(py, this.env.config())?,
+            this.started,
+            rngs,
+            PyBytes::new(py, &actions),
+        );
+        (restore, args).into_pyobject(py).map(|t| t.into_any())
     }
 
     /// The heuristic baseline's actions in the current states (docs/scenario.md §5), an int64
@@ -633,4 +899,32 @@ impl VecEnv {
             .flat_map(|s| s.energy().iter().copied());
         PyArray1::from_iter(py, e).reshape([s, n])
     }
+}
+
+/// Rebuilds a pickled [`VecEnv`] (see `VecEnv.__reduce__`).
+#[pyfunction]
+pub fn _restore_vec_env(
+    config: &Bound<'_, PyDict>,
+    started: bool,
+    rngs: Vec<RngState<'_>>,
+    actions: Bound<'_, PyBytes>,
+) -> PyResult<VecEnv> {
+    let mut env = VecEnv::build(0, Some(config))?;
+    let (s, n, _) = env.dims();
+    let actions = pickled_actions(actions.as_bytes(), s * n, env.env.config().episode_length)?;
+    if !started && !actions.is_empty() {
+        return Err(usage(
+            "a pickled VecEnv that was never reset holds no actions",
+        ));
+    }
+    let rngs = rngs.iter().map(rng_from).collect::<PyResult<Vec<_>>>()?;
+    env.env.set_rngs(rngs).py()?;
+    if started {
+        env.begin()?;
+        for step in actions.chunks_exact(s * n) {
+            env.actions.copy_from_slice(step);
+            env.advance()?;
+        }
+    }
+    Ok(env)
 }

@@ -45,6 +45,18 @@ pub(crate) fn usage(msg: impl Into<String>) -> PyErr {
     py_err(Error::Usage(msg.into()))
 }
 
+/// A seed: a Python or numpy integer in `0..2^64` (not a bool). Anything else is a
+/// `ValueError`, where PyO3's own conversion would raise `OverflowError` or `TypeError`.
+pub(crate) fn seed_value(v: &Bound<'_, PyAny>) -> PyResult<u64> {
+    match v.extract::<u64>() {
+        Ok(s) if !v.is_instance_of::<pyo3::types::PyBool>() => Ok(s),
+        _ => Err(usage(format!(
+            "seed must be an integer in 0..2^64, got {}",
+            config::repr(v)
+        ))),
+    }
+}
+
 /// Library results as Python results.
 pub(crate) trait OrPyErr<T> {
     fn py(self) -> PyResult<T>;
@@ -83,6 +95,8 @@ fn _sbppo(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<policy::Policy>()?;
     m.add_function(wrap_pyfunction!(replay, m)?)?;
     m.add_function(wrap_pyfunction!(default_config, m)?)?;
+    m.add_function(wrap_pyfunction!(envs::_restore_env, m)?)?;
+    m.add_function(wrap_pyfunction!(envs::_restore_vec_env, m)?)?;
     m.add("N_ACTIONS", sbppo::env::N_ACTIONS)?;
     m.add("CONFIG_KEYS", config::KEYS.to_vec())?;
     Ok(())

@@ -51,10 +51,14 @@ def test_observations_and_infos_are_copies_that_outlive_the_step():
     assert np.array_equal(infos["uav_0"]["adjacency"], first_adj)
 
 
+def episode_of(info: dict) -> dict:
+    return {k[len("episode_"):]: v for k, v in info.items() if k.startswith("episode_")}
+
+
 def test_infos_carry_the_adjacency_the_step_and_the_episode_metrics():
     env = sbppo.parallel_env(connectivity="shield")
     _, infos = env.reset(seed=4)
-    assert infos["uav_0"]["episode"] == {
+    assert episode_of(infos["uav_0"]) == {
         "reward": 0.0, "coverage": 0.0, "energy": 0.0, "connectivity": 0.0, "interventions": 0,
     }
     total = 0
@@ -66,7 +70,7 @@ def test_infos_carry_the_adjacency_the_step_and_the_episode_metrics():
         assert np.array_equal(adj, adj.T) and np.all(np.diag(adj) == 1)
         assert info["connected"]  # the shield's guarantee
         total += info["interventions"]
-    episode = info["episode"]
+    episode = episode_of(info)
     assert episode["connectivity"] == 1.0 and episode["interventions"] == total > 0
     assert episode == env.metrics()
 
@@ -94,6 +98,7 @@ def test_render_draws_the_scene_as_svg():
          "clusters": 2, "sigma": 0.05, "separation": 0.3},
         {"connectivity": "none", "individual_reward": "exclusive",
          "group_reward": "component-average", "uav_slots": 4, "n_uavs": 12, "scenarios": 2},
+        {"connectivity": "repair", "change_penalty": 0.5, "action_mask": "v2"},
     ],
 )
 def test_every_config_keyword_round_trips(config):
