@@ -8,7 +8,7 @@
 
 use crate::actions;
 use crate::config;
-use crate::{OrPyErr, seed_value, usage};
+use crate::{OrPyErr, py_err, seed_value, usage};
 use numpy::ndarray::{ArrayViewMut, Dimension, ShapeBuilder};
 use numpy::{Element, PyArray, PyArray1, PyArrayMethods};
 use pyo3::prelude::*;
@@ -49,6 +49,13 @@ fn points<'py>(
     PyArray1::from_vec(py, flat).reshape([points.len(), 2])
 }
 
+/// The error of a call that needs a reset first: a call out of order, a `RuntimeError`.
+fn not_reset() -> PyErr {
+    py_err(sbppo::Error::Episode(
+        "the environment has not been reset yet".into(),
+    ))
+}
+
 /// The mask's 0/1 bytes as the int8 that PettingZoo and TorchRL read.
 fn as_i8(mask: &mut [u8]) -> &mut [i8] {
     // SAFETY: u8 and i8 have the same size and alignment, and every bit pattern is valid for
@@ -87,7 +94,8 @@ fn pickled_actions(bytes: &[u8], agents: usize, max_steps: usize) -> PyResult<Ve
         || bytes.iter().any(|&a| usize::from(a) >= N_ACTIONS)
     {
         return Err(usage(format!(
-            "a pickled episode must hold at most {max_steps} steps of {agents} actions in              0..{N_ACTIONS}, got {} bytes",
+            "a pickled episode must hold at most {max_steps} steps of {agents} actions in \
+             0..{N_ACTIONS}, got {} bytes",
             bytes.len()
         )));
     }
@@ -302,7 +310,7 @@ impl Env {
         if self.seeding.started {
             Ok(())
         } else {
-            Err(usage("the environment has not been reset yet"))
+            Err(not_reset())
         }
     }
 }
@@ -761,7 +769,7 @@ impl VecEnv {
         py: Python<'py>,
     ) -> PyResult<Bound<'py, PyArray<i64, numpy::Ix2>>> {
         if !self.started {
-            return Err(usage("the environment has not been reset yet"));
+            return Err(not_reset());
         }
         let (s, n, d) = self.dims();
         for (k, sc) in self.env.scenarios().iter().enumerate() {

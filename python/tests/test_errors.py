@@ -52,8 +52,10 @@ def test_steps_out_of_order_raise_runtime_error():
         vec.step(np.zeros((5, 10), dtype=np.int64))
     with pytest.raises(RuntimeError, match="ended after 2 steps"):
         vec.step(np.zeros((5, 10), dtype=np.int64))
-    with pytest.raises(ValueError, match="not been reset"):
+    with pytest.raises(RuntimeError, match="not been reset"):
         sbppo.VecEnv().heuristic_actions()
+    with pytest.raises(RuntimeError, match="not been reset"):
+        sbppo.parallel_env()._core.heuristic_actions()
 
 
 @pytest.mark.parametrize(

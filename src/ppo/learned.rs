@@ -380,7 +380,8 @@ mod tests {
                 greedy: true,
                 no_mask: false,
             });
-            let mut sc = Scenario::new(cfg.env.clone(), rng::stream(5, Stream::Scenario(0))).unwrap();
+            let mut sc =
+                Scenario::new(cfg.env.clone(), rng::stream(5, Stream::Scenario(0))).unwrap();
             sc.reset().unwrap();
             let mut allowed = vec![0u8; n * N_ACTIONS];
             let mut scratch = MaskScratch::default();
