@@ -8,9 +8,10 @@
 use std::path::{Path, PathBuf};
 
 use sbppo_actor as onboard;
+use sbppo_actor::safety::{self as onboard_safety, Safety};
 use sbppo_actor::{Accel, Activation, LayerShape, ObsLayout, Spec};
 
-use crate::env::{EnvConfig, POSITION_BITS};
+use crate::env::{ActionMask, Connectivity, EnvConfig, POSITION_BITS};
 use crate::error::{Error, Result};
 use crate::nn::Model;
 use crate::ppo::Checkpoint;
@@ -43,8 +44,27 @@ fn actor_layers(model: &Model) -> [(String, Activation); 4] {
     ]
 }
 
+/// The safety layer a policy trained in scenario `env` expects on board: its connectivity mode
+/// and action mask (docs/onboard.md, "Safety layer").
+pub fn safety_of(env: &EnvConfig) -> Safety {
+    Safety {
+        connectivity: match env.connectivity {
+            Connectivity::None => onboard_safety::Connectivity::None,
+            Connectivity::Penalty { .. } => onboard_safety::Connectivity::Penalty,
+            Connectivity::Shield { .. } => onboard_safety::Connectivity::Shield,
+            Connectivity::Repair { .. } => onboard_safety::Connectivity::Repair,
+        },
+        action_mask: match env.action_mask {
+            ActionMask::Off => onboard_safety::ActionMask::Off,
+            ActionMask::On => onboard_safety::ActionMask::V1,
+            ActionMask::V2 => onboard_safety::ActionMask::V2,
+        },
+    }
+}
+
 /// The blob of the actor of `model` with parameters `params`, acting in scenario `env` (whose
-/// observation layout and action magnitudes the blob records).
+/// observation layout, action magnitudes, dynamics constants and safety layer the blob
+/// records).
 ///
 /// # Errors
 /// [`Error::Checkpoint`] if the parameters do not fit the model, a tensor is missing, a value
@@ -95,6 +115,9 @@ pub fn actor_blob(model: &Model, params: &[f32], env: &EnvConfig) -> Result<Vec<
             low: env.accel_low,
             high: env.accel_high,
         },
+        safety: safety_of(env),
+        dt: env.dt,
+        drag: env.drag,
         encoder_layers: 2,
         layers: &shapes,
     };
@@ -157,6 +180,8 @@ pub struct Exported {
     pub values: usize,
     /// The blob's checksum.
     pub checksum: u64,
+    /// The safety layer the policy expects on board (recorded in the blob).
+    pub safety: Safety,
 }
 
 /// Reads the checkpoint at `source` (a `checkpoint.bin`, or a run directory holding one) and
@@ -197,5 +222,6 @@ pub fn export(source: &Path, out: &Path) -> Result<Exported> {
         bytes: blob.len(),
         values,
         checksum,
+        safety: safety_of(&ck.config.env),
     })
 }

@@ -1591,6 +1591,7 @@ fn run(cli: Cli) -> Result<()> {
             out!("blob_bytes: {}", e.bytes);
             out!("values: {}", e.values);
             out!("checksum: 0x{:016x}", e.checksum);
+            out!("safety_layer: {}", e.safety);
             Ok(())
         }
         Command::Render(args) => render(args),

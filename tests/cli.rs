@@ -483,6 +483,10 @@ fn export_writes_the_actor_and_refuses_bad_input_whole() {
         "2",
         "--iterations",
         "1",
+        "--connectivity",
+        "shield",
+        "--action-mask",
+        "v2",
         "--out",
         r,
     ]));
@@ -490,6 +494,10 @@ fn export_writes_the_actor_and_refuses_bad_input_whole() {
     let o = out.to_str().unwrap();
     let text = stdout(&sbppo(&["export", "--checkpoint", r, "--out", o]));
     assert!(text.contains("arch: gcn-individual"), "{text}");
+    assert!(
+        text.contains("\nsafety_layer: mask v2 + shield\n"),
+        "{text}"
+    );
     let blob = std::fs::read(out.join("actor.bin")).unwrap();
     assert_eq!(value(&text, "blob_bytes"), blob.len() as f64);
     let actor = sbppo_actor::Actor::new(&blob).unwrap();
@@ -497,6 +505,16 @@ fn export_writes_the_actor_and_refuses_bad_input_whole() {
     let sum = format!("0x{:016x}", actor.header().checksum);
     assert!(text.contains(&format!("checksum: {sum}")), "{text}");
     assert!(header.contains(&format!("SBPPO_ACTOR_CHECKSUM {sum}ull")));
+    let safety = actor.header().safety.unwrap();
+    assert_eq!(safety.to_string(), "mask v2 + shield");
+    assert!(
+        header.contains("#define SBPPO_ACTOR_CONNECTIVITY (2)"),
+        "{header}"
+    );
+    assert!(
+        header.contains("#define SBPPO_ACTOR_ACTION_MASK (2)"),
+        "{header}"
+    );
     // The checkpoint file itself gives the same blob.
     let again = d.join("again");
     let ck = run.join("checkpoint.bin");

@@ -18,9 +18,17 @@
 //! | 48 | f64 | the aggregator's self weight `alpha` |
 //! | 56 | u32 x 4 | observation layout: position bits, sensed-terminal slots, neighbour slots, 0 |
 //! | 72 | f64 x 6 | map size, `v_max`, sensing radius, comm range, low and high acceleration |
-//! | 120 | 5 x u32 per layer | inputs, outputs, activation (0 identity, 1 tanh), weight offset, bias offset |
+//! | 120 | u32 | connectivity mode the policy was trained with ([`Connectivity::code`]: 0 none, 1 penalty, 2 shield, 3 repair) |
+//! | 124 | u32 | action mask it was trained under ([`ActionMask::code`]: 0 off, 1 v1, 2 v2) |
+//! | 128 | f64 x 2 | time step `dt`, drag |
+//! | 144 | 5 x u32 per layer | inputs, outputs, activation (0 identity, 1 tanh), weight offset, bias offset |
 //!
-//! The header is zero-padded to its length. The data holds every layer's weight, an
+//! The header is zero-padded to its length. The four fields at 120 to 143 name the safety layer
+//! the policy expects on board ([`crate::safety`]) and the dynamics constants it needs beyond the
+//! observation's; they came with format version 2. A version-1 blob (what earlier exports
+//! wrote) has none of them, and its layer table starts at offset 120 ([`FIXED_HEADER_V1`]): it
+//! still reads, with [`Header::safety`] `None` (unknown) and `dt` and drag the library's
+//! defaults, 1 and 0.8 ([`DEFAULT_DT`], [`DEFAULT_DRAG`]). The data holds every layer's weight, an
 //! `outputs x inputs` column-major matrix (entry `(o, i)` at `weight + o + i outputs`), then its
 //! bias, layer after layer with no gap; offsets count `f32` values from the start of the data.
 //! The last 8 bytes are the 64-bit FNV-1a hash of everything before them: enough to catch
@@ -33,14 +41,21 @@
 //! remaining layers; the last layer's outputs are the logits.
 
 use crate::obs::{Accel, ObsLayout};
+use crate::safety::{ActionMask, Connectivity, Dynamics, Safety};
 use core::fmt;
 
 /// The first 8 bytes of every actor blob.
 pub const MAGIC: [u8; 8] = *b"SBPPOACT";
-/// The format version this build writes and reads.
-pub const VERSION: u32 = 1;
+/// The format version this build writes (it reads this one and version 1).
+pub const VERSION: u32 = 2;
 /// Bytes of the header before the layer table.
-pub const FIXED_HEADER: usize = 120;
+pub const FIXED_HEADER: usize = 144;
+/// Bytes of the header before the layer table in a version-1 blob.
+pub const FIXED_HEADER_V1: usize = 120;
+/// The time step a version-1 blob reads with (the library's default; it did not record one).
+pub const DEFAULT_DT: f64 = 1.0;
+/// The drag a version-1 blob reads with (the library's default; it did not record one).
+pub const DEFAULT_DRAG: f64 = 0.8;
 /// Bytes per layer-table entry.
 pub const LAYER_ENTRY: usize = 20;
 /// The header length is rounded up to a multiple of this, so that the data is 16-byte aligned
@@ -107,8 +122,18 @@ pub mod field {
     pub const ACCEL_LOW: usize = 104;
     /// f64 high acceleration magnitude.
     pub const ACCEL_HIGH: usize = 112;
+    /// u32 connectivity mode (version 2).
+    pub const CONNECTIVITY: usize = 120;
+    /// u32 action mask (version 2).
+    pub const ACTION_MASK: usize = 124;
+    /// f64 time step (version 2).
+    pub const DT: usize = 128;
+    /// f64 drag (version 2).
+    pub const DRAG: usize = 136;
     /// The layer table.
-    pub const LAYERS: usize = 120;
+    pub const LAYERS: usize = 144;
+    /// The layer table of a version-1 blob.
+    pub const LAYERS_V1: usize = 120;
 }
 
 /// The six architectures of the training library (`sbppo::nn::Arch`), by the same names.
@@ -260,6 +285,12 @@ pub struct Spec<'s> {
     pub obs: ObsLayout,
     /// The acceleration magnitudes of the actions.
     pub accel: Accel,
+    /// The safety layer the policy was trained with.
+    pub safety: Safety,
+    /// The time step of the dynamics.
+    pub dt: f64,
+    /// The drag of the dynamics (`v' = drag v + a dt`).
+    pub drag: f64,
     /// Layers `0..encoder_layers` compute the encoding.
     pub encoder_layers: usize,
     /// The dense layers, input first.
@@ -277,6 +308,15 @@ pub struct Header {
     pub obs: ObsLayout,
     /// The acceleration magnitudes of the actions.
     pub accel: Accel,
+    /// The format version read (1 or [`VERSION`]).
+    pub version: u32,
+    /// The safety layer the policy was trained with, and expects on board; `None` for a
+    /// version-1 blob, which did not record it.
+    pub safety: Option<Safety>,
+    /// The time step of the dynamics ([`DEFAULT_DT`] for a version-1 blob).
+    pub dt: f64,
+    /// The drag of the dynamics ([`DEFAULT_DRAG`] for a version-1 blob).
+    pub drag: f64,
     /// Layers `0..encoder_layers` compute the encoding.
     pub encoder_layers: usize,
     /// Bytes before the data.
@@ -332,6 +372,19 @@ impl Header {
     /// Length of the whole blob in bytes.
     pub fn blob_len(&self) -> usize {
         self.header_len + 4 * self.data_len + TRAILER
+    }
+
+    /// The physics the safety layers need ([`crate::safety`]): the map, comm range, speed
+    /// limit and accelerations of the observation layout, with the blob's `dt` and drag.
+    pub fn dynamics(&self) -> Dynamics {
+        Dynamics {
+            map_size: self.obs.map_size,
+            comm_range: self.obs.comm_range,
+            dt: self.dt,
+            drag: self.drag,
+            v_max: self.obs.v_max,
+            accel: self.accel,
+        }
     }
 }
 
@@ -396,7 +449,7 @@ impl fmt::Display for BlobError {
             BlobError::NotABlob => write!(f, "not an sbppo actor blob (no SBPPOACT tag)"),
             BlobError::Version { found } => write!(
                 f,
-                "format version {found}, this build reads version {VERSION}"
+                "format version {found}, this build reads versions 1 to {VERSION}"
             ),
             BlobError::Truncated { len, need } => write!(f, "truncated: {len} of {need} bytes"),
             BlobError::TrailingBytes { extra } => {
@@ -425,11 +478,9 @@ pub fn fnv1a(bytes: &[u8]) -> u64 {
     })
 }
 
-/// The header length of a blob with `n_layers` layers.
-fn header_len(n_layers: usize) -> Option<usize> {
-    let raw = n_layers
-        .checked_mul(LAYER_ENTRY)?
-        .checked_add(FIXED_HEADER)?;
+/// The header length of a blob with `n_layers` layers whose table starts at `fixed`.
+fn header_len(fixed: usize, n_layers: usize) -> Option<usize> {
+    let raw = n_layers.checked_mul(LAYER_ENTRY)?.checked_add(fixed)?;
     raw.checked_next_multiple_of(HEADER_ALIGN)
 }
 
@@ -446,7 +497,7 @@ fn sizes(layers: &[LayerShape]) -> Result<(usize, usize, usize), BlobError> {
     if layers.len() > MAX_LAYERS {
         return Err(too_big);
     }
-    let head = header_len(layers.len()).ok_or(too_big)?;
+    let head = header_len(FIXED_HEADER, layers.len()).ok_or(too_big)?;
     let values = data_len(layers).ok_or(too_big)?;
     let total = values
         .checked_mul(4)
@@ -489,7 +540,7 @@ pub fn encode(spec: &Spec<'_>, data: &[f32], out: &mut [u8]) -> Result<usize, Bl
         |name: &'static str, v: usize| u32::try_from(v).map_err(|_| BlobError::Field { name });
     let last = spec.layers.last().map_or(0, |l| l.outputs);
     out[field::MAGIC..field::MAGIC + 8].copy_from_slice(&MAGIC);
-    let words: [(usize, u32); 14] = [
+    let words: [(usize, u32); 16] = [
         (field::VERSION, VERSION),
         (field::HEADER_LEN, u32_of("header_len", head)?),
         (field::DATA_LEN, u32_of("data_len", data.len())?),
@@ -513,6 +564,8 @@ pub fn encode(spec: &Spec<'_>, data: &[f32], out: &mut [u8]) -> Result<usize, Bl
         ),
         (field::UAV_SLOTS, u32_of("uav_slots", spec.obs.uav_slots)?),
         (field::RESERVED, 0),
+        (field::CONNECTIVITY, spec.safety.connectivity.code()),
+        (field::ACTION_MASK, spec.safety.action_mask.code()),
     ];
     for (at, v) in words {
         out[at..at + 4].copy_from_slice(&v.to_le_bytes());
@@ -525,6 +578,8 @@ pub fn encode(spec: &Spec<'_>, data: &[f32], out: &mut [u8]) -> Result<usize, Bl
         (field::COMM_RANGE, spec.obs.comm_range),
         (field::ACCEL_LOW, spec.accel.low),
         (field::ACCEL_HIGH, spec.accel.high),
+        (field::DT, spec.dt),
+        (field::DRAG, spec.drag),
     ];
     for (at, v) in floats {
         out[at..at + 8].copy_from_slice(&v.to_le_bytes());
@@ -610,6 +665,29 @@ fn bounded(b: &[u8], at: usize, name: &'static str, hi: f64) -> Result<f64, Blob
     }
 }
 
+/// The safety layer, `dt` and drag of a version-2 header; a mask needs a drag below 1, as in
+/// the library.
+fn safety_fields(b: &[u8]) -> Result<(Option<Safety>, f64, f64), BlobError> {
+    let connectivity =
+        Connectivity::from_code(u32_at(b, field::CONNECTIVITY)?).ok_or(BlobError::Field {
+            name: "connectivity",
+        })?;
+    let action_mask =
+        ActionMask::from_code(u32_at(b, field::ACTION_MASK)?).ok_or(BlobError::Field {
+            name: "action_mask",
+        })?;
+    let dt = positive(b, field::DT, "dt")?;
+    let drag = bounded(b, field::DRAG, "drag", 1.0)?;
+    if action_mask != ActionMask::Off && drag >= 1.0 {
+        return Err(BlobError::Field { name: "drag" });
+    }
+    let safety = Safety {
+        connectivity,
+        action_mask,
+    };
+    Ok((Some(safety), dt, drag))
+}
+
 /// Validates a whole blob: framing (magic, version, every length), checksum, then every
 /// header field, the layer chain and offsets, and the finiteness of every value. Reads nothing
 /// outside `blob`, whatever its bytes claim.
@@ -618,19 +696,27 @@ pub(crate) fn parse(blob: &[u8]) -> Result<Header, BlobError> {
     if tag != &MAGIC[..tag.len()] {
         return Err(BlobError::NotABlob);
     }
-    if blob.len() < FIXED_HEADER {
+    if blob.len() < FIXED_HEADER_V1 {
         return Err(BlobError::Truncated {
             len: blob.len(),
-            need: FIXED_HEADER as u64,
+            need: FIXED_HEADER_V1 as u64,
         });
     }
     let version = u32_at(blob, field::VERSION)?;
-    if version != VERSION {
-        return Err(BlobError::Version { found: version });
+    let layers_at = match version {
+        1 => field::LAYERS_V1,
+        VERSION => field::LAYERS,
+        found => return Err(BlobError::Version { found }),
+    };
+    if blob.len() < layers_at {
+        return Err(BlobError::Truncated {
+            len: blob.len(),
+            need: layers_at as u64,
+        });
     }
     let n_layers = count(blob, field::N_LAYERS, "n_layers", 2, MAX_LAYERS)?;
     let head = u32_at(blob, field::HEADER_LEN)? as usize;
-    if Some(head) != header_len(n_layers) {
+    if Some(head) != header_len(layers_at, n_layers) {
         return Err(BlobError::Field { name: "header_len" });
     }
     let data_len = u32_at(blob, field::DATA_LEN)? as usize;
@@ -687,6 +773,11 @@ pub(crate) fn parse(blob: &[u8]) -> Result<Header, BlobError> {
         high: bounded(blob, field::ACCEL_HIGH, "accel_high", f64::MAX)?,
     };
     let alpha = bounded(blob, field::ALPHA, "alpha", 1.0)?;
+    let (safety, dt, drag) = if version == 1 {
+        (None, DEFAULT_DT, DEFAULT_DRAG)
+    } else {
+        safety_fields(blob)?
+    };
     let encoder_layers = count(
         blob,
         field::ENCODER_LAYERS,
@@ -699,7 +790,7 @@ pub(crate) fn parse(blob: &[u8]) -> Result<Header, BlobError> {
         return Err(BlobError::Field { name: "obs_dim" });
     }
     let n_actions = count(blob, field::N_ACTIONS, "n_actions", 1, MAX_ACTIONS)?;
-    if blob[field::LAYERS + n_layers * LAYER_ENTRY..head]
+    if blob[layers_at + n_layers * LAYER_ENTRY..head]
         .iter()
         .any(|&b| b != 0)
     {
@@ -709,7 +800,7 @@ pub(crate) fn parse(blob: &[u8]) -> Result<Header, BlobError> {
     let mut layers = [NO_LAYER; MAX_LAYERS];
     let (mut offset, mut inputs) = (0usize, obs_dim);
     for (index, slot) in layers.iter_mut().enumerate().take(n_layers) {
-        let at = field::LAYERS + index * LAYER_ENTRY;
+        let at = layers_at + index * LAYER_ENTRY;
         let word = |k: usize| u32_at(blob, at + 4 * k).map(|v| v as usize);
         let bad = |what| BlobError::Layer { index, what };
         let shape = LayerShape {
@@ -762,6 +853,10 @@ pub(crate) fn parse(blob: &[u8]) -> Result<Header, BlobError> {
         alpha,
         obs,
         accel,
+        version,
+        safety,
+        dt,
+        drag,
         encoder_layers,
         header_len: head,
         data_len,

@@ -6,8 +6,9 @@ use core::fmt::{self, Write};
 use crate::Actor;
 use crate::blob::{self, Activation, MAGIC, TRAILER, VERSION, field};
 use crate::math::TANH_COEFFICIENTS;
+use crate::safety::{ActionMask, Connectivity};
 
-const FIELDS: [(&str, usize); 22] = [
+const FIELDS: [(&str, usize); 26] = [
     ("VERSION", field::VERSION),
     ("HEADER_LEN", field::HEADER_LEN),
     ("DATA_LEN", field::DATA_LEN),
@@ -29,6 +30,10 @@ const FIELDS: [(&str, usize); 22] = [
     ("COMM_RANGE", field::COMM_RANGE),
     ("ACCEL_LOW", field::ACCEL_LOW),
     ("ACCEL_HIGH", field::ACCEL_HIGH),
+    ("CONNECTIVITY", field::CONNECTIVITY),
+    ("ACTION_MASK", field::ACTION_MASK),
+    ("DT", field::DT),
+    ("DRAG", field::DRAG),
     ("LAYERS", field::LAYERS),
 ];
 
@@ -90,6 +95,49 @@ static inline float sbppo_actor_mix_weight(int same, uint32_t di, uint32_t dj) {
 #endif /* SBPPO_ACTOR_H */
 "#;
 
+/// The safety layer the policy expects, with the codes of both settings and the dynamics
+/// constants the layers need beyond the observation's.
+fn write_safety<W: Write>(h: &blob::Header, out: &mut W) -> fmt::Result {
+    writeln!(
+        out,
+        "\n/* The safety layer the policy was trained with and expects on board (docs/onboard.md,\n \
+         * \"Safety layer\"; sbppo_actor::safety runs it): the connectivity mode and the action mask,\n \
+         * two independent settings; -1 where the blob (format version 1) does not say. */"
+    )?;
+    for c in Connectivity::ALL {
+        let name = match c {
+            Connectivity::None => "NONE",
+            Connectivity::Penalty => "PENALTY",
+            Connectivity::Shield => "SHIELD",
+            Connectivity::Repair => "REPAIR",
+        };
+        writeln!(out, "#define SBPPO_ACTOR_CONNECTIVITY_{name} {}", c.code())?;
+    }
+    for m in ActionMask::ALL {
+        let name = match m {
+            ActionMask::Off => "OFF",
+            ActionMask::V1 => "V1",
+            ActionMask::V2 => "V2",
+        };
+        writeln!(out, "#define SBPPO_ACTOR_ACTION_MASK_{name} {}", m.code())?;
+    }
+    let (connectivity, mask) = match h.safety {
+        Some(s) => (
+            i64::from(s.connectivity.code()),
+            i64::from(s.action_mask.code()),
+        ),
+        None => (-1, -1),
+    };
+    writeln!(out, "#define SBPPO_ACTOR_CONNECTIVITY ({connectivity})")?;
+    writeln!(out, "#define SBPPO_ACTOR_ACTION_MASK ({mask})")?;
+    match h.safety {
+        Some(s) => writeln!(out, "#define SBPPO_ACTOR_SAFETY \"{s}\"")?,
+        None => writeln!(out, "#define SBPPO_ACTOR_SAFETY \"unknown\"")?,
+    }
+    writeln!(out, "#define SBPPO_ACTOR_DT {:e}", h.dt)?;
+    writeln!(out, "#define SBPPO_ACTOR_DRAG {:e}", h.drag)
+}
+
 /// Writes `actor.h` for the blob of `actor`: the header-field offsets, this blob's sizes,
 /// checksum, architecture, observation layout and per-layer shapes and offsets, and the C
 /// helpers `sbppo_actor_fnv1a`, `sbppo_actor_tanh`, `sbppo_actor_dense` and
@@ -140,7 +188,7 @@ pub fn write_c_header<W: Write>(actor: &Actor<'_>, out: &mut W) -> fmt::Result {
     writeln!(out, "#define SBPPO_ACTOR_CHECKSUM 0x{:016x}ull", h.checksum)?;
     writeln!(
         out,
-        "\n/* Byte offsets of the header fields: u32, except the doubles ALPHA and MAP_SIZE to ACCEL_HIGH. */"
+        "\n/* Byte offsets of the header fields: u32, except the doubles ALPHA, MAP_SIZE to ACCEL_HIGH, DT and DRAG. */"
     )?;
     for (name, at) in FIELDS {
         writeln!(out, "#define SBPPO_ACTOR_FIELD_{name} {at}u")?;
@@ -217,6 +265,7 @@ pub fn write_c_header<W: Write>(actor: &Actor<'_>, out: &mut W) -> fmt::Result {
     for (name, v) in reals {
         writeln!(out, "#define SBPPO_ACTOR_{name} {v:e}")?;
     }
+    write_safety(h, out)?;
     writeln!(
         out,
         "\n/* Layers: shapes, activation, and W and b offsets in floats from the data start. */"

@@ -11,7 +11,10 @@
 //! - computes the observation from the UAV's own sensor data ([`ObsLayout::write`]), as the
 //!   simulator does;
 //! - computes logits and the greedy action, for one UAV ([`Actor::encode`], then
-//!   [`Actor::act`]) or for a whole swarm step ([`Actor::swarm_step`]), into caller buffers.
+//!   [`Actor::act`]) or for a whole swarm step ([`Actor::swarm_step`]), into caller buffers;
+//! - runs the connectivity safety layer the policy was trained with ([`safety`]: the shield,
+//!   the repair filter, the action masks v1 and v2), which the blob names
+//!   ([`Header::safety`]), as a swarm-level function, with the library's bits.
 //!
 //! # Same bits as the training library
 //! The training library computes its layers with faer's matrix products, which for these sizes
@@ -36,6 +39,7 @@
 //!
 //! ```
 //! use sbppo_actor::{Accel, Activation, Actor, Arch, LayerShape, Neighbour, ObsLayout, Own, Peer, Spec};
+//! use sbppo_actor::safety::{ActionMask, Connectivity, Safety};
 //!
 //! // A tiny gcn-shared actor (the real ones come from `sbppo export`).
 //! let obs = ObsLayout { n_agents: 3, position_bits: 4, sensed_terminals: 2, uav_slots: 2,
@@ -45,8 +49,9 @@
 //!     LayerShape { inputs: d, outputs: 8, activation: Activation::Tanh },
 //!     LayerShape { inputs: 8, outputs: 17, activation: Activation::Identity },
 //! ];
+//! let safety = Safety { connectivity: Connectivity::Shield, action_mask: ActionMask::Off };
 //! let spec = Spec { arch: Arch::GcnShared, alpha: 0.5, obs, accel: Accel { low: 0.5, high: 1.0 },
-//!                   encoder_layers: 1, layers: &layers };
+//!                   safety, dt: 1.0, drag: 0.8, encoder_layers: 1, layers: &layers };
 //! let values: Vec<f32> = (0..d * 8 + 8 + 8 * 17 + 17).map(|k| ((k * 37 % 101) as f32 - 50.0) / 500.0).collect();
 //! let mut blob = vec![0u8; sbppo_actor::encoded_len(&spec).unwrap()];
 //! sbppo_actor::encode(&spec, &values, &mut blob).unwrap();
@@ -84,9 +89,11 @@ mod c_header;
 pub mod kernel;
 pub mod math;
 pub mod obs;
+pub mod safety;
 
 pub use actor::{ActError, Actor, Neighbour};
 pub use blob::{Activation, Arch, BlobError, Dense, Header, LayerShape, Spec, encode, encoded_len};
 pub use c_header::write_c_header;
 pub use kernel::Kernel;
 pub use obs::{Accel, ObsError, ObsLayout, Own, Peer};
+pub use safety::{Dynamics, Safety, SafetyError};

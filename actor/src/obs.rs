@@ -98,7 +98,7 @@ impl core::error::Error for ObsError {}
 
 /// Squared distance `|b - a|^2`, computed as the simulator does.
 #[inline]
-fn dist2(a: [f64; 2], b: [f64; 2]) -> f64 {
+pub(crate) fn dist2(a: [f64; 2], b: [f64; 2]) -> f64 {
     let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
     dx * dx + dy * dy
 }

@@ -5,9 +5,14 @@
 
 mod common;
 
-use common::{Rng, blob, paper_obs, tiny_obs};
-use sbppo_actor::blob::{FIXED_HEADER, LAYER_ENTRY, TRAILER, field, fnv1a};
+use common::{Rng, SAFETY, blob, paper_obs, tiny_obs};
+use sbppo_actor::blob::{FIXED_HEADER_V1, LAYER_ENTRY, TRAILER, VERSION, field, fnv1a};
+use sbppo_actor::safety::{self, ActionMask, Outcome, Scratch};
 use sbppo_actor::{Actor, Arch, BlobError};
+
+/// A version-1 blob, as exports before the safety fields wrote it: `blob(GcnShared,
+/// tiny_obs(), 8, 3)` of that format.
+const V1: &[u8] = include_bytes!("fixtures/actor-v1.bin");
 
 /// Recomputes the trailing checksum, so that a mutant reaches the field checks.
 fn fix_checksum(b: &mut [u8]) {
@@ -49,6 +54,47 @@ fn acts(actor: &Actor<'_>) {
     actor
         .act(0, &hv, &[], &mut scratch, &mut logits[..k])
         .unwrap();
+    // The safety layers with the header's dynamics, on a chain across the map: an error value
+    // (e.g. a drag the masks refuse) or a result, never a panic.
+    let d = h.dynamics();
+    let pos: Vec<[f64; 2]> = (0..n)
+        .map(|i| {
+            [
+                d.map_size * (i + 1) as f64 / (n + 1) as f64,
+                d.map_size / 2.0,
+            ]
+        })
+        .collect();
+    let vel = vec![[0.5, -0.25]; n];
+    let (mut ints, mut reals) = (
+        vec![0u32; safety::int_scratch_len(n)],
+        vec![0f64; safety::real_scratch_len(n)],
+    );
+    let mut sc = Scratch {
+        ints: &mut ints,
+        reals: &mut reals,
+    };
+    let mut mask = vec![0u8; n * 17];
+    for m in ActionMask::ALL {
+        if safety::write_mask(&d, m, &pos, &vel, &mut mask, &mut sc).is_ok() {
+            assert!(mask.chunks_exact(17).all(|r| r[0] == 1));
+        }
+    }
+    let actions: Vec<usize> = (0..n).map(|i| (5 * i) % 17).collect();
+    let (mut p2, mut v2, mut a2, mut c2) = (
+        vec![[0.0; 2]; n],
+        vec![[0.0; 2]; n],
+        vec![0; n],
+        vec![false; n],
+    );
+    let mut out = Outcome {
+        pos: &mut p2,
+        vel: &mut v2,
+        actions: &mut a2,
+        changed: &mut c2,
+    };
+    let _ = safety::shield(&d, &pos, &vel, &actions, &mut out, &mut sc);
+    let _ = safety::repair(&d, &pos, &vel, &actions, &mut out, &mut sc);
 }
 
 #[test]
@@ -67,7 +113,11 @@ fn encode_then_read_gives_the_spec_back() {
         h.data_len,
         95 * 128 + 128 + 2 * (128 * 128 + 128) + 128 * 17 + 17
     );
-    assert_eq!(h.header_len, 208);
+    assert_eq!(h.header_len, 224);
+    assert_eq!(
+        (h.version, h.safety, h.dt, h.drag),
+        (VERSION, Some(SAFETY), 1.0, 0.8)
+    );
     assert_eq!(h.header_len % 16, 0);
     assert_eq!(b.len(), h.blob_len());
     assert_eq!(
@@ -99,14 +149,14 @@ fn every_fault_has_its_own_error() {
         err(b""),
         BlobError::Truncated {
             len: 0,
-            need: FIXED_HEADER as u64
+            need: FIXED_HEADER_V1 as u64
         }
     );
     assert_eq!(
         err(b"SBPP"),
         BlobError::Truncated {
             len: 4,
-            need: FIXED_HEADER as u64
+            need: FIXED_HEADER_V1 as u64
         }
     );
     assert_eq!(err(b"hello, not a blob at all"), BlobError::NotABlob);
@@ -124,8 +174,12 @@ fn every_fault_has_its_own_error() {
     flip[good.len() / 2] ^= 4;
     assert_eq!(err(&flip), BlobError::Checksum);
     assert_eq!(
-        edited(&|b| put_u32(b, field::VERSION, 2)),
-        BlobError::Version { found: 2 }
+        edited(&|b| put_u32(b, field::VERSION, 3)),
+        BlobError::Version { found: 3 }
+    );
+    assert_eq!(
+        edited(&|b| put_u32(b, field::VERSION, 0)),
+        BlobError::Version { found: 0 }
     );
     let field_err = |name| BlobError::Field { name };
     assert_eq!(edited(&|b| put_u32(b, field::ARCH, 6)), field_err("arch"));
@@ -174,6 +228,34 @@ fn every_fault_has_its_own_error() {
         edited(&|b| put_f64(b, field::ACCEL_HIGH, -1.0)),
         field_err("accel_high")
     );
+    assert_eq!(
+        edited(&|b| put_u32(b, field::CONNECTIVITY, 4)),
+        field_err("connectivity")
+    );
+    assert_eq!(
+        edited(&|b| put_u32(b, field::ACTION_MASK, 3)),
+        field_err("action_mask")
+    );
+    assert_eq!(edited(&|b| put_f64(b, field::DT, 0.0)), field_err("dt"));
+    assert_eq!(
+        edited(&|b| put_f64(b, field::DT, f64::INFINITY)),
+        field_err("dt")
+    );
+    assert_eq!(
+        edited(&|b| put_f64(b, field::DRAG, f64::NAN)),
+        field_err("drag")
+    );
+    assert_eq!(
+        edited(&|b| put_f64(b, field::DRAG, -0.5)),
+        field_err("drag")
+    );
+    // A mask needs a UAV able to brake to a stop (drag below 1); without one, drag 1 is fine.
+    assert_eq!(edited(&|b| put_f64(b, field::DRAG, 1.0)), field_err("drag"));
+    let mut unmasked = good.clone();
+    put_u32(&mut unmasked, field::ACTION_MASK, 0);
+    put_f64(&mut unmasked, field::DRAG, 1.0);
+    fix_checksum(&mut unmasked);
+    assert_eq!(Actor::new(&unmasked).unwrap().header().drag, 1.0);
     let layer = |l: usize, k: usize| field::LAYERS + l * LAYER_ENTRY + 4 * k;
     let bad = |index, what| BlobError::Layer { index, what };
     assert_eq!(
@@ -210,8 +292,9 @@ fn every_fault_has_its_own_error() {
     }
 }
 
-/// The size fields of the header and of every layer entry of a blob with `n_layers` layers.
-fn size_fields(n_layers: usize) -> Vec<usize> {
+/// The size fields of the header and of every layer entry of a blob with `n_layers` layers
+/// whose table starts at `layers_at`.
+fn size_fields(layers_at: usize, n_layers: usize) -> Vec<usize> {
     let mut v = vec![
         field::HEADER_LEN,
         field::DATA_LEN,
@@ -228,7 +311,7 @@ fn size_fields(n_layers: usize) -> Vec<usize> {
         v.extend(
             (0..5)
                 .filter(|&k| k != 2)
-                .map(|k| field::LAYERS + l * LAYER_ENTRY + 4 * k),
+                .map(|k| layers_at + l * LAYER_ENTRY + 4 * k),
         );
     }
     v
@@ -240,6 +323,7 @@ fn fuzzed_blobs_are_refused_or_act_safely() {
         blob(Arch::GcnShared, tiny_obs(), 8, 4),
         blob(Arch::MlpIndividual, tiny_obs(), 8, 5),
         blob(Arch::GcnGlobal, paper_obs(), 128, 6),
+        V1.to_vec(),
     ];
     let huge = [
         u32::MAX,
@@ -255,8 +339,19 @@ fn fuzzed_blobs_are_refused_or_act_safely() {
     let mut rng = Rng::new(7);
     let (mut refused, mut accepted) = (0usize, 0usize);
     for m in 0..4_000 {
-        // The paper-size base for one mutant in eight: its 190 kB make the rest slow.
-        let base = &bases[if m % 8 == 7 { 2 } else { m % 2 }];
+        // The paper-size base for one mutant in eight: its 190 kB make the rest slow. The
+        // version-1 base for one in eight too.
+        let at = match m % 8 {
+            7 => 2,
+            3 => 3,
+            k => k % 2,
+        };
+        let base = &bases[at];
+        let layers_at = if at == 3 {
+            field::LAYERS_V1
+        } else {
+            field::LAYERS
+        };
         let mut b = base.clone();
         let kind = m % 6;
         let must_fail = match kind {
@@ -276,7 +371,7 @@ fn fuzzed_blobs_are_refused_or_act_safely() {
             }
             3 => {
                 // A huge or random size in a size field, checksum fixed up.
-                let fields = size_fields(4);
+                let fields = size_fields(layers_at, 4);
                 let at = fields[rng.below(fields.len())];
                 let v = if rng.next_u64() & 1 == 0 {
                     huge[rng.below(huge.len())]
@@ -330,4 +425,54 @@ fn fuzzed_blobs_are_refused_or_act_safely() {
     }
     eprintln!("fuzz: {refused} mutants refused, {accepted} still valid and acted");
     assert!(refused >= 4 * 4_000 / 6 && accepted > 0);
+}
+
+#[test]
+fn a_version_1_blob_reads_with_an_unknown_safety_layer_and_acts_as_before() {
+    let old = Actor::new(V1).unwrap();
+    let h = old.header();
+    assert_eq!((h.version, h.safety, h.header_len), (1, None, 208));
+    assert_eq!((h.dt, h.drag), (1.0, 0.8));
+    // The same spec and weights in the current format: everything else reads the same, and the
+    // logits are the same bits.
+    let new_blob = blob(Arch::GcnShared, tiny_obs(), 8, 3);
+    let new = Actor::new(&new_blob).unwrap();
+    let n = new.header();
+    assert_eq!((n.version, n.safety), (VERSION, Some(SAFETY)));
+    assert_eq!(
+        (h.arch, h.alpha, h.obs, h.accel, h.data_len, h.layers()),
+        (n.arch, n.alpha, n.obs, n.accel, n.data_len, n.layers())
+    );
+    assert_eq!(
+        V1[h.header_len..V1.len() - TRAILER],
+        new_blob[n.header_len..new_blob.len() - TRAILER]
+    );
+    let mut rng = Rng::new(11);
+    let (pos, vel, ts) = common::swarm(&mut rng, &h.obs, 20);
+    let (obs, adj) = common::inputs(&old, &pos, &vel, &ts);
+    let k = 17 * h.n_agents();
+    let (mut la, mut lb) = (vec![0f32; k], vec![0f32; k]);
+    let mut acts = vec![0usize; h.n_agents()];
+    let mut scratch = vec![0f32; old.swarm_scratch_len()];
+    old.swarm_step(&obs, &adj, &mut scratch, &mut la, &mut acts)
+        .unwrap();
+    new.swarm_step(&obs, &adj, &mut scratch, &mut lb, &mut acts)
+        .unwrap();
+    assert!(la.iter().zip(&lb).all(|(a, b)| a.to_bits() == b.to_bits()));
+    // Its own format is still validated: a version-1 field check, and the version-2 sizes
+    // refused in a version-1 blob.
+    let mut bad = V1.to_vec();
+    put_u32(&mut bad, field::N_AGENTS, 0);
+    fix_checksum(&mut bad);
+    assert_eq!(
+        Actor::new(&bad).unwrap_err(),
+        BlobError::Field { name: "n_agents" }
+    );
+    let mut as_v2 = V1.to_vec();
+    put_u32(&mut as_v2, field::VERSION, VERSION);
+    fix_checksum(&mut as_v2);
+    assert_eq!(
+        Actor::new(&as_v2).unwrap_err(),
+        BlobError::Field { name: "header_len" }
+    );
 }

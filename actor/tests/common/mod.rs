@@ -3,8 +3,15 @@
 
 #![allow(dead_code)]
 
+use sbppo_actor::safety::{ActionMask, Connectivity, Safety};
 use sbppo_actor::{
     Accel, Activation, Actor, Arch, LayerShape, ObsLayout, Own, Peer, Spec, encode, encoded_len,
+};
+
+/// The safety layer the test blobs record.
+pub const SAFETY: Safety = Safety {
+    connectivity: Connectivity::Shield,
+    action_mask: ActionMask::V2,
 };
 
 /// SplitMix64: small, seeded, good enough to spread test inputs.
@@ -95,6 +102,9 @@ pub fn blob(arch: Arch, obs: ObsLayout, hidden: usize, seed: u64) -> Vec<u8> {
             low: 0.5,
             high: 1.0,
         },
+        safety: SAFETY,
+        dt: 1.0,
+        drag: 0.8,
         encoder_layers: 2,
         layers: &shapes,
     };
