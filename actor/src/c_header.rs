@@ -139,7 +139,8 @@ fn write_safety<W: Write>(h: &blob::Header, out: &mut W) -> fmt::Result {
 }
 
 /// Writes `actor.h` for the blob of `actor`: the header-field offsets, this blob's sizes,
-/// checksum, architecture, observation layout and per-layer shapes and offsets, and the C
+/// checksum, architecture, observation layout, safety layer and dynamics constants, and
+/// per-layer shapes and offsets, and the C
 /// helpers `sbppo_actor_fnv1a`, `sbppo_actor_tanh`, `sbppo_actor_dense` and
 /// `sbppo_actor_mix_weight`, whose arithmetic (`fmaf` chains, the same tanh, mixing weights in
 /// `double`) reproduces the library's bits when compiled without `-ffast-math` and with

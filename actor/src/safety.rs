@@ -135,13 +135,6 @@ pub struct Safety {
     pub action_mask: ActionMask,
 }
 
-impl Safety {
-    /// Whether the policy expects any layer on board (a mask, or a mode that changes moves).
-    pub fn expects_a_layer(&self) -> bool {
-        self.action_mask != ActionMask::Off || self.connectivity.changes_moves()
-    }
-}
-
 /// `shield`, `mask v2 + repair`, `none (penalty only)`, ...: the layers to run, in order.
 impl fmt::Display for Safety {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {

@@ -1,7 +1,7 @@
 //! The crate allocates nothing, ever (it has no allocator to call: `no_std` without `alloc`);
 //! this shows it at run time with a counting global allocator (counting on the test's thread
 //! only) around validation, observation writing, encoding, acting, swarm steps, on both
-//! kernels, and the C header written into a fixed buffer.
+//! kernels, the C header written into a fixed buffer, and the safety layers.
 
 mod common;
 
@@ -9,6 +9,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
 use common::{Rng, blob, paper_obs, swarm};
+use sbppo_actor::safety::{self, ActionMask, Outcome, Scratch};
 use sbppo_actor::{Actor, Arch, Kernel, Neighbour, Own, Peer, write_c_header};
 
 struct Counting;
@@ -142,4 +143,35 @@ fn nothing_allocates() {
             assert_eq!(allocs, 0, "{arch} on {kernel:?}: {allocs} allocations");
         }
     }
+    // The safety layers, on the swarm above and on the moves of its greedy actions.
+    let d = Actor::new(&blob(Arch::GcnShared, layout, hid, 5))
+        .unwrap()
+        .header()
+        .dynamics();
+    let (mut ints, mut reals) = (
+        vec![0u32; safety::int_scratch_len(n)],
+        vec![0f64; safety::real_scratch_len(n)],
+    );
+    let (mut mask, mut next_pos, mut next_vel) = (vec![0u8; n * k], pos.clone(), vel.clone());
+    let (mut executed, mut changed) = (vec![0usize; n], vec![false; n]);
+    let ((), allocs) = counted(|| {
+        let mut sc = Scratch {
+            ints: &mut ints,
+            reals: &mut reals,
+        };
+        for m in [ActionMask::V1, ActionMask::V2] {
+            safety::write_mask(&d, m, &pos, &vel, &mut mask, &mut sc).unwrap();
+            safety::hold_to_mask(&d.accel, &mask, &mut actions).unwrap();
+        }
+        let mut out = Outcome {
+            pos: &mut next_pos,
+            vel: &mut next_vel,
+            actions: &mut executed,
+            changed: &mut changed,
+        };
+        safety::shield(&d, &pos, &vel, &actions, &mut out, &mut sc).unwrap();
+        safety::repair(&d, &pos, &vel, &actions, &mut out, &mut sc).unwrap();
+        safety::integrate(&d, &pos, &vel, &actions, &mut out).unwrap();
+    });
+    assert_eq!(allocs, 0, "the safety layers: {allocs} allocations");
 }
