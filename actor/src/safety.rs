@@ -21,15 +21,17 @@
 //! [`crate::math::sqrt`]), so that on the same state it undoes, replaces and masks exactly what
 //! the library does, and the resulting positions and velocities are the library's bit for bit
 //! (`tests/onboard_safety.rs` of the `sbppo` crate checks it on thousands of states of real
-//! episodes). A comparison against a rounding boundary (a link at exactly the comm range, a
-//! mask test at exactly half of it) would otherwise go the other way now and then, and a swarm
-//! the library keeps connected could split.
+//! episodes). A near copy would now and then decide a test at a rounding boundary (a link at
+//! exactly the comm range, a mask test at exactly half of it) the other way, undo or allow
+//! another move than the library would, and the flight would part from the trajectories the
+//! policy was trained and evaluated on.
 //!
 //! # Cost
 //! The communication graph is rebuilt from all pairs, `O(n^2)` per rebuild; the shield rebuilds
-//! it once per undo and the repair filter once per action it tries, so a step that breaks the
-//! swarm costs up to `O(n^3)` (`O(n^4)` for repair in the worst case), a step that does not,
-//! `O(n^2)`. Meant for swarms of tens of UAVs; at most [`crate::blob::MAX_AGENTS`].
+//! it once per undo (at most `n`), the repair filter once per UAV it tests as a pivotal mover
+//! and once per action it tries (at most `16 n`), so a step that breaks the swarm costs up to
+//! `O(n^3)`, a step that does not `O(n^2)`; the masks cost `O(n^2)`. Meant for swarms of tens
+//! of UAVs; at most [`MAX_AGENTS`].
 
 use core::fmt;
 
