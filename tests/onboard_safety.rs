@@ -98,19 +98,9 @@ struct Seen {
     replaced: usize,
 }
 
-/// An on-board filter: [`safety::shield`] or [`safety::repair`].
-type Filter = fn(
-    &Dynamics,
-    &[[f64; 2]],
-    &[[f64; 2]],
-    &[usize],
-    &mut Outcome<'_>,
-    &mut Scratch<'_>,
-) -> Result<usize, safety::SafetyError>;
-
 /// Flies `cfg` under `mode` with a random and a heuristic policy, running the on-board
 /// `filter` on each state and asserting the library's result.
-fn compare_filter(mode: Connectivity, filter: Filter) -> Seen {
+fn compare_filter(mode: Connectivity, filter: safety::Filter) -> Seen {
     let mut seen = Seen::default();
     for (base, episodes) in [(EnvConfig::default(), 12), (small(), 30)] {
         let cfg = EnvConfig {

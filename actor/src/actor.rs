@@ -9,7 +9,8 @@ use crate::kernel::Kernel;
 use crate::math::{argmax, sqrt};
 
 /// Degrees whose `1 / sqrt(d)` an [`Actor`] keeps precomputed; larger ones are computed when
-/// needed (the software square root costs about as much as a hundred multiply-adds).
+/// needed (off x86-64 the square root is the portable one, which costs about as much as a
+/// hundred multiply-adds).
 const DEGREE_TABLE: usize = 65;
 
 /// What a UAV hears from one neighbour in the second radio exchange of a step (graph

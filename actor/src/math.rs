@@ -35,12 +35,27 @@ pub fn fma(a: f32, b: f32, c: f32) -> f32 {
     odd as f32
 }
 
-/// The correctly rounded square root of `x` (what `f64::sqrt` returns), from integer
-/// arithmetic: the aggregator's degree normalisation `1 / sqrt(d)` is computed in `f64` by the
-/// training library, and the on-board copy must round the same way.
+/// The correctly rounded square root of `x` (what `f64::sqrt` returns): the aggregator's
+/// degree normalisation `1 / sqrt(d)` and the safety layers' distances are computed in `f64`
+/// by the training library, and the on-board copy must round the same way. `core` has no
+/// square root; on x86-64 this is the SSE2 instruction (part of every x86-64 CPU, and correctly
+/// rounded by IEEE 754), elsewhere [`sqrt_portable`].
 ///
 /// Negative numbers and NaN give NaN; `+-0` and `+inf` give themselves.
+#[inline]
 pub fn sqrt(x: f64) -> f64 {
+    #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+    {
+        use core::arch::x86_64::{_mm_cvtsd_f64, _mm_set_sd, _mm_sqrt_pd};
+        // SAFETY: the build targets SSE2 (the cfg above), so the instructions exist.
+        return unsafe { _mm_cvtsd_f64(_mm_sqrt_pd(_mm_set_sd(x))) };
+    }
+    #[allow(unreachable_code)]
+    sqrt_portable(x)
+}
+
+/// [`sqrt`] from integer arithmetic alone, for any target.
+pub fn sqrt_portable(x: f64) -> f64 {
     if x.is_nan() || x < 0.0 {
         return f64::NAN;
     }

@@ -735,6 +735,17 @@ pub fn repair(
     Ok(out.changed.iter().filter(|&&c| c).count())
 }
 
+/// The signature of the move filters, [`shield`] and [`repair`], for a caller that picks one
+/// from [`Safety::connectivity`].
+pub type Filter = fn(
+    &Dynamics,
+    &[[f64; 2]],
+    &[[f64; 2]],
+    &[usize],
+    &mut Outcome<'_>,
+    &mut Scratch<'_>,
+) -> Result<usize, SafetyError>;
+
 /// Rounding margin of the masks: links count up to `comm_range (1 - MARGIN)`, so that the few
 /// ulps by which a recomputed stopping point can differ never push a link past the range.
 const MARGIN: f64 = 1e-9;
@@ -997,16 +1008,15 @@ fn mask_v1(
         },
     );
     for (i, row) in out.chunks_exact_mut(N_ACTIONS).enumerate() {
-        row.fill(1);
-        for e in edges_of(parent, i) {
-            let c = [centres[2 * e], centres[2 * e + 1]];
-            for (a, allowed) in row.iter_mut().enumerate().skip(1) {
-                if *allowed == 1 {
-                    let (p, v) = d.step(a, pos[i], vel[i]);
-                    let (s, r) = stopping(d, p, v);
-                    *allowed = u8::from(sqrt(dist2(s, c)) + r <= half);
-                }
-            }
+        row[0] = 1;
+        for (a, allowed) in row.iter_mut().enumerate().skip(1) {
+            let (p, v) = d.step(a, pos[i], vel[i]);
+            let (s, r) = stopping(d, p, v);
+            let inside = edges_of(parent, i).all(|e| {
+                let c = [centres[2 * e], centres[2 * e + 1]];
+                sqrt(dist2(s, c)) + r <= half
+            });
+            *allowed = u8::from(inside);
         }
     }
 }
@@ -1033,16 +1043,15 @@ fn mask_v2(
         |_, _| {},
     );
     for (i, row) in out.chunks_exact_mut(N_ACTIONS).enumerate() {
-        row.fill(1);
-        for e in edges_of(parent, i) {
-            let c = Centre::of(d, pos, vel, e, parent[e] as usize);
-            for (a, allowed) in row.iter_mut().enumerate().skip(1) {
-                if *allowed == 1 {
-                    let (p, v) = d.step(a, pos[i], vel[i]);
-                    let inside = Path::braking(d, p, v).farthest_from(&c, map) <= half;
-                    *allowed = u8::from(inside);
-                }
-            }
+        row[0] = 1;
+        for (a, allowed) in row.iter_mut().enumerate().skip(1) {
+            let (p, v) = d.step(a, pos[i], vel[i]);
+            let path = Path::braking(d, p, v);
+            let inside = edges_of(parent, i).all(|e| {
+                let c = Centre::of(d, pos, vel, e, parent[e] as usize);
+                path.farthest_from(&c, map) <= half
+            });
+            *allowed = u8::from(inside);
         }
     }
 }

@@ -6,7 +6,7 @@
 mod common;
 
 use common::Rng;
-use sbppo_actor::math::{fma, sqrt};
+use sbppo_actor::math::{fma, sqrt, sqrt_portable};
 
 fn same(a: f32, b: f32) -> bool {
     a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan())
@@ -81,6 +81,12 @@ fn fma_is_correctly_rounded() {
 
 #[test]
 fn sqrt_is_correctly_rounded() {
+    for sqrt in [sqrt, sqrt_portable] {
+        correctly_rounded(sqrt);
+    }
+}
+
+fn correctly_rounded(sqrt: fn(f64) -> f64) {
     let mut rng = Rng::new(2);
     for _ in 0..1_000_000 {
         let x = f64::from_bits(rng.next_u64() >> 1);

@@ -99,15 +99,7 @@ fn bad_inputs_are_errors_and_write_nothing() {
         expected,
         found,
     };
-    type Filter = fn(
-        &Dynamics,
-        &[[f64; 2]],
-        &[[f64; 2]],
-        &[usize],
-        &mut Outcome<'_>,
-        &mut Scratch<'_>,
-    ) -> Result<usize, SafetyError>;
-    for filter in [safety::shield as Filter, safety::repair] {
+    for filter in [safety::shield as safety::Filter, safety::repair] {
         let (mut out, mut sc) = b.parts();
         let mut run = |d: &Dynamics, p: &[[f64; 2]], v: &[[f64; 2]], a: &[usize]| {
             filter(d, p, v, a, &mut out, &mut sc).unwrap_err()
