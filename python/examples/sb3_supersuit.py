@@ -16,6 +16,7 @@ import argparse
 import numpy as np
 import supersuit as ss
 from stable_baselines3 import PPO
+from stable_baselines3.common.utils import set_random_seed
 
 import sbppo
 
@@ -48,8 +49,13 @@ def main():
 
     env = ss.pettingzoo_env_to_vec_env_v1(sbppo.parallel_env(**SCENARIO))
     env = ss.concat_vec_envs_v1(env, args.copies, num_cpus=args.cpus, base_class="stable_baselines3")
+    # SB3's `PPO(seed=...)` calls `env.seed`, which SuperSuit's vector envs lack: seed torch
+    # here, and the copies through a first reset (copy i from seed + i, then each its own
+    # sequence of maps).
+    set_random_seed(args.seed)
+    env.venv.reset(seed=args.seed)
     model = PPO("MlpPolicy", env, n_steps=100, batch_size=1000, n_epochs=4, learning_rate=3e-4,
-                gamma=0.95, ent_coef=0.01, seed=args.seed, verbose=0)
+                gamma=0.95, ent_coef=0.01, verbose=0)
     model.learn(total_timesteps=args.timesteps)
     env.close()
 

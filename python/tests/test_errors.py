@@ -180,3 +180,22 @@ def test_bad_traces_raise(cli, tmp_path):
     env = sbppo.parallel_env()
     with pytest.raises(ValueError, match="is not a directory"):
         env.record(tmp_path / "no" / "such" / "dir.csv")
+
+
+def test_importing_the_source_folder_says_what_happened(tmp_path):
+    # What `python` started inside the repository's python/ folder imports: the package's
+    # sources without the compiled module.
+    import shutil
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    shutil.copytree(REPO / "python" / "sbppo", tmp_path / "sbppo",
+                    ignore=shutil.ignore_patterns("*.so", "*.pyd", "__pycache__"))
+    done = subprocess.run([sys.executable, "-c", "import sbppo"], cwd=tmp_path,
+                          capture_output=True, text=True)
+    assert done.returncode != 0
+    last = done.stderr.strip().splitlines()[-1]
+    assert last.startswith("ImportError: sbppo's native module cannot be imported from"), last
+    assert "run Python from another folder" in last
