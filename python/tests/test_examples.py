@@ -44,3 +44,14 @@ def test_the_torchrl_example_runs():
     assert "episodes" in out
     out = run_example("torchrl_mappo.py", "--frames", 400, "--batch", 200, "--action-mask")
     assert "episodes" in out
+
+
+def test_the_readmes_python_runs_as_written():
+    import re
+
+    blocks = re.findall(r"```python\n(.*?)```", (REPO / "README.md").read_text(), re.S)
+    assert blocks, "the README has no Python block"
+    for code in blocks:
+        done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                              cwd=REPO)
+        assert done.returncode == 0, done.stderr
