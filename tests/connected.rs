@@ -427,16 +427,24 @@ fn the_rollout_stores_the_prior_the_update_adds() {
     }
 }
 
-/// A residual run under `repair` resumes bit for bit and gives the same bits on 1 and 2
-/// threads.
+/// A residual run under `repair`, and one under mask v2 with the mask loss on, resume bit for
+/// bit and give the same bits on 1 and 2 threads.
 #[test]
-fn a_residual_repaired_run_resumes_and_ignores_the_thread_count() {
-    let mut cfg = residual(Connectivity::REPAIR);
-    cfg.env.scenarios = 2;
-    cfg.env.episode_length = 12;
-    cfg.ppo.iterations = 4;
-    cfg.ppo.epochs = 2;
-    cfg.ppo.minibatches = 2;
+fn residual_runs_under_repair_and_under_the_mask_resume_and_ignore_the_thread_count() {
+    let mut masked = residual(Connectivity::SHIELD);
+    masked.env.action_mask = ActionMask::V2;
+    masked.ppo.mask_loss_coef = 0.5;
+    for mut cfg in [residual(Connectivity::REPAIR), masked] {
+        cfg.env.scenarios = 2;
+        cfg.env.episode_length = 12;
+        cfg.ppo.iterations = 4;
+        cfg.ppo.epochs = 2;
+        cfg.ppo.minibatches = 2;
+        same_bits_on_resume_and_threads(&cfg);
+    }
+}
+
+fn same_bits_on_resume_and_threads(cfg: &TrainConfig) {
     let run = |threads: usize, split: bool| {
         let mut t = Trainer::new(cfg.clone()).unwrap();
         t.set_threads(threads);
@@ -450,11 +458,18 @@ fn a_residual_repaired_run_resumes_and_ignores_the_thread_count() {
                 t.set_threads(threads);
             }
             let log = t.iterate().unwrap();
-            logs.push((log.episode, log.policy_loss, log.value_loss, log.entropy));
+            let losses = (log.policy_loss, log.value_loss, log.entropy, log.mask_loss);
+            logs.push((log.episode, losses, log.mask_hit));
         }
         (logs, t.params().values.clone())
     };
     let one = run(1, false);
+    if cfg.ppo.mask_loss_coef > 0.0 {
+        assert!(
+            one.0.iter().all(|(_, l, _)| l.3 > 0.0),
+            "the mask loss is on"
+        );
+    }
     assert_eq!(one, run(2, false), "thread count");
     assert_eq!(one, run(2, true), "resume");
 }
