@@ -85,6 +85,32 @@ fn f32_array<'py>(
         .map_err(|e| usage(format!("{what} cannot be read: {e}")))
 }
 
+/// A mask array of `shape` (any integer or bool dtype) as 0/1 bytes in C order.
+fn mask_values(v: &Bound<'_, PyAny>, shape: &[usize]) -> PyResult<Vec<u8>> {
+    let wrong = || {
+        usage(format!(
+            "mask must be an integer or bool array of shape {shape:?}, got {}",
+            describe(v)
+        ))
+    };
+    let arr = v.cast::<numpy::PyUntypedArray>().map_err(|_| wrong())?;
+    if arr.shape() != shape {
+        return Err(wrong());
+    }
+    macro_rules! read_as {
+        ($($t:ty),+) => {$(
+            if let Ok(a) = v.cast::<PyArrayDyn<$t>>() {
+                let a = a
+                    .try_readonly()
+                    .map_err(|e| usage(format!("mask cannot be read: {e}")))?;
+                return Ok(a.as_array().iter().map(|&x| u8::from(x != <$t>::default())).collect());
+            }
+        )+};
+    }
+    read_as!(bool, i8, u8, i16, u16, i32, u32, i64, u64);
+    Err(wrong())
+}
+
 /// An array by its dtype and shape, anything else by its repr.
 fn describe(v: &Bound<'_, PyAny>) -> String {
     match v.cast::<numpy::PyUntypedArray>() {
@@ -203,9 +229,12 @@ impl Policy {
     /// of shape `(..., n_agents, n_agents)` (float32, the same leading dimensions: none for one
     /// step, e.g. `(scenarios,)` for a `VecEnv`), as an int64 array of shape
     /// `(..., n_agents)`. Samples from the policy's stream, or with `greedy` takes each agent's
-    /// most likely action. With `return_logits`, returns `(actions, logits)`, the logits
-    /// `(..., n_agents, 17)` float32 that the actions were drawn from (their softmax).
-    #[pyo3(signature = (obs, adj, greedy=false, return_logits=false))]
+    /// most likely action. With `mask` (an integer or bool array `(..., n_agents, 17)`,
+    /// nonzero where allowed, e.g. a `VecEnv`'s `action_mask`) it acts on the masked
+    /// distribution, as the policy acts in training under the action mask. With
+    /// `return_logits`, returns `(actions, logits)`, the logits `(..., n_agents, 17)` float32
+    /// that the actions were drawn from (their softmax; `-inf` where the mask removes).
+    #[pyo3(signature = (obs, adj, greedy=false, return_logits=false, mask=None))]
     fn act<'py>(
         &mut self,
         py: Python<'py>,
@@ -213,23 +242,44 @@ impl Policy {
         adj: &Bound<'py, PyAny>,
         greedy: bool,
         return_logits: bool,
+        mask: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyAny>> {
         let inputs = self.inputs(obs, adj)?;
         let n = self.env.n_uavs;
+        let mask = match mask {
+            Some(m) => {
+                let mut shape = inputs.lead.clone();
+                shape.extend([n, N_ACTIONS]);
+                Some(mask_values(m, &shape)?)
+            }
+            None => None,
+        };
         self.actions.resize(inputs.steps * n, 0);
         let (o, a) = (
             values(&inputs.obs, &mut self.obs),
             values(&inputs.adj, &mut self.adj),
         );
+        self.learned
+            .act_on(
+                o,
+                a,
+                inputs.steps,
+                mask.as_deref(),
+                greedy,
+                &mut self.actions,
+            )
+            .py()?;
         if return_logits {
             self.logits.resize(inputs.steps * n * N_ACTIONS, 0.0);
             self.learned
                 .logits_on(o, a, inputs.steps, &mut self.logits)
                 .py()?;
+            for (l, &m) in self.logits.iter_mut().zip(mask.iter().flatten()) {
+                if m == 0 {
+                    *l = f32::NEG_INFINITY;
+                }
+            }
         }
-        self.learned
-            .act_on(o, a, inputs.steps, greedy, &mut self.actions)
-            .py()?;
         self.output(py, &inputs.lead, return_logits)
     }
 

@@ -276,3 +276,47 @@ def test_numpy_integer_seeds_are_accepted():
     a = sbppo.parallel_env().reset(seed=np.uint64(5))
     b = sbppo.parallel_env().reset(seed=5)
     assert same(a, b)
+
+
+def test_act_with_a_mask_acts_as_act_in_under_the_envs_mask(checkpoint):
+    env = sbppo.parallel_env(action_mask=True)
+    obs, infos = env.reset(seed=6)
+    in_env, from_obs = sbppo.Policy.load(checkpoint, seed=2), sbppo.Policy.load(checkpoint, seed=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the checkpoint was trained without the mask
+        for _ in range(15):
+            mask = np.stack([infos[a]["action_mask"] for a in env.agents])
+            o = np.stack([obs[a] for a in env.agents])
+            adj = infos["uav_0"]["adjacency"]
+            for greedy in (True, False):
+                want = in_env.act_in(env, greedy=greedy)
+                got, logits = from_obs.act(o, adj, greedy=greedy, return_logits=True, mask=mask)
+                assert np.array_equal(got, want)
+                assert np.all(mask[np.arange(10), got] == 1)
+                assert np.array_equal(np.isneginf(logits), mask == 0)
+            obs, _, _, _, infos = env.step(dict(zip(env.agents, want.tolist())))
+
+
+def test_act_on_a_vec_env_takes_its_mask_view(checkpoint):
+    policy = sbppo.Policy.load(checkpoint)
+    env = sbppo.VecEnv(seed=1, scenarios=3, action_mask="v2")
+    env.reset()
+    for _ in range(5):
+        actions = policy.act(env.obs, env.adj, mask=env.action_mask)
+        chosen = np.take_along_axis(env.action_mask, actions[..., None], axis=-1)
+        assert chosen.all()
+        env.step(actions)
+        assert not env.replaced().any()  # nothing to replace: the policy kept to the mask
+
+
+@pytest.mark.parametrize("bad,message", [
+    (lambda m: m[:, :5], "shape"),
+    (lambda m: m.astype(np.float32), "integer or bool"),
+    (lambda m: np.zeros_like(m), "allows no action"),
+])
+def test_bad_masks_raise_value_error(checkpoint, bad, message):
+    policy = sbppo.Policy.load(checkpoint)
+    env = sbppo.VecEnv(seed=1, scenarios=2, action_mask=True)
+    env.reset()
+    with pytest.raises(ValueError, match=message):
+        policy.act(env.obs, env.adj, mask=bad(env.action_mask))

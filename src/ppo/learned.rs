@@ -185,24 +185,46 @@ impl Learned {
     /// step in `adj`), for callers that hold observations rather than a [`Scenario`], such as
     /// the Python bindings (where `steps` may count parallel scenarios instead). It samples
     /// from the policy's stream exactly as [`Policy::act`] does; with `greedy` it takes each
-    /// agent's most likely action (ties to the lowest index) and draws nothing. Slices of the
-    /// wrong length are an [`Error::Usage`] naming the sizes expected, and nothing is drawn.
+    /// agent's most likely action (ties to the lowest index) and draws nothing. With `mask`
+    /// (17 entries per sample, nonzero where allowed, as [`crate::env::VecStep::mask`]) it
+    /// acts on the masked distribution, as [`Policy::act`] does under the scenario's mask.
+    /// Slices of the wrong length, or a mask that allows no action of some sample, are an
+    /// [`Error::Usage`] naming the problem, and nothing is drawn.
     pub fn act_on(
         &mut self,
         obs: &[f32],
         adj: &[f32],
         steps: usize,
+        mask: Option<&[u8]>,
         greedy: bool,
         actions: &mut [usize],
     ) -> Result<()> {
+        if let Some(m) = mask {
+            let b = actions.len();
+            if m.len() != b.saturating_mul(N_ACTIONS) {
+                return Err(Error::Usage(format!(
+                    "a mask of {b} samples needs {} entries, got {}",
+                    b.saturating_mul(N_ACTIONS),
+                    m.len()
+                )));
+            }
+            if let Some(k) = m
+                .chunks_exact(N_ACTIONS)
+                .position(|r| r.iter().all(|&x| x == 0))
+            {
+                return Err(Error::Usage(format!(
+                    "the mask allows no action of sample {k}"
+                )));
+            }
+        }
         let Some(logits) = self.net.logits_on(obs, adj, steps, actions.len(), 1)? else {
             return Ok(());
         };
         if greedy {
-            greedy_actions(logits, None, actions);
+            greedy_actions(logits, mask, actions);
         } else {
             self.logp.resize(actions.len(), 0.0);
-            sample(logits, None, &mut self.rng, actions, &mut self.logp);
+            sample(logits, mask, &mut self.rng, actions, &mut self.logp);
         }
         Ok(())
     }
@@ -333,10 +355,14 @@ mod tests {
             sc.write_observations(&mut obs);
             sc.graph().write_adjacency(&mut adj);
             by_scenario.act(&sc, &obs, &mut want);
-            by_slices.act_on(&obs, &adj, 1, false, &mut got).unwrap();
+            by_slices
+                .act_on(&obs, &adj, 1, None, false, &mut got)
+                .unwrap();
             assert_eq!(want, got);
             // Greedy draws nothing, so the two streams stay in step.
-            by_slices.act_on(&obs, &adj, 1, true, &mut got).unwrap();
+            by_slices
+                .act_on(&obs, &adj, 1, None, true, &mut got)
+                .unwrap();
             let Net {
                 model, params, ws, ..
             } = &mut by_scenario.net;
@@ -351,12 +377,18 @@ mod tests {
         }
         // Wrong lengths are errors that draw nothing.
         let e = by_slices
-            .act_on(&obs[1..], &adj, 1, false, &mut got)
+            .act_on(&obs[1..], &adj, 1, None, false, &mut got)
             .unwrap_err();
         assert!(matches!(e, Error::Usage(_)), "{e}");
-        assert!(by_slices.act_on(&obs, &adj, 2, false, &mut got).is_err());
+        assert!(
+            by_slices
+                .act_on(&obs, &adj, 2, None, false, &mut got)
+                .is_err()
+        );
         by_scenario.act(&sc, &obs, &mut want);
-        by_slices.act_on(&obs, &adj, 1, false, &mut got).unwrap();
+        by_slices
+            .act_on(&obs, &adj, 1, None, false, &mut got)
+            .unwrap();
         assert_eq!(want, got);
     }
 
@@ -409,5 +441,47 @@ mod tests {
             let residual = policy.logits_on(&obs, &adj, 1, &mut direct);
             assert_eq!(residual.is_err(), warm != WarmStart::Off);
         }
+    }
+
+    #[test]
+    fn act_on_with_the_scenarios_mask_samples_as_act_does_under_it() {
+        use crate::env::ActionMask;
+        let mut cfg = TrainConfig::default();
+        cfg.env.action_mask = ActionMask::On;
+        cfg.env.episode_length = 10;
+        let (n, d) = (cfg.env.n_uavs, cfg.env.obs_dim());
+        let mut by_scenario = Learned::initial(&cfg, 4).unwrap();
+        let mut by_slices = Learned::initial(&cfg, 4).unwrap();
+        let mut sc = Scenario::new(cfg.env.clone(), rng::stream(4, Stream::Scenario(0))).unwrap();
+        sc.reset().unwrap();
+        let (mut obs, mut adj) = (vec![0.0; n * d], vec![0.0; n * n]);
+        let mut mask = vec![0u8; n * N_ACTIONS];
+        let mut scratch = MaskScratch::default();
+        let (mut want, mut got, mut rewards) = (vec![0; n], vec![0; n], vec![0.0; n]);
+        let mut restricted = 0;
+        for _ in 0..10 {
+            sc.write_observations(&mut obs);
+            sc.graph().write_adjacency(&mut adj);
+            sc.write_action_mask(&mut scratch, &mut mask);
+            restricted += mask.iter().filter(|&&m| m == 0).count();
+            by_scenario.act(&sc, &obs, &mut want);
+            by_slices
+                .act_on(&obs, &adj, 1, Some(&mask), false, &mut got)
+                .unwrap();
+            assert_eq!(want, got);
+            sc.step(&want, &mut rewards).unwrap();
+        }
+        assert!(
+            restricted > 0,
+            "the mask removed nothing: the test shows nothing"
+        );
+        mask[3 * N_ACTIONS..4 * N_ACTIONS].fill(0);
+        let e = by_slices.act_on(&obs, &adj, 1, Some(&mask), false, &mut got);
+        assert!(matches!(e, Err(Error::Usage(m)) if m.contains("sample 3")));
+        assert!(
+            by_slices
+                .act_on(&obs, &adj, 1, Some(&mask[1..]), false, &mut got)
+                .is_err()
+        );
     }
 }
