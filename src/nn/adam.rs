@@ -78,12 +78,21 @@ impl<T: Scalar> Adam<T> {
             params.len() == n && grad.len() == n,
             "nn: Adam buffer lengths differ"
         );
+        let (step, m, v) = self.begin_step();
+        step.apply(params, grad, m, v);
+    }
+
+    /// [`Adam::step`] in parts, so that several threads can share it: advances the step count
+    /// and returns the step's coefficients with the moments. Applying them to every part of the
+    /// buffers (the moments' matching parts) is `step` on the whole, bit for bit, since the
+    /// update is element-wise.
+    pub(crate) fn begin_step(&mut self) -> (AdamStep<T>, &mut [T], &mut [T]) {
         self.t += 1;
         let c = &self.config;
         let t = i32::try_from(self.t).unwrap_or(i32::MAX);
         let bc1 = 1.0 - c.beta1.powi(t);
         let bc2 = 1.0 - c.beta2.powi(t);
-        let coefficients = Coefficients {
+        let step = AdamStep {
             step: T::from_f64(c.lr / bc1),
             bc2_sqrt: T::from_f64(bc2.sqrt()),
             b1: T::from_f64(c.beta1),
@@ -92,13 +101,13 @@ impl<T: Scalar> Adam<T> {
             one_b2: T::from_f64(1.0 - c.beta2),
             eps: T::from_f64(c.eps),
         };
-        adam_apply(&coefficients, params, grad, &mut self.m, &mut self.v);
+        (step, &mut self.m, &mut self.v)
     }
 }
 
-/// The coefficients of one step, in `T`.
+/// The coefficients of one step, in `T` (see [`Adam::begin_step`]).
 #[derive(Debug, Clone, Copy)]
-struct Coefficients<T> {
+pub(crate) struct AdamStep<T> {
     step: T,
     bc2_sqrt: T,
     b1: T,
@@ -108,15 +117,28 @@ struct Coefficients<T> {
     eps: T,
 }
 
+impl<T: Scalar> AdamStep<T> {
+    /// The step on `params` and its moments `m` and `v`, with gradient `grad` (all of one
+    /// length: a part of the buffers, or the whole).
+    pub(crate) fn apply(&self, params: &mut [T], grad: &[T], m: &mut [T], v: &mut [T]) {
+        let n = params.len();
+        assert!(
+            grad.len() == n && m.len() == n && v.len() == n,
+            "nn: Adam buffer lengths differ"
+        );
+        adam_apply(self, params, grad, m, v);
+    }
+}
+
 #[inline(always)]
 fn adam_apply_impl<T: Scalar>(
-    s: &Coefficients<T>,
+    s: &AdamStep<T>,
     params: &mut [T],
     grad: &[T],
     m: &mut [T],
     v: &mut [T],
 ) {
-    let Coefficients {
+    let AdamStep {
         step,
         bc2_sqrt,
         b1,
@@ -138,7 +160,7 @@ multiversion!(
     /// [`Adam::step`]'s loop: IEEE `+ - * /` and a correctly rounded square root, no fused
     /// multiply-add, so every version gives the same bits.
     fn adam_apply / adam_apply_impl(
-        s: &Coefficients<T>,
+        s: &AdamStep<T>,
         params: &mut [T],
         grad: &[T],
         m: &mut [T],

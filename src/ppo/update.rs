@@ -8,7 +8,9 @@
 //! configuration), whatever the thread count; each chunk's losses divide by the whole
 //! minibatch's size, the chunks run on any number of threads, and their gradients are summed in
 //! chunk order, so the update's bits do not depend on the threads. The threads are started once
-//! per update and take every minibatch's chunks in turn (`with_crew`).
+//! per update and take every minibatch's chunks in turn (`with_crew`), then share its optimiser
+//! step: the chunk sum and Adam split over parameter ranges, the two gradient norms side by side
+//! (element-wise work, and each norm one thread's sequential sum, so the bits stay).
 
 use super::loss::{LossConfig, PolicyStats, cross_entropy, mask_loss, policy_loss, value_loss};
 use super::rollout::{RolloutBuffer, add_prior};
@@ -18,6 +20,7 @@ use super::routing::{clip_and_combine, combine};
 use super::trainer::first_non_finite;
 use super::{PpoConfig, TrainConfig};
 use crate::error::{Error, Result};
+use crate::nn::adam::AdamStep;
 use crate::nn::kernels::{add_into, scale_add_into, scale_into};
 use crate::nn::{
     Adam, Adjacency, Grads, ListMixing, Model, N_ACTIONS, Owner, ParamLayout, Params, Scalar,
@@ -27,7 +30,7 @@ use faer::{MatMut, MatRef};
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use std::any::Any;
-use std::ops::{DerefMut, Range};
+use std::ops::{Deref, Range};
 use std::panic::AssertUnwindSafe;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Mutex, MutexGuard, PoisonError, RwLock, RwLockReadGuard, RwLockWriteGuard};
@@ -36,6 +39,10 @@ use std::time::Instant;
 /// The most chunks a minibatch may be split into (`ppo.chunks`): each holds two gradient
 /// buffers the size of the network.
 pub const MAX_CHUNKS: usize = 256;
+
+/// The parameters a thread of the optimiser step takes at a time: taking one costs a lock, and
+/// with several per thread the threads finish together.
+const PIECE: usize = 4096;
 
 /// Seconds spent in each phase of training, summed over iterations; measured only when a
 /// [`super::Trainer`] is asked to profile (`sbppo bench train`), since the clock is not free.
@@ -320,7 +327,7 @@ impl Updater {
             }
         };
         let combined = &mut self.combined;
-        let result = with_crew(t, &work, |run_chunks| -> Result<()> {
+        let result = with_crew(t, |run| -> Result<()> {
             for _ in 0..epochs {
                 order.shuffle(minibatch_rng);
                 let mut start = 0;
@@ -342,7 +349,7 @@ impl Updater {
                     if profile {
                         p.gather += lap(&mut clock);
                     }
-                    run_chunks();
+                    run(&work);
                     let mut all: Vec<MutexGuard<'_, Chunk>> = chunks.iter().map(lock).collect();
                     // The minibatch's policy statistics and value loss, summed in chunk order.
                     let (policy, value_loss) =
@@ -360,16 +367,19 @@ impl Updater {
                             p.backward += c.seconds[2];
                         }
                     }
-                    sum_chunks(&mut all, &spans);
+                    let (first, rest) = all.split_at_mut(1);
+                    let first = &mut *first[0];
+                    sum_chunks(run, first, rest, &spans);
                     if profile {
                         p.reduce += lap(&mut clock);
                     }
-                    apply_update(
+                    crew_step(
+                        run,
                         model,
                         cfg.routing,
                         max_grad_norm,
-                        &all[0].actor,
-                        &all[0].critic,
+                        &first.actor,
+                        &first.critic,
                         combined,
                         adam,
                         &mut write(&params),
@@ -422,15 +432,22 @@ fn write<T>(l: &RwLock<T>) -> RwLockWriteGuard<'_, T> {
     l.write().unwrap_or_else(PoisonError::into_inner)
 }
 
-/// Runs `body` with a function that runs `work(j)` for every `j` in `0..t` and returns when all
-/// are done: `j = 0` on this thread, the others on `t - 1` threads started once for the whole
-/// body (not once per call: a thread's start and join cost tens of microseconds, and an update
-/// makes 40 such calls). Between calls they wait spinning briefly, then yielding. A panic in
-/// any `work` is resumed here after every part has finished; when `body` returns or unwinds,
-/// the threads stop.
-fn with_crew<R>(t: usize, work: &(dyn Fn(usize) + Sync), body: impl FnOnce(&dyn Fn()) -> R) -> R {
+/// The function [`with_crew`] gives its body: `run(work)` runs `work(j)` for every `j` in
+/// `0..t` and returns when all are done.
+type Run<'r> = &'r dyn Fn(&(dyn Fn(usize) + Sync));
+
+/// A call's task as the crew's threads see it (its lifetime erased by [`Crew::run`], which does
+/// not return while a thread may still call it).
+type Task = &'static (dyn Fn(usize) + Sync);
+
+/// Runs `body` with a [`Run`]: each call runs its task's parts, `j = 0` on this thread, the
+/// others on `t - 1` threads started once for the whole body (not once per call: a thread's
+/// start and join cost tens of microseconds, and an update makes 160 such calls). Between calls
+/// they wait spinning briefly, then yielding. A panic in any part is resumed here after every
+/// part has finished; when `body` returns or unwinds, the threads stop.
+fn with_crew<R>(t: usize, body: impl FnOnce(Run<'_>) -> R) -> R {
     if t <= 1 {
-        return body(&|| work(0));
+        return body(&|work| work(0));
     }
     let crew = Crew {
         // Spinning only pays where every thread has a core of its own.
@@ -445,9 +462,9 @@ fn with_crew<R>(t: usize, work: &(dyn Fn(usize) + Sync), body: impl FnOnce(&dyn 
         let _stop = StopOnDrop(&crew);
         for j in 1..t {
             let crew = &crew;
-            scope.spawn(move || crew.serve(j, work));
+            scope.spawn(move || crew.serve(j));
         }
-        body(&|| crew.run(t, work))
+        body(&|work| crew.run(t, work))
     })
 }
 
@@ -459,6 +476,8 @@ struct Crew {
     /// Threads done with the current call.
     done: AtomicUsize,
     quit: AtomicBool,
+    /// The current call's task; `None` between calls.
+    task: Mutex<Option<Task>>,
     panic: Mutex<Option<Box<dyn Any + Send>>>,
     spins: u32,
 }
@@ -476,7 +495,7 @@ impl Crew {
         }
     }
 
-    fn serve(&self, j: usize, work: &(dyn Fn(usize) + Sync)) {
+    fn serve(&self, j: usize) {
         let mut seen = 0;
         loop {
             self.wait(|| {
@@ -486,7 +505,11 @@ impl Crew {
                 return;
             }
             seen = self.go.load(Ordering::Acquire);
-            if let Err(p) = std::panic::catch_unwind(AssertUnwindSafe(|| work(j))) {
+            // Set before `go` moved, cleared only after this thread's `done`.
+            let task = *lock(&self.task);
+            if let Some(work) = task
+                && let Err(p) = std::panic::catch_unwind(AssertUnwindSafe(|| work(j)))
+            {
                 lock(&self.panic).get_or_insert(p);
             }
             self.done.fetch_add(1, Ordering::Release);
@@ -494,11 +517,17 @@ impl Crew {
     }
 
     fn run(&self, t: usize, work: &(dyn Fn(usize) + Sync)) {
+        // SAFETY: only the lifetime changes. The threads call the task only after the `go`
+        // below and before their `done`; this waits for every `done` (also when `work(0)`
+        // panics: that is caught) and then clears the slot, so no call outlives `work`.
+        let task = unsafe { std::mem::transmute::<&(dyn Fn(usize) + Sync), Task>(work) };
+        *lock(&self.task) = Some(task);
         // Every thread finished the last call (`run` waited for it), so none reads `done` now.
         self.done.store(0, Ordering::Relaxed);
         self.go.fetch_add(1, Ordering::Release);
         let mine = std::panic::catch_unwind(AssertUnwindSafe(|| work(0)));
         self.wait(|| self.done.load(Ordering::Acquire) == t - 1);
+        *lock(&self.task) = None;
         if let Some(p) = lock(&self.panic).take() {
             std::panic::resume_unwind(p);
         }
@@ -540,31 +569,47 @@ fn live_spans(model: &Model, reach: SharedReach) -> [Vec<Range<usize>>; 2] {
     spans
 }
 
-/// Adds every other non-empty chunk's branch buffers into the first chunk's, in chunk order
+/// Adds the branch buffers of every non-empty chunk of `rest` into `first`'s, in chunk order
 /// (each entry is `((g0 + g1) + g2) + ...`), over the live spans only, a block at a time so
-/// that each entry is read and written once.
-fn sum_chunks<C: DerefMut<Target = Chunk>>(chunks: &mut [C], spans: &[Vec<Range<usize>>; 2]) {
+/// that each entry is read and written once. The threads of `run` take [`PIECE`]s of the
+/// parameters in turn; an entry's sum is the same whichever thread makes it.
+fn sum_chunks<C: Deref<Target = Chunk> + Sync>(
+    run: Run<'_>,
+    first: &mut Chunk,
+    rest: &[C],
+    spans: &[Vec<Range<usize>>; 2],
+) {
     const BLOCK: usize = 512;
-    let (first, rest) = chunks.split_at_mut(1);
-    let first = &mut first[0];
-    for (branch, spans) in spans.iter().enumerate() {
-        let dst: &mut [f32] = if branch == 0 {
-            &mut first.actor
-        } else {
-            &mut first.critic
-        };
-        for span in spans {
-            let mut at = span.start;
-            while at < span.end {
-                let end = (at + BLOCK).min(span.end);
-                for c in rest.iter().filter(|c| !c.units.is_empty()) {
-                    let src: &[f32] = if branch == 0 { &c.actor } else { &c.critic };
-                    add_into(&mut dst[at..end], &src[at..end]);
+    let pieces = Mutex::new(
+        first
+            .actor
+            .chunks_mut(PIECE)
+            .zip(first.critic.chunks_mut(PIECE))
+            .enumerate(),
+    );
+    run(&|_| {
+        loop {
+            let next = lock(&pieces).next();
+            let Some((k, (actor, critic))) = next else {
+                return;
+            };
+            let piece = k * PIECE..k * PIECE + actor.len();
+            for (branch, dst) in [actor, critic].into_iter().enumerate() {
+                for span in &spans[branch] {
+                    let (mut at, end) = (span.start.max(piece.start), span.end.min(piece.end));
+                    while at < end {
+                        let to = (at + BLOCK).min(end);
+                        let dst = &mut dst[at - piece.start..to - piece.start];
+                        for c in rest.iter().filter(|c| !c.units.is_empty()) {
+                            let src: &[f32] = if branch == 0 { &c.actor } else { &c.critic };
+                            add_into(dst, &src[at..to]);
+                        }
+                        at = to;
+                    }
                 }
-                at = end;
             }
         }
-    }
+    });
 }
 
 /// One chunk's share of the minibatch step: forward, the clipped surrogate with its entropy
@@ -717,6 +762,100 @@ pub fn apply_update(
         actor: grad_norm(layout, actor, routing.actor_owners()),
         critic: grad_norm(layout, critic, routing.critic_owners()),
     };
+    let scales = clip_scales(model, norms, max_norm, actor, critic)?;
+    assert_eq!(
+        combined.len(),
+        layout.len(),
+        "ppo: gradient buffers do not match the layout"
+    );
+    clip_combine(layout, routing, actor, critic, scales, 0, combined);
+    adam.step(params, combined);
+    Ok(norms)
+}
+
+/// [`apply_update`] on the threads of `run`, bit for bit: the two norms side by side (each one
+/// thread's sequential sum, as [`grad_norm`] takes it), then routing, clipping and Adam a
+/// [`PIECE`] of the parameters at a time (all element-wise).
+#[allow(clippy::too_many_arguments)]
+fn crew_step(
+    run: Run<'_>,
+    model: &Model,
+    routing: Routing,
+    max_norm: f64,
+    actor: &[f32],
+    critic: &[f32],
+    combined: &mut [f32],
+    adam: &mut Adam<f32>,
+    params: &mut [f32],
+) -> Result<GradNorms> {
+    let layout = model.layout();
+    let n = layout.len();
+    assert!(
+        [combined.len(), params.len(), adam.m.len(), adam.v.len()] == [n; 4],
+        "ppo: optimiser buffers do not match the layout"
+    );
+    // The longer norm is taken first, so that the other thread's shorter one ends no later.
+    let live = |owners: &[Owner]| -> usize {
+        let tensors = layout.tensors().iter();
+        tensors
+            .filter(|t| owners.contains(&t.owner))
+            .map(|t| t.len())
+            .sum()
+    };
+    let (a, c) = (routing.actor_owners(), routing.critic_owners());
+    let mut branches = [(0, actor, a), (1, critic, c)];
+    if live(a) < live(c) {
+        branches.swap(0, 1);
+    }
+    let branches = Mutex::new(branches.into_iter());
+    let found = Mutex::new([0.0f64; 2]);
+    run(&|_| {
+        loop {
+            let next = lock(&branches).next();
+            let Some((b, grads, owners)) = next else {
+                return;
+            };
+            let norm = grad_norm(layout, grads, owners);
+            lock(&found)[b] = norm;
+        }
+    });
+    let [actor_norm, critic_norm] = *lock(&found);
+    let norms = GradNorms {
+        actor: actor_norm,
+        critic: critic_norm,
+    };
+    let scales = clip_scales(model, norms, max_norm, actor, critic)?;
+    let (step, m, v): (AdamStep<f32>, _, _) = adam.begin_step();
+    let pieces = Mutex::new(
+        params
+            .chunks_mut(PIECE)
+            .zip(m.chunks_mut(PIECE))
+            .zip(v.chunks_mut(PIECE))
+            .zip(combined.chunks_mut(PIECE))
+            .enumerate(),
+    );
+    run(&|_| {
+        loop {
+            let next = lock(&pieces).next();
+            let Some((k, (((p, m), v), out))) = next else {
+                return;
+            };
+            clip_combine(layout, routing, actor, critic, scales, k * PIECE, out);
+            step.apply(p, out, m, v);
+        }
+    });
+    Ok(norms)
+}
+
+/// Each branch's clipping factor (actor, critic) for gradients of `norms`, or the error of a
+/// non-finite norm, naming the first non-finite tensor.
+fn clip_scales(
+    model: &Model,
+    norms: GradNorms,
+    max_norm: f64,
+    actor: &[f32],
+    critic: &[f32],
+) -> Result<[f32; 2]> {
     for (branch, norm, grads) in [
         ("actor", norms.actor, actor),
         ("critic", norms.critic, critic),
@@ -731,30 +870,35 @@ pub fn apply_update(
     // clip_grad_norm's factor where it binds, else 1: x * 1 is x, bit for bit, for every
     // value that gets here (the norms are finite, so are the entries they cover).
     let factor = |norm: f64| clip_factor(norm, max_norm).map_or(1.0, f32::from_f64);
-    let scales = [factor(norms.actor), factor(norms.critic)];
-    clip_combine(layout, routing, actor, critic, scales, combined);
-    adam.step(params, combined);
-    Ok(norms)
+    Ok([factor(norms.actor), factor(norms.critic)])
 }
 
-/// Writes into `out` what [`clip_and_combine`] writes there: each branch's entry times its
-/// clipping factor (`scales`, actor then critic; 1 where the clip does not bind), routed as
-/// [`combine`] routes.
+/// Writes into `out`, the parameters from `at` on, what [`clip_and_combine`] writes there:
+/// each branch's entry times its clipping factor (`scales`, actor then critic; 1 where the clip
+/// does not bind), routed as [`combine`] routes.
+#[allow(clippy::too_many_arguments)]
 fn clip_combine(
     layout: &ParamLayout,
     routing: Routing,
     actor: &[f32],
     critic: &[f32],
     [sa, sc]: [f32; 2],
+    at: usize,
     out: &mut [f32],
 ) {
     assert!(
-        [actor.len(), critic.len(), out.len()] == [layout.len(); 3],
+        [actor.len(), critic.len()] == [layout.len(); 2] && at + out.len() <= layout.len(),
         "ppo: gradient buffers do not match the layout"
     );
+    let piece = at..at + out.len();
     for t in layout.tensors() {
         let r = t.range();
-        let (a, c, out) = (&actor[r.clone()], &critic[r.clone()], &mut out[r]);
+        let r = r.start.max(piece.start)..r.end.min(piece.end);
+        if r.is_empty() {
+            continue;
+        }
+        let out = &mut out[r.start - at..r.end - at];
+        let (a, c) = (&actor[r.clone()], &critic[r]);
         match (t.owner, routing) {
             (Owner::Actor, _) | (Owner::Shared, Routing::Actor) => scale_into(out, a, sa),
             (Owner::Critic, _) | (Owner::Shared, Routing::Critic) => scale_into(out, c, sc),
@@ -797,10 +941,11 @@ mod tests {
         x.iter().map(|v| v.to_bits()).collect()
     }
 
-    // The chunk sum, clipping, routing and Adam step of a minibatch against the plain
-    // composition of their definitions (each entry summed in chunk order, `clip_and_combine`,
-    // `Adam::step`): the same bits for every routing, with the clip binding or not, over two
-    // steps (so that Adam's moments are not zero).
+    // The chunk sum, clipping, routing and Adam step of a minibatch, by `apply_update` (threads
+    // 0 below) and by `crew_step` on 1, 2 and 3 threads, against the plain composition of their
+    // definitions (each entry summed in chunk order, `clip_and_combine`, `Adam::step`): the same
+    // bits for every routing, with the clip binding or not, over two steps (so that Adam's
+    // moments are not zero).
     #[test]
     fn the_minibatch_step_is_the_reference_bit_for_bit() {
         for arch in [Arch::GcnShared, Arch::MlpGlobal] {
@@ -813,57 +958,59 @@ mod tests {
             let params = m
                 .init_params::<f32, _>(&mut ChaCha8Rng::seed_from_u64(1))
                 .values;
-            for routing in [Routing::Critic, Routing::Both, Routing::Actor] {
-                for scale in [1e-4, 30.0] {
-                    let what = format!("{arch} {routing} x{scale}");
-                    let spans = live_spans(&m, routing.reach());
-                    let (mut p_ref, mut adam_ref) =
-                        (params.clone(), Adam::new(n, AdamConfig::default()));
-                    let (mut p, mut adam) = (params.clone(), Adam::new(n, AdamConfig::default()));
-                    let mut combined = vec![0.0f32; n];
-                    for (stale, seed) in [(3, 7), (4, 8)] {
-                        let mut step = chunks(&m, routing.reach(), scale, stale, seed);
-                        let (mut a, mut c) = (vec![0.0f32; n], vec![0.0f32; n]);
-                        for ch in step.iter().filter(|c| !c.units.is_empty()) {
-                            for i in 0..n {
-                                a[i] += ch.actor[i];
-                                c[i] += ch.critic[i];
-                            }
+            for (routing, scale, threads) in [Routing::Critic, Routing::Both, Routing::Actor]
+                .into_iter()
+                .flat_map(|r| [1e-4, 30.0].map(|s| (r, s)))
+                .flat_map(|(r, s)| [0, 1, 2, 3].map(|t| (r, s, t)))
+            {
+                let what = format!("{arch} {routing} x{scale}, {threads} threads");
+                let spans = live_spans(&m, routing.reach());
+                let (mut p_ref, mut adam_ref) =
+                    (params.clone(), Adam::new(n, AdamConfig::default()));
+                let (mut p, mut adam) = (params.clone(), Adam::new(n, AdamConfig::default()));
+                let mut combined = vec![0.0f32; n];
+                for (stale, seed) in [(3, 7), (4, 8)] {
+                    let mut step = chunks(&m, routing.reach(), scale, stale, seed);
+                    let (mut a, mut c) = (vec![0.0f32; n], vec![0.0f32; n]);
+                    for ch in step.iter().filter(|c| !c.units.is_empty()) {
+                        for i in 0..n {
+                            a[i] += ch.actor[i];
+                            c[i] += ch.critic[i];
                         }
-                        let mut out = vec![0.0f32; n];
-                        let want =
-                            clip_and_combine(m.layout(), routing, 0.5, &mut a, &mut c, &mut out);
-                        adam_ref.step(&mut p_ref, &out);
-
-                        sum_chunks(&mut step.iter_mut().collect::<Vec<_>>(), &spans);
-                        let got = apply_update(
-                            &m,
-                            routing,
-                            0.5,
-                            &step[0].actor,
-                            &step[0].critic,
-                            &mut combined,
-                            &mut adam,
-                            &mut p,
-                        )
-                        .unwrap();
-                        assert_eq!(got, want, "{what}: norms");
-                        assert!(
-                            bits(&combined) == bits(&out),
-                            "{what}: applied gradients differ"
-                        );
                     }
-                    assert!(bits(&p) == bits(&p_ref), "{what}: parameters differ");
+                    let mut out = vec![0.0f32; n];
+                    let want = clip_and_combine(m.layout(), routing, 0.5, &mut a, &mut c, &mut out);
+                    adam_ref.step(&mut p_ref, &out);
+
+                    let (first, rest) = step.split_at_mut(1);
+                    let (first, rest) = (&mut first[0], rest.iter().collect::<Vec<_>>());
+                    let got = with_crew(threads.max(1), |run| {
+                        sum_chunks(run, first, &rest, &spans);
+                        let (a, c) = (&first.actor, &first.critic);
+                        let (combined, adam, p) = (&mut combined, &mut adam, &mut p);
+                        if threads == 0 {
+                            apply_update(&m, routing, 0.5, a, c, combined, adam, p)
+                        } else {
+                            crew_step(run, &m, routing, 0.5, a, c, combined, adam, p)
+                        }
+                    })
+                    .unwrap();
+                    assert_eq!(got, want, "{what}: norms");
                     assert!(
-                        bits(&adam.m) == bits(&adam_ref.m),
-                        "{what}: first moments differ"
+                        bits(&combined) == bits(&out),
+                        "{what}: applied gradients differ"
                     );
-                    assert!(
-                        bits(&adam.v) == bits(&adam_ref.v),
-                        "{what}: second moments differ"
-                    );
-                    assert_eq!(adam.t, 2);
                 }
+                assert!(bits(&p) == bits(&p_ref), "{what}: parameters differ");
+                assert!(
+                    bits(&adam.m) == bits(&adam_ref.m),
+                    "{what}: first moments differ"
+                );
+                assert!(
+                    bits(&adam.v) == bits(&adam_ref.v),
+                    "{what}: second moments differ"
+                );
+                assert_eq!(adam.t, 2);
             }
         }
     }
@@ -877,22 +1024,24 @@ mod tests {
             .values;
         let (a, mut c) = (vec![0.1f32; n], vec![0.1f32; n]);
         c[n - 1] = f32::NAN;
-        let (mut p, mut adam) = (p0.clone(), Adam::new(n, AdamConfig::default()));
-        let mut combined = vec![0.0f32; n];
-        let err = apply_update(
-            &m,
-            Routing::Critic,
-            0.5,
-            &a,
-            &c,
-            &mut combined,
-            &mut adam,
-            &mut p,
-        )
-        .unwrap_err()
-        .to_string();
-        assert!(err.contains("critic"), "{err}");
-        assert_eq!((p == p0, adam.t), (true, 0));
+        // `apply_update`, then `crew_step` on 1 and 2 threads.
+        for threads in [0, 1, 2] {
+            let (mut p, mut adam) = (p0.clone(), Adam::new(n, AdamConfig::default()));
+            let mut combined = vec![0.0f32; n];
+            let (combined, adam_, p_) = (&mut combined, &mut adam, &mut p);
+            let r = Routing::Critic;
+            let err = with_crew(threads.max(1), |run| {
+                if threads == 0 {
+                    apply_update(&m, r, 0.5, &a, &c, combined, adam_, p_)
+                } else {
+                    crew_step(run, &m, r, 0.5, &a, &c, combined, adam_, p_)
+                }
+            })
+            .unwrap_err()
+            .to_string();
+            assert!(err.contains("critic"), "{threads} threads: {err}");
+            assert_eq!((p == p0, adam.t), (true, 0), "{threads} threads");
+        }
     }
     #[test]
     fn the_crew_runs_every_part_once_per_call_and_resumes_a_panic() {
@@ -907,10 +1056,16 @@ mod tests {
                 counts[j].fetch_add(1, Ordering::Relaxed);
                 *lock(&slots[j]) += j + 1;
             };
-            let sum = with_crew(t, &work, |run| {
+            // Another task between the calls of `work`, seen once per call too.
+            let other: Vec<AtomicUsize> = (0..t).map(|_| AtomicUsize::new(0)).collect();
+            let sum = with_crew(t, |run| {
                 (1..=50).all(|call| {
-                    run();
-                    (0..t).all(|j| *lock(&slots[j]) == call * (j + 1))
+                    run(&work);
+                    let seen = (0..t).all(|j| *lock(&slots[j]) == call * (j + 1));
+                    run(&|j| {
+                        other[j].fetch_add(1, Ordering::Relaxed);
+                    });
+                    seen && other.iter().all(|c| c.load(Ordering::Relaxed) == call)
                 })
             });
             assert!(
@@ -929,9 +1084,9 @@ mod tests {
                     }
                 };
                 let caught = std::panic::catch_unwind(AssertUnwindSafe(|| {
-                    with_crew(t, &work, |run| {
+                    with_crew(t, |run| {
                         for _ in 0..10 {
-                            run();
+                            run(&work);
                             calls.fetch_add(1, Ordering::Relaxed);
                         }
                     })
@@ -944,8 +1099,8 @@ mod tests {
                 assert_eq!(calls.load(Ordering::Relaxed), 3, "{t} threads");
             }
             // Leaving the body early (an error) stops the crew too.
-            let r: std::result::Result<(), ()> = with_crew(t, &|_| {}, |run| {
-                run();
+            let r: std::result::Result<(), ()> = with_crew(t, |run| {
+                run(&|_| {});
                 Err(())
             });
             assert!(r.is_err());
