@@ -757,25 +757,17 @@ pub fn apply_update(
     adam: &mut Adam<f32>,
     params: &mut [f32],
 ) -> Result<GradNorms> {
-    let layout = model.layout();
-    let norms = GradNorms {
-        actor: grad_norm(layout, actor, routing.actor_owners()),
-        critic: grad_norm(layout, critic, routing.critic_owners()),
-    };
-    let scales = clip_scales(model, norms, max_norm, actor, critic)?;
-    assert_eq!(
-        combined.len(),
-        layout.len(),
-        "ppo: gradient buffers do not match the layout"
-    );
-    clip_combine(layout, routing, actor, critic, scales, 0, combined);
-    adam.step(params, combined);
-    Ok(norms)
+    // The update's own step on a crew of one (no thread is started): one code path for both.
+    with_crew(1, |run| {
+        crew_step(
+            run, model, routing, max_norm, actor, critic, combined, adam, params,
+        )
+    })
 }
 
-/// [`apply_update`] on the threads of `run`, bit for bit: the two norms side by side (each one
-/// thread's sequential sum, as [`grad_norm`] takes it), then routing, clipping and Adam a
-/// [`PIECE`] of the parameters at a time (all element-wise).
+/// [`apply_update`] on the threads of `run`: the two norms side by side (each one thread's
+/// sequential sum, as [`grad_norm`] takes it), then routing, clipping and Adam a [`PIECE`] of
+/// the parameters at a time (all element-wise, so the bits do not depend on the threads).
 #[allow(clippy::too_many_arguments)]
 fn crew_step(
     run: Run<'_>,
