@@ -117,3 +117,39 @@ fn combine_without_clipping_and_buffer_helpers() {
     );
     assert!(l.find("shared.enc.0.weight").is_some());
 }
+
+/// The norm's fixed order (see `grad_norm`): entry `i` of each chosen tensor into lane `i % 32`,
+/// the lanes summed pairwise, bit for bit, whichever vector width the machine's kernel uses;
+/// tensors shorter and longer than the lanes, and not multiples of them.
+#[test]
+fn the_norm_sums_in_32_lanes_then_pairwise() {
+    let mut l = ParamLayout::new();
+    for (k, len) in [1, 31, 32, 33, 100, 4099].into_iter().enumerate() {
+        let owner = [Owner::Actor, Owner::Critic, Owner::Shared][k % 3];
+        l.push(format!("t{k}"), len, 1, owner, TensorInit::Zeros);
+    }
+    let g: Vec<f32> = (0..l.len())
+        .map(|i| ((i * 7919 % 1013) as f32 - 506.0) * 1e-3 * (1.0 + i as f32).sqrt())
+        .collect();
+    for owners in [
+        &[Owner::Actor][..],
+        &[Owner::Critic, Owner::Shared],
+        &[Owner::Actor, Owner::Critic, Owner::Shared],
+    ] {
+        let mut acc = [0.0f64; 32];
+        for t in l.tensors().iter().filter(|t| owners.contains(&t.owner)) {
+            for (i, x) in g[t.range()].iter().enumerate() {
+                acc[i % 32] += f64::from(*x) * f64::from(*x);
+            }
+        }
+        let mut w = 32;
+        while w > 1 {
+            w /= 2;
+            for k in 0..w {
+                acc[k] += acc[k + w];
+            }
+        }
+        let got = grad_norm(&l, &g, owners);
+        assert_eq!(got.to_bits(), acc[0].sqrt().to_bits(), "{owners:?}");
+    }
+}

@@ -1,7 +1,8 @@
 //! Element-wise passes of the hot path (bias + activation, activation backward + bias
 //! gradient, and the optimiser step's sums and scalings), written as plain loops over
 //! contiguous slices so that the compiler vectorises them, and compiled three times (baseline,
-//! AVX2, AVX-512F) with a run-time choice (`multiversion!`, also used by Adam's loop).
+//! AVX2, AVX-512F) with a run-time choice (`multiversion!`, also used by Adam's loop). The
+//! gradient norm's sum of squares keeps 32 lanes, each summed in order, for the same reason.
 //! They use only IEEE `+ - * /` and comparisons, never a fused multiply-add, so the result is the
 //! same bits whichever version runs.
 
@@ -227,6 +228,41 @@ fn scale_add_into_impl<T: Scalar>(out: &mut [T], x: &[T], sx: T, y: &[T], sy: T)
     }
 }
 
+/// The accumulators of [`sum_squares`]: 32 f64 lanes, four AVX-512 registers, so that the
+/// adds of one lane wait on each other at most every fourth vector add.
+pub(crate) const LANES: usize = 32;
+
+#[inline(always)]
+fn sum_squares_impl<T: Scalar>(x: &[T], acc: &mut [f64; LANES]) {
+    // A local copy stays in registers across the loop.
+    let mut a = *acc;
+    let mut blocks = x.chunks_exact(LANES);
+    for b in &mut blocks {
+        for (a, g) in a.iter_mut().zip(b) {
+            let g = g.to_f64();
+            *a += g * g;
+        }
+    }
+    for (a, g) in a.iter_mut().zip(blocks.remainder()) {
+        let g = g.to_f64();
+        *a += g * g;
+    }
+    *acc = a;
+}
+
+/// The sum of [`sum_squares`]'s lanes, pairwise: lane `k` and lane `k + w` for `w` = 16, 8, 4,
+/// 2, 1 (a fixed order, whatever the SIMD width).
+pub(crate) fn sum_lanes(mut acc: [f64; LANES]) -> f64 {
+    let mut w = LANES;
+    while w > 1 {
+        w /= 2;
+        for k in 0..w {
+            acc[k] += acc[k + w];
+        }
+    }
+    acc[0]
+}
+
 macro_rules! multiversion {
     ($(#[$doc:meta])* $vis:vis fn $name:ident / $imp:ident ( $($arg:ident : $ty:ty),* $(,)? )) => {
         $(#[$doc])*
@@ -315,6 +351,13 @@ multiversion!(
         y: &[T],
         sy: T,
     )
+);
+
+multiversion!(
+    /// `acc[i % LANES] += x[i]^2` in f64 for every `i`, in order of `i` within each lane: every
+    /// lane is its own sequential sum, so the vector width does not change a bit (IEEE `+` and
+    /// `*`, no fused multiply-add).
+    pub(crate) fn sum_squares / sum_squares_impl(x: &[T], acc: &mut [f64; LANES])
 );
 
 /// `x = expf(x)` for every entry ([`super::scalar::expf`]): the ordinary path over the whole slice

@@ -6,6 +6,7 @@ use std::ops::{Deref, DerefMut};
 
 use serde::{Deserialize, Serialize};
 
+use super::kernels::{LANES, sum_lanes, sum_squares};
 use super::scalar::Scalar;
 
 /// Which loss branch a parameter belongs to.
@@ -230,25 +231,25 @@ pub fn cast_slice<T: Scalar, U: Scalar>(xs: &[T]) -> Vec<U> {
 }
 
 /// The global L2 norm of `grads` over the tensors whose owner is in `owners`, accumulated in
-/// f64 in buffer order.
+/// f64 in 32 lanes: entry `i` of each tensor (in buffer order) is added to lane `i % 32` in
+/// turn, and the lanes are summed pairwise at the end. A fixed order, so the result does not
+/// depend on the machine's vector width; the lanes are what lets it use that width (one
+/// sequential sum waits on every add).
 pub fn grad_norm<T: Scalar>(layout: &ParamLayout, grads: &[T], owners: &[Owner]) -> f64 {
     assert_eq!(
         grads.len(),
         layout.len(),
         "nn: gradient buffer does not match the layout"
     );
-    let mut s = 0.0f64;
+    let mut acc = [0.0f64; LANES];
     for t in layout
         .tensors()
         .iter()
         .filter(|t| owners.contains(&t.owner))
     {
-        for g in &grads[t.range()] {
-            let g = g.to_f64();
-            s += g * g;
-        }
+        sum_squares(&grads[t.range()], &mut acc);
     }
-    s.sqrt()
+    sum_lanes(acc).sqrt()
 }
 
 /// The factor [`clip_grad_norm`] scales by for a gradient of norm `norm`: `max_norm / (norm +

@@ -10,7 +10,7 @@
 //! chunk order, so the update's bits do not depend on the threads. The threads are started once
 //! per update and take every minibatch's chunks in turn (`with_crew`), then share its optimiser
 //! step: the chunk sum and Adam split over parameter ranges, the two gradient norms side by side
-//! (element-wise work, and each norm one thread's sequential sum, so the bits stay).
+//! (element-wise work, and each norm on one thread, so the bits stay).
 
 use super::loss::{LossConfig, PolicyStats, cross_entropy, mask_loss, policy_loss, value_loss};
 use super::rollout::{RolloutBuffer, add_prior};
@@ -765,9 +765,9 @@ pub fn apply_update(
     })
 }
 
-/// [`apply_update`] on the threads of `run`: the two norms side by side (each one thread's
-/// sequential sum, as [`grad_norm`] takes it), then routing, clipping and Adam a [`PIECE`] of
-/// the parameters at a time (all element-wise, so the bits do not depend on the threads).
+/// [`apply_update`] on the threads of `run`: the two norms side by side (each on one thread,
+/// as [`grad_norm`] takes it), then routing, clipping and Adam a [`PIECE`] of the parameters at
+/// a time (all element-wise, so the bits do not depend on the threads).
 #[allow(clippy::too_many_arguments)]
 fn crew_step(
     run: Run<'_>,
