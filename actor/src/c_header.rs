@@ -57,21 +57,21 @@ static inline uint64_t sbppo_actor_fnv1a(const uint8_t *p, size_t n) {
     return h;
 }
 
-/* The trained model's float tanh (Eigen's rational approximation). */
+/* The trained model's float tanh (Eigen's rational approximation, in fmaf as on FMA hardware). */
 static inline float sbppo_actor_tanh(float x) {
     float c = x < -SBPPO_ACTOR_TANH_CLAMP ? -SBPPO_ACTOR_TANH_CLAMP
             : (x > SBPPO_ACTOR_TANH_CLAMP ? SBPPO_ACTOR_TANH_CLAMP : x);
     float x2 = c * c;
-    float p = x2 * SBPPO_ACTOR_TANH_A13 + SBPPO_ACTOR_TANH_A11;
-    p = x2 * p + SBPPO_ACTOR_TANH_A9;
-    p = x2 * p + SBPPO_ACTOR_TANH_A7;
-    p = x2 * p + SBPPO_ACTOR_TANH_A5;
-    p = x2 * p + SBPPO_ACTOR_TANH_A3;
-    p = x2 * p + SBPPO_ACTOR_TANH_A1;
+    float p = fmaf(x2, SBPPO_ACTOR_TANH_A13, SBPPO_ACTOR_TANH_A11);
+    p = fmaf(x2, p, SBPPO_ACTOR_TANH_A9);
+    p = fmaf(x2, p, SBPPO_ACTOR_TANH_A7);
+    p = fmaf(x2, p, SBPPO_ACTOR_TANH_A5);
+    p = fmaf(x2, p, SBPPO_ACTOR_TANH_A3);
+    p = fmaf(x2, p, SBPPO_ACTOR_TANH_A1);
     p *= c;
-    float q = x2 * SBPPO_ACTOR_TANH_B6 + SBPPO_ACTOR_TANH_B4;
-    q = x2 * q + SBPPO_ACTOR_TANH_B2;
-    q = x2 * q + SBPPO_ACTOR_TANH_B0;
+    float q = fmaf(x2, SBPPO_ACTOR_TANH_B6, SBPPO_ACTOR_TANH_B4);
+    q = fmaf(x2, q, SBPPO_ACTOR_TANH_B2);
+    q = fmaf(x2, q, SBPPO_ACTOR_TANH_B0);
     return fabsf(x) < 4e-4f ? x : p / q;
 }
 

@@ -144,23 +144,23 @@ pub(crate) const TANH_COEFFICIENTS: [(&str, f32); 12] = [
 
 /// The tanh the training library uses as activation in `f32`
 /// (`sbppo::nn::scalar::tanh_f32_rational`): Eigen's branch-free rational approximation, an odd
-/// degree-13 polynomial over an even degree-6 one on the input clamped to +-7.9053, and `x`
-/// itself below 4e-4 in magnitude. Only IEEE `+ * /` and comparisons, in the library's order,
-/// so the bits are the same.
+/// degree-13 polynomial over an even degree-6 one on the input clamped to +-7.9053, each in
+/// Horner's scheme of fused multiply-adds ([`fma`]), and `x` itself below 4e-4 in magnitude.
+/// The library's operations in its order, so the bits are the same.
 #[inline]
 pub fn tanh(x: f32) -> f32 {
     let c = x.clamp(-CLAMP, CLAMP);
     let x2 = c * c;
-    let mut p = x2 * A13 + A11;
-    p = x2 * p + A9;
-    p = x2 * p + A7;
-    p = x2 * p + A5;
-    p = x2 * p + A3;
-    p = x2 * p + A1;
+    let mut p = fma(x2, A13, A11);
+    p = fma(x2, p, A9);
+    p = fma(x2, p, A7);
+    p = fma(x2, p, A5);
+    p = fma(x2, p, A3);
+    p = fma(x2, p, A1);
     p *= c;
-    let mut q = x2 * B6 + B4;
-    q = x2 * q + B2;
-    q = x2 * q + B0;
+    let mut q = fma(x2, B6, B4);
+    q = fma(x2, q, B2);
+    q = fma(x2, q, B0);
     let r = p / q;
     if x.abs() < 4e-4 { x } else { r }
 }

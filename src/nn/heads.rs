@@ -46,13 +46,15 @@ fn allowed(mask: Option<&[u8]>, c: usize) -> bool {
     mask.is_none_or(|m| m[c] != 0)
 }
 
-/// Stable log-softmax of one column over its allowed entries:
-/// `out_k = z_k - max - ln sum exp(z - max)`, `-inf` where masked.
+/// The largest allowed entry `m` of `z`, `e_k = exp(z_k - m)` in `e` for the allowed entries
+/// (taken together: they vectorise; a masked entry's is left at `exp(0)` and not used), and
+/// their sum `s`: the softmax is `e / s`, the log-softmax `z - (m + ln s)`.
 ///
 /// # Panics
-/// If no entry is allowed, or `out` is not as long as `z`.
-pub fn log_softmax_col<T: Scalar>(z: &[T], mask: Option<&[u8]>, out: &mut [T]) {
-    assert_eq!(out.len(), z.len(), "nn: log-softmax output length");
+/// If no entry is allowed, or `e` is not as long as `z`.
+#[inline]
+fn shifted_exps<T: Scalar>(z: &[T], mask: Option<&[u8]>, e: &mut [T]) -> (T, T) {
+    assert_eq!(e.len(), z.len(), "nn: log-softmax output length");
     let mut m: Option<T> = None;
     for (c, v) in z.iter().enumerate() {
         if allowed(mask, c) {
@@ -60,18 +62,28 @@ pub fn log_softmax_col<T: Scalar>(z: &[T], mask: Option<&[u8]>, out: &mut [T]) {
         }
     }
     let m = m.expect("nn: a mask allows no action");
-    // `out` holds the exponentials first (taken together: they vectorise), then is overwritten;
-    // a masked entry's is not used (0 keeps it off the slow path of special values).
-    for (c, (o, v)) in out.iter_mut().zip(z).enumerate() {
+    // A masked entry's shift is 0, which keeps it off the slow path of special values.
+    for (c, (o, v)) in e.iter_mut().zip(z).enumerate() {
         *o = if allowed(mask, c) { *v - m } else { T::ZERO };
     }
-    T::exp_in_place(out);
+    T::exp_in_place(e);
     let mut s = T::ZERO;
-    for (c, e) in out.iter().enumerate() {
+    for (c, e) in e.iter().enumerate() {
         if allowed(mask, c) {
             s += *e;
         }
     }
+    (m, s)
+}
+
+/// Stable log-softmax of one column over its allowed entries:
+/// `out_k = z_k - max - ln sum exp(z - max)`, `-inf` where masked.
+///
+/// # Panics
+/// If no entry is allowed, or `out` is not as long as `z`.
+pub fn log_softmax_col<T: Scalar>(z: &[T], mask: Option<&[u8]>, out: &mut [T]) {
+    // `out` holds the exponentials first, then is overwritten.
+    let (m, s) = shifted_exps(z, mask, out);
     let lse = m + s.ln();
     let neg_inf = T::from_f64(f64::NEG_INFINITY);
     for (c, (o, v)) in out.iter_mut().zip(z).enumerate() {
@@ -93,8 +105,10 @@ pub fn log_softmax<T: Scalar>(logits: MatRef<'_, T>, mask: Mask<'_>, mut out: Ma
 }
 
 /// Log-probability and entropy of one column: `(log p_a, H = -sum p ln p)` over the allowed
-/// entries, with the log-probabilities left in `lp` and the probabilities `p = exp(lp)` in `p`
-/// (0 where masked), which the gradients reuse instead of taking each exponential again.
+/// entries, with the log-probabilities left in `lp` (as [`log_softmax_col`] gives them) and the
+/// probabilities in `p` (0 where masked), which the gradients reuse. The probabilities are the
+/// log-softmax's exponentials over their sum, `p_k = e_k / s`, so every exponential is taken
+/// once.
 ///
 /// # Panics
 /// As [`log_softmax_col`], and if `p` is not as long as `z`.
@@ -106,19 +120,19 @@ pub fn logp_entropy_col<T: Scalar>(
     lp: &mut [T],
     p: &mut [T],
 ) -> (T, T) {
-    assert_eq!(p.len(), z.len(), "nn: probability output length");
-    log_softmax_col(z, mask, lp);
-    // A masked entry's `ln p` is -inf; its exponential is not used (0 keeps it off the slow path).
-    for (c, (p, l)) in p.iter_mut().zip(lp.iter()).enumerate() {
-        *p = if allowed(mask, c) { *l } else { T::ZERO };
-    }
-    T::exp_in_place(p);
+    assert_eq!(lp.len(), z.len(), "nn: log-softmax output length");
+    let (m, s) = shifted_exps(z, mask, p);
+    let lse = m + s.ln();
+    let neg_inf = T::from_f64(f64::NEG_INFINITY);
     let mut h = T::ZERO;
-    for (c, (l, p)) in lp.iter().zip(p.iter_mut()).enumerate() {
+    for (c, ((l, p), v)) in lp.iter_mut().zip(p.iter_mut()).zip(z).enumerate() {
         // A masked entry's ln p is -inf: it adds nothing (not 0 x -inf).
         if allowed(mask, c) {
+            *l = *v - lse;
+            *p /= s;
             h -= *p * *l;
         } else {
+            *l = neg_inf;
             *p = T::ZERO;
         }
     }

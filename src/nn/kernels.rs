@@ -3,8 +3,10 @@
 //! contiguous slices so that the compiler vectorises them, and compiled three times (baseline,
 //! AVX2, AVX-512F) with a run-time choice (`multiversion!`, also used by Adam's loop). The
 //! gradient norm's sum of squares keeps 32 lanes, each summed in order, for the same reason.
-//! They use only IEEE `+ - * /` and comparisons, never a fused multiply-add, so the result is the
-//! same bits whichever version runs.
+//! They use only IEEE `+ - * /`, comparisons and explicit fused multiply-adds
+//! ([`Scalar::fused_mul_add`], one instruction in the AVX2 and AVX-512 versions, which are
+//! compiled with FMA, and libm's correctly rounded `fma` in the baseline one); the compiler never
+//! fuses on its own. So the result is the same bits whichever version runs.
 
 use faer::prelude::ReborrowMut;
 use faer::{MatMut, MatRef};
@@ -87,7 +89,8 @@ fn act_backward_inplace_impl<T: Scalar>(
             Act::Identity => {}
             Act::Tanh => {
                 for (g, y) in c.iter_mut().zip(yc) {
-                    *g *= T::ONE - *y * *y;
+                    // 1 - y^2 rounded once.
+                    *g *= (-*y).fused_mul_add(*y, T::ONE);
                 }
             }
             Act::Relu => {
@@ -127,7 +130,7 @@ fn act_backward_impl<T: Scalar>(
             Act::Identity => c.copy_from_slice(gc),
             Act::Tanh => {
                 for ((o, g), y) in c.iter_mut().zip(gc).zip(yc) {
-                    *o = *g * (T::ONE - *y * *y);
+                    *o = *g * (-*y).fused_mul_add(*y, T::ONE);
                 }
             }
             Act::Relu => {
@@ -269,20 +272,24 @@ macro_rules! multiversion {
         $vis fn $name<T: Scalar>($($arg: $ty),*) {
             #[cfg(target_arch = "x86_64")]
             {
-                #[target_feature(enable = "avx512f")]
+                #[target_feature(enable = "avx512f,fma")]
                 fn avx512<T: Scalar>($($arg: $ty),*) {
                     $imp($($arg),*)
                 }
-                #[target_feature(enable = "avx2")]
+                #[target_feature(enable = "avx2,fma")]
                 fn avx2<T: Scalar>($($arg: $ty),*) {
                     $imp($($arg),*)
                 }
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: the CPU supports AVX-512F (checked just above).
+                if std::arch::is_x86_feature_detected!("avx512f")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: the CPU supports AVX-512F and FMA (checked just above).
                     return unsafe { avx512::<T>($($arg),*) };
                 }
-                if std::arch::is_x86_feature_detected!("avx2") {
-                    // SAFETY: the CPU supports AVX2 (checked just above).
+                if std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: the CPU supports AVX2 and FMA (checked just above).
                     return unsafe { avx2::<T>($($arg),*) };
                 }
             }

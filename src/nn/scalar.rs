@@ -19,8 +19,9 @@ use serde::de::DeserializeOwned;
 /// correctly rounded-ish `f64::tanh` of the platform (so that finite-difference checks see the
 /// exact function whose derivative `1 - y^2` the backward pass uses); for `f32` it is a
 /// branch-free rational approximation (the one of Eigen / XLA) that vectorises, with a measured
-/// maximum absolute error below `3e-7` (see `tests/nn_layers.rs`). It uses only IEEE `+ * /`
-/// and comparisons, so its results do not depend on the SIMD width the compiler picks.
+/// maximum absolute error below `3e-7` (see `tests/nn_layers.rs`). It uses only IEEE `+ * /`,
+/// fused multiply-adds and comparisons, so its results do not depend on the SIMD width the
+/// compiler picks.
 /// [`Scalar::exp`] is `f64::exp` for `f64` and [`expf`] (glibc's algorithm, our copy) for `f32`.
 pub trait Scalar:
     RealField
@@ -47,6 +48,10 @@ pub trait Scalar:
     fn to_f64(self) -> f64;
     /// The tanh used as activation (see the trait docs).
     fn act_tanh(self) -> Self;
+    /// `self * a + b` rounded once (IEEE 754 `fusedMultiplyAdd`): one instruction where the
+    /// code is compiled for FMA (every `multiversion!` kernel's AVX2 and AVX-512 versions), the
+    /// correctly rounded `fma` of the platform's libm elsewhere, so the bits are the same.
+    fn fused_mul_add(self, a: Self, b: Self) -> Self;
     /// `e^x`.
     fn exp(self) -> Self;
     /// `x = e^x` for every entry: what [`Scalar::exp`] gives each, computed several at a time
@@ -83,6 +88,10 @@ impl Scalar for f64 {
     #[inline(always)]
     fn act_tanh(self) -> Self {
         f64::tanh(self)
+    }
+    #[inline(always)]
+    fn fused_mul_add(self, a: Self, b: Self) -> Self {
+        f64::mul_add(self, a, b)
     }
     #[inline(always)]
     fn exp(self) -> Self {
@@ -125,6 +134,10 @@ impl Scalar for f32 {
     #[inline(always)]
     fn act_tanh(self) -> Self {
         tanh_f32_rational(self)
+    }
+    #[inline(always)]
+    fn fused_mul_add(self, a: Self, b: Self) -> Self {
+        f32::mul_add(self, a, b)
     }
     #[inline(always)]
     fn exp(self) -> Self {
@@ -271,8 +284,10 @@ fn expf_special(x: f32) -> f32 {
 
 /// Branch-free f32 tanh: an odd degree-13 over even degree-6 rational function on the input
 /// clamped to +-7.9053 (where tanh rounds to +-1 in f32), and `x` itself below 4e-4 in magnitude.
-/// The coefficients are those of Eigen's `generic_fast_tanh_float`, quoted as published. NaN
-/// propagates.
+/// The coefficients are those of Eigen's `generic_fast_tanh_float`, quoted as published, and
+/// both polynomials are evaluated as Eigen evaluates them on FMA hardware: Horner's scheme in
+/// fused multiply-adds (`pmadd`), which is 10 instructions where separate products and sums are
+/// 20. NaN propagates.
 #[inline(always)]
 #[allow(clippy::excessive_precision)]
 pub fn tanh_f32_rational(x: f32) -> f32 {
@@ -290,16 +305,16 @@ pub fn tanh_f32_rational(x: f32) -> f32 {
     const B6: f32 = 1.198_258_394_667_02e-6;
     let c = x.clamp(-CLAMP, CLAMP);
     let x2 = c * c;
-    let mut p = x2 * A13 + A11;
-    p = x2 * p + A9;
-    p = x2 * p + A7;
-    p = x2 * p + A5;
-    p = x2 * p + A3;
-    p = x2 * p + A1;
+    let mut p = x2.mul_add(A13, A11);
+    p = x2.mul_add(p, A9);
+    p = x2.mul_add(p, A7);
+    p = x2.mul_add(p, A5);
+    p = x2.mul_add(p, A3);
+    p = x2.mul_add(p, A1);
     p *= c;
-    let mut q = x2 * B6 + B4;
-    q = x2 * q + B2;
-    q = x2 * q + B0;
+    let mut q = x2.mul_add(B6, B4);
+    q = x2.mul_add(q, B2);
+    q = x2.mul_add(q, B0);
     let r = p / q;
     if x.abs() < 4e-4 { x } else { r }
 }
