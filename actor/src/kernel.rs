@@ -9,7 +9,7 @@
 //! exact, not merely close.
 
 use crate::blob::Activation;
-use crate::math::{fma, tanh};
+use crate::math::{fma, tanh_by};
 
 /// Which implementation of the loops an [`crate::Actor`] runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -73,7 +73,7 @@ impl Kernel {
                 for (x, y) in xs.chunks_exact(inputs).zip(ys.chunks_exact_mut(outputs)) {
                     dense_portable(w, x, y);
                 }
-                bias_act(ys, b, act);
+                bias_act(ys, b, act, fma);
             }
         }
     }
@@ -99,17 +99,18 @@ fn dense_portable(w: &[u8], x: &[f32], y: &mut [f32]) {
     }
 }
 
-/// `y = act(y + b)` for every sample in `ys`. Plain IEEE arithmetic (Rust never fuses it), so
-/// the bits are the same at any vector width the compiler picks.
+/// `y = act(y + b)` for every sample in `ys`, the tanh's fused multiply-adds by `fma` (a
+/// correctly rounded one: software or the CPU's). Plain IEEE arithmetic otherwise (Rust never
+/// fuses it), so the bits are the same at any vector width the compiler picks.
 #[inline(always)]
-fn bias_act(ys: &mut [f32], b: &[u8], act: Activation) {
+fn bias_act(ys: &mut [f32], b: &[u8], act: Activation, fma: impl Fn(f32, f32, f32) -> f32) {
     let bias = b.as_chunks::<4>().0;
     for y in ys.chunks_exact_mut(bias.len()) {
         for (v, b) in y.iter_mut().zip(bias) {
             let z = *v + f32::from_le_bytes(*b);
             *v = match act {
                 Activation::Identity => z,
-                Activation::Tanh => tanh(z),
+                Activation::Tanh => tanh_by(z, &fma),
             };
         }
     }
@@ -168,10 +169,11 @@ mod x86 {
         }
     }
 
-    /// [`super::bias_act`] compiled for AVX2 (eight lanes).
+    /// [`super::bias_act`] compiled for AVX2 (eight lanes), the tanh in FMA instructions.
     #[target_feature(enable = "avx2,fma")]
     fn bias_act(ys: &mut [f32], b: &[u8], act: Activation) {
-        super::bias_act(ys, b, act)
+        // A closure inside this function has its target features, FMA among them.
+        super::bias_act(ys, b, act, |a, b, c| fma1(a, b, c))
     }
 
     pub(super) fn axpy(y: &mut [f32], x: &[f32], a: f32) {

@@ -149,6 +149,13 @@ pub(crate) const TANH_COEFFICIENTS: [(&str, f32); 12] = [
 /// The library's operations in its order, so the bits are the same.
 #[inline]
 pub fn tanh(x: f32) -> f32 {
+    tanh_by(x, fma)
+}
+
+/// [`tanh`] with `fma` as its fused multiply-add: [`fma`] itself, or the CPU's instruction where
+/// the caller has it (the same bits, one instruction instead of a software emulation).
+#[inline(always)]
+pub fn tanh_by(x: f32, fma: impl Fn(f32, f32, f32) -> f32) -> f32 {
     let c = x.clamp(-CLAMP, CLAMP);
     let x2 = c * c;
     let mut p = fma(x2, A13, A11);
