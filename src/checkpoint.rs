@@ -15,9 +15,11 @@ use std::path::Path;
 pub const MAGIC: &[u8; 8] = b"SBPPO-CK";
 /// The format version this build writes (2: the checkpoint holds the digest of the run's logged
 /// rows; 3: one action-sampling stream per scenario, `ppo.chunks`, the connectivity cost with
-/// its controller's state, and the warm start; 4: `ppo.mask_loss_coef`). It reads this one and
-/// [`OLDEST`], whose payload lacks the fields added since (see [`added_in_4`]).
-pub const VERSION: u32 = 4;
+/// its controller's state, and the warm start; 4: `ppo.mask_loss_coef`; 5: the training
+/// arithmetic that wrote it, [`crate::ppo::NUMERICS`]). It reads this one and the versions back
+/// to [`OLDEST`], whose payloads lack the fields added since (see [`added_in_4`],
+/// [`numerics_of`]).
+pub const VERSION: u32 = 5;
 /// The oldest format version this build reads.
 pub const OLDEST: u32 = 3;
 
@@ -39,6 +41,18 @@ where
     }
     T::deserialize(d)
 }
+/// Deserializes the training arithmetic's version, a field of format 5: a checkpoint of an older
+/// format, which lacks it, was written by a build of arithmetic 1, the only one before it.
+pub fn numerics_of<'de, D>(d: D) -> std::result::Result<u32, D::Error>
+where
+    D: serde::Deserializer<'de>,
+{
+    if !d.is_human_readable() && READING.with(std::cell::Cell::get) < 5 {
+        return Ok(1);
+    }
+    serde::Deserialize::deserialize(d)
+}
+
 /// Largest checkpoint read or decoded (the paper-size models need a few MiB).
 pub const MAX_BYTES: usize = 256 * 1024 * 1024;
 
@@ -141,6 +155,14 @@ pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T> {
     Ok(value)
 }
 
+/// A checkpoint error of the file at `path`, named by it (other errors as they are).
+pub fn named(path: &Path, e: Error) -> Error {
+    match e {
+        Error::Checkpoint(m) => Error::Checkpoint(format!("{}: {m}", path.display())),
+        other => other,
+    }
+}
+
 /// Writes a checkpoint atomically.
 pub fn save<T: Serialize>(path: &Path, payload: &T) -> Result<()> {
     fsutil::write_atomic(path, &encode(payload)?)
@@ -151,10 +173,7 @@ pub fn save<T: Serialize>(path: &Path, payload: &T) -> Result<()> {
 /// directory or a foreign file is refused before anything large is read.
 pub fn load<T: DeserializeOwned>(path: &Path) -> Result<T> {
     use std::io::Read;
-    let named = |e: Error| match e {
-        Error::Checkpoint(m) => Error::Checkpoint(format!("{}: {m}", path.display())),
-        other => other,
-    };
+    let named = |e: Error| named(path, e);
     let f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
     let meta = f.metadata().map_err(|e| Error::io(path, e))?;
     if !meta.is_file() {

@@ -815,6 +815,8 @@ fn train_start(args: &TrainArgs) -> Result<Option<Start>> {
     let ck = runs::load_run(&dir)?;
     // A checkpoint that cannot be trained is refused before anything is printed.
     ck.model()?;
+    ck.resumable()
+        .map_err(|e| checkpoint::named(&runs::RunFiles::new(&dir).checkpoint(), e))?;
     let wanted = settings::resumed_iterations(&ck.config, &line)? as u64;
     let planned = ck.config.ppo.iterations as u64;
     if wanted < ck.iteration {

@@ -555,3 +555,92 @@ fn a_failed_sweep_run_is_a_run_failure_not_an_argument_error() {
             .exists()
     );
 }
+
+/// `ck`'s file as the format-4 build wrote it: the same payload without its last field, the
+/// training arithmetic (one varint byte), under version 4.
+fn as_format_4(ck: &Checkpoint) -> Vec<u8> {
+    let v5 = checkpoint::encode(ck).unwrap();
+    let header = 8 + 4 + 8;
+    let payload = &v5[header..v5.len() - 8];
+    assert_eq!(*payload.last().unwrap() as u32, ck.numerics);
+    let payload = &payload[..payload.len() - 1];
+    let mut b = Vec::new();
+    b.extend_from_slice(checkpoint::MAGIC);
+    b.extend_from_slice(&4u32.to_le_bytes());
+    b.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+    b.extend_from_slice(payload);
+    b.extend_from_slice(&checkpoint::fnv1a(payload).to_le_bytes());
+    b
+}
+
+#[test]
+fn a_run_of_other_training_arithmetic_is_read_but_not_resumed() {
+    let d = common::tmp_dir("hard", "numerics");
+    let mut c = cfg();
+    c.ppo.iterations = 4;
+    train_in(&d, Some(c), None, 2, 1, |_, l| l.iteration < 2).unwrap();
+    let files = RunFiles::new(&d);
+    let now: Checkpoint = checkpoint::load(&files.checkpoint()).unwrap();
+    assert_eq!(now.numerics, sbppo::ppo::NUMERICS);
+    // A checkpoint of format 4 (every build before the arithmetic was recorded) reads as
+    // arithmetic 1, every other field as it was.
+    std::fs::write(files.checkpoint(), as_format_4(&now)).unwrap();
+    let old: Checkpoint = checkpoint::load(&files.checkpoint()).unwrap();
+    assert_eq!(old.numerics, 1);
+    assert_eq!(
+        Checkpoint {
+            numerics: now.numerics,
+            ..old.clone()
+        },
+        now
+    );
+    old.model().unwrap();
+    let (ck_before, log_before) = (
+        std::fs::read(files.checkpoint()).unwrap(),
+        std::fs::read(files.metrics()).unwrap(),
+    );
+    // Resuming it is refused in one line naming both arithmetics, through the library and the
+    // CLI, and nothing is written.
+    let e = train(&d, None).unwrap_err().to_string();
+    assert!(
+        e.contains("training arithmetic 1") && e.contains("checkpoint.bin"),
+        "{e}"
+    );
+    let out = sbppo()
+        .args([
+            "train",
+            "--resume",
+            d.to_str().unwrap(),
+            "--iterations",
+            "4",
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    let this = format!("this build's is {}", sbppo::ppo::NUMERICS);
+    assert!(
+        err.contains("training arithmetic 1") && err.contains(&this),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(files.checkpoint()).unwrap(), ck_before);
+    assert_eq!(std::fs::read(files.metrics()).unwrap(), log_before);
+    // Evaluating it is not training it: eval reads it as it is.
+    let out = Command::new(env!("CARGO_BIN_EXE_sbppo"))
+        .args([
+            "eval",
+            "--checkpoint",
+            files.checkpoint().to_str().unwrap(),
+            "--episodes",
+            "1",
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}

@@ -56,7 +56,7 @@ pub use loss::{LossConfig, PolicyStats, cross_entropy, mask_loss, policy_loss, v
 pub use memory::{MAX_RUN_BYTES, Memory};
 pub use rollout::RolloutBuffer;
 pub use routing::{GradNorms, Routing, clip_and_combine, combine};
-pub use trainer::{Checkpoint, IterationLog, Trainer};
+pub use trainer::{Checkpoint, IterationLog, NUMERICS, Trainer};
 pub use update::{MAX_CHUNKS, Objective, Phases, apply_update, normalize_advantages};
 pub use value_norm::ValueNorm;
 pub use warm::{Phase, WarmLog, WarmStart};

@@ -41,7 +41,20 @@ pub struct Checkpoint {
     /// The connectivity cost's controller (docs/scenario.md §1.7; at its start when the cost
     /// is off).
     pub cost: PidLagrangian,
+    /// The training arithmetic of the build that wrote it ([`NUMERICS`]; 1 in checkpoints of
+    /// format 4 and older): a run resumes only under its own, since other arithmetic would not
+    /// continue its bits.
+    #[serde(default, deserialize_with = "crate::checkpoint::numerics_of")]
+    pub numerics: u32,
 }
+
+/// The version of the training arithmetic this build runs: it moves whenever a deliberate change
+/// makes the same seed and configuration train other bits (docs/performance.md, "Training
+/// arithmetic"), so that a run is never resumed under arithmetic other than its own. 1: every
+/// build before checkpoint format 5; 2: the tanh and the activation backward in fused
+/// multiply-adds, the softmax from its log-softmax's exponentials, the gradient norm in 32
+/// lanes.
+pub const NUMERICS: u32 = 2;
 
 impl Checkpoint {
     /// The network the parameters belong to, after checking that the checkpoint is
@@ -102,6 +115,20 @@ impl Checkpoint {
             )));
         }
         Ok(model)
+    }
+
+    /// Whether the run can be trained further by this build: only under the training
+    /// arithmetic that wrote it ([`NUMERICS`]); other arithmetic would not continue its bits.
+    pub fn resumable(&self) -> Result<()> {
+        if self.numerics != NUMERICS {
+            return Err(Error::Checkpoint(format!(
+                "trained with training arithmetic {} and this build's is {NUMERICS}: resuming \
+                 it here would not continue its bits (resume it with the build that trained \
+                 it; eval, report and export read it as it is)",
+                self.numerics
+            )));
+        }
+        Ok(())
     }
 
     /// Finite values no run can reach, naming the field: a negative Adam second moment (an
@@ -247,12 +274,14 @@ impl Trainer {
             scenario_rngs: VecEnv::new(cfg.env.clone(), cfg.seed)?.rngs(),
             log_digest: crate::checkpoint::FNV_BASIS,
             cost: PidLagrangian::default(),
+            numerics: NUMERICS,
             config: cfg,
         })
     }
 
     /// The run a checkpoint saved, checked for consistency with its own configuration.
     pub fn from_checkpoint(ck: Checkpoint) -> Result<Self> {
+        ck.resumable()?;
         let model = ck.model()?;
         let mut env = VecEnv::new(ck.config.env.clone(), ck.config.seed)?;
         env.set_rngs(ck.scenario_rngs)?;
@@ -370,6 +399,7 @@ impl Trainer {
             scenario_rngs: self.env.rngs(),
             log_digest: self.log_digest,
             cost: self.cost,
+            numerics: NUMERICS,
         }
     }
 

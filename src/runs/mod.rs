@@ -424,7 +424,10 @@ pub fn train_locked(
             )));
         }
         (None, status) => {
-            let mut t = Trainer::from_checkpoint(checkpoint::load(&files.checkpoint())?)?;
+            let ck: Checkpoint = checkpoint::load(&files.checkpoint())?;
+            ck.resumable()
+                .map_err(|e| checkpoint::named(&files.checkpoint(), e))?;
+            let mut t = Trainer::from_checkpoint(ck)?;
             if let RunStatus::Finished { iteration } = status
                 && iterations.is_none_or(|k| k as u64 <= iteration)
             {
