@@ -8,9 +8,11 @@
 //! configuration), whatever the thread count; each chunk's losses divide by the whole
 //! minibatch's size, the chunks run on any number of threads, and their gradients are summed in
 //! chunk order, so the update's bits do not depend on the threads. The threads are started once
-//! per update and take every minibatch's chunks in turn (`with_crew`), then share its optimiser
-//! step: the chunk sum and Adam split over parameter ranges, the two gradient norms side by side
-//! (element-wise work, and each norm on one thread, so the bits stay).
+//! per update (`with_crew`) and take each minibatch's chunks from a common pool, whoever is
+//! free taking the next, then share its optimiser step: the chunk sum and Adam split over
+//! parameter ranges, the two gradient norms side by side (element-wise work, and each norm on
+//! one thread, so the bits stay). A thread kept off its core by another process delays nothing:
+//! the caller finishes the pool without it.
 
 use super::loss::{LossConfig, PolicyStats, cross_entropy, mask_loss, policy_loss, value_loss};
 use super::rollout::{RolloutBuffer, add_prior};
@@ -314,11 +316,13 @@ impl Updater {
         let mb = RwLock::new(std::mem::take(&mut self.mb));
         let params = RwLock::new(params);
         let (mixing, reach) = (&self.mixing, cfg.routing.reach());
-        // Thread `j`'s share of a chunk section: chunks `j`, `j + t`, ...
-        let work = |j: usize| {
+        // A chunk section: each thread takes the next chunk not taken yet (the pool of this
+        // minibatch, `next`), so that whoever is free works; each chunk's result is its own.
+        let next = AtomicUsize::new(0);
+        let work = || {
             let (mb, params) = (read(&mb), read(&params));
             let denom = mb.units * model.config().n_agents;
-            for c in chunks.iter().skip(j).step_by(t) {
+            while let Some(c) = chunks.get(next.fetch_add(1, Ordering::Relaxed)) {
                 let c = &mut *lock(c);
                 c.result = chunk_gradients(
                     model, &params, rollout, &mb, mixing, c, denom, &loss, reach, objective,
@@ -349,6 +353,7 @@ impl Updater {
                     if profile {
                         p.gather += lap(&mut clock);
                     }
+                    next.store(0, Ordering::Relaxed);
                     run(&work);
                     let mut all: Vec<MutexGuard<'_, Chunk>> = chunks.iter().map(lock).collect();
                     // The minibatch's policy statistics and value loss, summed in chunk order.
@@ -432,22 +437,27 @@ fn write<T>(l: &RwLock<T>) -> RwLockWriteGuard<'_, T> {
     l.write().unwrap_or_else(PoisonError::into_inner)
 }
 
-/// The function [`with_crew`] gives its body: `run(work)` runs `work(j)` for every `j` in
-/// `0..t` and returns when all are done.
-type Run<'r> = &'r dyn Fn(&(dyn Fn(usize) + Sync));
+/// The function [`with_crew`] gives its body: `run(work)` calls `work` on this thread and on
+/// every crew thread that arrives while this one is still at it, and returns when this one is
+/// done and no other is inside. `work` must therefore take its share of a pool the calls have in
+/// common (a queue of chunks or parameter pieces) and return when the pool is empty: this
+/// thread alone can finish it, and a thread that arrives after that does nothing.
+type Run<'r> = &'r dyn Fn(&(dyn Fn() + Sync));
 
 /// A call's task as the crew's threads see it (its lifetime erased by [`Crew::run`], which does
 /// not return while a thread may still call it).
-type Task = &'static (dyn Fn(usize) + Sync);
+type Task = &'static (dyn Fn() + Sync);
 
-/// Runs `body` with a [`Run`]: each call runs its task's parts, `j = 0` on this thread, the
-/// others on `t - 1` threads started once for the whole body (not once per call: a thread's
-/// start and join cost tens of microseconds, and an update makes 160 such calls). Between calls
-/// they wait spinning briefly, then yielding. A panic in any part is resumed here after every
-/// part has finished; when `body` returns or unwinds, the threads stop.
+/// Runs `body` with a [`Run`]: each call runs its task on this thread and on the `t - 1` threads
+/// started once for the whole body (not once per call: a thread's start and join cost tens of
+/// microseconds, and an update makes 160 such calls), as many of them as arrive in time. Between
+/// calls they wait spinning briefly, then yielding. A thread the scheduler keeps off its core
+/// (another process competes for it) delays nobody: the caller finishes the pool and moves on
+/// without it. A panic in any thread's call is resumed here after the call; when `body`
+/// returns or unwinds, the threads stop.
 fn with_crew<R>(t: usize, body: impl FnOnce(Run<'_>) -> R) -> R {
     if t <= 1 {
-        return body(&|work| work(0));
+        return body(&|work| work());
     }
     let crew = Crew {
         // Spinning only pays where every thread has a core of its own.
@@ -460,21 +470,28 @@ fn with_crew<R>(t: usize, body: impl FnOnce(Run<'_>) -> R) -> R {
     };
     std::thread::scope(|scope| {
         let _stop = StopOnDrop(&crew);
-        for j in 1..t {
+        for _ in 1..t {
             let crew = &crew;
-            scope.spawn(move || crew.serve(j));
+            scope.spawn(move || crew.serve());
         }
-        body(&|work| crew.run(t, work))
+        body(&|work| crew.run(work))
     })
 }
+
+/// [`Crew::state`] once the caller has closed a call: no thread may join it any more.
+const CLOSED: usize = 1;
+/// What each thread inside the current call adds to [`Crew::state`].
+const INSIDE: usize = 2;
 
 /// The signals between [`with_crew`]'s caller and its threads.
 #[derive(Default)]
 struct Crew {
-    /// Calls so far: a thread starts its part when this moves past the last it did.
+    /// Calls so far: a thread tries to join a call when this moves past the last it saw.
     go: AtomicUsize,
-    /// Threads done with the current call.
-    done: AtomicUsize,
+    /// [`CLOSED`] plus [`INSIDE`] times the threads inside the current call. A thread joins
+    /// only while the call is open (one compare-and-swap); the caller closes it only when
+    /// nobody is inside (another), so no thread touches a call's task after `run` returned.
+    state: AtomicUsize,
     quit: AtomicBool,
     /// The current call's task; `None` between calls.
     task: Mutex<Option<Task>>,
@@ -495,7 +512,7 @@ impl Crew {
         }
     }
 
-    fn serve(&self, j: usize) {
+    fn serve(&self) {
         let mut seen = 0;
         loop {
             self.wait(|| {
@@ -505,28 +522,53 @@ impl Crew {
                 return;
             }
             seen = self.go.load(Ordering::Acquire);
-            // Set before `go` moved, cleared only after this thread's `done`.
+            // Join whichever call is open now (a late thread may have missed some: it never
+            // runs a finished call's task, whose pool would be empty anyway).
+            let mut s = self.state.load(Ordering::Acquire);
+            let joined = loop {
+                if s & CLOSED != 0 {
+                    break false;
+                }
+                match self.state.compare_exchange_weak(
+                    s,
+                    s + INSIDE,
+                    Ordering::AcqRel,
+                    Ordering::Acquire,
+                ) {
+                    Ok(_) => break true,
+                    Err(now) => s = now,
+                }
+            };
+            if !joined {
+                continue;
+            }
+            // Set before the call opened, cleared only after it closed.
             let task = *lock(&self.task);
             if let Some(work) = task
-                && let Err(p) = std::panic::catch_unwind(AssertUnwindSafe(|| work(j)))
+                && let Err(p) = std::panic::catch_unwind(AssertUnwindSafe(work))
             {
                 lock(&self.panic).get_or_insert(p);
             }
-            self.done.fetch_add(1, Ordering::Release);
+            self.state.fetch_sub(INSIDE, Ordering::Release);
         }
     }
 
-    fn run(&self, t: usize, work: &(dyn Fn(usize) + Sync)) {
-        // SAFETY: only the lifetime changes. The threads call the task only after the `go`
-        // below and before their `done`; this waits for every `done` (also when `work(0)`
-        // panics: that is caught) and then clears the slot, so no call outlives `work`.
-        let task = unsafe { std::mem::transmute::<&(dyn Fn(usize) + Sync), Task>(work) };
+    fn run(&self, work: &(dyn Fn() + Sync)) {
+        // SAFETY: only the lifetime changes. A thread calls the task only from inside the call
+        // (between its join and its leave); this returns only after closing the call, which
+        // takes nobody being inside and lets nobody in after (also when `work` panics here:
+        // that is caught), so no call of the task outlives `work`.
+        let task = unsafe { std::mem::transmute::<&(dyn Fn() + Sync), Task>(work) };
         *lock(&self.task) = Some(task);
-        // Every thread finished the last call (`run` waited for it), so none reads `done` now.
-        self.done.store(0, Ordering::Relaxed);
+        // The last call is closed and empty: open this one.
+        self.state.store(0, Ordering::Release);
         self.go.fetch_add(1, Ordering::Release);
-        let mine = std::panic::catch_unwind(AssertUnwindSafe(|| work(0)));
-        self.wait(|| self.done.load(Ordering::Acquire) == t - 1);
+        let mine = std::panic::catch_unwind(AssertUnwindSafe(work));
+        self.wait(|| {
+            self.state
+                .compare_exchange(0, CLOSED, Ordering::AcqRel, Ordering::Acquire)
+                .is_ok()
+        });
         *lock(&self.task) = None;
         if let Some(p) = lock(&self.panic).take() {
             std::panic::resume_unwind(p);
@@ -587,7 +629,7 @@ fn sum_chunks<C: Deref<Target = Chunk> + Sync>(
             .zip(first.critic.chunks_mut(PIECE))
             .enumerate(),
     );
-    run(&|_| {
+    run(&|| {
         loop {
             let next = lock(&pieces).next();
             let Some((k, (actor, critic))) = next else {
@@ -801,7 +843,7 @@ fn crew_step(
     }
     let branches = Mutex::new(branches.into_iter());
     let found = Mutex::new([0.0f64; 2]);
-    run(&|_| {
+    run(&|| {
         loop {
             let next = lock(&branches).next();
             let Some((b, grads, owners)) = next else {
@@ -826,7 +868,7 @@ fn crew_step(
             .zip(combined.chunks_mut(PIECE))
             .enumerate(),
     );
-    run(&|_| {
+    run(&|| {
         loop {
             let next = lock(&pieces).next();
             let Some((k, (((p, m), v), out))) = next else {
@@ -1036,48 +1078,61 @@ mod tests {
         }
     }
     #[test]
-    fn the_crew_runs_every_part_once_per_call_and_resumes_a_panic() {
-        // 1, 2, 3 and 8 threads (more than this machine's cores: no spinning), 50 calls: every
-        // part runs exactly once per call, its writes are seen by the caller after the call;
-        // a panic in one part (on a crew thread, or on the caller's) reaches the caller after
-        // the call, and the crew's threads stop (the scope returns).
+    fn the_crew_takes_every_item_of_a_pool_once_per_call_and_resumes_a_panic() {
+        // 1, 2, 3 and 8 threads (more than this machine's cores: no spinning, so threads often
+        // arrive late or not at all), 200 calls of a 64-item pool: every item is taken exactly
+        // once per call, whoever takes it, and its write is seen by the caller after the call;
+        // a panic on any thread reaches the caller after the call, and the crew's threads stop
+        // (the scope returns).
+        const ITEMS: usize = 64;
         for t in [1, 2, 3, 8] {
-            let counts: Vec<AtomicUsize> = (0..t).map(|_| AtomicUsize::new(0)).collect();
-            let slots: Vec<Mutex<usize>> = (0..t).map(|_| Mutex::new(0)).collect();
-            let work = |j: usize| {
-                counts[j].fetch_add(1, Ordering::Relaxed);
-                *lock(&slots[j]) += j + 1;
+            let next = AtomicUsize::new(0);
+            let slots: Vec<Mutex<usize>> = (0..ITEMS).map(|_| Mutex::new(0)).collect();
+            let takers = Mutex::new(std::collections::HashSet::new());
+            let work = || {
+                loop {
+                    let k = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(slot) = slots.get(k) else { return };
+                    *lock(slot) += k + 1;
+                    lock(&takers).insert(std::thread::current().id());
+                }
             };
-            // Another task between the calls of `work`, seen once per call too.
-            let other: Vec<AtomicUsize> = (0..t).map(|_| AtomicUsize::new(0)).collect();
-            let sum = with_crew(t, |run| {
-                (1..=50).all(|call| {
+            // Another task between the calls of `work`, on a pool of its own.
+            let other = AtomicUsize::new(0);
+            let done = AtomicUsize::new(0);
+            let all_seen = with_crew(t, |run| {
+                (1..=200).all(|call| {
+                    next.store(0, Ordering::Relaxed);
                     run(&work);
-                    let seen = (0..t).all(|j| *lock(&slots[j]) == call * (j + 1));
-                    run(&|j| {
-                        other[j].fetch_add(1, Ordering::Relaxed);
+                    let seen = (0..ITEMS).all(|k| *lock(&slots[k]) == call * (k + 1));
+                    other.store(0, Ordering::Relaxed);
+                    run(&|| {
+                        while other.fetch_add(1, Ordering::Relaxed) < ITEMS {
+                            done.fetch_add(1, Ordering::Relaxed);
+                        }
                     });
-                    seen && other.iter().all(|c| c.load(Ordering::Relaxed) == call)
+                    seen && done.load(Ordering::Relaxed) == call * ITEMS
                 })
             });
             assert!(
-                sum,
-                "{t} threads: a part's write was not seen after its call"
+                all_seen,
+                "{t} threads: an item was missed, repeated or not seen"
             );
-            assert!(
-                counts.iter().all(|c| c.load(Ordering::Relaxed) == 50),
-                "{t} threads"
-            );
-            for bad in [0, t - 1] {
+            assert!(lock(&takers).len() <= t, "{t} threads");
+            for bad in [0, ITEMS - 1] {
                 let calls = AtomicUsize::new(0);
-                let work = |j: usize| {
-                    if j == bad && calls.load(Ordering::Relaxed) == 3 {
-                        panic!("part {j} fails");
+                let next = AtomicUsize::new(0);
+                let work = || {
+                    while let k @ 0..ITEMS = next.fetch_add(1, Ordering::Relaxed) {
+                        if k == bad && calls.load(Ordering::Relaxed) == 3 {
+                            panic!("item {k} fails");
+                        }
                     }
                 };
                 let caught = std::panic::catch_unwind(AssertUnwindSafe(|| {
                     with_crew(t, |run| {
                         for _ in 0..10 {
+                            next.store(0, Ordering::Relaxed);
                             run(&work);
                             calls.fetch_add(1, Ordering::Relaxed);
                         }
@@ -1086,13 +1141,13 @@ mod tests {
                 let msg = caught.expect_err("the panic reaches the caller");
                 assert_eq!(
                     msg.downcast_ref::<String>().unwrap(),
-                    &format!("part {bad} fails")
+                    &format!("item {bad} fails")
                 );
                 assert_eq!(calls.load(Ordering::Relaxed), 3, "{t} threads");
             }
             // Leaving the body early (an error) stops the crew too.
             let r: std::result::Result<(), ()> = with_crew(t, |run| {
-                run(&|_| {});
+                run(&|| {});
                 Err(())
             });
             assert!(r.is_err());
