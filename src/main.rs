@@ -32,7 +32,9 @@ use sbppo::env::{
 use sbppo::experiment::{self, Ablation, Outcome, Shard};
 use sbppo::nn::Arch;
 use sbppo::policy::{self, Baseline, Policy};
-use sbppo::ppo::{Checkpoint, ConnectivityCost, Learned, Routing, TrainConfig, WarmStart};
+use sbppo::ppo::{
+    Checkpoint, ConnectivityCost, Learned, NUMERICS, Routing, TrainConfig, WarmStart,
+};
 use sbppo::report::{self, XAxis};
 use sbppo::runs::config::Setting;
 use sbppo::runs::metrics::{Metric, Table, Warm};
@@ -1294,6 +1296,16 @@ fn show(args: ShowArgs) -> Result<()> {
     }
     out!("checkpoint: {}", ck_path.display());
     out!("arch: {}", ck.config.arch);
+    let resumable = ck.resumable().is_ok();
+    out!(
+        "training arithmetic: {}{}",
+        ck.numerics,
+        if resumable {
+            String::new()
+        } else {
+            format!(" (this build's is {NUMERICS}: it evaluates the run, it does not resume it)")
+        }
+    );
     // Only a run folder has a lock; a lone checkpoint file is not trained.
     let trainer = dir.as_deref().and_then(runs::trainer);
     let status = match trainer {
@@ -1325,7 +1337,7 @@ fn show(args: ShowArgs) -> Result<()> {
             "training: the iteration and last.* are the last checkpoint's; metrics.csv runs \
              ahead"
         );
-    } else if ck.iteration < planned {
+    } else if ck.iteration < planned && resumable {
         out!("continue: {} train --resume {}", cli::bin(), dir.display());
     }
     Ok(())

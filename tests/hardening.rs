@@ -626,6 +626,14 @@ fn a_run_of_other_training_arithmetic_is_read_but_not_resumed() {
     );
     assert_eq!(std::fs::read(files.checkpoint()).unwrap(), ck_before);
     assert_eq!(std::fs::read(files.metrics()).unwrap(), log_before);
+    // `show` says which arithmetic trained it, and offers no resume.
+    let out = Command::new(env!("CARGO_BIN_EXE_sbppo"))
+        .args(["show", d.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let shown = String::from_utf8_lossy(&out.stdout);
+    assert!(shown.contains("training arithmetic: 1 (this build's is"), "{shown}");
+    assert!(!shown.contains("continue:"), "{shown}");
     // Evaluating it is not training it: eval reads it as it is.
     let out = Command::new(env!("CARGO_BIN_EXE_sbppo"))
         .args([
