@@ -55,8 +55,9 @@ fn flat(m: MatRef<'_, f64>) -> Vec<f64> {
 
 #[test]
 fn tanh_f32_rational_is_accurate() {
-    // Tolerance: max |fast(x) - tanh(x)| <= 4e-7 (3.4 f32 epsilons; measured 3.25e-7 near
-    // |x| = 5.9, where tanh is within 1e-5 of 1) on [-12, 12] in
+    // Tolerance: max |fast(x) - tanh(x)| <= 4e-7 (3.4 f32 epsilons; measured 2.57e-7, and
+    // 3.25e-7 with the polynomials in separate products and sums, near |x| = 5.9, where tanh
+    // is within 1e-5 of 1) on [-12, 12] in
     // steps of 1e-4 and at a few special points; |fast| <= 1; odd.
     let mut worst = 0.0f64;
     let mut k = -120_000i32;
