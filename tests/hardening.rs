@@ -632,7 +632,10 @@ fn a_run_of_other_training_arithmetic_is_read_but_not_resumed() {
         .output()
         .unwrap();
     let shown = String::from_utf8_lossy(&out.stdout);
-    assert!(shown.contains("training arithmetic: 1 (this build's is"), "{shown}");
+    assert!(
+        shown.contains("training arithmetic: 1 (this build's is"),
+        "{shown}"
+    );
     assert!(!shown.contains("continue:"), "{shown}");
     // Evaluating it is not training it: eval reads it as it is.
     let out = Command::new(env!("CARGO_BIN_EXE_sbppo"))
