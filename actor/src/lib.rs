@@ -19,14 +19,14 @@
 //! # Same bits as the training library
 //! The training library computes its layers with faer's matrix products, which for these sizes
 //! (every inner dimension at most 256) evaluate each output as one chain of hardware fused
-//! multiply-adds over the inputs in order, and its tanh and mixing weights with plain IEEE
-//! arithmetic. This crate does exactly the same operations in the same order (a software FMA
-//! where the CPU has none, see [`math::fma`]), so on the same inputs its logits are identical
-//! to the library's forward pass, not merely close: the `sbppo` test suite checks it on
-//! thousands of recorded states for all six architectures. A plain `a * b + c` loop would round
-//! twice per term and differ in the last bits (in about three quarters of the logits, by up to
-//! 5e-7 relative). On a CPU without FMA it is the library that rounds twice, and the two agree
-//! to about that much instead.
+//! multiply-adds over the inputs in order, its tanh in fused multiply-adds too, and its mixing
+//! weights with plain IEEE arithmetic. This crate does exactly the same operations in the same
+//! order (a software FMA where the CPU has none, see [`math::fma`]), so on the same inputs its
+//! logits are identical to the library's forward pass, not merely close: the `sbppo` test
+//! suite checks it on thousands of recorded states for all six architectures. A plain
+//! `a * b + c` loop would round twice per term and differ in the last bits (in about three
+//! quarters of the logits, by up to 5e-7 relative). On a CPU without FMA it is the library's
+//! products that round twice, and the two agree to about that much instead.
 //!
 //! # One UAV, with its neighbours over the radio
 //! For `mlp-*` a UAV acts from its own observation alone. For `gcn-*` the actor mixes the
