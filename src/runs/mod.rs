@@ -424,10 +424,11 @@ pub fn train_locked(
             )));
         }
         (None, status) => {
-            let ck: Checkpoint = checkpoint::load(&files.checkpoint())?;
-            ck.resumable()
-                .map_err(|e| checkpoint::named(&files.checkpoint(), e))?;
-            let mut t = Trainer::from_checkpoint(ck)?;
+            let path = files.checkpoint();
+            // Trainer::from_checkpoint's refusals (another arithmetic, an inconsistent state)
+            // name the file, as the load's do.
+            let mut t = Trainer::from_checkpoint(checkpoint::load(&path)?)
+                .map_err(|e| checkpoint::named(&path, e))?;
             if let RunStatus::Finished { iteration } = status
                 && iterations.is_none_or(|k| k as u64 <= iteration)
             {
