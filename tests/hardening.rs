@@ -139,14 +139,20 @@ fn another_runs_checkpoint_is_not_resumed_into_this_log() {
     assert_eq!(std::fs::read(RunFiles::new(&a).metrics()).unwrap(), before);
 }
 
-#[test]
-fn non_finite_checkpoints_are_refused_and_divergence_keeps_the_last_checkpoint() {
-    let d = common::tmp_dir("hard", "nan");
+/// A run directory stopped at iteration 2 of 4, with its checkpoint.
+fn stopped_at_2_of_4(name: &str) -> (PathBuf, Checkpoint) {
+    let d = common::tmp_dir("hard", name);
     let mut c = cfg();
     c.ppo.iterations = 4;
     train_in(&d, Some(c), None, 2, 1, |_, l| l.iteration < 2).unwrap();
+    let ck = checkpoint::load(&RunFiles::new(&d).checkpoint()).unwrap();
+    (d, ck)
+}
+
+#[test]
+fn non_finite_checkpoints_are_refused_and_divergence_keeps_the_last_checkpoint() {
+    let (d, good) = stopped_at_2_of_4("nan");
     let files = RunFiles::new(&d);
-    let good: Checkpoint = checkpoint::load(&files.checkpoint()).unwrap();
     assert_eq!(good.iteration, 2);
     let model = good.model().unwrap();
     let tensor = |name: &str| model.layout().find(name).unwrap().range();
@@ -575,12 +581,8 @@ fn as_format_4(ck: &Checkpoint) -> Vec<u8> {
 
 #[test]
 fn a_run_of_other_training_arithmetic_is_read_but_not_resumed() {
-    let d = common::tmp_dir("hard", "numerics");
-    let mut c = cfg();
-    c.ppo.iterations = 4;
-    train_in(&d, Some(c), None, 2, 1, |_, l| l.iteration < 2).unwrap();
+    let (d, now) = stopped_at_2_of_4("numerics");
     let files = RunFiles::new(&d);
-    let now: Checkpoint = checkpoint::load(&files.checkpoint()).unwrap();
     assert_eq!(now.numerics, sbppo::ppo::NUMERICS);
     // A checkpoint of format 4 (every build before the arithmetic was recorded) reads as
     // arithmetic 1, every other field as it was.
